@@ -1,0 +1,31 @@
+//! # cranio — bidirectional craniofacial reconstruction
+//!
+//! A Rust implementation of Achenbach et al., *A Multilinear Model for Bidirectional Craniofacial
+//! Reconstruction* (VCBM 2018): a multilinear model of skull shape × facial soft-tissue thickness
+//! (FSTT), fitted to a face scan to estimate the skull, or to a skull to estimate plausible faces.
+//!
+//! The pipeline and one line per module are in `ARCHITECTURE.md` at the repository root.
+//!
+//! Foundations (used by every stage):
+//! - [`mesh`]: indexed triangle mesh, normals, areas, topology queries and cleaning.
+//! - [`io`]: the only module that touches files — mesh formats, atomic writes.
+//! - [`spatial`]: BVH closest point (triangle id + barycentric coordinates), kd-tree.
+//! - [`laplace`]: cotangent Laplacian and mixed Voronoi areas.
+//! - [`solve`]: prepared sparse least squares on faer (factor once, solve many).
+//! - [`marching_cubes`]: watertight iso-surfaces with shared vertices.
+//! - [`procrustes`]: weighted rigid / similarity alignment (Umeyama).
+//! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
+//! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
+
+pub mod io;
+pub mod laplace;
+pub mod marching_cubes;
+pub mod mesh;
+pub mod procrustes;
+pub mod rng;
+pub mod shapes;
+pub mod solve;
+pub mod spatial;
+
+pub use glam::DVec3;
+pub use mesh::TriMesh;

@@ -1,0 +1,256 @@
+//! Combinatorial queries on a [`TriMesh`]: edges and their incident faces, connected components,
+//! boundary loops, edge-manifoldness.
+
+use super::TriMesh;
+use std::collections::HashMap;
+
+/// The undirected edges of a mesh with the faces incident to each.
+#[derive(Clone, Debug)]
+pub struct Edges {
+    /// `#E` edges as `(low, high)` vertex pairs, sorted.
+    pub vertices: Vec<[u32; 2]>,
+    /// For edge `e`, the faces incident to it (`faces_of[e].len()` is 1 on a boundary, 2 inside a
+    /// manifold, more at a non-manifold edge).
+    pub faces_of: Vec<Vec<u32>>,
+}
+
+impl Edges {
+    pub fn new(mesh: &TriMesh) -> Self {
+        let mut index: HashMap<(u32, u32), u32> = HashMap::with_capacity(mesh.faces.len() * 3 / 2);
+        let mut vertices = Vec::new();
+        let mut faces_of: Vec<Vec<u32>> = Vec::new();
+        for (f, face) in mesh.faces.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (face[k], face[(k + 1) % 3]);
+                let key = (a.min(b), a.max(b));
+                let e = *index.entry(key).or_insert_with(|| {
+                    vertices.push([key.0, key.1]);
+                    faces_of.push(Vec::with_capacity(2));
+                    (vertices.len() - 1) as u32
+                });
+                faces_of[e as usize].push(f as u32);
+            }
+        }
+        let mut order: Vec<usize> = (0..vertices.len()).collect();
+        order.sort_unstable_by_key(|&e| vertices[e]);
+        Self {
+            vertices: order.iter().map(|&e| vertices[e]).collect(),
+            faces_of: order
+                .iter()
+                .map(|&e| std::mem::take(&mut faces_of[e]))
+                .collect(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.vertices.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.vertices.is_empty()
+    }
+}
+
+/// Summary of a mesh's edge structure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ManifoldReport {
+    pub edges: usize,
+    /// Edges with exactly one incident face.
+    pub boundary_edges: usize,
+    /// Edges with three or more incident faces.
+    pub non_manifold_edges: usize,
+    /// Interior edges whose two faces traverse it in the same direction (inconsistent orientation).
+    pub inconsistently_oriented_edges: usize,
+}
+
+impl ManifoldReport {
+    /// Every edge has one or two faces, consistently oriented.
+    pub fn is_edge_manifold(&self) -> bool {
+        self.non_manifold_edges == 0 && self.inconsistently_oriented_edges == 0
+    }
+
+    /// Edge-manifold and without boundary (a closed, oriented surface).
+    pub fn is_closed(&self) -> bool {
+        self.is_edge_manifold() && self.boundary_edges == 0
+    }
+}
+
+/// Counts boundary, non-manifold and inconsistently oriented edges.
+pub fn edge_manifold_report(mesh: &TriMesh) -> ManifoldReport {
+    let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(mesh.faces.len() * 3);
+    for face in &mesh.faces {
+        for k in 0..3 {
+            *directed.entry((face[k], face[(k + 1) % 3])).or_default() += 1;
+        }
+    }
+    let mut report = ManifoldReport {
+        edges: 0,
+        boundary_edges: 0,
+        non_manifold_edges: 0,
+        inconsistently_oriented_edges: 0,
+    };
+    for (&(a, b), &forward) in &directed {
+        let backward = directed.get(&(b, a)).copied().unwrap_or(0);
+        if a > b && backward > 0 {
+            continue; // counted from the (low, high) side
+        }
+        report.edges += 1;
+        match (forward + backward, forward.max(backward)) {
+            (1, _) => report.boundary_edges += 1,
+            (2, 1) => {}
+            (2, _) => report.inconsistently_oriented_edges += 1,
+            _ => report.non_manifold_edges += 1,
+        }
+    }
+    report
+}
+
+/// Connected components of the vertex-adjacency graph: `(component id per vertex, count)`.
+/// Components are numbered by their lowest vertex index; isolated vertices are components too.
+pub fn connected_components(mesh: &TriMesh) -> (Vec<u32>, usize) {
+    let n = mesh.positions.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            parent[x as usize] = parent[parent[x as usize] as usize];
+            x = parent[x as usize];
+        }
+        x
+    }
+    for face in &mesh.faces {
+        for k in 0..2 {
+            let (ra, rb) = (find(&mut parent, face[k]), find(&mut parent, face[k + 1]));
+            if ra != rb {
+                // Keep the lower root so numbering follows the lowest vertex index.
+                let (lo, hi) = (ra.min(rb), ra.max(rb));
+                parent[hi as usize] = lo;
+            }
+        }
+    }
+    let mut id = vec![u32::MAX; n];
+    let mut count = 0usize;
+    let mut label = vec![u32::MAX; n];
+    for v in 0..n {
+        let root = find(&mut parent, v as u32) as usize;
+        if label[root] == u32::MAX {
+            label[root] = count as u32;
+            count += 1;
+        }
+        id[v] = label[root];
+    }
+    (id, count)
+}
+
+/// Closed loops of boundary edges, each as a vertex sequence following the boundary in the
+/// direction of the adjacent faces' orientation. At a vertex where several loops meet, loops are
+/// split deterministically (lowest outgoing edge first).
+pub fn boundary_loops(mesh: &TriMesh) -> Vec<Vec<u32>> {
+    let mut directed: HashMap<(u32, u32), u32> = HashMap::with_capacity(mesh.faces.len() * 3);
+    for face in &mesh.faces {
+        for k in 0..3 {
+            *directed.entry((face[k], face[(k + 1) % 3])).or_default() += 1;
+        }
+    }
+    // A boundary half-edge a→b has no twin b→a.
+    let mut next: HashMap<u32, Vec<u32>> = HashMap::new();
+    let mut starts: Vec<(u32, u32)> = directed
+        .keys()
+        .filter(|&&(a, b)| !directed.contains_key(&(b, a)))
+        .copied()
+        .collect();
+    starts.sort_unstable();
+    for &(a, b) in &starts {
+        next.entry(a).or_default().push(b);
+    }
+    for targets in next.values_mut() {
+        targets.sort_unstable_by(|x, y| y.cmp(x)); // pop() yields the lowest
+    }
+    let mut loops = Vec::new();
+    for &(start, _) in &starts {
+        while next.get(&start).is_some_and(|t| !t.is_empty()) {
+            let mut cycle = vec![start];
+            let mut current = start;
+            loop {
+                let Some(to) = next.get_mut(&current).and_then(|t| t.pop()) else {
+                    break; // open chain (only on non-manifold input)
+                };
+                if to == start {
+                    break;
+                }
+                cycle.push(to);
+                current = to;
+            }
+            loops.push(cycle);
+        }
+    }
+    loops
+}
+
+/// Euler characteristic V − E + F (2 for a sphere, 0 for a torus).
+pub fn euler_characteristic(mesh: &TriMesh) -> i64 {
+    let edges = edge_manifold_report(mesh).edges;
+    mesh.positions.len() as i64 - edges as i64 + mesh.faces.len() as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::shapes;
+    use glam::DVec3;
+
+    #[test]
+    fn closed_sphere_has_no_boundary_and_euler_two() {
+        let s = shapes::icosphere(DVec3::ZERO, 1.0, 3);
+        let r = edge_manifold_report(&s);
+        assert!(r.is_closed(), "{r:?}");
+        assert_eq!(euler_characteristic(&s), 2);
+        assert!(boundary_loops(&s).is_empty());
+        assert_eq!(connected_components(&s).1, 1);
+        assert_eq!(Edges::new(&s).len(), r.edges);
+    }
+
+    #[test]
+    fn torus_has_euler_zero() {
+        let t = shapes::torus(DVec3::ZERO, 3.0, 1.0, 24, 12);
+        assert!(edge_manifold_report(&t).is_closed());
+        assert_eq!(euler_characteristic(&t), 0);
+    }
+
+    #[test]
+    fn grid_has_one_boundary_loop_of_the_right_length() {
+        let g = shapes::grid(5, 4, 1.0);
+        let loops = boundary_loops(&g);
+        assert_eq!(loops.len(), 1);
+        assert_eq!(loops[0].len(), 2 * (5 + 4));
+        let r = edge_manifold_report(&g);
+        assert_eq!(r.boundary_edges, 18);
+        assert!(r.is_edge_manifold() && !r.is_closed());
+    }
+
+    #[test]
+    fn two_spheres_two_components_and_flipped_face_detected() {
+        let a = shapes::icosphere(DVec3::ZERO, 1.0, 1);
+        let b = shapes::icosphere(DVec3::X * 5.0, 1.0, 1);
+        let mut both = a.clone();
+        let offset = a.positions.len() as u32;
+        both.positions.extend(&b.positions);
+        both.faces
+            .extend(b.faces.iter().map(|f| f.map(|i| i + offset)));
+        let (ids, count) = connected_components(&both);
+        assert_eq!(count, 2);
+        assert_eq!(ids[0], 0);
+        assert_eq!(ids[offset as usize], 1);
+        both.faces[0].swap(1, 2);
+        assert_eq!(edge_manifold_report(&both).inconsistently_oriented_edges, 3);
+    }
+
+    #[test]
+    fn non_manifold_fin_detected() {
+        let mut g = shapes::grid(1, 1, 1.0); // two triangles sharing the diagonal
+        let [a, _, c] = g.faces[0];
+        g.positions.push(DVec3::new(0.5, 0.5, 1.0));
+        let apex = (g.positions.len() - 1) as u32;
+        g.faces.push([a, c, apex]);
+        assert_eq!(edge_manifold_report(&g).non_manifold_edges, 1);
+    }
+}
