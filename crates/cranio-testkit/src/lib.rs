@@ -1,0 +1,99 @@
+//! Helpers shared by cranio's tests and benchmarks (a dev-dependency only).
+//!
+//! - [`shared_data`]: the real meshes in `../shared/data` (never committed into the project), or
+//!   `None` with a printed reason so that a test can skip.
+//! - [`median_seconds`] / [`Timing`]: wall-clock medians for benchmarks on a noisy 2-core machine.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The folder of real test data: `$CRANIO_SHARED_DATA`, else `../shared/data` beside the
+/// repository root. Returns the path to `relative` inside it, or `None` (printing why) when that
+/// file is absent, so tests skip instead of failing on machines without the data.
+pub fn shared_data(relative: &str) -> Option<PathBuf> {
+    let root = std::env::var_os("CRANIO_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repository_root().join("../shared/data"));
+    let path = root.join(relative);
+    if path.exists() {
+        Some(path)
+    } else {
+        eprintln!(
+            "skipped: {} is absent (set CRANIO_SHARED_DATA or place ../shared/data)",
+            path.display()
+        );
+        None
+    }
+}
+
+/// The workspace root (two levels above this crate's manifest).
+pub fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Median and spread of repeated timings.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+    pub runs: usize,
+}
+
+impl std::fmt::Display for Timing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "median {} (min {}, max {}, {} runs)",
+            format_seconds(self.median),
+            format_seconds(self.min),
+            format_seconds(self.max),
+            self.runs
+        )
+    }
+}
+
+/// Runs `f` `runs` times (after one untimed warm-up run) and returns the timing statistics.
+/// The result of each call is passed to `std::hint::black_box`.
+pub fn median_seconds<T>(runs: usize, mut f: impl FnMut() -> T) -> Timing {
+    assert!(runs > 0, "median_seconds needs at least one run");
+    std::hint::black_box(f());
+    let mut times: Vec<f64> = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            std::hint::black_box(f());
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    Timing {
+        median: times[runs / 2],
+        min: times[0],
+        max: times[runs - 1],
+        runs,
+    }
+}
+
+/// `1.23 ms`, `4.56 s`, …
+pub fn format_seconds(seconds: f64) -> String {
+    if seconds >= 1.0 {
+        format!("{seconds:.3} s")
+    } else if seconds >= 1e-3 {
+        format!("{:.3} ms", seconds * 1e3)
+    } else {
+        format!("{:.3} µs", seconds * 1e6)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_sleeps_is_ordered() {
+        let t = median_seconds(3, || std::thread::sleep(std::time::Duration::from_millis(2)));
+        assert!(t.min <= t.median && t.median <= t.max);
+        assert!(t.min >= 0.002);
+        assert_eq!(format_seconds(0.0015), "1.500 ms");
+    }
+}
