@@ -1,4 +1,43 @@
-//! `cranio` — the command-line tool. Commands are added with the pipeline stages.
-fn main() {
-    println!("cranio {}", env!("CARGO_PKG_VERSION"));
+//! `cranio` — the command-line tool of the cranio toolkit.
+//!
+//! One subcommand per pipeline step (see ARCHITECTURE.md and DESIGN.md "Command line"); each lives
+//! in `commands/<name>.rs` as an `Args` struct and a `run` function. Every command prints a one-line
+//! `error: <file>: <cause>` and exits non-zero on bad input, shows progress on stderr for long work,
+//! and prints a JSON summary on stdout with `--json`.
+
+mod commands;
+mod report;
+
+use clap::{Parser, Subcommand};
+
+/// Bidirectional craniofacial reconstruction: skull from face, face from skull.
+#[derive(Parser, Debug)]
+#[command(name = "cranio", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print vertex/face counts, bounding box, components, boundary loops, manifoldness of a mesh.
+    Info(commands::info::InfoArgs),
+    /// Convert a mesh between PLY, OBJ, OFF and STL (format from the file extensions).
+    Convert(commands::convert::ConvertArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Info(args) => commands::info::run(args),
+        Command::Convert(args) => commands::convert::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(error) => {
+            // One line: the contexts and causes joined by ": ".
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }

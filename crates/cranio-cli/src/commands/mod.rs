@@ -1,0 +1,4 @@
+//! The subcommands, one module each.
+
+pub mod convert;
+pub mod info;
