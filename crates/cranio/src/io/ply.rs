@@ -1,0 +1,551 @@
+//! PLY (Stanford polygon file format): read ascii, binary little- and big-endian; write binary
+//! little-endian (default) or ascii.
+//!
+//! Read: the `vertex` element's `x y z` (any scalar type: `char uchar short ushort int uint float
+//! double` or their `int8 … float64` aliases), its `red green blue` as colours (integer types
+//! 0..255, float types 0..1), and the `face` element's `vertex_indices` (or `vertex_index`) list
+//! of any count/index type, fan-triangulated. Other properties, lists and elements are skipped;
+//! a file without a `face` element is a point cloud.
+//!
+//! Write: `double` (or `float`, [`Precision::F32`]) `x y z`, `uchar` colours when the mesh has
+//! them, `list uchar int vertex_indices` (no face element for a point cloud).
+
+use super::parse::{parse_f64, show, Cursor, Endian, Lines, Tokens};
+use super::{
+    bounded_capacity, byte_to_u8, push_fan, unit_to_u8, validated, write_point, Encoding, IoError,
+    IoErrorKind, Precision, WriteOptions,
+};
+use crate::mesh::TriMesh;
+use glam::DVec3;
+use std::io::{Read, Write};
+
+/// Parses a whole PLY file; `name` is used in errors.
+///
+/// # Errors
+/// An [`IoError`] naming `name` for a bad header, an unsupported format, truncated or
+/// inconsistent data, bad indices, non-finite coordinates or no vertices.
+pub fn parse(bytes: &[u8], name: &str) -> Result<TriMesh, IoError> {
+    parse_kind(bytes).map_err(|kind| IoError::new(name, kind))
+}
+
+/// Reads a whole PLY file from `reader`; `name` is used in errors.
+pub fn read(mut reader: impl Read, name: &str) -> Result<TriMesh, IoError> {
+    let mut bytes = Vec::new();
+    reader
+        .read_to_end(&mut bytes)
+        .map_err(|e| IoError::new(name, e))?;
+    parse(&bytes, name)
+}
+
+/// The scalar types of PLY.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    fn from_name(name: &[u8]) -> Option<Self> {
+        Some(match name {
+            b"char" | b"int8" => Self::I8,
+            b"uchar" | b"uint8" => Self::U8,
+            b"short" | b"int16" => Self::I16,
+            b"ushort" | b"uint16" => Self::U16,
+            b"int" | b"int32" => Self::I32,
+            b"uint" | b"uint32" => Self::U32,
+            b"float" | b"float32" => Self::F32,
+            b"double" | b"float64" => Self::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Self::I8 | Self::U8 => 1,
+            Self::I16 | Self::U16 => 2,
+            Self::I32 | Self::U32 | Self::F32 => 4,
+            Self::F64 => 8,
+        }
+    }
+
+    fn is_float(self) -> bool {
+        matches!(self, Self::F32 | Self::F64)
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    Scalar(Scalar),
+    List { count: Scalar, item: Scalar },
+}
+
+#[derive(Debug)]
+struct Property {
+    name: String,
+    kind: Kind,
+}
+
+#[derive(Debug)]
+struct Element {
+    name: String,
+    count: u64,
+    properties: Vec<Property>,
+}
+
+impl Element {
+    /// The fewest bytes one record can take: binary sizes, or two bytes (digit and separator)
+    /// per ascii value.
+    fn min_record_bytes(&self, is_ascii: bool) -> usize {
+        self.properties
+            .iter()
+            .map(|p| match (p.kind, is_ascii) {
+                (_, true) => 2,
+                (Kind::Scalar(t), false) | (Kind::List { count: t, .. }, false) => t.size(),
+            })
+            .sum()
+    }
+}
+
+struct Header<'a> {
+    /// `None` for ascii.
+    endian: Option<Endian>,
+    elements: Vec<Element>,
+    body: &'a [u8],
+    body_first_line: usize,
+}
+
+fn parse_header(bytes: &[u8]) -> Result<Header<'_>, IoErrorKind> {
+    let bad = |message: String| IoErrorKind::BadHeader(message);
+    let mut lines = Lines::new(bytes);
+    if lines.next().is_none_or(|(_, l)| l.trim_ascii() != b"ply") {
+        return Err(bad("the file does not start with \"ply\"".into()));
+    }
+    let mut endian = None;
+    let mut has_format = false;
+    let mut elements: Vec<Element> = Vec::new();
+    for (line, text) in lines.by_ref() {
+        let words: Vec<&[u8]> = super::parse::tokens(text).collect();
+        match words.as_slice() {
+            [] | [b"comment", ..] | [b"obj_info", ..] => {}
+            [b"format", format, ..] => {
+                endian = match *format {
+                    b"ascii" => None,
+                    b"binary_little_endian" => Some(Endian::Little),
+                    b"binary_big_endian" => Some(Endian::Big),
+                    other => {
+                        return Err(IoErrorKind::Unsupported(format!(
+                            "PLY format {}",
+                            show(other)
+                        )))
+                    }
+                };
+                has_format = true;
+            }
+            [b"element", name, count] => {
+                let count = std::str::from_utf8(count)
+                    .ok()
+                    .and_then(|c| c.parse::<u64>().ok())
+                    .ok_or_else(|| bad(format!("line {line}: element count {}", show(count))))?;
+                elements.push(Element {
+                    name: String::from_utf8_lossy(name).into_owned(),
+                    count,
+                    properties: Vec::new(),
+                });
+            }
+            [b"property", rest @ ..] => {
+                let property = parse_property(rest)
+                    .ok_or_else(|| bad(format!("line {line}: property {}", show(text))))?;
+                elements
+                    .last_mut()
+                    .ok_or_else(|| bad(format!("line {line}: property before any element")))?
+                    .properties
+                    .push(property);
+            }
+            [b"end_header"] => {
+                if !has_format {
+                    return Err(bad("no format line".into()));
+                }
+                return Ok(Header {
+                    endian,
+                    elements,
+                    body: lines.rest(),
+                    body_first_line: line + 1,
+                });
+            }
+            _ => return Err(bad(format!("line {line}: unexpected {}", show(text)))),
+        }
+    }
+    Err(bad("no end_header line".into()))
+}
+
+fn parse_property(words: &[&[u8]]) -> Option<Property> {
+    let (kind, name) = match words {
+        [b"list", count, item, name] => (
+            Kind::List {
+                count: Scalar::from_name(count)?,
+                item: Scalar::from_name(item)?,
+            },
+            name,
+        ),
+        [scalar, name] => (Kind::Scalar(Scalar::from_name(scalar)?), name),
+        _ => return None,
+    };
+    Some(Property {
+        name: String::from_utf8_lossy(name).into_owned(),
+        kind,
+    })
+}
+
+/// Why a value could not be read.
+enum ValueError {
+    End,
+    Bad(String),
+}
+
+/// The body of a PLY file as a sequence of values.
+trait Source {
+    fn scalar(&mut self, ty: Scalar) -> Result<f64, ValueError>;
+    fn remaining_bytes(&self) -> usize;
+    /// Checks that nothing but whitespace follows the last element.
+    fn finish(self) -> Result<(), IoErrorKind>;
+}
+
+impl Source for Cursor<'_> {
+    fn scalar(&mut self, ty: Scalar) -> Result<f64, ValueError> {
+        let value = match ty {
+            Scalar::I8 => self.i8().map(f64::from),
+            Scalar::U8 => self.u8().map(f64::from),
+            Scalar::I16 => self.i16().map(f64::from),
+            Scalar::U16 => self.u16().map(f64::from),
+            Scalar::I32 => self.i32().map(f64::from),
+            Scalar::U32 => self.u32().map(f64::from),
+            Scalar::F32 => self.f32().map(f64::from),
+            Scalar::F64 => self.f64(),
+        };
+        value.ok_or(ValueError::End)
+    }
+
+    fn remaining_bytes(&self) -> usize {
+        self.remaining().len()
+    }
+
+    fn finish(self) -> Result<(), IoErrorKind> {
+        let rest = self.remaining();
+        if rest.iter().all(u8::is_ascii_whitespace) {
+            Ok(())
+        } else {
+            Err(IoErrorKind::CountMismatch(format!(
+                "{} bytes after the last element",
+                rest.len()
+            )))
+        }
+    }
+}
+
+impl Source for Tokens<'_> {
+    fn scalar(&mut self, ty: Scalar) -> Result<f64, ValueError> {
+        let line = self.line();
+        let token = self.next().ok_or(ValueError::End)?;
+        let value = parse_f64(token).ok_or_else(|| {
+            ValueError::Bad(format!(
+                "line {line}: expected a number, found {}",
+                show(token)
+            ))
+        })?;
+        // An ascii `float` is the f32 nearest to the decimal, as a binary file would hold.
+        Ok(if ty == Scalar::F32 {
+            f64::from(value as f32)
+        } else {
+            value
+        })
+    }
+
+    fn remaining_bytes(&self) -> usize {
+        Tokens::remaining_bytes(self)
+    }
+
+    fn finish(mut self) -> Result<(), IoErrorKind> {
+        let line = self.line();
+        match self.next() {
+            None => Ok(()),
+            Some(token) => Err(IoErrorKind::CountMismatch(format!(
+                "line {line}: {} after the last element",
+                show(token)
+            ))),
+        }
+    }
+}
+
+fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
+    let header = parse_header(bytes)?;
+    match header.endian {
+        Some(endian) => read_body(&header, Cursor::new(header.body, endian), false),
+        None => read_body(
+            &header,
+            Tokens::new(header.body, header.body_first_line),
+            true,
+        ),
+    }
+}
+
+/// What a vertex property is used for.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Slot {
+    Coordinate(usize),
+    Color(usize),
+    Skip,
+}
+
+fn read_body<S: Source>(
+    header: &Header<'_>,
+    mut source: S,
+    is_ascii: bool,
+) -> Result<TriMesh, IoErrorKind> {
+    let vertex_count = header
+        .elements
+        .iter()
+        .find(|e| e.name == "vertex")
+        .ok_or_else(|| IoErrorKind::BadHeader("no vertex element".into()))?
+        .count;
+    let vertex_count = u32::try_from(vertex_count)
+        .map_err(|_| IoErrorKind::Unsupported(format!("{vertex_count} vertices (over 2^32)")))?;
+    let mut mesh = TriMesh::default();
+    let mut scratch = Vec::new();
+    for element in &header.elements {
+        let capacity = bounded_capacity(
+            element.count,
+            source.remaining_bytes(),
+            element.min_record_bytes(is_ascii),
+        );
+        let context = |record: u64, e: ValueError| match e {
+            ValueError::End => IoErrorKind::Truncated(format!(
+                "the data ends in {} {record} of {}",
+                element.name, element.count
+            )),
+            ValueError::Bad(message) => {
+                IoErrorKind::Malformed(format!("{} {record}: {message}", element.name))
+            }
+        };
+        match element.name.as_str() {
+            "vertex" => read_vertices(&mut source, element, capacity, &mut mesh, context)?,
+            "face" => {
+                let indices = element
+                    .properties
+                    .iter()
+                    .position(|p| {
+                        matches!(p.kind, Kind::List { .. })
+                            && (p.name == "vertex_indices" || p.name == "vertex_index")
+                    })
+                    .ok_or_else(|| {
+                        IoErrorKind::BadHeader("the face element has no vertex_indices list".into())
+                    })?;
+                mesh.faces.reserve(capacity);
+                let mut polygon: Vec<u32> = Vec::new();
+                for record in 0..element.count {
+                    for (p, property) in element.properties.iter().enumerate() {
+                        read_value(&mut source, property.kind, &mut scratch)
+                            .map_err(|e| context(record, e))?;
+                        if p == indices {
+                            polygon.clear();
+                            for &index in &scratch {
+                                polygon.push(checked_index(index, vertex_count).ok_or_else(
+                                    || IoErrorKind::IndexOutOfRange {
+                                        location: format!("face {record}"),
+                                        index: index as i64,
+                                        vertex_count: vertex_count as usize,
+                                    },
+                                )?);
+                            }
+                            push_fan(&mut mesh.faces, &polygon);
+                        }
+                    }
+                }
+            }
+            _ => {
+                for record in 0..element.count {
+                    for property in &element.properties {
+                        read_value(&mut source, property.kind, &mut scratch)
+                            .map_err(|e| context(record, e))?;
+                    }
+                }
+            }
+        }
+    }
+    source.finish()?;
+    validated(mesh)
+}
+
+fn read_vertices<S: Source>(
+    source: &mut S,
+    element: &Element,
+    capacity: usize,
+    mesh: &mut TriMesh,
+    context: impl Fn(u64, ValueError) -> IoErrorKind,
+) -> Result<(), IoErrorKind> {
+    let slot = |name: &str, kind: Kind| match (name, kind) {
+        ("x", Kind::Scalar(_)) => Slot::Coordinate(0),
+        ("y", Kind::Scalar(_)) => Slot::Coordinate(1),
+        ("z", Kind::Scalar(_)) => Slot::Coordinate(2),
+        ("red", Kind::Scalar(_)) => Slot::Color(0),
+        ("green", Kind::Scalar(_)) => Slot::Color(1),
+        ("blue", Kind::Scalar(_)) => Slot::Color(2),
+        _ => Slot::Skip,
+    };
+    let slots: Vec<Slot> = element
+        .properties
+        .iter()
+        .map(|p| slot(&p.name, p.kind))
+        .collect();
+    let has = |s: Slot| slots.contains(&s);
+    if !(0..3).all(|i| has(Slot::Coordinate(i))) {
+        return Err(IoErrorKind::BadHeader(
+            "the vertex element lacks scalar x, y or z".into(),
+        ));
+    }
+    let has_colors = (0..3).all(|i| has(Slot::Color(i)));
+    mesh.positions.reserve(capacity);
+    let mut colors = Vec::with_capacity(if has_colors { capacity } else { 0 });
+    let mut scratch = Vec::new();
+    for record in 0..element.count {
+        let mut position = [0.0; 3];
+        let mut color = [0u8; 3];
+        for (property, &slot) in element.properties.iter().zip(&slots) {
+            let value =
+                read_value(source, property.kind, &mut scratch).map_err(|e| context(record, e))?;
+            match (slot, property.kind) {
+                (Slot::Coordinate(i), _) => position[i] = value,
+                (Slot::Color(i), Kind::Scalar(t)) if t.is_float() => color[i] = unit_to_u8(value),
+                (Slot::Color(i), _) => color[i] = byte_to_u8(value),
+                (Slot::Skip, _) => {}
+            }
+        }
+        mesh.positions.push(DVec3::from_array(position));
+        if has_colors {
+            colors.push(color);
+        }
+    }
+    mesh.colors = has_colors.then_some(colors);
+    Ok(())
+}
+
+/// Reads one property: a scalar's value, or a list (items into `items`) whose length is returned.
+fn read_value<S: Source>(
+    source: &mut S,
+    kind: Kind,
+    items: &mut Vec<f64>,
+) -> Result<f64, ValueError> {
+    match kind {
+        Kind::Scalar(t) => source.scalar(t),
+        Kind::List { count, item } => {
+            let length = source.scalar(count)?;
+            if !(length >= 0.0 && length.fract() == 0.0) {
+                return Err(ValueError::Bad(format!("list length {length}")));
+            }
+            items.clear();
+            for _ in 0..length as u64 {
+                items.push(source.scalar(item)?);
+            }
+            Ok(length)
+        }
+    }
+}
+
+/// `index` as a vertex index below `vertex_count`, if it is one.
+fn checked_index(index: f64, vertex_count: u32) -> Option<u32> {
+    (index >= 0.0 && index < f64::from(vertex_count) && index.fract() == 0.0)
+        .then_some(index as u32)
+}
+
+/// Writes `mesh` as PLY: binary little-endian or ascii ([`WriteOptions::encoding`]), `double`
+/// or `float` coordinates ([`WriteOptions::precision`]).
+pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::io::Result<()> {
+    let format = match options.encoding {
+        Encoding::Binary => "binary_little_endian",
+        Encoding::Ascii => "ascii",
+    };
+    let scalar = match options.precision {
+        Precision::F64 => "double",
+        Precision::F32 => "float",
+    };
+    writeln!(w, "ply\nformat {format} 1.0\ncomment written by cranio")?;
+    writeln!(w, "element vertex {}", mesh.positions.len())?;
+    for axis in ["x", "y", "z"] {
+        writeln!(w, "property {scalar} {axis}")?;
+    }
+    if mesh.colors.is_some() {
+        writeln!(
+            w,
+            "property uchar red\nproperty uchar green\nproperty uchar blue"
+        )?;
+    }
+    if !mesh.faces.is_empty() {
+        writeln!(w, "element face {}", mesh.faces.len())?;
+        writeln!(w, "property list uchar int vertex_indices")?;
+    }
+    writeln!(w, "end_header")?;
+    let colors = mesh.colors.as_deref();
+    match options.encoding {
+        Encoding::Binary => write_binary_body(w, mesh, colors, options.precision),
+        Encoding::Ascii => write_ascii_body(w, mesh, colors, options.precision),
+    }
+}
+
+fn write_binary_body(
+    w: &mut dyn Write,
+    mesh: &TriMesh,
+    colors: Option<&[[u8; 3]]>,
+    precision: Precision,
+) -> std::io::Result<()> {
+    let mut record = Vec::with_capacity(32);
+    for (v, p) in mesh.positions.iter().enumerate() {
+        record.clear();
+        for x in p.to_array() {
+            match precision {
+                Precision::F64 => record.extend_from_slice(&x.to_le_bytes()),
+                Precision::F32 => record.extend_from_slice(&(x as f32).to_le_bytes()),
+            }
+        }
+        if let Some(colors) = colors {
+            record.extend_from_slice(&colors[v]);
+        }
+        w.write_all(&record)?;
+    }
+    for face in &mesh.faces {
+        record.clear();
+        record.push(3);
+        for &i in face {
+            record.extend_from_slice(&(i as i32).to_le_bytes());
+        }
+        w.write_all(&record)?;
+    }
+    Ok(())
+}
+
+fn write_ascii_body(
+    w: &mut dyn Write,
+    mesh: &TriMesh,
+    colors: Option<&[[u8; 3]]>,
+    precision: Precision,
+) -> std::io::Result<()> {
+    for (v, &p) in mesh.positions.iter().enumerate() {
+        match precision {
+            Precision::F64 => write_point(w, p)?,
+            Precision::F32 => write!(w, "{} {} {}", p.x as f32, p.y as f32, p.z as f32)?,
+        }
+        if let Some(colors) = colors {
+            let [r, g, b] = colors[v];
+            write!(w, " {r} {g} {b}")?;
+        }
+        w.write_all(b"\n")?;
+    }
+    for [a, b, c] in &mesh.faces {
+        writeln!(w, "3 {a} {b} {c}")?;
+    }
+    Ok(())
+}
