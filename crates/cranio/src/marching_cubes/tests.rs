@@ -381,19 +381,7 @@ fn skull_vertex_occupancy_is_closed() {
     let Some(path) = cranio_testkit::shared_data("yahoo-skull/skull.obj") else {
         return;
     };
-    let text = std::fs::read_to_string(path).expect("readable skull.obj");
-    let points: Vec<DVec3> = text
-        .lines()
-        .filter_map(|l| l.strip_prefix("v "))
-        .map(|l| {
-            let c: Vec<f64> = l
-                .split_whitespace()
-                .take(3)
-                .map(|t| t.parse().unwrap())
-                .collect();
-            DVec3::new(c[0], c[1], c[2])
-        })
-        .collect();
+    let points = crate::procrustes::tests::obj_vertices(&path);
     assert!(points.len() > 10_000);
     let bounds = crate::mesh::Aabb::from_points(&points);
     let h = bounds.extent().max_element() / 60.0;
