@@ -28,6 +28,7 @@
 //!   table order within a cell. The output is bit-identical for any thread count
 //!   and any slab partition: slabs of z-layers run in parallel and are concatenated in slab order.
 
+mod slab;
 mod tables;
 #[cfg(test)]
 mod tests;
@@ -35,6 +36,9 @@ mod tests;
 use crate::mesh::TriMesh;
 use glam::DVec3;
 use rayon::prelude::*;
+#[cfg(test)]
+use slab::{edge_vertex, EDGE_CLAMP};
+use slab::{march_slab, Slab, FOREIGN};
 
 /// Samples on a regular grid: `dims[0]·dims[1]·dims[2]` f32 values, x fastest
 /// (`index = x + dims[0]·(y + dims[1]·z)`); sample `(x, y, z)` sits at
@@ -166,10 +170,6 @@ pub fn marching_cubes(grid: &Grid, iso: f32) -> TriMesh {
 
 /// Cell layers per parallel slab. Any value gives the same output (see the module docs).
 const SLAB_LAYERS: usize = 4;
-/// Vertex ids of the next slab's first plane carry this bit until the slabs are concatenated.
-const FOREIGN: u32 = 1 << 31;
-/// Interpolation parameters are clamped to `[EDGE_CLAMP, 1 − EDGE_CLAMP]`.
-const EDGE_CLAMP: f64 = 1e-4;
 
 /// [`marching_cubes`] with options.
 ///
@@ -232,200 +232,4 @@ pub fn marching_cubes_with(grid: &Grid, iso: f32, options: &MarchingCubesOptions
         }));
     }
     TriMesh::new(positions, faces)
-}
-
-/// One slab's output: the vertices it owns and its faces in slab-local ids (see [`FOREIGN`]).
-struct Slab {
-    positions: Vec<DVec3>,
-    faces: Vec<[u32; 3]>,
-}
-
-/// Per-plane caches: inside flags of the samples and vertex ids of the x- and y-edges (indexed
-/// by the edge's lower sample `x + nx·y`; entries of non-crossing edges are stale and never read).
-struct Plane {
-    inside: Vec<bool>,
-    x_ids: Vec<u32>,
-    y_ids: Vec<u32>,
-}
-
-impl Plane {
-    fn new(n: usize) -> Self {
-        Self {
-            inside: vec![false; n],
-            x_ids: vec![0; n],
-            y_ids: vec![0; n],
-        }
-    }
-}
-
-/// The vertex on the edge from sample `a` (world position `pa`, value `va`) along `axis`.
-#[inline]
-fn edge_vertex(pa: DVec3, spacing: f64, axis: usize, va: f32, vb: f32, iso: f32) -> DVec3 {
-    let (va, vb, iso) = (va as f64, vb as f64, iso as f64);
-    let t = (iso - va) / (vb - va);
-    let t = if t.is_finite() {
-        t.clamp(EDGE_CLAMP, 1.0 - EDGE_CLAMP)
-    } else {
-        0.5
-    };
-    let mut p = pa;
-    p[axis] += t * spacing;
-    p
-}
-
-/// Marks the inside samples (`value < iso`) of plane `z`.
-fn mark_inside(grid: &Grid, iso: f32, z: usize, plane: &mut Plane) {
-    let n = grid.dims[0] * grid.dims[1];
-    for (flag, &v) in plane
-        .inside
-        .iter_mut()
-        .zip(&grid.values[n * z..n * (z + 1)])
-    {
-        *flag = v < iso;
-    }
-}
-
-/// Numbers the x- and y-edge crossings of plane `z` (inside flags already marked) in scan order,
-/// per sample its +x edge, then its +y edge. Owned planes (`positions` given) continue the slab's
-/// ids and push the vertices; the next slab's first plane gets ids `FOREIGN | 0..`, which that slab
-/// assigns to the same edges in the same order.
-fn number_plane(
-    grid: &Grid,
-    iso: f32,
-    z: usize,
-    plane: &mut Plane,
-    mut positions: Option<&mut Vec<DVec3>>,
-) {
-    let [nx, ny, _] = grid.dims;
-    let values = &grid.values[nx * ny * z..nx * ny * (z + 1)];
-    let (mut next, tag) = match &positions {
-        Some(p) => (p.len() as u32, 0),
-        None => (0, FOREIGN),
-    };
-    for y in 0..ny {
-        for x in 0..nx {
-            let i = x + nx * y;
-            for (axis, neighbour, exists) in [(0, i + 1, x + 1 < nx), (1, i + nx, y + 1 < ny)] {
-                if !exists || plane.inside[i] == plane.inside[neighbour] {
-                    continue;
-                }
-                let ids = if axis == 0 {
-                    &mut plane.x_ids
-                } else {
-                    &mut plane.y_ids
-                };
-                ids[i] = tag | next;
-                next += 1;
-                if let Some(positions) = positions.as_deref_mut() {
-                    positions.push(edge_vertex(
-                        grid.position(x, y, z),
-                        grid.spacing[axis],
-                        axis,
-                        values[i],
-                        values[neighbour],
-                        iso,
-                    ));
-                }
-            }
-        }
-    }
-}
-
-/// Numbers the z-edge crossings between planes `z` and `z + 1` in scan order.
-fn number_z_edges(
-    grid: &Grid,
-    iso: f32,
-    z: usize,
-    (bottom, top): (&Plane, &Plane),
-    z_ids: &mut [u32],
-    positions: &mut Vec<DVec3>,
-) {
-    let [nx, ny, _] = grid.dims;
-    let n = nx * ny;
-    for (i, id) in z_ids.iter_mut().enumerate().take(n) {
-        if bottom.inside[i] != top.inside[i] {
-            *id = positions.len() as u32;
-            positions.push(edge_vertex(
-                grid.position(i % nx, i / nx, z),
-                grid.spacing.z,
-                2,
-                grid.values[n * z + i],
-                grid.values[n * (z + 1) + i],
-                iso,
-            ));
-        }
-    }
-}
-
-/// Marches cell layers `z_begin..z_end`. The slab owns the x/y edges of planes `z_begin..z_end`
-/// (and of the last plane if it is the last slab) and the z-edges of its layers.
-fn march_slab(
-    grid: &Grid,
-    iso: f32,
-    table: &tables::CaseTable,
-    z_begin: usize,
-    z_end: usize,
-) -> Slab {
-    let [nx, ny, nz] = grid.dims;
-    let n = nx * ny;
-    let is_last = z_end == nz - 1;
-    let mut positions = Vec::new();
-    let mut faces = Vec::new();
-    let (mut bottom, mut top) = (Plane::new(n), Plane::new(n));
-    let mut z_ids = vec![0u32; n];
-    mark_inside(grid, iso, z_begin, &mut bottom);
-    number_plane(grid, iso, z_begin, &mut bottom, Some(&mut positions));
-    for z in z_begin..z_end {
-        // Global vertex order: plane z's x/y edges, layer z's z-edges, plane z+1's x/y edges, …
-        mark_inside(grid, iso, z + 1, &mut top);
-        number_z_edges(grid, iso, z, (&bottom, &top), &mut z_ids, &mut positions);
-        let owns_top = z + 1 < z_end || is_last;
-        number_plane(
-            grid,
-            iso,
-            z + 1,
-            &mut top,
-            owns_top.then_some(&mut positions),
-        );
-        march_layer(nx, ny, table, (&bottom, &top), &z_ids, &mut faces);
-        std::mem::swap(&mut bottom, &mut top);
-    }
-    Slab { positions, faces }
-}
-
-/// Emits the triangles of the cells between planes `bottom` and `top`.
-fn march_layer(
-    nx: usize,
-    ny: usize,
-    table: &tables::CaseTable,
-    (bottom, top): (&Plane, &Plane),
-    z_ids: &[u32],
-    faces: &mut Vec<[u32; 3]>,
-) {
-    for y in 0..ny - 1 {
-        for x in 0..nx - 1 {
-            let i = x + nx * y;
-            let corners = [i, i + 1, i + nx, i + nx + 1];
-            let mut case = 0usize;
-            for (bit, &c) in corners.iter().enumerate() {
-                case |= (bottom.inside[c] as usize) << bit;
-                case |= (top.inside[c] as usize) << (bit + 4);
-            }
-            if case == 0 || case == 255 {
-                continue;
-            }
-            let edge_id = |e: u8| -> u32 {
-                let (low, high) = ((e & 1) as usize, (e >> 1 & 1) as usize);
-                match e / 4 {
-                    // x-edge at (y + low, z + high)
-                    0 => [bottom, top][high].x_ids[i + nx * low],
-                    // y-edge at (x + low, z + high)
-                    1 => [bottom, top][high].y_ids[i + low],
-                    // z-edge at (x + low, y + high)
-                    _ => z_ids[i + low + nx * high],
-                }
-            };
-            faces.extend(table.triangles(case).iter().map(|t| t.map(edge_id)));
-        }
-    }
 }
