@@ -44,6 +44,10 @@ fn bench_surface(
         let timing = pool.install(|| median_seconds(RUNS, || marching_cubes(&grid, 0.0)));
         println!("  marching cubes,  {threads} thread(s): {timing}");
     }
+    // The floor: an iso level below every sample (no surface), i.e. one inside test per sample.
+    let (_, pool) = &pools[0];
+    let timing = pool.install(|| median_seconds(RUNS, || marching_cubes(&grid, -1e30)));
+    println!("  no surface (floor), 1 thread: {timing}");
 }
 
 fn main() {

@@ -182,11 +182,13 @@ fn number_z_edges(
         let Some((begin, end)) = active_range(&[bottom.spans[y], top.spans[y]], nx) else {
             continue;
         };
-        for i in nx * y + begin..=nx * y + end {
+        let row = nx * y;
+        for (x, id) in z_ids[row + begin..=row + end].iter_mut().enumerate() {
+            let (x, i) = (x + begin, row + begin + x);
             if bottom.inside[i] != top.inside[i] {
-                z_ids[i] = positions.len() as u32;
+                *id = positions.len() as u32;
                 positions.push(edge_vertex(
-                    grid.position(i % nx, y, z),
+                    grid.position(x, y, z),
                     grid.spacing.z,
                     2,
                     grid.values[n * z + i],
