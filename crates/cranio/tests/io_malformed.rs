@@ -183,10 +183,16 @@ fn face_indices_out_of_range() {
     let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
                property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
                end_header\n0 0 0\n1 0 0\n0 1 0\n";
-    for face in ["3 0 1 3", "3 0 -1 2", "4 0 1 2 7", "3 0 1 1.5"] {
+    for face in ["3 0 1 3", "3 0 -1 2", "4 0 1 2 7"] {
         let err = error(Format::Ply, format!("{ply}{face}\n").as_bytes());
         assert!(is_range(&err), "{face}: {err}");
     }
+    let err = error(Format::Ply, format!("{ply}3 0 1 1.5\n").as_bytes());
+    assert!(
+        err.to_string()
+            .ends_with("face 0: vertex index 1.5 is not an integer"),
+        "{err}"
+    );
     let mut binary = written(Format::Ply, &mesh(), Encoding::Binary);
     let n = binary.len();
     binary[n - 4..].copy_from_slice(&12i32.to_le_bytes());

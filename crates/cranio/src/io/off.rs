@@ -121,20 +121,26 @@ impl<'a> AsciiOff<'a> {
         }
     }
 
-    /// The next line that holds anything but a comment, as `(number, tokens)`.
-    fn next_record(&mut self) -> Option<(usize, Vec<&'a [u8]>)> {
+    /// The next line that holds anything but a comment: its number, with its tokens in `words`
+    /// (a buffer reused from line to line).
+    fn next_record(&mut self, words: &mut Vec<&'a [u8]>) -> Option<usize> {
         self.lines.by_ref().find_map(|(n, l)| {
-            let words: Vec<&[u8]> = tokens(uncommented(l)).collect();
-            (!words.is_empty()).then_some((n, words))
+            words.clear();
+            words.extend(tokens(uncommented(l)));
+            (!words.is_empty()).then_some(n)
         })
     }
 
     fn parse(mut self) -> Result<TriMesh, IoErrorKind> {
+        let mut words = Vec::new();
         let (line, counts) = match self.header_counts.take() {
             Some(counts) => counts,
-            None => self
-                .next_record()
-                .ok_or_else(|| IoErrorKind::Truncated("no counts line".into()))?,
+            None => {
+                let line = self
+                    .next_record(&mut words)
+                    .ok_or_else(|| IoErrorKind::Truncated("no counts line".into()))?;
+                (line, words.clone())
+            }
         };
         let count = |i: usize| {
             counts
@@ -153,7 +159,7 @@ impl<'a> AsciiOff<'a> {
         let mut faces = Vec::with_capacity(bounded_capacity(face_count.into(), remaining, 8));
         let coordinates = if self.variant.has_normals { 6 } else { 3 };
         for v in 0..vertex_count {
-            let (line, words) = self.next_record().ok_or_else(|| {
+            let line = self.next_record(&mut words).ok_or_else(|| {
                 IoErrorKind::Truncated(format!("the file ends at vertex {v} of {vertex_count}"))
             })?;
             let number = |i: usize| -> Result<f64, IoErrorKind> {
@@ -188,7 +194,7 @@ impl<'a> AsciiOff<'a> {
         }
         let mut polygon = Vec::new();
         for f in 0..face_count {
-            let (line, words) = self.next_record().ok_or_else(|| {
+            let line = self.next_record(&mut words).ok_or_else(|| {
                 IoErrorKind::Truncated(format!("the file ends at face {f} of {face_count}"))
             })?;
             let bad = || {
@@ -208,7 +214,7 @@ impl<'a> AsciiOff<'a> {
             }
             push_fan(&mut faces, &polygon);
         }
-        if let Some((line, _)) = self.next_record() {
+        if let Some(line) = self.next_record(&mut words) {
             return Err(IoErrorKind::CountMismatch(format!(
                 "line {line}: data after the {face_count} faces of the header"
             )));

@@ -109,9 +109,25 @@ pub(crate) fn parse_f64(token: &[u8]) -> Option<f64> {
     std::str::from_utf8(token).ok()?.parse().ok()
 }
 
-/// A decimal integer with optional sign.
+/// A decimal integer with optional sign (digits only; `None` on overflow). Hand-written because
+/// face indices are most of a text mesh file and `str::parse` would first validate UTF-8.
 pub(crate) fn parse_i64(token: &[u8]) -> Option<i64> {
-    std::str::from_utf8(token).ok()?.parse().ok()
+    let (is_negative, digits) = match token {
+        [b'-', rest @ ..] => (true, rest),
+        [b'+', rest @ ..] => (false, rest),
+        _ => (false, token),
+    };
+    if digits.is_empty() {
+        return None;
+    }
+    let mut value: i64 = 0;
+    for &d in digits {
+        if !d.is_ascii_digit() {
+            return None;
+        }
+        value = value.checked_mul(10)?.checked_add(i64::from(d - b'0'))?;
+    }
+    Some(if is_negative { -value } else { value })
 }
 
 /// A token for an error message: at most 24 characters, control characters escaped.
@@ -209,5 +225,29 @@ mod tests {
         assert_eq!(c.u16(), None);
         assert_eq!(c.u8(), Some(7));
         assert_eq!(show(b"a\nb"), "\"a\\nb\"");
+    }
+
+    #[test]
+    fn integers_parse_like_std() {
+        for text in [
+            "0",
+            "-17",
+            "+42",
+            "9223372036854775807",
+            "-9223372036854775807",
+        ] {
+            assert_eq!(parse_i64(text.as_bytes()), text.parse().ok(), "{text}");
+        }
+        for text in [
+            "",
+            "-",
+            "1.5",
+            "9223372036854775808",
+            "1e3",
+            "12a",
+            "\u{ff}",
+        ] {
+            assert_eq!(parse_i64(text.as_bytes()), None, "{text}");
+        }
     }
 }

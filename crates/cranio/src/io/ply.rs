@@ -354,6 +354,11 @@ fn read_body<S: Source>(
                         if p == indices {
                             polygon.clear();
                             for &index in &scratch {
+                                if index.fract() != 0.0 {
+                                    return Err(IoErrorKind::Malformed(format!(
+                                        "face {record}: vertex index {index} is not an integer"
+                                    )));
+                                }
                                 polygon.push(checked_index(index, vertex_count).ok_or_else(
                                     || IoErrorKind::IndexOutOfRange {
                                         location: format!("face {record}"),
@@ -456,10 +461,9 @@ fn read_value<S: Source>(
     }
 }
 
-/// `index` as a vertex index below `vertex_count`, if it is one.
+/// An integer-valued `index` as a vertex index below `vertex_count`, if it is one.
 fn checked_index(index: f64, vertex_count: u32) -> Option<u32> {
-    (index >= 0.0 && index < f64::from(vertex_count) && index.fract() == 0.0)
-        .then_some(index as u32)
+    (index >= 0.0 && index < f64::from(vertex_count)).then_some(index as u32)
 }
 
 /// Writes `mesh` as PLY: binary little-endian or ascii ([`WriteOptions::encoding`]), `double`

@@ -70,11 +70,12 @@ fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
     Ok(weld(&soup, 0.0).0)
 }
 
-/// Whether the first kilobyte is printable ascii text.
+/// Whether the first kilobyte is text: no control bytes but whitespace (UTF-8 names allowed).
+/// Binary triangle data practically always holds some.
 fn looks_textual(bytes: &[u8]) -> bool {
     bytes[..bytes.len().min(1024)]
         .iter()
-        .all(|&b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+        .all(|&b| b >= 0x20 && b != 0x7f || b.is_ascii_whitespace())
 }
 
 /// The unwelded soup: three new vertices per triangle. `-0.0` becomes `0.0` so that welding by
