@@ -37,10 +37,23 @@ fn naive_obj(path: &Path) -> TriMesh {
     mesh
 }
 
+/// CPU time of this thread so far (Linux `schedstat`), if available: on a loaded 2-core
+/// machine wall-clock medians include time spent waiting for a core.
+fn cpu_seconds() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let nanos: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(nanos * 1e-9)
+}
+
 fn report(label: &str, path: &Path) {
+    let cpu_before = cpu_seconds();
     let ours = median_seconds(RUNS, || io::read_mesh(path).unwrap());
+    let cpu = cpu_before
+        .zip(cpu_seconds())
+        .map(|(a, b)| format!(", mean CPU {:.2} ms", (b - a) * 1e3 / (RUNS + 1) as f64))
+        .unwrap_or_default();
     let floor = median_seconds(RUNS, || std::fs::read(path).unwrap());
-    println!("{label:<34} read_mesh {ours}");
+    println!("{label:<34} read_mesh {ours}{cpu}");
     println!("{:<34} fs::read  {floor}", "");
 }
 

@@ -159,8 +159,8 @@ pub enum Encoding {
     Ascii,
 }
 
-/// The scalar type of coordinates in PLY files (other formats: OBJ/OFF text is always exact
-/// f64, STL is always f32).
+/// The scalar type of coordinates in PLY files (other formats: OBJ, OFF and ascii STL text is
+/// always exact f64, binary STL always f32).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Precision {
     /// `double`: positions round-trip exactly.
