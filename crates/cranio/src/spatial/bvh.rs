@@ -1,0 +1,334 @@
+//! Bounding-volume hierarchy over a mesh's triangles for exact closest-point queries.
+//!
+//! [`Bvh::new`] builds a binned-SAH hierarchy ([`super::bvh_build`]) of two-wide nodes, each one
+//! 64-byte cache line holding both children's boxes in f32 (rounded outwards and padded, so a box
+//! distance never exceeds the true one) and the children's references. The triangles' corners are
+//! copied in leaf order (f64) so that a leaf is one contiguous read.
+//!
+//! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
+//! [`Bvh::closest_points`]) descend nearest child first, keep the farther child on a stack with its
+//! box distance, and prune every box farther than the best triangle so far. The answer is exact
+//! and independent of the tree: the minimum of `(distance², triangle index)` over all triangles,
+//! i.e. among equally close triangles the lowest index wins. Batches are sorted along a Morton
+//! curve and each query is seeded with the previous query's triangle, which only tightens the
+//! initial bound and so does not change any result.
+
+use super::bvh_build::{self, MAX_LEAF};
+use super::morton::morton_order;
+use super::triangle::{closest_point_on_triangle_flagged, is_collinear};
+use crate::mesh::{Aabb, TriMesh};
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+
+/// Marks a child reference as a leaf (`start | LEAF_BIT`, count in `counts`).
+pub(super) const LEAF_BIT: u32 = 1 << 31;
+/// Traversal stack depth (the builder bounds the tree depth below this).
+pub(super) const STACK_SIZE: usize = 72;
+/// Queries per parallel task of a batch (consecutive along the Morton curve).
+const BATCH_CHUNK: usize = 256;
+
+/// A two-wide node: both children's boxes (structure-of-arrays, f32) and references.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+pub(super) struct Node {
+    min_x: [f32; 2],
+    min_y: [f32; 2],
+    min_z: [f32; 2],
+    max_x: [f32; 2],
+    max_y: [f32; 2],
+    max_z: [f32; 2],
+    /// Inner node index, or `leaf start | LEAF_BIT`.
+    children: [u32; 2],
+    /// Leaf triangle count (0 for inner nodes and for an empty leaf).
+    counts: [u32; 2],
+}
+
+impl Node {
+    /// Two empty leaves (boxes at infinity).
+    pub(super) const EMPTY: Node = Node {
+        min_x: [f32::INFINITY; 2],
+        min_y: [f32::INFINITY; 2],
+        min_z: [f32::INFINITY; 2],
+        max_x: [f32::NEG_INFINITY; 2],
+        max_y: [f32::NEG_INFINITY; 2],
+        max_z: [f32::NEG_INFINITY; 2],
+        children: [LEAF_BIT; 2],
+        counts: [0; 2],
+    };
+
+    /// Stores child `slot`: reference `(child, count)` and its f64 box, rounded outwards to f32
+    /// and padded by `margin`.
+    pub(super) fn set_child(&mut self, slot: usize, (child, count): (u32, u32), b: Aabb, m: f64) {
+        self.children[slot] = child;
+        self.counts[slot] = count;
+        let lo = (b.min - DVec3::splat(m)).to_array().map(round_down);
+        let hi = (b.max + DVec3::splat(m)).to_array().map(round_up);
+        [self.min_x[slot], self.min_y[slot], self.min_z[slot]] = lo;
+        [self.max_x[slot], self.max_y[slot], self.max_z[slot]] = hi;
+    }
+
+    /// Squared distances from `q` to both children's boxes (a lower bound of the true ones).
+    #[inline(always)]
+    fn child_distances(&self, q: Vec3) -> [f32; 2] {
+        let mut d = [0.0f32; 2];
+        for (s, d) in d.iter_mut().enumerate() {
+            let dx = (self.min_x[s] - q.x).max(q.x - self.max_x[s]).max(0.0);
+            let dy = (self.min_y[s] - q.y).max(q.y - self.max_y[s]).max(0.0);
+            let dz = (self.min_z[s] - q.z).max(q.z - self.max_z[s]).max(0.0);
+            *d = dx * dx + dy * dy + dz * dz;
+        }
+        d
+    }
+}
+
+fn round_down(x: f64) -> f32 {
+    let y = x as f32;
+    if f64::from(y) > x {
+        y.next_down()
+    } else {
+        y
+    }
+}
+
+fn round_up(x: f64) -> f32 {
+    let y = x as f32;
+    if f64::from(y) < x {
+        y.next_up()
+    } else {
+        y
+    }
+}
+
+/// A triangle in leaf order: corners, original index, collinearity flag.
+#[derive(Clone, Copy, Debug)]
+struct LeafTriangle {
+    a: DVec3,
+    b: DVec3,
+    c: DVec3,
+    index: u32,
+    is_collinear: bool,
+}
+
+/// The closest surface point to a query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClosestHit {
+    /// The closest point on the mesh.
+    pub point: DVec3,
+    /// Index of the triangle it lies on (into `TriMesh::faces`).
+    pub triangle: u32,
+    /// `[u, v, w]` with `point = u·a + v·b + w·c` for that face's corners `[a, b, c]`.
+    pub barycentric: [f64; 3],
+    /// Euclidean distance from the query to `point`.
+    pub distance: f64,
+}
+
+/// The best candidate of a running query: squared distance, leaf slot, point, barycentrics.
+#[derive(Clone, Copy)]
+struct Best {
+    distance_squared: f64,
+    slot: u32,
+    index: u32,
+    point: DVec3,
+    barycentric: [f64; 3],
+}
+
+/// Bounding-volume hierarchy over the `#F` triangles of a [`TriMesh`] for closest-point queries.
+#[derive(Clone, Debug)]
+pub struct Bvh {
+    nodes: Vec<Node>,
+    triangles: Vec<LeafTriangle>,
+}
+
+impl Bvh {
+    /// Builds the hierarchy over `mesh.faces` (a point cloud gives an empty hierarchy whose
+    /// queries return `None`). Triangles with non-finite corners are left out.
+    pub fn new(mesh: &TriMesh) -> Bvh {
+        let mut kept: Vec<u32> = Vec::with_capacity(mesh.faces.len());
+        let mut boxes: Vec<Aabb> = Vec::with_capacity(mesh.faces.len());
+        let mut magnitude = 0.0f64;
+        for f in 0..mesh.faces.len() {
+            let corners = mesh.triangle(f);
+            if corners.iter().all(|c| c.is_finite()) {
+                let b = Aabb::from_points(&corners);
+                magnitude = magnitude.max(b.min.abs().max(b.max.abs()).max_element());
+                kept.push(f as u32);
+                boxes.push(b);
+            }
+        }
+        // f32 query rounding moves a query by ≤ 2⁻²⁴·|p|; a pad of 2⁻²⁰ times the largest
+        // coordinate covers that (and the f32 subtraction) for every query near the mesh; for far
+        // queries the relative slack of `prune_bound` does.
+        let margin = magnitude * 2f64.powi(-20);
+        let built = bvh_build::build(&boxes, margin);
+        let triangles = built
+            .order
+            .iter()
+            .map(|&k| {
+                let index = kept[k as usize];
+                let [a, b, c] = mesh.triangle(index as usize);
+                LeafTriangle {
+                    a,
+                    b,
+                    c,
+                    index,
+                    is_collinear: is_collinear(a, b, c),
+                }
+            })
+            .collect();
+        Bvh {
+            nodes: built.nodes,
+            triangles,
+        }
+    }
+
+    /// Number of triangles in the hierarchy (faces with non-finite corners are not counted).
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The closest point of the mesh to `p`; `None` only for an empty mesh (or a non-finite `p`).
+    pub fn closest_point(&self, p: DVec3) -> Option<ClosestHit> {
+        self.query(p, f64::INFINITY, None).map(|b| self.hit(p, b))
+    }
+
+    /// The closest point of the mesh to `p` if it is at most `max_distance` away, else `None`.
+    pub fn closest_point_within(&self, p: DVec3, max_distance: f64) -> Option<ClosestHit> {
+        if !(max_distance >= 0.0) {
+            return None;
+        }
+        self.query(p, max_distance * max_distance, None)
+            .map(|b| self.hit(p, b))
+    }
+
+    /// [`Bvh::closest_point`] (or [`Bvh::closest_point_within`] when `max_distance` is given) for
+    /// every point of `points`, in parallel. Result `i` belongs to `points[i]` and is identical to
+    /// the single-query answer, whatever the thread count.
+    pub fn closest_points(
+        &self,
+        points: &[DVec3],
+        max_distance: Option<f64>,
+    ) -> Vec<Option<ClosestHit>> {
+        let bound = match max_distance {
+            Some(r) if r >= 0.0 => r * r,
+            Some(_) => return vec![None; points.len()],
+            None => f64::INFINITY,
+        };
+        let order = morton_order(points);
+        let chunks: Vec<Vec<(u32, Option<ClosestHit>)>> = order
+            .par_chunks(BATCH_CHUNK)
+            .map(|chunk| {
+                let mut seed = None;
+                chunk
+                    .iter()
+                    .map(|&i| {
+                        let p = points[i as usize];
+                        let best = self.query(p, bound, seed);
+                        seed = best.map(|b| b.slot).or(seed);
+                        (i, best.map(|b| self.hit(p, b)))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut results = vec![None; points.len()];
+        for (i, hit) in chunks.into_iter().flatten() {
+            results[i as usize] = hit;
+        }
+        results
+    }
+
+    fn hit(&self, p: DVec3, best: Best) -> ClosestHit {
+        ClosestHit {
+            point: best.point,
+            triangle: best.index,
+            barycentric: best.barycentric,
+            distance: p.distance(best.point),
+        }
+    }
+
+    /// Tests leaf slot `slot` against the running best (lexicographic `(d², index)`, accepting
+    /// `d² = bound` while nothing has been found so that `max_distance` is inclusive).
+    #[inline(always)]
+    fn test_triangle(&self, p: DVec3, slot: u32, best: &mut Option<Best>, bound: &mut f64) {
+        let t = &self.triangles[slot as usize];
+        let (point, barycentric) =
+            closest_point_on_triangle_flagged(p, t.a, t.b, t.c, t.is_collinear);
+        let d2 = p.distance_squared(point);
+        let better = match best {
+            None => d2 <= *bound,
+            Some(b) => d2 < b.distance_squared || (d2 == b.distance_squared && t.index < b.index),
+        };
+        if better {
+            *bound = d2;
+            *best = Some(Best {
+                distance_squared: d2,
+                slot,
+                index: t.index,
+                point,
+                barycentric,
+            });
+        }
+    }
+
+    /// Exact closest triangle within `bound` (squared), optionally testing leaf slot `seed` first.
+    fn query(&self, p: DVec3, mut bound: f64, seed: Option<u32>) -> Option<Best> {
+        if self.triangles.is_empty() || !p.is_finite() {
+            return None;
+        }
+        let mut best = None;
+        if let Some(slot) = seed {
+            self.test_triangle(p, slot, &mut best, &mut bound);
+        }
+        let q = p.as_vec3();
+        let mut stack = [(0u32, 0.0f32); STACK_SIZE];
+        let mut top = 0usize;
+        let mut node = 0u32;
+        loop {
+            let n = &self.nodes[node as usize];
+            let d = n.child_distances(q);
+            let near = usize::from(d[1] < d[0]);
+            let mut next = None;
+            for s in [near, 1 - near] {
+                if d[s] > prune_bound(bound) {
+                    continue;
+                }
+                let child = n.children[s];
+                if child & LEAF_BIT != 0 {
+                    let start = child & !LEAF_BIT;
+                    for slot in start..start + n.counts[s] {
+                        self.test_triangle(p, slot, &mut best, &mut bound);
+                    }
+                } else if next.is_none() {
+                    next = Some(child);
+                } else {
+                    stack[top] = (child, d[s]);
+                    top += 1;
+                }
+            }
+            if let Some(child) = next {
+                node = child;
+                continue;
+            }
+            // Pop the nearest remaining candidate that can still beat the best.
+            loop {
+                if top == 0 {
+                    return best;
+                }
+                top -= 1;
+                let (child, d) = stack[top];
+                if d <= prune_bound(bound) {
+                    node = child;
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// The f32 pruning threshold for a squared distance bound: a box is skipped only when its f32
+/// distance exceeds the bound with a relative slack of 1e-5 (covering f32 rounding).
+#[inline(always)]
+fn prune_bound(bound: f64) -> f32 {
+    (bound * (1.0 + 1e-5)) as f32
+}
+
+const _: () = assert!(MAX_LEAF < LEAF_BIT as usize);

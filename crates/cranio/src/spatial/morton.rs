@@ -1,0 +1,66 @@
+//! Morton (Z-order) sorting of query points, so that consecutive queries of a batch are close in
+//! space and touch the same tree nodes.
+
+use crate::mesh::Aabb;
+use glam::DVec3;
+
+/// Indices `0..#P` of `points` sorted by their 63-bit Morton code in the points' bounding box
+/// (ties, including non-finite points, by index).
+pub(super) fn morton_order(points: &[DVec3]) -> Vec<u32> {
+    let bounds = Aabb::from_points(points.iter().filter(|p| p.is_finite()));
+    let scale =
+        (DVec3::splat(((1u64 << 21) - 1) as f64) / bounds.extent()).min(DVec3::splat(1e300));
+    let mut keyed: Vec<(u64, u32)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, &p)| {
+            let code = if p.is_finite() {
+                let cell = ((p - bounds.min) * scale).max(DVec3::ZERO);
+                spread(cell.x as u64) | spread(cell.y as u64) << 1 | spread(cell.z as u64) << 2
+            } else {
+                0
+            };
+            (code, i as u32)
+        })
+        .collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
+}
+
+/// Spreads the low 21 bits of `x` to every third bit.
+fn spread(x: u64) -> u64 {
+    let mut x = x.min((1 << 21) - 1);
+    x = (x | x << 32) & 0x001f_0000_0000_ffff;
+    x = (x | x << 16) & 0x001f_0000_ff00_00ff;
+    x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+    x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+    x = (x | x << 2) & 0x1249_2492_4924_9249;
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_interleaves() {
+        assert_eq!(spread(0b111), 0b1001001);
+        assert_eq!(spread((1 << 21) - 1).count_ones(), 21);
+    }
+
+    #[test]
+    fn order_is_a_permutation_and_local() {
+        let points: Vec<DVec3> = (0..64)
+            .map(|i| DVec3::new((i % 4) as f64, (i / 4 % 4) as f64, (i / 16) as f64))
+            .rev()
+            .collect();
+        let mut order = morton_order(&points);
+        // The first 8 cells along the curve form the 2×2×2 corner block at the origin.
+        assert!(order[..8]
+            .iter()
+            .all(|&i| points[i as usize].max_element() <= 1.0));
+        order.sort_unstable();
+        assert_eq!(order, (0..64).collect::<Vec<u32>>());
+        assert!(morton_order(&[]).is_empty());
+    }
+}
