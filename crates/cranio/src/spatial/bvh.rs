@@ -191,13 +191,13 @@ impl Bvh {
         self.query(p, f64::INFINITY, None).map(|b| self.hit(p, b))
     }
 
-    /// The closest point of the mesh to `p` if it is at most `max_distance` away, else `None`.
+    /// The closest point of the mesh to `p` if it is at most `max_distance` away (inclusive:
+    /// `hit.distance <= max_distance`), else `None`.
     pub fn closest_point_within(&self, p: DVec3, max_distance: f64) -> Option<ClosestHit> {
-        if !(max_distance >= 0.0) {
-            return None;
-        }
-        self.query(p, max_distance * max_distance, None)
+        let bound = squared_search_bound(max_distance)?;
+        self.query(p, bound, None)
             .map(|b| self.hit(p, b))
+            .filter(|hit| hit.distance <= max_distance)
     }
 
     /// [`Bvh::closest_point`] (or [`Bvh::closest_point_within`] when `max_distance` is given) for
@@ -208,10 +208,12 @@ impl Bvh {
         points: &[DVec3],
         max_distance: Option<f64>,
     ) -> Vec<Option<ClosestHit>> {
-        let bound = match max_distance {
-            Some(r) if r >= 0.0 => r * r,
-            Some(_) => return vec![None; points.len()],
-            None => f64::INFINITY,
+        let (bound, max_distance) = match max_distance {
+            Some(r) => match squared_search_bound(r) {
+                Some(bound) => (bound, r),
+                None => return vec![None; points.len()],
+            },
+            None => (f64::INFINITY, f64::INFINITY),
         };
         let order = morton_order(points);
         let chunks: Vec<Vec<(u32, Option<ClosestHit>)>> = order
@@ -224,7 +226,8 @@ impl Bvh {
                         let p = points[i as usize];
                         let best = self.query(p, bound, seed);
                         seed = best.map(|b| b.slot).or(seed);
-                        (i, best.map(|b| self.hit(p, b)))
+                        let hit = best.map(|b| self.hit(p, b));
+                        (i, hit.filter(|hit| hit.distance <= max_distance))
                     })
                     .collect()
             })
@@ -322,6 +325,13 @@ impl Bvh {
             }
         }
     }
+}
+
+/// The squared search bound for `max_distance`, rounded up a few ulps so that every triangle whose
+/// computed distance is ≤ `max_distance` is found (the caller filters by distance); `None` for a
+/// negative or NaN `max_distance`.
+fn squared_search_bound(max_distance: f64) -> Option<f64> {
+    (max_distance >= 0.0).then(|| (max_distance * max_distance) * (1.0 + 8.0 * f64::EPSILON))
 }
 
 /// The f32 pruning threshold for a squared distance bound: a box is skipped only when its f32
