@@ -22,7 +22,10 @@ const MAX_OFFSET_MM: f64 = 5.0;
 // dump: the counts read 69122 / 138496) i32 #V #F #E, #V×3 f32, and per face i32 n + n i32.
 fn load_skull() -> (TriMesh, &'static str) {
     let Some(path) = shared_data("bielefeld-mean/skull.off") else {
-        return (synthetic_skull(), "synthetic bumpy torus (skull.off absent)");
+        return (
+            synthetic_skull(),
+            "synthetic bumpy torus (skull.off absent)",
+        );
     };
     let bytes = std::fs::read(&path).expect("skull.off is readable");
     let body = &bytes[b"OFF BINARY\n".len()..];
@@ -96,6 +99,35 @@ fn row(label: &str, t: Timing, baseline: Option<f64>) {
     println!("  {label:<58} {t}{ratio}");
 }
 
+/// CPU seconds used so far by all threads of this process (Linux `/proc/self/task/*/schedstat`,
+/// nanosecond resolution); `None` elsewhere. On a shared, loaded machine wall time overstates the
+/// cost, so key figures also print the CPU time of one run.
+fn process_cpu_seconds() -> Option<f64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total as f64 * 1e-9)
+}
+
+/// Prints the CPU time of one run of `f` and the wall time it implies on `threads` idle cores.
+fn cpu_row<T>(label: &str, threads: usize, f: impl FnOnce() -> T) {
+    let Some(before) = process_cpu_seconds() else {
+        return;
+    };
+    std::hint::black_box(f());
+    let Some(after) = process_cpu_seconds() else {
+        return;
+    };
+    let cpu = after - before;
+    println!(
+        "  {label:<58} CPU {} → {} on {threads} idle core(s)",
+        format_seconds(cpu),
+        format_seconds(cpu / threads as f64)
+    );
+}
+
 fn main() {
     let (mesh, source) = load_skull();
     println!(
@@ -114,7 +146,11 @@ fn main() {
     let batched = median_seconds(9, || bvh.closest_points(&queries, None));
     row("BVH closest_points, batched (parallel)", batched, None);
     let batched_one = median_seconds(3, || single_thread(|| bvh.closest_points(&queries, None)));
-    row("BVH closest_points, batched, 1 thread", batched_one, Some(batched.median));
+    row(
+        "BVH closest_points, batched, 1 thread",
+        batched_one,
+        Some(batched.median),
+    );
     let plain_one = median_seconds(3, || {
         queries
             .iter()
@@ -138,10 +174,27 @@ fn main() {
         Some(batched.median),
     );
     let within = median_seconds(5, || bvh.closest_points(&queries, Some(MAX_OFFSET_MM)));
-    row("BVH closest_points, max_distance 5 mm (parallel)", within, Some(batched.median));
+    row(
+        "BVH closest_points, max_distance 5 mm (parallel)",
+        within,
+        Some(batched.median),
+    );
+    let threads = rayon::current_num_threads();
+    println!("  CPU time of one run (the machine is shared; wall time above includes waiting):");
+    cpu_row("BVH build", 1, || Bvh::new(&mesh));
+    cpu_row("BVH closest_points, batched (parallel)", threads, || {
+        bvh.closest_points(&queries, None)
+    });
+    cpu_row("BVH closest_points, batched, 1 thread", 1, || {
+        single_thread(|| bvh.closest_points(&queries, None))
+    });
     println!(
-        "  target ≤ 0.15 s for 100k queries (Open3D/Embree: 0.16 s): {}",
-        if batched.median <= 0.15 { "met" } else { "NOT met" }
+        "  target ≤ 0.15 s for 100k queries (Open3D/Embree: 0.16 s): wall median {}",
+        if batched.median <= 0.15 {
+            "met"
+        } else {
+            "NOT met"
+        }
     );
 
     let hits: Vec<f64> = bvh
@@ -179,7 +232,11 @@ fn main() {
          to {QUERIES}:",
         format_seconds(brute.median)
     );
-    row("brute force, extrapolated", extrapolated, Some(batched.median));
+    row(
+        "brute force, extrapolated",
+        extrapolated,
+        Some(batched.median),
+    );
     println!("  max |BVH − brute force| distance on the subset: {brute_error:.3e} mm");
 
     // --- parry3d (f32) ------------------------------------------------------------------------
@@ -191,7 +248,11 @@ fn main() {
     let parry_build = median_seconds(3, || {
         parry3d::shape::TriMesh::new(vertices.clone(), mesh.faces.clone()).expect("valid mesh")
     });
-    row("parry3d TriMesh::new (its BVH)", parry_build, Some(build.median));
+    row(
+        "parry3d TriMesh::new (its BVH)",
+        parry_build,
+        Some(build.median),
+    );
     let parry_mesh =
         parry3d::shape::TriMesh::new(vertices.clone(), mesh.faces.clone()).expect("valid mesh");
     let parry_query = |p: &DVec3| {
@@ -199,10 +260,23 @@ fn main() {
         let projection = parry_mesh.project_local_point(q, false);
         f64::from((projection.point - q).length())
     };
-    let parry_parallel = median_seconds(5, || queries.par_iter().map(parry_query).collect::<Vec<_>>());
-    row("parry3d project_local_point, par_iter", parry_parallel, Some(batched.median));
+    let parry_parallel = median_seconds(5, || {
+        queries.par_iter().map(parry_query).collect::<Vec<_>>()
+    });
+    row(
+        "parry3d project_local_point, par_iter",
+        parry_parallel,
+        Some(batched.median),
+    );
     let parry_one = median_seconds(3, || queries.iter().map(parry_query).collect::<Vec<_>>());
-    row("parry3d project_local_point, 1 thread", parry_one, Some(batched_one.median));
+    row(
+        "parry3d project_local_point, 1 thread",
+        parry_one,
+        Some(batched_one.median),
+    );
+    cpu_row("parry3d project_local_point, par_iter", threads, || {
+        queries.par_iter().map(parry_query).collect::<Vec<_>>()
+    });
     let parry_distances: Vec<f64> = queries.par_iter().map(parry_query).collect();
     let differences: Vec<f64> = parry_distances
         .iter()
@@ -217,7 +291,10 @@ fn main() {
     );
 
     // --- kd-tree on the vertices --------------------------------------------------------------
-    println!("kd-tree: {} points, {QUERIES} nearest-neighbour queries", mesh.vertex_count());
+    println!(
+        "kd-tree: {} points, {QUERIES} nearest-neighbour queries",
+        mesh.vertex_count()
+    );
     let kd_build = median_seconds(5, || KdTree::new(&mesh.positions));
     row("KdTree::new", kd_build, None);
     let tree = KdTree::new(&mesh.positions);
@@ -226,13 +303,24 @@ fn main() {
     let kd_one = median_seconds(3, || {
         queries.iter().map(|&p| tree.nearest(p)).collect::<Vec<_>>()
     });
-    row("KdTree::nearest loop, 1 thread", kd_one, Some(kd_batch.median));
+    row(
+        "KdTree::nearest loop, 1 thread",
+        kd_one,
+        Some(kd_batch.median),
+    );
 
+    cpu_row("KdTree::nearest_batch (parallel)", threads, || {
+        tree.nearest_batch(&queries)
+    });
     let arrays: Vec<[f64; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
     let kiddo_build = median_seconds(5, || {
         kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&arrays).expect("kiddo builds")
     });
-    row("kiddo ImmutableKdTree::new_from_slice", kiddo_build, Some(kd_build.median));
+    row(
+        "kiddo ImmutableKdTree::new_from_slice",
+        kiddo_build,
+        Some(kd_build.median),
+    );
     let kiddo_tree = kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&arrays).expect("builds");
     let kiddo_query = |p: &DVec3| {
         let found = kiddo_tree
@@ -241,11 +329,23 @@ fn main() {
             .execute();
         (found.item, found.distance.sqrt())
     };
-    let kiddo_parallel =
-        median_seconds(9, || queries.par_iter().map(kiddo_query).collect::<Vec<_>>());
-    row("kiddo nearest_one, par_iter", kiddo_parallel, Some(kd_batch.median));
+    let kiddo_parallel = median_seconds(9, || {
+        queries.par_iter().map(kiddo_query).collect::<Vec<_>>()
+    });
+    row(
+        "kiddo nearest_one, par_iter",
+        kiddo_parallel,
+        Some(kd_batch.median),
+    );
     let kiddo_one = median_seconds(3, || queries.iter().map(kiddo_query).collect::<Vec<_>>());
-    row("kiddo nearest_one, 1 thread", kiddo_one, Some(kd_one.median));
+    row(
+        "kiddo nearest_one, 1 thread",
+        kiddo_one,
+        Some(kd_one.median),
+    );
+    cpu_row("kiddo nearest_one, par_iter", threads, || {
+        queries.par_iter().map(kiddo_query).collect::<Vec<_>>()
+    });
     let ours = tree.nearest_batch(&queries);
     let kiddo_max = queries
         .par_iter()

@@ -84,7 +84,7 @@ impl Node {
 fn round_down(x: f64) -> f32 {
     let y = x as f32;
     if f64::from(y) > x {
-        y.next_down()
+        -next_up(-y)
     } else {
         y
     }
@@ -93,9 +93,22 @@ fn round_down(x: f64) -> f32 {
 fn round_up(x: f64) -> f32 {
     let y = x as f32;
     if f64::from(y) < x {
-        y.next_up()
+        next_up(y)
     } else {
         y
+    }
+}
+
+/// The next f32 above a finite `y` (`f32::next_up` needs Rust 1.86; the MSRV is 1.85).
+fn next_up(y: f32) -> f32 {
+    if y.is_nan() || y == f32::INFINITY {
+        y
+    } else if y == 0.0 {
+        f32::from_bits(1)
+    } else if y > 0.0 {
+        f32::from_bits(y.to_bits() + 1)
+    } else {
+        f32::from_bits(y.to_bits() - 1)
     }
 }
 
@@ -331,7 +344,7 @@ impl Bvh {
 /// computed distance is ≤ `max_distance` is found (the caller filters by distance); `None` for a
 /// negative or NaN `max_distance`.
 fn squared_search_bound(max_distance: f64) -> Option<f64> {
-    (max_distance >= 0.0).then(|| (max_distance * max_distance) * (1.0 + 8.0 * f64::EPSILON))
+    (max_distance >= 0.0).then_some((max_distance * max_distance) * (1.0 + 8.0 * f64::EPSILON))
 }
 
 /// The f32 pruning threshold for a squared distance bound: a box is skipped only when its f32

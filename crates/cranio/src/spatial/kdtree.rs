@@ -69,7 +69,7 @@ impl KdTree {
 
     /// The nearest point if it is at most `radius` away.
     pub fn nearest_within(&self, p: DVec3, radius: f64) -> Option<(u32, f64)> {
-        if !(radius >= 0.0) {
+        if radius.is_nan() || radius < 0.0 {
             return None;
         }
         self.nearest_squared(p, radius * radius)
@@ -105,7 +105,7 @@ impl KdTree {
 
     /// All points at most `radius` away, `(index, distance)` sorted by distance then index.
     pub fn within_radius(&self, p: DVec3, radius: f64) -> Vec<(u32, f64)> {
-        if !(radius >= 0.0) || !p.is_finite() {
+        if radius.is_nan() || radius < 0.0 || !p.is_finite() {
             return Vec::new();
         }
         let mut r2 = radius * radius;
