@@ -26,7 +26,23 @@ enum Command {
     Convert(commands::convert::ConvertArgs),
 }
 
+/// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
+/// panicking on a closed stdout (Rust ignores SIGPIPE by default).
+#[cfg(unix)]
+#[allow(unsafe_code)]
+fn restore_sigpipe() {
+    // SAFETY: called once at start-up, before any other thread exists; `signal` with SIG_DFL has no
+    // other preconditions.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn restore_sigpipe() {}
+
 fn main() -> std::process::ExitCode {
+    restore_sigpipe();
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Info(args) => commands::info::run(args),

@@ -91,7 +91,9 @@ mod tests {
 
     #[test]
     fn median_of_sleeps_is_ordered() {
-        let t = median_seconds(3, || std::thread::sleep(std::time::Duration::from_millis(2)));
+        let t = median_seconds(3, || {
+            std::thread::sleep(std::time::Duration::from_millis(2))
+        });
         assert!(t.min <= t.median && t.median <= t.max);
         assert!(t.min >= 0.002);
         assert_eq!(format_seconds(0.0015), "1.500 ms");

@@ -16,39 +16,19 @@ const QUERIES: usize = 100_000;
 const BRUTE_FORCE_QUERIES: usize = 1_000;
 const MAX_OFFSET_MM: f64 = 5.0;
 
-// ---------------------------------------------------------------------------------------------
-// TEMPORARY loader until `cranio::io::read_mesh` lands (swap in when merging).
-// OFF BINARY as written by the authors: "OFF BINARY\n", then little-endian (checked with a hex
-// dump: the counts read 69122 / 138496) i32 #V #F #E, #V×3 f32, and per face i32 n + n i32.
+/// The Bielefeld mean skull, or a synthetic stand-in of the same triangle count when absent.
 fn load_skull() -> (TriMesh, &'static str) {
-    let Some(path) = shared_data("bielefeld-mean/skull.off") else {
-        return (
+    match shared_data("bielefeld-mean/skull.off") {
+        Some(path) => (
+            cranio::io::read_mesh(&path).expect("skull.off reads"),
+            "Bielefeld mean skull",
+        ),
+        None => (
             synthetic_skull(),
             "synthetic bumpy torus (skull.off absent)",
-        );
-    };
-    let bytes = std::fs::read(&path).expect("skull.off is readable");
-    let body = &bytes[b"OFF BINARY\n".len()..];
-    let word = |k: usize| <[u8; 4]>::try_from(&body[4 * k..4 * k + 4]).expect("4 bytes");
-    let int = |k: usize| i32::from_le_bytes(word(k)) as usize;
-    let (nv, nf) = (int(0), int(1));
-    let positions = (0..nv)
-        .map(|v| {
-            let f = |j| f64::from(f32::from_le_bytes(word(3 + 3 * v + j)));
-            DVec3::new(f(0), f(1), f(2))
-        })
-        .collect();
-    let start = 3 + 3 * nv;
-    let faces = (0..nf)
-        .map(|f| {
-            let k = start + 4 * f;
-            assert_eq!(int(k), 3, "skull.off has only triangles");
-            [int(k + 1) as u32, int(k + 2) as u32, int(k + 3) as u32]
-        })
-        .collect();
-    (TriMesh::new(positions, faces), "Bielefeld mean skull")
+        ),
+    }
 }
-// ---------------------------------------------------------------------------------------------
 
 /// A ~138k-triangle bumpy closed surface of skull size (416×166×2 = 138,112 triangles).
 fn synthetic_skull() -> TriMesh {

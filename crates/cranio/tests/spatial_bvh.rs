@@ -211,7 +211,7 @@ fn real_skull_sample_matches_brute_force() {
         return;
     };
     // Temporary reader until `cranio::io` lands (see benches/closest_point.rs).
-    let mesh = read_off_binary(&std::fs::read(path).unwrap());
+    let mesh = cranio::io::read_mesh(&path).unwrap();
     assert_eq!((mesh.vertex_count(), mesh.face_count()), (69122, 138496));
     let bvh = Bvh::new(&mesh);
     let points = queries(&mesh, 20, 5.0, 150.0, 11);
@@ -219,27 +219,4 @@ fn real_skull_sample_matches_brute_force() {
         let reference = brute_force(&mesh, *p).unwrap();
         check_hit(&mesh, *p, &hit.unwrap(), reference);
     }
-}
-
-/// OFF BINARY: "OFF BINARY\n", little-endian i32 #V #F #E, #V×3 f32, per face i32 n + n i32.
-fn read_off_binary(bytes: &[u8]) -> TriMesh {
-    let body = &bytes[b"OFF BINARY\n".len()..];
-    let word = |k: usize| <[u8; 4]>::try_from(&body[4 * k..4 * k + 4]).unwrap();
-    let int = |k: usize| i32::from_le_bytes(word(k)) as usize;
-    let (nv, nf) = (int(0), int(1));
-    let positions = (0..nv)
-        .map(|v| {
-            let f = |j| f64::from(f32::from_le_bytes(word(3 + 3 * v + j)));
-            DVec3::new(f(0), f(1), f(2))
-        })
-        .collect();
-    let start = 3 + 3 * nv;
-    let faces = (0..nf)
-        .map(|f| {
-            let k = start + 4 * f;
-            assert_eq!(int(k), 3);
-            [int(k + 1) as u32, int(k + 2) as u32, int(k + 3) as u32]
-        })
-        .collect();
-    TriMesh::new(positions, faces)
 }

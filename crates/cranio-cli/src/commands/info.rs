@@ -50,7 +50,11 @@ pub fn run(args: &InfoArgs) -> Result<()> {
                 "  vertices {}  faces {}{}",
                 mesh.vertex_count(),
                 mesh.face_count(),
-                if mesh.colors.is_some() { "  (vertex colours)" } else { "" }
+                if mesh.colors.is_some() {
+                    "  (vertex colours)"
+                } else {
+                    ""
+                }
             );
         }
         println!(

@@ -381,7 +381,7 @@ fn skull_vertex_occupancy_is_closed() {
     let Some(path) = cranio_testkit::shared_data("yahoo-skull/skull.obj") else {
         return;
     };
-    let points = crate::procrustes::tests::obj_vertices(&path);
+    let points = crate::io::read_mesh(&path).unwrap().positions;
     assert!(points.len() > 10_000);
     let bounds = crate::mesh::Aabb::from_points(&points);
     let h = bounds.extent().max_element() / 60.0;

@@ -130,13 +130,13 @@ pub fn connected_components(mesh: &TriMesh) -> (Vec<u32>, usize) {
     let mut id = vec![u32::MAX; n];
     let mut count = 0usize;
     let mut label = vec![u32::MAX; n];
-    for v in 0..n {
+    for (v, component) in id.iter_mut().enumerate() {
         let root = find(&mut parent, v as u32) as usize;
         if label[root] == u32::MAX {
             label[root] = count as u32;
             count += 1;
         }
-        id[v] = label[root];
+        *component = label[root];
     }
     (id, count)
 }
@@ -170,10 +170,8 @@ pub fn boundary_loops(mesh: &TriMesh) -> Vec<Vec<u32>> {
         while next.get(&start).is_some_and(|t| !t.is_empty()) {
             let mut cycle = vec![start];
             let mut current = start;
-            loop {
-                let Some(to) = next.get_mut(&current).and_then(|t| t.pop()) else {
-                    break; // open chain (only on non-manifold input)
-                };
+            // The chain ends when it closes, or (only on non-manifold input) when it is open.
+            while let Some(to) = next.get_mut(&current).and_then(|t| t.pop()) {
                 if to == start {
                     break;
                 }

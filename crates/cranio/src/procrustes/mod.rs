@@ -15,7 +15,7 @@
 
 mod similarity;
 #[cfg(test)]
-pub(crate) mod tests;
+mod tests;
 
 pub use similarity::Similarity;
 

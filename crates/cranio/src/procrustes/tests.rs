@@ -1,22 +1,5 @@
 use super::*;
 use crate::rng::Rng;
-use std::path::Path;
-
-/// The `v x y z` lines of an OBJ file (test helper; the real reader lives in `io`).
-pub(crate) fn obj_vertices(path: &Path) -> Vec<DVec3> {
-    let text = std::fs::read_to_string(path).expect("readable OBJ");
-    text.lines()
-        .filter_map(|l| l.strip_prefix("v "))
-        .map(|l| {
-            let c: Vec<f64> = l
-                .split_whitespace()
-                .take(3)
-                .map(|t| t.parse().expect("OBJ coordinate"))
-                .collect();
-            DVec3::new(c[0], c[1], c[2])
-        })
-        .collect()
-}
 
 fn random_similarity(rng: &mut Rng) -> Similarity {
     Similarity {
@@ -340,7 +323,7 @@ fn recovers_a_similarity_on_a_real_skull() {
     let Some(path) = cranio_testkit::shared_data("yahoo-skull/skull.obj") else {
         return;
     };
-    let source = obj_vertices(&path);
+    let source = crate::io::read_mesh(&path).unwrap().positions;
     assert!(source.len() > 10_000);
     let mut rng = Rng::new(21);
     let truth = Similarity {
