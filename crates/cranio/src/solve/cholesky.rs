@@ -1,0 +1,254 @@
+//! [`SparseCholesky`]: faer's sparse `LLᵀ` with the symbolic analysis (AMD ordering, elimination
+//! tree, supernodes) kept for refactoring matrices of the same sparsity pattern.
+
+use super::SolveError;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::linalg::solvers::LltError;
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, supernodal::SupernodalLltRef, LltRef, SymbolicCholesky,
+    SymbolicCholeskyRaw, SymmetricOrdering,
+};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
+use faer::{Conj, Mat, MatMut, MatRef, Side};
+use std::sync::Arc;
+
+/// Options of [`SparseCholesky`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CholeskyOptions {
+    /// A factorisation whose smallest pivot `L_kk²` is at most `singular_tolerance · max_k A_kk`
+    /// is rejected as numerically singular ([`SolveError::Singular`]). Such a matrix has a
+    /// condition number of at least `1 / singular_tolerance`, beyond what f64 solves reliably.
+    pub singular_tolerance: f64,
+}
+
+impl Default for CholeskyOptions {
+    fn default() -> Self {
+        Self {
+            singular_tolerance: 1e-12,
+        }
+    }
+}
+
+/// A prepared sparse Cholesky solver for a symmetric positive definite `n×n` matrix `A`.
+///
+/// [`SparseCholesky::analyze`] does the symbolic work once for a sparsity pattern;
+/// [`SparseCholesky::factor`] computes the numeric factor for any values on that pattern (call it
+/// again when the values change: the symbolic analysis is reused); [`SparseCholesky::solve`]
+/// solves for any number of right-hand-side columns. Only the upper triangle of `A` is read, so
+/// full symmetric storage and upper-triangle storage both work.
+#[derive(Clone, Debug)]
+pub struct SparseCholesky {
+    symbolic: Arc<SymbolicCholesky<usize>>,
+    pattern: SymbolicSparseColMat<usize>,
+    factor: Vec<f64>,
+    is_factored: bool,
+    options: CholeskyOptions,
+    what: &'static str,
+}
+
+impl SparseCholesky {
+    /// Symbolic analysis of the pattern of `A` (AMD fill-reducing ordering, elimination tree,
+    /// supernodal structure). `what` names the system in error messages (e.g. `"harmonic fill"`).
+    ///
+    /// # Errors
+    /// [`SolveError::Faer`] when faer runs out of memory or index range.
+    ///
+    /// # Panics
+    /// If `pattern` is not square.
+    #[track_caller]
+    pub fn analyze(
+        pattern: SymbolicSparseColMatRef<'_, usize>,
+        options: CholeskyOptions,
+        what: &'static str,
+    ) -> Result<Self, SolveError> {
+        assert!(
+            pattern.nrows() == pattern.ncols(),
+            "{what}: Cholesky needs a square matrix, got {}×{}",
+            pattern.nrows(),
+            pattern.ncols()
+        );
+        let symbolic = factorize_symbolic_cholesky(
+            pattern,
+            Side::Upper,
+            SymmetricOrdering::Amd,
+            Default::default(),
+        )
+        .map_err(|e| SolveError::Faer {
+            what,
+            cause: format!("{e:?}"),
+        })?;
+        Ok(Self {
+            factor: vec![0.0; symbolic.len_val()],
+            symbolic: Arc::new(symbolic),
+            pattern: pattern.to_owned().map_err(|e| SolveError::Faer {
+                what,
+                cause: format!("{e:?}"),
+            })?,
+            is_factored: false,
+            options,
+            what,
+        })
+    }
+
+    /// [`SparseCholesky::analyze`] followed by [`SparseCholesky::factor`].
+    ///
+    /// # Errors
+    /// As those two.
+    #[track_caller]
+    pub fn new(
+        a: SparseColMatRef<'_, usize, f64>,
+        options: CholeskyOptions,
+        what: &'static str,
+    ) -> Result<Self, SolveError> {
+        let mut solver = Self::analyze(a.symbolic(), options, what)?;
+        solver.factor(a)?;
+        Ok(solver)
+    }
+
+    /// Numeric factorisation of `A`, which must have the pattern given to
+    /// [`SparseCholesky::analyze`] (the symbolic analysis is reused).
+    ///
+    /// # Errors
+    /// [`SolveError::NonFinite`] for NaN/∞ entries, [`SolveError::NotPositiveDefinite`] for a
+    /// non-positive pivot, [`SolveError::Singular`] for a pivot below the tolerance of
+    /// [`CholeskyOptions`]. After an error the solver holds no factor until the next success.
+    ///
+    /// # Panics
+    /// If the pattern of `a` differs from the analysed one (a programmer error).
+    #[track_caller]
+    pub fn factor(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<(), SolveError> {
+        assert!(
+            a.symbolic().col_ptr() == self.pattern.col_ptr()
+                && a.symbolic().row_idx() == self.pattern.row_idx(),
+            "{}: matrix pattern differs from the analysed pattern",
+            self.what
+        );
+        self.is_factored = false;
+        let what = self.what;
+        if a.val().iter().any(|v| !v.is_finite()) {
+            return Err(SolveError::NonFinite {
+                what,
+                location: "matrix",
+            });
+        }
+        let par = faer::get_global_parallelism();
+        let scratch = self
+            .symbolic
+            .factorize_numeric_llt_scratch::<f64>(par, Default::default());
+        let mut buffer = MemBuffer::try_new(scratch).map_err(|_| SolveError::Faer {
+            what,
+            cause: "out of memory for the factorisation workspace".into(),
+        })?;
+        let result = self.symbolic.factorize_numeric_llt::<f64>(
+            &mut self.factor,
+            a,
+            Side::Upper,
+            LltRegularization::default(),
+            par,
+            MemStack::new(&mut buffer),
+            Default::default(),
+        );
+        if let Err(LltError::NonPositivePivot { index }) = result {
+            return Err(SolveError::NotPositiveDefinite {
+                what,
+                pivot: index,
+                size: a.nrows(),
+            });
+        }
+        let largest_diagonal = upper_diagonal(a).fold(0.0f64, |m, d| m.max(d));
+        let smallest_pivot = self.pivots().fold(f64::INFINITY, f64::min);
+        if smallest_pivot <= self.options.singular_tolerance * largest_diagonal {
+            return Err(SolveError::Singular {
+                what,
+                ratio: smallest_pivot / largest_diagonal,
+                tolerance: self.options.singular_tolerance,
+            });
+        }
+        self.is_factored = true;
+        Ok(())
+    }
+
+    /// The pivots `L_kk²` of the current factor (in the permuted order).
+    fn pivots(&self) -> impl Iterator<Item = f64> + '_ {
+        let diagonal: Vec<f64> = match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => {
+                // Simplicial columns store their diagonal entry first.
+                let col_ptr = s.col_ptr();
+                (0..s.nrows()).map(|k| self.factor[col_ptr[k]]).collect()
+            }
+            SymbolicCholeskyRaw::Supernodal(s) => {
+                let factor = SupernodalLltRef::new(s, &self.factor);
+                (0..s.n_supernodes())
+                    .flat_map(|k| {
+                        let block = factor.supernode(k).val();
+                        (0..block.ncols()).map(move |j| block[(j, j)])
+                    })
+                    .collect()
+            }
+        };
+        diagonal.into_iter().map(|d| d * d)
+    }
+
+    /// Dimension `n` of the system.
+    pub fn dimension(&self) -> usize {
+        self.symbolic.nrows()
+    }
+
+    /// Whether a numeric factor is present (the last [`SparseCholesky::factor`] succeeded).
+    pub fn is_factored(&self) -> bool {
+        self.is_factored
+    }
+
+    /// Overwrites the `n×k` `rhs` with `A⁻¹ rhs`.
+    ///
+    /// # Panics
+    /// If there is no factor (the caller ignored a factorisation error) or `rhs` has the wrong
+    /// number of rows.
+    #[track_caller]
+    pub fn solve_in_place(&self, rhs: MatMut<'_, f64>) {
+        assert!(
+            self.is_factored,
+            "{}: solve without a successful factorisation",
+            self.what
+        );
+        assert!(
+            rhs.nrows() == self.dimension(),
+            "{}: right-hand side has {} rows, the system {}",
+            self.what,
+            rhs.nrows(),
+            self.dimension()
+        );
+        let par = faer::get_global_parallelism();
+        let scratch = self
+            .symbolic
+            .solve_in_place_scratch::<f64>(rhs.ncols(), par);
+        LltRef::new(&self.symbolic, &self.factor).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            par,
+            MemStack::new(&mut MemBuffer::new(scratch)),
+        );
+    }
+
+    /// `A⁻¹ rhs` for an `n×k` right-hand side.
+    ///
+    /// # Panics
+    /// As [`SparseCholesky::solve_in_place`].
+    #[track_caller]
+    pub fn solve(&self, rhs: MatRef<'_, f64>) -> Mat<f64> {
+        let mut x = rhs.to_owned();
+        self.solve_in_place(x.as_mut());
+        x
+    }
+}
+
+/// The diagonal entries stored in `a` (absent ones are 0 and not yielded).
+fn upper_diagonal<'a>(a: SparseColMatRef<'a, usize, f64>) -> impl Iterator<Item = f64> + 'a {
+    (0..a.ncols()).filter_map(move |j| {
+        let rows = a.symbolic().row_idx_of_col_raw(j);
+        rows.iter()
+            .position(|&i| i == j)
+            .map(|p| a.val_of_col(j)[p])
+    })
+}
