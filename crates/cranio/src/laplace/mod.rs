@@ -42,8 +42,9 @@ pub const DEGENERATE_SINE: f64 = 1e-8;
 fn cotangent(e1: DVec3, e2: DVec3) -> Option<f64> {
     let cross = e1.cross(e2).length();
     let scale = e1.length() * e2.length();
-    if !(cross > DEGENERATE_SINE * scale) {
-        return None; // also catches NaN and zero-length edges
+    // Written with `partial_cmp` so that NaN (and zero-length edges) count as degenerate.
+    if cross.partial_cmp(&(DEGENERATE_SINE * scale)) != Some(std::cmp::Ordering::Greater) {
+        return None;
     }
     Some(e1.dot(e2) / cross)
 }
@@ -127,7 +128,7 @@ pub fn mixed_voronoi_areas(mesh: &TriMesh) -> Vec<f64> {
 fn triangle_mixed_areas(p: [DVec3; 3]) -> [f64; 3] {
     let double_area = (p[1] - p[0]).cross(p[2] - p[0]).length();
     let area = 0.5 * double_area;
-    if !(area > 0.0) || !area.is_finite() {
+    if !area.is_finite() || area <= 0.0 {
         return [0.0; 3];
     }
     // Corner c: edges to the other two corners; the angle is obtuse iff the dot product is < 0.

@@ -7,14 +7,10 @@ use glam::{DAffine3, DQuat};
 /// `L x` for a `#V` vector.
 fn apply(l: &SparseColMat<usize, f64>, x: &[f64]) -> Vec<f64> {
     let mut y = vec![0.0; l.nrows()];
-    for j in 0..l.ncols() {
-        for (&i, &v) in l
-            .symbolic()
-            .row_idx_of_col_raw(j)
-            .iter()
-            .zip(l.val_of_col(j))
-        {
-            y[i] += v * x[j];
+    for (j, &xj) in x.iter().enumerate() {
+        let rows = l.symbolic().row_idx_of_col_raw(j);
+        for (&i, &v) in rows.iter().zip(l.val_of_col(j)) {
+            y[i] += v * xj;
         }
     }
     y

@@ -195,6 +195,16 @@ impl SparseCholesky {
         self.symbolic.nrows()
     }
 
+    /// Whether faer chose the supernodal (blocked) factorisation rather than the simplicial one.
+    pub fn is_supernodal(&self) -> bool {
+        matches!(self.symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_))
+    }
+
+    /// Number of stored entries of the Cholesky factor `L` (fill-in included).
+    pub fn factor_nonzeros(&self) -> usize {
+        self.factor.len()
+    }
+
     /// Whether a numeric factor is present (the last [`SparseCholesky::factor`] succeeded).
     pub fn is_factored(&self) -> bool {
         self.is_factored
