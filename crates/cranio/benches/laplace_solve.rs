@@ -13,33 +13,10 @@ use cranio_testkit::{median_seconds, shared_data, Timing};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::Mat;
 
-// ---- TEMPORARY loader: replace by `cranio::io::read_mesh` when the io module is merged. ----
-/// Reads an "OFF BINARY" file as written by the Bielefeld model: the header line
-/// `OFF BINARY\n`, then little-endian i32 `nv, nf, ne`, `nv×3` f32 positions, and per face an i32
-/// count (3) and the i32 indices (byte order checked with a hex dump of skull.off).
-fn read_off_binary(bytes: &[u8]) -> Option<TriMesh> {
-    let body = bytes.strip_prefix(b"OFF BINARY\n")?;
-    let mut words = body.chunks_exact(4).map(|w| [w[0], w[1], w[2], w[3]]);
-    let mut int = || words.next().map(i32::from_le_bytes);
-    let (nv, nf, _ne) = (int()? as usize, int()? as usize, int()?);
-    let mut positions = Vec::with_capacity(nv);
-    for _ in 0..nv {
-        let mut coordinate = || int().map(|i| f32::from_bits(i as u32) as f64);
-        positions.push(DVec3::new(coordinate()?, coordinate()?, coordinate()?));
-    }
-    let mut faces = Vec::with_capacity(nf);
-    for _ in 0..nf {
-        if int()? != 3 {
-            return None;
-        }
-        let face = [int()? as u32, int()? as u32, int()? as u32];
-        if face.iter().any(|&v| v as usize >= nv) {
-            return None;
-        }
-        faces.push(face);
-    }
-    Some(TriMesh::new(positions, faces))
-}
+// TEMPORARY: replace `support::off_binary` by `cranio::io::read_mesh` when io is merged.
+#[path = "support/off_binary.rs"]
+mod off_binary;
+use off_binary::read_off_binary;
 
 fn load_skull() -> (TriMesh, &'static str) {
     if let Some(path) = shared_data("bielefeld-mean/skull.off") {
@@ -53,7 +30,6 @@ fn load_skull() -> (TriMesh, &'static str) {
         "icosphere (skull data absent)",
     )
 }
-// ---- end of the temporary loader ----
 
 fn row(label: &str, timing: Timing) {
     println!("  {label:<58} {}", timing);

@@ -318,3 +318,49 @@ fn isolated_vertices_give_zero_rows() {
     assert!(l.val_of_col(last).iter().all(|&v| v == 0.0));
     assert_eq!(mixed_voronoi_areas(&mesh)[last], 0.0);
 }
+
+// TEMPORARY: the shared OFF BINARY reader until `crate::io::read_mesh` is merged.
+#[path = "../../benches/support/off_binary.rs"]
+mod off_binary;
+
+#[test]
+fn real_skull_laplacian_areas_and_harmonic_fill() {
+    let Some(path) = cranio_testkit::shared_data("bielefeld-mean/skull.off") else {
+        return;
+    };
+    let mesh = off_binary::read_off_binary(&std::fs::read(path).unwrap()).unwrap();
+    assert_eq!(mesh.vertex_count(), 69122);
+    let l = cotangent_laplacian(&mesh);
+    let n = mesh.vertex_count();
+    let scale = max_abs(l.val().iter().copied());
+    assert!(l.val().iter().all(|v| v.is_finite()));
+    assert!(max_abs(apply(&l, &vec![1.0; n])) <= 1e-12 * scale);
+    let mut rng = Rng::new(21);
+    for _ in 0..3 {
+        let x: Vec<f64> = (0..n).map(|_| rng.normal()).collect();
+        let quad: f64 = x.iter().zip(apply(&l, &x)).map(|(a, b)| a * b).sum();
+        assert!(quad < 0.0, "xᵀLx = {quad}");
+    }
+    let areas = mixed_voronoi_areas(&mesh);
+    let total: f64 = areas.iter().sum();
+    assert!((total - mesh.area()).abs() <= 1e-9 * mesh.area());
+    // Harmonic fill of the y coordinate on 30 % unknowns: L x = 0 there, known values kept.
+    let known: Vec<Option<f64>> = mesh
+        .positions
+        .iter()
+        .map(|p| (rng.uniform() >= 0.3).then_some(p.y))
+        .collect();
+    let filled = crate::solve::harmonic_fill(l.as_ref(), &known).unwrap();
+    let lx = apply(&l, &filled);
+    let y_scale = max_abs(mesh.positions.iter().map(|p| p.y));
+    for i in 0..n {
+        match known[i] {
+            Some(v) => assert_eq!(filled[i], v),
+            None => assert!(
+                lx[i].abs() <= 1e-9 * scale * y_scale,
+                "(L x)_{i} = {}",
+                lx[i]
+            ),
+        }
+    }
+}
