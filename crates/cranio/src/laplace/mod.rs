@@ -99,11 +99,11 @@ pub fn laplacian_triplets(mesh: &TriMesh) -> Vec<Entry> {
 /// a non-manifold edge the sum over its faces), `L_ii = −Σ_{j≠i} L_ij`, 0 elsewhere.
 ///
 /// Sparse, symmetric, negative semi-definite (pmp/libigl convention): `xᵀLx = −Σ_edges L_ij
-/// (x_i − x_j)²`, and `−xᵀLx` is the sum over faces of the P1 finite-element Dirichlet energy,
-/// which is ≥ 0 for every triangle (obtuse ones included; negative edge weights can occur). The
-/// null space holds the functions constant on each connected component. Invariant under rigid
-/// motions and uniform scaling. Degenerate faces are guarded as in the module docs; isolated
-/// vertices give zero rows.
+/// (x_i − x_j)²`, which equals `−∫|∇x|²` of the piecewise-linear interpolant: a sum of per-face
+/// terms that are ≥ 0 for every triangle, obtuse ones included (individual edge weights may be
+/// negative). Its null space contains the functions constant on each connected component.
+/// Invariant under rigid motions and uniform scaling. Degenerate faces are guarded as in the
+/// module docs; isolated vertices give zero rows.
 pub fn cotangent_laplacian(mesh: &TriMesh) -> SparseColMat<usize, f64> {
     let n = mesh.vertex_count();
     sparse_from_triplets(n, n, &laplacian_triplets(mesh))
