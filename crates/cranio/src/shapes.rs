@@ -92,19 +92,7 @@ pub fn torus(center: DVec3, major: f64, minor: f64, segments: u32, sides: u32) -
         }
     }
     let index = |i: u32, j: u32| (i % segments) * sides + (j % sides);
-    let mut faces = Vec::with_capacity((2 * segments * sides) as usize);
-    for i in 0..segments {
-        for j in 0..sides {
-            let (a, b, c, d) = (
-                index(i, j),
-                index(i + 1, j),
-                index(i + 1, j + 1),
-                index(i, j + 1),
-            );
-            faces.push([a, b, c]);
-            faces.push([a, c, d]);
-        }
-    }
+    let faces = quad_faces(segments, sides, index);
     TriMesh::new(positions, faces)
 }
 
@@ -117,21 +105,22 @@ pub fn grid(nx: u32, ny: u32, spacing: f64) -> TriMesh {
             positions.push(DVec3::new(i as f64 * spacing, j as f64 * spacing, 0.0));
         }
     }
-    let index = |i: u32, j: u32| j * (nx + 1) + i;
-    let mut faces = Vec::with_capacity((2 * nx * ny) as usize);
-    for j in 0..ny {
-        for i in 0..nx {
-            let (a, b, c, d) = (
-                index(i, j),
-                index(i + 1, j),
-                index(i + 1, j + 1),
-                index(i, j + 1),
-            );
+    let faces = quad_faces(nx, ny, |i, j| j * (nx + 1) + i);
+    TriMesh::new(positions, faces)
+}
+
+/// Two counter-clockwise triangles per cell `(i, j)` of an `nu × nv` lattice of quads whose corner
+/// `(i, j)` has vertex index `index(i, j)`.
+fn quad_faces(nu: u32, nv: u32, index: impl Fn(u32, u32) -> u32) -> Vec<[u32; 3]> {
+    let mut faces = Vec::with_capacity((2 * nu * nv) as usize);
+    for i in 0..nu {
+        for j in 0..nv {
+            let (a, b, c, d) = (index(i, j), index(i + 1, j), index(i + 1, j + 1), index(i, j + 1));
             faces.push([a, b, c]);
             faces.push([a, c, d]);
         }
     }
-    TriMesh::new(positions, faces)
+    faces
 }
 
 #[cfg(test)]

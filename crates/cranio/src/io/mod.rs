@@ -196,6 +196,15 @@ pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
     format.parse(&bytes, &path.display().to_string())
 }
 
+/// All bytes of `reader`; `name` is used in errors. The per-format `read` functions parse these.
+fn read_all(mut reader: impl std::io::Read, name: &str) -> Result<Vec<u8>, IoError> {
+    let mut bytes = Vec::new();
+    reader
+        .read_to_end(&mut bytes)
+        .map_err(|e| IoError::new(name, e))?;
+    Ok(bytes)
+}
+
 /// Writes `mesh` atomically with the default [`WriteOptions`] (binary PLY for `.ply`, binary STL
 /// for `.stl`, text for `.obj` and `.off`).
 pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {

@@ -29,12 +29,8 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<TriMesh, IoError> {
 }
 
 /// Reads a whole PLY file from `reader`; `name` is used in errors.
-pub fn read(mut reader: impl Read, name: &str) -> Result<TriMesh, IoError> {
-    let mut bytes = Vec::new();
-    reader
-        .read_to_end(&mut bytes)
-        .map_err(|e| IoError::new(name, e))?;
-    parse(&bytes, name)
+pub fn read(reader: impl Read, name: &str) -> Result<TriMesh, IoError> {
+    parse(&super::read_all(reader, name)?, name)
 }
 
 /// The scalar types of PLY.
