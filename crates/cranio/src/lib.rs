@@ -16,11 +16,16 @@
 //! - [`procrustes`]: weighted rigid / similarity alignment (Umeyama).
 //! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
+//!
+//! Data:
+//! - [`phantom`]: built-in template pair, synthetic subjects with known truth, scanner-like
+//!   observations, the dataset folder (`cranio phantom`).
 
 pub mod io;
 pub mod laplace;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod phantom;
 pub mod procrustes;
 pub mod rng;
 pub mod shapes;

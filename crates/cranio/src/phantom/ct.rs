@@ -1,0 +1,69 @@
+//! Synthetic CT volumes of a CT pair: air −1000 HU, soft tissue ≈ 40 HU, bone 700–1500 HU, with
+//! partial-volume edges and Gaussian noise, on an axis-aligned grid in the pair's scan frame (so
+//! the volume's world coordinates are those of `pairs/<id>/`; its `pose.json` maps the truth there).
+
+use super::remesh::signed_distance_on;
+use super::meshing::covering_grid;
+use crate::io::nifti::VolumeI16;
+use crate::mesh::TriMesh;
+use crate::procrustes::Similarity;
+use crate::rng::Rng;
+use crate::spatial::Bvh;
+use glam::DVec3;
+
+/// How CT volumes are synthesised.
+#[derive(Clone, Debug)]
+pub struct CtOptions {
+    /// Voxel size, mm.
+    pub voxel: f64,
+    /// Soft tissue, HU.
+    pub soft_tissue_hu: f64,
+    /// Range of the subject's bone density, HU (uniform).
+    pub bone_hu: [f64; 2],
+    /// Noise standard deviation, HU.
+    pub noise_hu: f64,
+}
+
+impl Default for CtOptions {
+    fn default() -> Self {
+        Self {
+            voxel: 1.0,
+            soft_tissue_hu: 40.0,
+            bone_hu: [700.0, 1500.0],
+            noise_hu: 20.0,
+        }
+    }
+}
+
+const AIR_HU: f64 = -1000.0;
+
+/// The CT volume of truth `skull` and `skin` posed by `scan_from_truth` (scale 1).
+pub fn synthesize_ct(skull: &TriMesh, skin: &TriMesh, scan_from_truth: &Similarity, options: &CtOptions, rng: &mut Rng) -> VolumeI16 {
+    let skull = skull.map_positions(|p| scan_from_truth.apply(p));
+    let skin = skin.map_positions(|p| scan_from_truth.apply(p));
+    let voxel = options.voxel;
+    let (origin, dims) = covering_grid(&skin.bounding_box().expanded(3.0 * voxel), voxel);
+    let skin_distance = signed_distance_on(&skin, &Bvh::new(&skin), origin, voxel, dims);
+    let skull_distance = signed_distance_on(&skull, &Bvh::new(&skull), origin, voxel, dims);
+    let bone_hu = rng.range(options.bone_hu[0], options.bone_hu[1]);
+    // Fraction of a voxel inside a surface at signed distance d.
+    let occupancy = |d: f32| (0.5 - d as f64 / voxel).clamp(0.0, 1.0);
+    let values = skin_distance
+        .values
+        .iter()
+        .zip(&skull_distance.values)
+        .map(|(&d_skin, &d_skull)| {
+            let tissue = occupancy(d_skin);
+            let bone = occupancy(d_skull).min(tissue);
+            let hu = AIR_HU + (options.soft_tissue_hu - AIR_HU) * tissue + (bone_hu - options.soft_tissue_hu) * bone;
+            (hu + options.noise_hu * rng.normal()).round().clamp(-1024.0, 3071.0) as i16
+        })
+        .collect();
+    let o: DVec3 = origin;
+    VolumeI16 {
+        dims,
+        spacing: [voxel; 3],
+        origin: [o.x, o.y, o.z],
+        values,
+    }
+}

@@ -1,0 +1,283 @@
+//! Synthetic subjects with known truth, from any template pair.
+//!
+//! A subject is the template deformed by `φ = displacement ∘ scale ∘ mandible`:
+//! - mandible: rotation by θ about the hinge axis through the condyles, blended by the per-vertex
+//!   mandible weight (skull: from the template; skin: the weight of the nearest skull point,
+//!   smoothed over the skin);
+//! - scale: a global anisotropic scale `diag(s)` about the skull's bounding-box centre,
+//!   `s_i = 1 + σ_scale·n_i`;
+//! - displacement: a smooth Gaussian-RBF field on a coarse lattice over the head
+//!   ([`super::field::VectorField`]).
+//!
+//! and a tissue-thickness change along the deformed skin's normals:
+//! `Δt(x) = (f · exp(g(x)) − 1) · min(t₀(x), cap)`, with `f` lognormal (the "body weight"
+//! factor), `g` a smooth regional RBF field, `t₀` the template skin's distance to the template
+//! skull; `Δt` is limited so that thickness never drops below the floor. Skull and skin share
+//! `φ`, so they stay consistent.
+//!
+//! The true tissue thickness of a subject (its `radii`) is, per `skull_outer` vertex, the exact
+//! minimum distance from the truth skull vertex to the truth skin surface (BVH closest point),
+//! `NaN` elsewhere.
+
+use super::field::{ScalarField, VectorField};
+use super::meshing::vertex_neighbours;
+use super::TemplatePair;
+use crate::mesh::{Aabb, TriMesh};
+use crate::rng::Rng;
+use crate::spatial::Bvh;
+use glam::{DQuat, DVec3};
+use rayon::prelude::*;
+
+/// Spread of the population (standard deviations unless said otherwise).
+#[derive(Clone, Debug)]
+pub struct PopulationOptions {
+    /// Relative per-axis skull scale spread (0.035 = 3.5 %).
+    pub scale_sigma: f64,
+    /// Per-axis spread of the smooth displacement field, mm.
+    pub displacement_sigma: f64,
+    /// RBF lattice points per axis of the displacement field.
+    pub displacement_lattice: usize,
+    /// Spread of the mandible rotation, degrees (opening positive).
+    pub mandible_sigma_degrees: f64,
+    /// Mandible rotation limits, degrees: `[closing, opening]` (closing is limited by the bite gap).
+    pub mandible_range_degrees: [f64; 2],
+    /// Spread of log(body-weight factor) `f`.
+    pub weight_sigma: f64,
+    /// Spread of the regional log-thickness field `g`.
+    pub regional_sigma: f64,
+    /// RBF lattice points per axis of `g`.
+    pub regional_lattice: usize,
+    /// Thickness never drops below this (mm) where the template has at least this much.
+    pub thickness_floor: f64,
+    /// Template thickness above this (mm; nose, ears) changes as if it were this.
+    pub thickness_cap: f64,
+}
+
+impl Default for PopulationOptions {
+    fn default() -> Self {
+        Self {
+            scale_sigma: 0.035,
+            displacement_sigma: 2.5,
+            displacement_lattice: 3,
+            mandible_sigma_degrees: 2.0,
+            mandible_range_degrees: [-1.5, 5.0],
+            weight_sigma: 0.18,
+            regional_sigma: 0.12,
+            regional_lattice: 4,
+            thickness_floor: 1.5,
+            thickness_cap: 20.0,
+        }
+    }
+}
+
+/// The random parameters of one subject.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SubjectParameters {
+    pub index: usize,
+    /// Per-axis scale factors.
+    pub scale: DVec3,
+    /// Mandible rotation about the hinge axis, degrees (0 without a mandible).
+    pub mandible_degrees: f64,
+    /// Body-weight factor `f` of the tissue thickness.
+    pub weight_factor: f64,
+}
+
+/// One synthetic subject: truth meshes in template topology and the template frame.
+#[derive(Clone, Debug)]
+pub struct Subject {
+    pub parameters: SubjectParameters,
+    /// `#V_skull` vertices, template skull faces.
+    pub skull: TriMesh,
+    /// `#V_skin` vertices, template skin faces.
+    pub skin: TriMesh,
+    /// `#V_skull` true tissue thickness (mm), `NaN` outside `skull_outer`.
+    pub radii: Vec<f64>,
+}
+
+/// A template prepared for generating many subjects.
+#[derive(Clone, Debug)]
+pub struct Population<'a> {
+    template: &'a TemplatePair,
+    options: PopulationOptions,
+    /// Centre of the global scale.
+    center: DVec3,
+    /// Region of the random fields.
+    bounds: Aabb,
+    /// `#V_skin` template tissue thickness t₀.
+    skin_thickness: Vec<f64>,
+    /// `#V_skin` mandible weights (empty without a mandible).
+    skin_mandible_weights: Vec<f64>,
+    /// `#V_skull` membership of `skull_outer`.
+    is_outer: Vec<bool>,
+}
+
+/// Smoothing passes of the skin's mandible weights (neighbour averaging).
+const WEIGHT_SMOOTHING_PASSES: usize = 15;
+
+impl<'a> Population<'a> {
+    pub fn new(template: &'a TemplatePair, options: &PopulationOptions) -> Self {
+        let skull_bvh = Bvh::new(&template.skull);
+        let hits: Vec<_> = template
+            .skin
+            .positions
+            .par_iter()
+            .map(|&p| skull_bvh.closest_point(p))
+            .collect();
+        let skin_thickness = hits.iter().map(|h| h.map_or(0.0, |h| h.distance)).collect();
+        let skin_mandible_weights = match &template.mandible {
+            None => Vec::new(),
+            Some(mandible) => {
+                let nearest: Vec<f64> = hits
+                    .iter()
+                    .map(|h| {
+                        h.map_or(0.0, |h| {
+                            let face = template.skull.faces[h.triangle as usize];
+                            (0..3)
+                                .map(|k| h.barycentric[k] * mandible.skull_weights[face[k] as usize])
+                                .sum()
+                        })
+                    })
+                    .collect();
+                smooth_vertex_values(&template.skin, &nearest, WEIGHT_SMOOTHING_PASSES)
+            }
+        };
+        let mut is_outer = vec![false; template.skull.vertex_count()];
+        for &v in template.masks.get("skull_outer").map(Vec::as_slice).unwrap_or(&[]) {
+            is_outer[v as usize] = true;
+        }
+        let skull_box = template.skull.bounding_box();
+        Self {
+            template,
+            options: options.clone(),
+            center: skull_box.center(),
+            bounds: template.skin.bounding_box().union(skull_box).expanded(10.0),
+            skin_thickness,
+            skin_mandible_weights,
+            is_outer,
+        }
+    }
+
+    /// The template tissue thickness t₀ per skin vertex.
+    pub fn skin_thickness(&self) -> &[f64] {
+        &self.skin_thickness
+    }
+
+    /// Subject `index` of the population with seed `seed`: determined by `(seed, index)` alone.
+    pub fn subject(&self, seed: u64, index: usize) -> Subject {
+        let o = &self.options;
+        let mut rng = Rng::new(seed).fork(index as u64);
+        let scale = DVec3::ONE + o.scale_sigma * rng.normal_vec3();
+        let mandible_degrees = match self.template.mandible {
+            Some(_) => (o.mandible_sigma_degrees * rng.normal())
+                .clamp(o.mandible_range_degrees[0], o.mandible_range_degrees[1]),
+            None => 0.0,
+        };
+        let weight_factor = (o.weight_sigma * rng.normal()).exp();
+        let displacement = VectorField::random(&mut rng, &self.bounds, o.displacement_lattice, o.displacement_sigma);
+        let regional = ScalarField::random(&mut rng, &self.bounds, o.regional_lattice, o.regional_sigma);
+
+        let hinge = self.template.mandible.as_ref().map(|m| {
+            let rotation = DQuat::from_axis_angle(m.hinge_axis.normalize(), mandible_degrees.to_radians());
+            (m.hinge_point, rotation)
+        });
+        let phi = |p: DVec3, mandible_weight: f64| -> DVec3 {
+            let p = match hinge {
+                Some((h, rotation)) if mandible_weight > 0.0 => {
+                    p + mandible_weight * (h + rotation * (p - h) - p)
+                }
+                _ => p,
+            };
+            let p = self.center + scale * (p - self.center);
+            p + displacement.at(p)
+        };
+        let weight_of = |weights: Option<&Vec<f64>>, v: usize| weights.map_or(0.0, |w| w[v]);
+
+        let skull_weights = self.template.mandible.as_ref().map(|m| &m.skull_weights);
+        let skull_positions: Vec<DVec3> = (0..self.template.skull.vertex_count())
+            .into_par_iter()
+            .map(|v| phi(self.template.skull.positions[v], weight_of(skull_weights, v)))
+            .collect();
+        let skin_weights = (!self.skin_mandible_weights.is_empty()).then_some(&self.skin_mandible_weights);
+        let deformed_skin = TriMesh {
+            positions: (0..self.template.skin.vertex_count())
+                .into_par_iter()
+                .map(|v| phi(self.template.skin.positions[v], weight_of(skin_weights, v)))
+                .collect(),
+            faces: self.template.skin.faces.clone(),
+            colors: None,
+        };
+        let normals = deformed_skin.vertex_normals();
+        let skin_positions: Vec<DVec3> = (0..deformed_skin.vertex_count())
+            .into_par_iter()
+            .map(|v| {
+                let p0 = self.template.skin.positions[v];
+                let t0 = self.skin_thickness[v];
+                let factor = weight_factor * regional.at(p0).exp();
+                let change = (factor - 1.0) * t0.min(o.thickness_cap);
+                let lowest = t0.min(o.thickness_floor) - t0;
+                deformed_skin.positions[v] + normals[v] * change.max(lowest)
+            })
+            .collect();
+
+        let skull = TriMesh {
+            positions: skull_positions,
+            faces: self.template.skull.faces.clone(),
+            colors: None,
+        };
+        let skin = TriMesh {
+            positions: skin_positions,
+            faces: self.template.skin.faces.clone(),
+            colors: None,
+        };
+        let radii = true_thickness(&skull, &skin, &self.is_outer);
+        Subject {
+            parameters: SubjectParameters {
+                index,
+                scale,
+                mandible_degrees,
+                weight_factor,
+            },
+            skull,
+            skin,
+            radii,
+        }
+    }
+}
+
+/// Subject `index` of the population `(template, options, seed)` (one-off form of
+/// [`Population::subject`]; prepare a [`Population`] for many subjects).
+pub fn generate_subject(template: &TemplatePair, options: &PopulationOptions, seed: u64, index: usize) -> Subject {
+    Population::new(template, options).subject(seed, index)
+}
+
+/// Per skull vertex with `is_outer`, the distance to the nearest point of `skin`; `NaN` elsewhere.
+pub fn true_thickness(skull: &TriMesh, skin: &TriMesh, is_outer: &[bool]) -> Vec<f64> {
+    let bvh = Bvh::new(skin);
+    skull
+        .positions
+        .par_iter()
+        .zip(is_outer.par_iter())
+        .map(|(&p, &outer)| {
+            if outer {
+                bvh.closest_point(p).map_or(f64::NAN, |h| h.distance)
+            } else {
+                f64::NAN
+            }
+        })
+        .collect()
+}
+
+/// `passes` rounds of replacing each value by the mean of itself and its neighbours.
+pub fn smooth_vertex_values(mesh: &TriMesh, values: &[f64], passes: usize) -> Vec<f64> {
+    let (offsets, neighbours) = vertex_neighbours(mesh);
+    let mut current = values.to_vec();
+    for _ in 0..passes {
+        current = (0..current.len())
+            .map(|v| {
+                let ring = &neighbours[offsets[v]..offsets[v + 1]];
+                (current[v] + ring.iter().map(|&u| current[u as usize]).sum::<f64>()) / (ring.len() + 1) as f64
+            })
+            .collect();
+    }
+    current
+}

@@ -1,0 +1,131 @@
+//! A user's template pair (e.g. the Bielefeld mean skull and skin): masks derived from geometry
+//! where the pair brings none, and the mandible found by a documented rule.
+//!
+//! - `skull_outer`: skull vertex `v` whose nearest skin point `c` lies on its outer side
+//!   (`n_v · (c − v) > 0.5·|c − v|`) and sees `v` back: the skull point nearest to `c` is within
+//!   2 mm of `v` (a mutual-nearest test that drops the inner table, orbit backs and teeth roots).
+//! - `skull_eval`: `skull_outer` in the front half (`z >` the skull's bounding-box centre) below
+//!   the top fifth of the skull.
+//! - Mandible: if the skull has two or more components, the component with the lowest centroid
+//!   that holds at least 5 % of the vertices; its hinge axis runs through the mean of the top 2 %
+//!   (highest y) of its vertices on each side (x < 0 and x > 0). One component: no mandible motion.
+//! - Other masks are empty unless given.
+
+use super::{Landmark, Mandible, TemplatePair};
+use crate::mesh::{topology::connected_components, TriMesh};
+use crate::spatial::Bvh;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+
+impl TemplatePair {
+    /// A template from a user's skull and skin (same frame, mm), with derived masks (see the
+    /// module docs) merged under the `masks` given.
+    pub fn from_meshes(
+        skull: TriMesh,
+        skin: TriMesh,
+        masks: BTreeMap<String, Vec<u32>>,
+        skull_landmarks: Vec<Landmark>,
+        skin_landmarks: Vec<Landmark>,
+    ) -> TemplatePair {
+        let mut derived = BTreeMap::new();
+        if !masks.contains_key("skull_outer") {
+            derived.insert("skull_outer".to_string(), outer_by_mutual_nearest(&skull, &skin));
+        }
+        let outer = masks.get("skull_outer").or(derived.get("skull_outer")).cloned().unwrap_or_default();
+        if !masks.contains_key("skull_eval") {
+            let b = skull.bounding_box();
+            let top = b.max.y - 0.2 * b.extent().y;
+            let eval = outer
+                .iter()
+                .copied()
+                .filter(|&v| {
+                    let p = skull.positions[v as usize];
+                    p.z > b.center().z && p.y < top
+                })
+                .collect();
+            derived.insert("skull_eval".to_string(), eval);
+        }
+        derived.extend(masks);
+        let mandible = mandible_by_components(&skull);
+        TemplatePair {
+            skull,
+            skin,
+            masks: derived,
+            skull_landmarks,
+            skin_landmarks,
+            mandible,
+        }
+    }
+}
+
+fn outer_by_mutual_nearest(skull: &TriMesh, skin: &TriMesh) -> Vec<u32> {
+    let skin_bvh = Bvh::new(skin);
+    let skull_bvh = Bvh::new(skull);
+    let normals = skull.vertex_normals();
+    (0..skull.vertex_count() as u32)
+        .into_par_iter()
+        .filter(|&v| {
+            let p = skull.positions[v as usize];
+            let Some(hit) = skin_bvh.closest_point(p) else {
+                return false;
+            };
+            let to_skin = hit.point - p;
+            if normals[v as usize].dot(to_skin) <= 0.5 * to_skin.length() {
+                return false;
+            }
+            skull_bvh
+                .closest_point(hit.point)
+                .is_some_and(|back| back.point.distance(p) < 2.0)
+        })
+        .collect()
+}
+
+fn mandible_by_components(skull: &TriMesh) -> Option<Mandible> {
+    let (ids, count) = connected_components(skull);
+    if count < 2 {
+        return None;
+    }
+    let mut sums = vec![(DVec3::ZERO, 0usize); count];
+    for (p, &c) in skull.positions.iter().zip(&ids) {
+        sums[c as usize].0 += *p;
+        sums[c as usize].1 += 1;
+    }
+    let min_size = skull.vertex_count() / 20;
+    let jaw = (0..count)
+        .filter(|&c| sums[c].1 >= min_size)
+        .min_by(|&a, &b| {
+            let ya = sums[a].0.y / sums[a].1 as f64;
+            let yb = sums[b].0.y / sums[b].1 as f64;
+            ya.total_cmp(&yb)
+        })? as u32;
+    // The jaw must not be the only big component.
+    if (0..count).filter(|&c| sums[c].1 >= min_size).count() < 2 {
+        return None;
+    }
+    let side_top = |left: bool| -> Option<DVec3> {
+        let mut side: Vec<DVec3> = skull
+            .positions
+            .iter()
+            .zip(&ids)
+            .filter(|(p, &c)| c == jaw && (p.x > 0.0) == left)
+            .map(|(p, _)| *p)
+            .collect();
+        if side.is_empty() {
+            return None;
+        }
+        side.sort_by(|a, b| b.y.total_cmp(&a.y));
+        let n = (side.len() / 50).max(1);
+        Some(side[..n].iter().sum::<DVec3>() / n as f64)
+    };
+    let (left, right) = (side_top(true)?, side_top(false)?);
+    let axis = (left - right).normalize_or_zero();
+    if axis == DVec3::ZERO {
+        return None;
+    }
+    Some(Mandible {
+        skull_weights: ids.iter().map(|&c| if c == jaw { 1.0 } else { 0.0 }).collect(),
+        hinge_point: 0.5 * (left + right),
+        hinge_axis: axis,
+    })
+}
