@@ -28,6 +28,7 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
+pub mod nifti;
 pub mod obj;
 pub mod off;
 mod parse;

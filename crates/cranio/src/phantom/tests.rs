@@ -1,5 +1,231 @@
 use super::*;
 use crate::mesh::topology::{connected_components, edge_manifold_report, euler_characteristic};
+use crate::spatial::Bvh;
+use std::sync::OnceLock;
+
+fn coarse() -> &'static TemplatePair {
+    static PAIR: OnceLock<TemplatePair> = OnceLock::new();
+    PAIR.get_or_init(|| built_in_template(&TemplateOptions::coarse()))
+}
+
+fn coarse_observation(noise: f64) -> ObservationOptions {
+    ObservationOptions {
+        skull_voxel: 2.5,
+        skin_voxel: 3.5,
+        noise_sigma: noise,
+        ..ObservationOptions::default()
+    }
+}
+
+fn mask(pair: &TemplatePair, name: &str) -> std::collections::BTreeSet<u32> {
+    pair.masks[name].iter().copied().collect()
+}
+
+#[test]
+fn template_meshes_are_closed_single_component_manifolds() {
+    let pair = coarse();
+    for mesh in [&pair.skull, &pair.skin] {
+        let report = edge_manifold_report(mesh);
+        assert!(report.is_closed(), "{report:?}");
+        assert_eq!(connected_components(mesh).1, 1);
+        assert!(mesh.signed_volume() > 0.0, "outward orientation");
+        // Even: a closed orientable surface has Euler characteristic 2 − 2·genus.
+        assert_eq!(euler_characteristic(mesh) % 2, 0);
+    }
+    // Proportions: head ≈ 150–180 × 230–250 × 220–240 mm (with ears and nose).
+    let e = pair.skin.bounding_box().extent();
+    assert!((150.0..185.0).contains(&e.x) && (225.0..255.0).contains(&e.y) && (210.0..245.0).contains(&e.z), "{e}");
+}
+
+#[test]
+fn masks_are_non_empty_and_disjoint_where_they_should_be() {
+    let pair = coarse();
+    for name in ["skull_outer", "skull_teeth", "skull_inner", "skull_eval", "skin_eyes", "skin_ears", "skin_hair", "skin_nose", "skin_lips"] {
+        assert!(!pair.masks[name].is_empty(), "{name} empty");
+        let bound = if name.starts_with("skull") { pair.skull.vertex_count() } else { pair.skin.vertex_count() };
+        assert!(pair.masks[name].iter().all(|&v| (v as usize) < bound));
+    }
+    let outer = mask(pair, "skull_outer");
+    assert!(outer.is_disjoint(&mask(pair, "skull_teeth")));
+    assert!(outer.is_disjoint(&mask(pair, "skull_inner")));
+    assert!(mask(pair, "skull_eval").is_subset(&outer));
+    let skin = ["skin_eyes", "skin_ears", "skin_nose", "skin_lips"];
+    for (i, a) in skin.iter().enumerate() {
+        for b in &skin[i + 1..] {
+            assert!(mask(pair, a).is_disjoint(&mask(pair, b)), "{a} ∩ {b}");
+        }
+    }
+    assert!(mask(pair, "skin_hair").is_disjoint(&mask(pair, "skin_ears")));
+    // The outer region is the larger part of the skull; the inner table a sizeable one.
+    assert!(outer.len() * 3 > pair.skull.vertex_count());
+}
+
+#[test]
+fn landmarks_are_on_the_meshes_and_anatomically_ordered() {
+    let pair = coarse();
+    let get = |list: &[Landmark], name: &str| list.iter().find(|l| l.name == name).map(|l| l.position).unwrap();
+    for list in [&pair.skull_landmarks, &pair.skin_landmarks] {
+        assert!(get(list, "porion_left").x > 50.0 && get(list, "porion_right").x < -50.0);
+        assert!(get(list, "vertex").y > get(list, "nasion").y);
+        assert!(get(list, "nasion").y > get(list, "gnathion").y);
+    }
+    assert!(get(&pair.skin_landmarks, "pronasale").z > get(&pair.skin_landmarks, "nasion").z + 10.0);
+    // Soft tissue lies in front of bone.
+    assert!(get(&pair.skin_landmarks, "nasion").z > get(&pair.skull_landmarks, "nasion").z);
+}
+
+#[test]
+fn truth_tissue_thickness_stays_above_the_floor_and_varies() {
+    let pair = coarse();
+    let options = PopulationOptions::default();
+    let population = Population::new(pair, &options);
+    let mut means = Vec::new();
+    for index in 0..4 {
+        let subject = population.subject(7, index);
+        assert_eq!(subject.skull.vertex_count(), pair.skull.vertex_count());
+        assert_eq!(subject.skin.faces, pair.skin.faces);
+        let outer: Vec<f64> = pair.masks["skull_outer"].iter().map(|&v| subject.radii[v as usize]).collect();
+        assert!(outer.iter().all(|r| r.is_finite()));
+        let min = outer.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(min > 1.0, "subject {index}: thinnest tissue {min} mm");
+        assert!(subject.radii.iter().filter(|r| r.is_nan()).count() + outer.len() == subject.radii.len());
+        means.push(outer.iter().sum::<f64>() / outer.len() as f64);
+    }
+    assert!(means.windows(2).any(|w| (w[0] - w[1]).abs() > 0.2), "{means:?}");
+}
+
+#[test]
+fn subjects_are_determined_by_seed_and_index() {
+    let pair = coarse();
+    let population = Population::new(pair, &PopulationOptions::default());
+    let a = population.subject(3, 1);
+    let b = population.subject(3, 1);
+    let c = population.subject(4, 1);
+    assert_eq!(a.skull.positions, b.skull.positions);
+    assert_eq!(a.skin.positions, b.skin.positions);
+    assert_ne!(a.skull.positions, c.skull.positions);
+    assert_ne!(a.parameters, c.parameters);
+}
+
+/// Distances from `scan` mapped back by its pose to the `truth` surface.
+fn distances_back(scan: &Scan, truth: &crate::mesh::TriMesh) -> Vec<f64> {
+    let bvh = Bvh::new(truth);
+    let back = scan.scan_from_truth.inverse();
+    scan.mesh.positions.iter().map(|&p| bvh.closest_point(back.apply(p)).unwrap().distance).collect()
+}
+
+#[test]
+fn poses_map_observations_back_onto_the_truth_and_noise_matches() {
+    let pair = coarse();
+    let subject = Population::new(pair, &PopulationOptions::default()).subject(5, 0);
+    let landmarks = LandmarkVertices::new(pair);
+    let clean = observe(&subject, &landmarks, &coarse_observation(0.0), 5, 0);
+    for (scan, truth) in [(&clean.pair_skull, &subject.skull), (&clean.pair_skin, &subject.skin), (&clean.head, &subject.skin), (&clean.skull, &subject.skull)] {
+        let d = distances_back(scan, truth);
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        assert!(mean < 0.25, "re-meshing error {mean} mm");
+        // A different topology.
+        assert_ne!(scan.mesh.vertex_count(), truth.vertex_count());
+    }
+    assert!(edge_manifold_report(&clean.skull.mesh).is_closed());
+    assert!(!edge_manifold_report(&clean.head.mesh).is_closed(), "face scan has a boundary");
+    let sigma = 0.6;
+    let noisy = observe(&subject, &landmarks, &coarse_observation(sigma), 5, 0);
+    let d = distances_back(&noisy.skull, &subject.skull);
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let expected = sigma * (2.0 / std::f64::consts::PI).sqrt();
+    assert!((mean - expected).abs() < 0.15 * expected + 0.05, "mean |d| {mean}, expected {expected}");
+    // Landmarks follow the pose.
+    let nasion = noisy.pair_skin.landmarks.iter().find(|l| l.name == "nasion").unwrap();
+    let back = noisy.pair_skin.scan_from_truth.inverse().apply(nasion.position);
+    assert!(Bvh::new(&subject.skin).closest_point(back).unwrap().distance < 1e-6);
+}
+
+#[test]
+fn dataset_bytes_depend_only_on_the_seed() {
+    let pair = coarse();
+    let options = |seed| DatasetOptions {
+        subjects: 2,
+        seed,
+        observation: coarse_observation(0.1),
+        ct: Some(CtOptions { voxel: 4.0, ..CtOptions::default() }),
+        ..DatasetOptions::default()
+    };
+    let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
+    for (dir, seed) in dirs.iter().zip([9, 9, 10]) {
+        write_dataset(dir.path(), pair, &options(seed), |_| {}).unwrap();
+    }
+    let files = ["dataset.json", "truth/001/skull.ply", "truth/002/radii.txt", "pairs/p001/skin.ply", "heads/h002.ply", "skulls/s001.ply", "truth/001/pose.json", "ct/p001.nii.gz", "template/masks/skull_outer.txt"];
+    for file in files {
+        let a = std::fs::read(dirs[0].path().join(file)).unwrap();
+        let b = std::fs::read(dirs[1].path().join(file)).unwrap();
+        assert!(a == b, "{file} differs between runs");
+    }
+    let a = std::fs::read(dirs[0].path().join("truth/001/skull.ply")).unwrap();
+    let c = std::fs::read(dirs[2].path().join("truth/001/skull.ply")).unwrap();
+    assert_ne!(a, c);
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dirs[0].path().join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(json["pairs"].as_array().unwrap().len(), 2);
+    assert_eq!(json["split"]["test"].as_array().unwrap().len(), 1);
+    let radii = std::fs::read_to_string(dirs[0].path().join("truth/001/radii.txt")).unwrap();
+    assert_eq!(radii.lines().count(), pair.skull.vertex_count());
+}
+
+#[test]
+fn a_user_template_pair_of_spheres_gives_consistent_subjects() {
+    let skull = crate::shapes::icosphere(glam::DVec3::ZERO, 70.0, 4);
+    let skin = crate::shapes::icosphere(glam::DVec3::ZERO, 78.0, 3);
+    let pair = TemplatePair::from_meshes(skull, skin, Default::default(), Vec::new(), Vec::new());
+    assert!(pair.mandible.is_none());
+    let outer = &pair.masks["skull_outer"];
+    assert_eq!(outer.len(), pair.skull.vertex_count(), "every vertex of a sphere faces the skin");
+    assert!(!pair.masks["skull_eval"].is_empty());
+    let subject = generate_subject(&pair, &PopulationOptions::default(), 1, 0);
+    let radii: Vec<f64> = subject.radii.iter().copied().filter(|r| r.is_finite()).collect();
+    let mean = radii.iter().sum::<f64>() / radii.len() as f64;
+    assert!(radii.iter().all(|&r| r > 1.5) && (4.0..14.0).contains(&mean), "mean {mean}");
+}
+
+#[test]
+fn the_bielefeld_mean_pair_works_as_a_template() {
+    let (Some(skull), Some(skin)) = (
+        cranio_testkit::shared_data("bielefeld-mean/skull.off"),
+        cranio_testkit::shared_data("bielefeld-mean/skin.off"),
+    ) else {
+        return;
+    };
+    let skull = crate::io::read_mesh(&skull).unwrap();
+    let skin = crate::io::read_mesh(&skin).unwrap();
+    let pair = TemplatePair::from_meshes(skull, skin, Default::default(), Vec::new(), Vec::new());
+    let outer = pair.masks["skull_outer"].len();
+    assert!(outer > pair.skull.vertex_count() / 12, "outer {outer}");
+    let subject = generate_subject(&pair, &PopulationOptions::default(), 2, 0);
+    let mut radii: Vec<f64> = subject.radii.iter().copied().filter(|r| r.is_finite()).collect();
+    radii.sort_by(f64::total_cmp);
+    let median = radii[radii.len() / 2];
+    assert!((3.0..20.0).contains(&median), "median FSTT {median} mm");
+}
+
+#[test]
+fn ct_volume_has_air_soft_tissue_and_bone() {
+    let pair = coarse();
+    let pose = crate::procrustes::Similarity::identity();
+    let mut rng = crate::rng::Rng::new(1);
+    let volume = ct::synthesize_ct(&pair.skull, &pair.skin, &pose, &CtOptions { voxel: 3.0, ..CtOptions::default() }, &mut rng);
+    let [nx, ny, _] = volume.dims;
+    let at = |p: glam::DVec3| {
+        let o = glam::DVec3::from_array(volume.origin);
+        let i = ((p - o) / 3.0).round();
+        volume.values[i.x as usize + nx * (i.y as usize + ny * i.z as usize)]
+    };
+    assert!(at(glam::DVec3::from_array(volume.origin)) < -900);
+    // Inside the vault wall (outer table ≈ 6.5 mm thick at the top, y ≈ 84).
+    let top = pair.skull_landmarks.iter().find(|l| l.name == "vertex").unwrap().position;
+    let bone = at(top - glam::DVec3::Y * 3.0);
+    assert!(bone > 500, "bone {bone}");
+    // The brain cavity counts as soft tissue in this phantom.
+    assert!((at(glam::DVec3::new(0.0, 20.0, -10.0)) as f64 - 40.0).abs() < 100.0);
+}
 
 #[test]
 #[ignore]

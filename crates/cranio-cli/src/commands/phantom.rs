@@ -1,0 +1,83 @@
+//! `cranio phantom`: writes a synthetic dataset (built-in or user template pair) in the layout of
+//! DESIGN.md ("Files").
+
+use anyhow::Context;
+use cranio::phantom::{self, CtOptions, DatasetOptions, TemplateOptions, TemplatePair};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Write a synthetic dataset: template, CT pairs, face scans, skull scans and ground truth.
+#[derive(clap::Args, Debug)]
+pub struct PhantomArgs {
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of subjects.
+    #[arg(long, default_value_t = 40)]
+    pub subjects: usize,
+    /// Random seed: the same seed gives byte-identical files.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Template skull mesh (instead of the built-in template); needs --template-skin.
+    #[arg(long, requires = "template_skin")]
+    pub template_skull: Option<PathBuf>,
+    /// Template skin mesh (same frame as the skull, mm); needs --template-skull.
+    #[arg(long, requires = "template_skull")]
+    pub template_skin: Option<PathBuf>,
+    /// Also write synthetic CT volumes ct/<id>.nii.gz (1 mm voxels).
+    #[arg(long)]
+    pub ct: bool,
+    /// Scanner noise along the normals, standard deviation in mm.
+    #[arg(long, default_value_t = 0.1, value_name = "MM")]
+    pub noise: f64,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
+    if !(args.noise >= 0.0 && args.noise.is_finite()) {
+        anyhow::bail!("--noise: must be a non-negative number of mm, got {}", args.noise);
+    }
+    let template = match (&args.template_skull, &args.template_skin) {
+        (Some(skull), Some(skin)) => {
+            let skull = cranio::io::read_mesh(skull)?;
+            let skin = cranio::io::read_mesh(skin)?;
+            TemplatePair::from_meshes(skull, skin, BTreeMap::new(), Vec::new(), Vec::new())
+        }
+        _ => phantom::built_in_template(&TemplateOptions::default()),
+    };
+    let mut options = DatasetOptions {
+        subjects: args.subjects,
+        seed: args.seed,
+        ct: args.ct.then(CtOptions::default),
+        ..DatasetOptions::default()
+    };
+    options.observation.noise_sigma = args.noise;
+    let bar = indicatif::ProgressBar::new(args.subjects as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("phantom {bar:40} {pos}/{len} subjects {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let start = std::time::Instant::now();
+    let summary = phantom::write_dataset(&args.out, &template, &options, |done| bar.set_position(done as u64))
+        .with_context(|| format!("{}", args.out.display()))?;
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    if args.json {
+        let mut value = serde_json::to_value(&summary)?;
+        value["seconds"] = serde_json::json!(seconds);
+        value["out"] = serde_json::json!(args.out.display().to_string());
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        eprintln!(
+            "wrote {} subjects to {} in {:.1} s (template: {} skull, {} skin vertices)",
+            summary.subjects,
+            args.out.display(),
+            seconds,
+            summary.template_skull_vertices,
+            summary.template_skin_vertices
+        );
+    }
+    Ok(())
+}
