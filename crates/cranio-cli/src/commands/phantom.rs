@@ -37,7 +37,10 @@ pub struct PhantomArgs {
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
     if !(args.noise >= 0.0 && args.noise.is_finite()) {
-        anyhow::bail!("--noise: must be a non-negative number of mm, got {}", args.noise);
+        anyhow::bail!(
+            "--noise: must be a non-negative number of mm, got {}",
+            args.noise
+        );
     }
     let template = match (&args.template_skull, &args.template_skin) {
         (Some(skull), Some(skin)) => {
@@ -60,8 +63,10 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let start = std::time::Instant::now();
-    let summary = phantom::write_dataset(&args.out, &template, &options, |done| bar.set_position(done as u64))
-        .with_context(|| format!("{}", args.out.display()))?;
+    let summary = phantom::write_dataset(&args.out, &template, &options, |done| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("{}", args.out.display()))?;
     bar.finish_and_clear();
     let seconds = start.elapsed().as_secs_f64();
     if args.json {

@@ -24,7 +24,8 @@ pub struct VolumeI16 {
 /// The 352 bytes before the voxel data.
 fn header(volume: &VolumeI16, description: &str) -> Vec<u8> {
     let mut h = vec![0u8; 352];
-    let mut put = |offset: usize, bytes: &[u8]| h[offset..offset + bytes.len()].copy_from_slice(bytes);
+    let mut put =
+        |offset: usize, bytes: &[u8]| h[offset..offset + bytes.len()].copy_from_slice(bytes);
     put(0, &348i32.to_le_bytes());
     put(38, b"r");
     let [nx, ny, nz] = volume.dims;
@@ -46,7 +47,7 @@ fn header(volume: &VolumeI16, description: &str) -> Vec<u8> {
     put(148, &text[..text.len().min(79)]);
     put(252, &1i16.to_le_bytes()); // qform_code: scanner
     put(254, &1i16.to_le_bytes()); // sform_code: scanner
-    // Identity quaternion (b = c = d = 0), offset = origin.
+                                   // Identity quaternion (b = c = d = 0), offset = origin.
     let [ox, oy, oz] = volume.origin;
     put(268, &(ox as f32).to_le_bytes());
     put(272, &(oy as f32).to_le_bytes());
@@ -72,16 +73,23 @@ fn header(volume: &VolumeI16, description: &str) -> Vec<u8> {
 pub fn write_nifti(path: &Path, volume: &VolumeI16, description: &str) -> Result<(), IoError> {
     let [nx, ny, nz] = volume.dims;
     assert_eq!(volume.values.len(), nx * ny * nz, "volume size");
-    assert!(volume.dims.iter().all(|&d| d <= i16::MAX as usize), "NIfTI-1 dimension too large");
+    assert!(
+        volume.dims.iter().all(|&d| d <= i16::MAX as usize),
+        "NIfTI-1 dimension too large"
+    );
     let mut bytes = header(volume, description);
     bytes.reserve(2 * volume.values.len());
     for v in &volume.values {
         bytes.extend_from_slice(&v.to_le_bytes());
     }
-    let is_gzip = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gz"));
+    let is_gzip = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("gz"));
     write_atomic(path, |w| {
         if is_gzip {
-            let mut encoder = flate2::GzBuilder::new().mtime(0).write(w, flate2::Compression::fast());
+            let mut encoder = flate2::GzBuilder::new()
+                .mtime(0)
+                .write(w, flate2::Compression::fast());
             encoder.write_all(&bytes)?;
             encoder.finish()?;
             Ok(())
@@ -115,7 +123,10 @@ mod tests {
         let f32_at = |o: usize| f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap());
         assert_eq!(i32::from_le_bytes(bytes[0..4].try_into().unwrap()), 348);
         assert_eq!(&bytes[344..348], b"n+1\0");
-        assert_eq!([i16_at(40), i16_at(42), i16_at(44), i16_at(46)], [3, 3, 2, 2]);
+        assert_eq!(
+            [i16_at(40), i16_at(42), i16_at(44), i16_at(46)],
+            [3, 3, 2, 2]
+        );
         assert_eq!(i16_at(70), 4);
         assert_eq!([f32_at(80), f32_at(84), f32_at(88)], [1.0, 1.5, 2.0]);
         assert_eq!([f32_at(292), f32_at(308), f32_at(324)], [-10.0, 5.0, 7.5]);
@@ -126,6 +137,9 @@ mod tests {
         // Determinism: same volume, same bytes.
         let again = dir.path().join("w.nii.gz");
         write_nifti(&again, &volume, "test").unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), std::fs::read(&again).unwrap());
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            std::fs::read(&again).unwrap()
+        );
     }
 }

@@ -82,7 +82,8 @@ fn tooth_row(y: f64, z0: f64, c: f64, x_max: f64, count: usize) -> Vec<Tooth> {
     let mut lengths = vec![0.0];
     for i in 1..=samples {
         let (a, b) = (i - 1, i);
-        let seg = point(x_max * a as f64 / samples as f64).distance(point(x_max * b as f64 / samples as f64));
+        let seg = point(x_max * a as f64 / samples as f64)
+            .distance(point(x_max * b as f64 / samples as f64));
         lengths.push(lengths[i - 1] + seg);
     }
     let total = lengths[samples];
@@ -128,7 +129,9 @@ impl SkullShape {
                 .map(|w| capsule(p, w[0], w[1], r))
                 .fold(f64::INFINITY, f64::min)
         };
-        let teeth = |row: &[Tooth]| smooth_union_all(row.iter().map(|t| ellipsoid(p, t.center, t.radii)), 1.5);
+        let teeth = |row: &[Tooth]| {
+            smooth_union_all(row.iter().map(|t| ellipsoid(p, t.center, t.radii)), 1.5)
+        };
         // Left–right symmetric primitives are evaluated at |x|.
         let m = v(p.x.abs(), p.y, p.z);
 
@@ -197,7 +200,10 @@ impl SkullShape {
     pub fn filled_distance(&self, p: DVec3) -> f64 {
         let q = self.parts(p);
         let mouth = ellipsoid(p, v(0.0, -96.0, 76.0), v(30.0, 9.0, 14.0));
-        smooth_union_all([q.cranium, q.upper_teeth, q.mandible, q.lower_teeth, mouth], 4.0)
+        smooth_union_all(
+            [q.cranium, q.upper_teeth, q.mandible, q.lower_teeth, mouth],
+            4.0,
+        )
     }
 
     /// Weight of the mandible's motion at `p`, in `[0, 1]`: 1 on the mandible and lower teeth, 0
@@ -257,13 +263,17 @@ const BASE_THICKNESS: f64 = 6.0;
 
 impl SkinShape {
     pub fn new() -> Self {
-        let bump = |center: DVec3, sigma: f64, amplitude: f64| Bump { center, sigma, amplitude };
+        let bump = |center: DVec3, sigma: f64, amplitude: f64| Bump {
+            center,
+            sigma,
+            amplitude,
+        };
         let mut bumps = vec![
-            bump(v(0.0, 35.0, 80.0), 25.0, -1.0),     // forehead ≈ 5 mm
-            bump(v(0.0, -12.0, 90.0), 10.0, -0.5),    // nasion ≈ 5.5 mm
-            bump(v(0.0, -128.0, 88.0), 14.0, 5.5),    // chin ≈ 11 mm
-            bump(v(0.0, -92.0, 92.0), 14.0, 7.0),     // lips ≈ 13 mm
-            bump(v(0.0, -150.0, 40.0), 30.0, 10.0),   // under the jaw
+            bump(v(0.0, 35.0, 80.0), 25.0, -1.0),   // forehead ≈ 5 mm
+            bump(v(0.0, -12.0, 90.0), 10.0, -0.5),  // nasion ≈ 5.5 mm
+            bump(v(0.0, -128.0, 88.0), 14.0, 5.5),  // chin ≈ 11 mm
+            bump(v(0.0, -92.0, 92.0), 14.0, 7.0),   // lips ≈ 13 mm
+            bump(v(0.0, -150.0, 40.0), 30.0, 10.0), // under the jaw
         ];
         for center in mirrored(v(48.0, -62.0, 55.0)) {
             bumps.push(bump(center, 22.0, 16.0)); // cheeks ≈ 20 mm
@@ -280,7 +290,10 @@ impl SkinShape {
             + self
                 .bumps
                 .iter()
-                .map(|b| b.amplitude * (-(p - b.center).length_squared() / (2.0 * b.sigma * b.sigma)).exp())
+                .map(|b| {
+                    b.amplitude
+                        * (-(p - b.center).length_squared() / (2.0 * b.sigma * b.sigma)).exp()
+                })
                 .sum::<f64>()
     }
 

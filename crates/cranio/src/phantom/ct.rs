@@ -2,8 +2,8 @@
 //! partial-volume edges and Gaussian noise, on an axis-aligned grid in the pair's scan frame (so
 //! the volume's world coordinates are those of `pairs/<id>/`; its `pose.json` maps the truth there).
 
-use super::remesh::signed_distance_on;
 use super::meshing::covering_grid;
+use super::remesh::signed_distance_on;
 use crate::io::nifti::VolumeI16;
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
@@ -38,7 +38,13 @@ impl Default for CtOptions {
 const AIR_HU: f64 = -1000.0;
 
 /// The CT volume of truth `skull` and `skin` posed by `scan_from_truth` (scale 1).
-pub fn synthesize_ct(skull: &TriMesh, skin: &TriMesh, scan_from_truth: &Similarity, options: &CtOptions, rng: &mut Rng) -> VolumeI16 {
+pub fn synthesize_ct(
+    skull: &TriMesh,
+    skin: &TriMesh,
+    scan_from_truth: &Similarity,
+    options: &CtOptions,
+    rng: &mut Rng,
+) -> VolumeI16 {
     let skull = skull.map_positions(|p| scan_from_truth.apply(p));
     let skin = skin.map_positions(|p| scan_from_truth.apply(p));
     let voxel = options.voxel;
@@ -55,8 +61,12 @@ pub fn synthesize_ct(skull: &TriMesh, skin: &TriMesh, scan_from_truth: &Similari
         .map(|(&d_skin, &d_skull)| {
             let tissue = occupancy(d_skin);
             let bone = occupancy(d_skull).min(tissue);
-            let hu = AIR_HU + (options.soft_tissue_hu - AIR_HU) * tissue + (bone_hu - options.soft_tissue_hu) * bone;
-            (hu + options.noise_hu * rng.normal()).round().clamp(-1024.0, 3071.0) as i16
+            let hu = AIR_HU
+                + (options.soft_tissue_hu - AIR_HU) * tissue
+                + (bone_hu - options.soft_tissue_hu) * bone;
+            (hu + options.noise_hu * rng.normal())
+                .round()
+                .clamp(-1024.0, 3071.0) as i16
         })
         .collect();
     let o: DVec3 = origin;

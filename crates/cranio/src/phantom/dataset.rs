@@ -23,7 +23,9 @@ use super::observe::{observe, LandmarkVertices, ObservationOptions, Scan};
 use super::population::{Population, PopulationOptions, Subject};
 use super::{Landmark, PhantomError, TemplatePair};
 use crate::io::nifti::write_nifti;
-use crate::io::{write_mesh, write_text_atomic, IoError, IoErrorKind};
+use crate::io::{
+    write_mesh, write_mesh_with, write_text_atomic, IoError, IoErrorKind, Precision, WriteOptions,
+};
 use crate::procrustes::Similarity;
 use crate::rng::Rng;
 use rayon::prelude::*;
@@ -108,7 +110,13 @@ fn lines<T: std::fmt::Display>(values: impl IntoIterator<Item = T>) -> String {
 
 /// Radii as text: `nan` where undefined, else 6 decimals.
 pub fn radii_text(radii: &[f64]) -> String {
-    lines(radii.iter().map(|r| if r.is_nan() { "nan".to_string() } else { format!("{r:.6}") }))
+    lines(radii.iter().map(|r| {
+        if r.is_nan() {
+            "nan".to_string()
+        } else {
+            format!("{r:.6}")
+        }
+    }))
 }
 
 /// Writes the template pair (meshes, masks, landmarks) under `dir/template/`.
@@ -122,8 +130,14 @@ pub fn write_template(dir: &Path, template: &TemplatePair) -> Result<Value, Phan
         write_text_atomic(&dir.join(&relative), &lines(indices))?;
         masks.insert(name.clone(), json!(relative));
     }
-    write_text_atomic(&dir.join("template/skull.landmarks.json"), &landmarks_json(&template.skull_landmarks))?;
-    write_text_atomic(&dir.join("template/skin.landmarks.json"), &landmarks_json(&template.skin_landmarks))?;
+    write_text_atomic(
+        &dir.join("template/skull.landmarks.json"),
+        &landmarks_json(&template.skull_landmarks),
+    )?;
+    write_text_atomic(
+        &dir.join("template/skin.landmarks.json"),
+        &landmarks_json(&template.skin_landmarks),
+    )?;
     Ok(json!({
         "skull": "template/skull.ply",
         "skin": "template/skin.ply",
@@ -141,8 +155,13 @@ struct Written {
     has_calvaria_cut: bool,
 }
 
+/// Writes a scan (PLY with f32 coordinates, as scanners do) and its landmarks.
 fn write_scan(dir: &Path, mesh_path: &str, scan: &Scan) -> Result<String, PhantomError> {
-    write_mesh(&dir.join(mesh_path), &scan.mesh)?;
+    let single = WriteOptions {
+        precision: Precision::F32,
+        ..WriteOptions::default()
+    };
+    write_mesh_with(&dir.join(mesh_path), &scan.mesh, &single)?;
     let landmarks = mesh_path.replace(".ply", ".landmarks.json");
     write_text_atomic(&dir.join(&landmarks), &landmarks_json(&scan.landmarks))?;
     Ok(landmarks)
@@ -170,10 +189,17 @@ fn region_vertices(template: &TemplatePair) -> Vec<Vec<usize>> {
         .iter()
         .map(|(_, c)| {
             let c = glam::DVec3::from_array(*c);
-            let Some(&seed) = outer.iter().min_by(|&&a, &&b| p[a].distance(c).total_cmp(&p[b].distance(c))) else {
+            let Some(&seed) = outer
+                .iter()
+                .min_by(|&&a, &&b| p[a].distance(c).total_cmp(&p[b].distance(c)))
+            else {
                 return Vec::new();
             };
-            outer.iter().copied().filter(|&v| p[v].distance(p[seed]) < 12.0).collect()
+            outer
+                .iter()
+                .copied()
+                .filter(|&v| p[v].distance(p[seed]) < 12.0)
+                .collect()
         })
         .collect()
 }
@@ -211,9 +237,13 @@ pub fn write_dataset(
         })
         .collect::<Result<_, _>>()?;
 
-    let column = |k: usize| -> Vec<Value> { written.iter().map(|w| w.entries[k].clone()).collect() };
-    let ids: Vec<String> = (0..options.subjects).map(|i| format!("{:0width$}", i + 1)).collect();
-    let test_count = ((options.test_fraction * options.subjects as f64).ceil() as usize).min(options.subjects);
+    let column =
+        |k: usize| -> Vec<Value> { written.iter().map(|w| w.entries[k].clone()).collect() };
+    let ids: Vec<String> = (0..options.subjects)
+        .map(|i| format!("{:0width$}", i + 1))
+        .collect();
+    let test_count =
+        ((options.test_fraction * options.subjects as f64).ceil() as usize).min(options.subjects);
     let (train, test) = ids.split_at(options.subjects - test_count);
     let dataset = json!({
         "units": "mm",
@@ -240,16 +270,34 @@ fn write_subject(
     options: &DatasetOptions,
     index: usize,
 ) -> Result<Written, PhantomError> {
-    let seen = observe(subject, landmarks, &options.observation, options.seed, index);
+    let seen = observe(
+        subject,
+        landmarks,
+        &options.observation,
+        options.seed,
+        index,
+    );
     let truth = format!("truth/{id}");
     create_dir(&dir.join(&truth))?;
     create_dir(&dir.join(format!("pairs/p{id}")))?;
     write_mesh(&dir.join(format!("{truth}/skull.ply")), &subject.skull)?;
     write_mesh(&dir.join(format!("{truth}/skin.ply")), &subject.skin)?;
-    write_text_atomic(&dir.join(format!("{truth}/radii.txt")), &radii_text(&subject.radii))?;
-    write_text_atomic(&dir.join(format!("{truth}/pose.json")), &pose_json(&seen.pair_skull.scan_from_truth))?;
-    write_text_atomic(&dir.join(format!("{truth}/head_pose.json")), &pose_json(&seen.head.scan_from_truth))?;
-    write_text_atomic(&dir.join(format!("{truth}/skull_pose.json")), &pose_json(&seen.skull.scan_from_truth))?;
+    write_text_atomic(
+        &dir.join(format!("{truth}/radii.txt")),
+        &radii_text(&subject.radii),
+    )?;
+    write_text_atomic(
+        &dir.join(format!("{truth}/pose.json")),
+        &pose_json(&seen.pair_skull.scan_from_truth),
+    )?;
+    write_text_atomic(
+        &dir.join(format!("{truth}/head_pose.json")),
+        &pose_json(&seen.head.scan_from_truth),
+    )?;
+    write_text_atomic(
+        &dir.join(format!("{truth}/skull_pose.json")),
+        &pose_json(&seen.skull.scan_from_truth),
+    )?;
     let p = &subject.parameters;
     let parameters = json!({
         "index": p.index,
@@ -280,9 +328,19 @@ fn write_subject(
     });
     if let Some(ct) = &options.ct {
         let mut rng = Rng::new(options.seed ^ 0xC7_C7C7).fork(index as u64);
-        let volume = synthesize_ct(&subject.skull, &subject.skin, &seen.pair_skull.scan_from_truth, ct, &mut rng);
+        let volume = synthesize_ct(
+            &subject.skull,
+            &subject.skin,
+            &seen.pair_skull.scan_from_truth,
+            ct,
+            &mut rng,
+        );
         let path = format!("ct/p{id}.nii.gz");
-        write_nifti(&dir.join(&path), &volume, &format!("cranio phantom subject {id}"))?;
+        write_nifti(
+            &dir.join(&path),
+            &volume,
+            &format!("cranio phantom subject {id}"),
+        )?;
         pair["ct"] = json!(path);
     }
     let truth_entry = json!({
@@ -295,7 +353,11 @@ fn write_subject(
     let regional = regions
         .iter()
         .map(|vs| {
-            let values: Vec<f64> = vs.iter().map(|&v| subject.radii[v]).filter(|r| r.is_finite()).collect();
+            let values: Vec<f64> = vs
+                .iter()
+                .map(|&v| subject.radii[v])
+                .filter(|r| r.is_finite())
+                .collect();
             values.iter().sum::<f64>() / values.len().max(1) as f64
         })
         .collect();
@@ -319,7 +381,11 @@ fn mean_sd(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn summary(template: &TemplatePair, options: &DatasetOptions, written: &[Written]) -> DatasetSummary {
+fn summary(
+    template: &TemplatePair,
+    options: &DatasetOptions,
+    written: &[Written],
+) -> DatasetSummary {
     let mut skull_extent_mean = [0.0; 3];
     let mut skull_extent_sd = [0.0; 3];
     for axis in 0..3 {

@@ -60,8 +60,13 @@ impl ScalarField {
     pub fn random(rng: &mut Rng, bounds: &Aabb, n: usize, sigma: f64) -> Self {
         let lattice = Lattice::new(bounds, n);
         let scale = sigma * lattice.normalisation();
-        let amplitudes = (0..lattice.centers.len()).map(|_| scale * rng.normal()).collect();
-        Self { lattice, amplitudes }
+        let amplitudes = (0..lattice.centers.len())
+            .map(|_| scale * rng.normal())
+            .collect();
+        Self {
+            lattice,
+            amplitudes,
+        }
     }
 
     pub fn at(&self, p: DVec3) -> f64 {
@@ -88,7 +93,10 @@ impl VectorField {
         let amplitudes = (0..lattice.centers.len())
             .map(|_| scale * rng.normal_vec3())
             .collect();
-        Self { lattice, amplitudes }
+        Self {
+            lattice,
+            amplitudes,
+        }
     }
 
     pub fn at(&self, p: DVec3) -> DVec3 {

@@ -77,7 +77,11 @@ pub struct SdfMeshOptions {
 
 /// The zero set of `sdf` inside `bounds` as a closed mesh: the largest component of the
 /// marching-cubes surface, Taubin-smoothed and projected back onto the zero set.
-pub fn mesh_sdf(sdf: &(impl Fn(DVec3) -> f64 + Sync), bounds: &Aabb, options: &SdfMeshOptions) -> TriMesh {
+pub fn mesh_sdf(
+    sdf: &(impl Fn(DVec3) -> f64 + Sync),
+    bounds: &Aabb,
+    options: &SdfMeshOptions,
+) -> TriMesh {
     let (origin, dims) = covering_grid(bounds, options.voxel);
     let grid = sample_grid(sdf, origin, options.voxel, dims);
     let mesh = largest_component(&marching_cubes(&grid, 0.0));
@@ -98,7 +102,9 @@ pub fn largest_component(mesh: &TriMesh) -> TriMesh {
     }
     let mut sizes = vec![0usize; count];
     ids.iter().for_each(|&c| sizes[c as usize] += 1);
-    let best = (0..count).max_by_key(|&c| (sizes[c], std::cmp::Reverse(c))).unwrap_or(0) as u32;
+    let best = (0..count)
+        .max_by_key(|&c| (sizes[c], std::cmp::Reverse(c)))
+        .unwrap_or(0) as u32;
     let keep: Vec<bool> = ids.iter().map(|&c| c == best).collect();
     clean::submesh(mesh, &keep).0
 }
@@ -153,7 +159,8 @@ pub fn taubin_smooth(mesh: &TriMesh, iterations: usize, lambda: f64, mu: f64) ->
                 if ring.is_empty() {
                     return positions[v];
                 }
-                let mean = ring.iter().map(|&u| positions[u as usize]).sum::<DVec3>() / ring.len() as f64;
+                let mean =
+                    ring.iter().map(|&u| positions[u as usize]).sum::<DVec3>() / ring.len() as f64;
                 positions[v] + factor * (mean - positions[v])
             })
             .collect()

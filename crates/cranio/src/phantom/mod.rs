@@ -26,11 +26,11 @@ pub mod sdf;
 pub mod template;
 pub mod user_template;
 
+pub use ct::CtOptions;
+pub use dataset::{write_dataset, DatasetOptions, DatasetSummary};
 pub use observe::{observe, LandmarkVertices, ObservationOptions, Observations, Scan};
 pub use population::{generate_subject, Population, PopulationOptions, Subject, SubjectParameters};
 pub use template::{built_in_template, TemplateOptions};
-pub use dataset::{write_dataset, DatasetOptions, DatasetSummary};
-pub use ct::CtOptions;
 
 /// Errors of the phantom generator.
 #[derive(Debug, thiserror::Error)]

@@ -40,7 +40,7 @@ pub struct ObservationOptions {
 impl Default for ObservationOptions {
     fn default() -> Self {
         Self {
-            skull_voxel: 1.5,
+            skull_voxel: 2.0,
             skin_voxel: 2.0,
             noise_sigma: 0.1,
             calvaria_cut_fraction: 0.3,
@@ -147,14 +147,24 @@ pub fn observe(
         .iter()
         .filter_map(|name| skin_landmarks.iter().find(|l| l.name == *name))
         .map(|l| l.position.z)
-        .fold(None, |acc: Option<f64>, z| Some(acc.map_or(z, |a| a.max(z))))
+        .fold(None, |acc: Option<f64>, z| {
+            Some(acc.map_or(z, |a| a.max(z)))
+        })
         .unwrap_or_else(|| subject.skin.bounding_box().center().z);
-    let face = front_of_head(&add_normal_noise(&skin, options.noise_sigma, &mut rng), options.face_cone_degrees, ear_z + 15.0);
+    let face = front_of_head(
+        &add_normal_noise(&skin, options.noise_sigma, &mut rng),
+        options.face_cone_degrees,
+        ear_z + 15.0,
+    );
     let head = posed(face, head_pose, &skin_landmarks);
 
     // Surface scan of the skull.
     let skull_pose = random_pose(&mut rng, options, 1.0);
-    let skull_scan = posed(add_normal_noise(&skull, options.noise_sigma, &mut rng), skull_pose, &skull_landmarks);
+    let skull_scan = posed(
+        add_normal_noise(&skull, options.noise_sigma, &mut rng),
+        skull_pose,
+        &skull_landmarks,
+    );
 
     Observations {
         pair_skull,
@@ -214,7 +224,11 @@ fn cut_calvaria(mesh: &TriMesh, rng: &mut Rng) -> TriMesh {
     );
     let normal = tilt * DVec3::Y;
     let point = DVec3::new(0.0, top - rng.range(35.0, 60.0), 0.0);
-    let keep: Vec<bool> = mesh.positions.iter().map(|&p| (p - point).dot(normal) < 0.0).collect();
+    let keep: Vec<bool> = mesh
+        .positions
+        .iter()
+        .map(|&p| (p - point).dot(normal) < 0.0)
+        .collect();
     super::meshing::drop_small_components(&clean::submesh(mesh, &keep).0, 0.01)
 }
 

@@ -133,7 +133,9 @@ impl<'a> Population<'a> {
                         h.map_or(0.0, |h| {
                             let face = template.skull.faces[h.triangle as usize];
                             (0..3)
-                                .map(|k| h.barycentric[k] * mandible.skull_weights[face[k] as usize])
+                                .map(|k| {
+                                    h.barycentric[k] * mandible.skull_weights[face[k] as usize]
+                                })
                                 .sum()
                         })
                     })
@@ -142,7 +144,12 @@ impl<'a> Population<'a> {
             }
         };
         let mut is_outer = vec![false; template.skull.vertex_count()];
-        for &v in template.masks.get("skull_outer").map(Vec::as_slice).unwrap_or(&[]) {
+        for &v in template
+            .masks
+            .get("skull_outer")
+            .map(Vec::as_slice)
+            .unwrap_or(&[])
+        {
             is_outer[v as usize] = true;
         }
         let skull_box = template.skull.bounding_box();
@@ -173,11 +180,18 @@ impl<'a> Population<'a> {
             None => 0.0,
         };
         let weight_factor = (o.weight_sigma * rng.normal()).exp();
-        let displacement = VectorField::random(&mut rng, &self.bounds, o.displacement_lattice, o.displacement_sigma);
-        let regional = ScalarField::random(&mut rng, &self.bounds, o.regional_lattice, o.regional_sigma);
+        let displacement = VectorField::random(
+            &mut rng,
+            &self.bounds,
+            o.displacement_lattice,
+            o.displacement_sigma,
+        );
+        let regional =
+            ScalarField::random(&mut rng, &self.bounds, o.regional_lattice, o.regional_sigma);
 
         let hinge = self.template.mandible.as_ref().map(|m| {
-            let rotation = DQuat::from_axis_angle(m.hinge_axis.normalize(), mandible_degrees.to_radians());
+            let rotation =
+                DQuat::from_axis_angle(m.hinge_axis.normalize(), mandible_degrees.to_radians());
             (m.hinge_point, rotation)
         });
         let phi = |p: DVec3, mandible_weight: f64| -> DVec3 {
@@ -195,9 +209,15 @@ impl<'a> Population<'a> {
         let skull_weights = self.template.mandible.as_ref().map(|m| &m.skull_weights);
         let skull_positions: Vec<DVec3> = (0..self.template.skull.vertex_count())
             .into_par_iter()
-            .map(|v| phi(self.template.skull.positions[v], weight_of(skull_weights, v)))
+            .map(|v| {
+                phi(
+                    self.template.skull.positions[v],
+                    weight_of(skull_weights, v),
+                )
+            })
             .collect();
-        let skin_weights = (!self.skin_mandible_weights.is_empty()).then_some(&self.skin_mandible_weights);
+        let skin_weights =
+            (!self.skin_mandible_weights.is_empty()).then_some(&self.skin_mandible_weights);
         let deformed_skin = TriMesh {
             positions: (0..self.template.skin.vertex_count())
                 .into_par_iter()
@@ -246,7 +266,12 @@ impl<'a> Population<'a> {
 
 /// Subject `index` of the population `(template, options, seed)` (one-off form of
 /// [`Population::subject`]; prepare a [`Population`] for many subjects).
-pub fn generate_subject(template: &TemplatePair, options: &PopulationOptions, seed: u64, index: usize) -> Subject {
+pub fn generate_subject(
+    template: &TemplatePair,
+    options: &PopulationOptions,
+    seed: u64,
+    index: usize,
+) -> Subject {
     Population::new(template, options).subject(seed, index)
 }
 
@@ -275,7 +300,8 @@ pub fn smooth_vertex_values(mesh: &TriMesh, values: &[f64], passes: usize) -> Ve
         current = (0..current.len())
             .map(|v| {
                 let ring = &neighbours[offsets[v]..offsets[v + 1]];
-                (current[v] + ring.iter().map(|&u| current[u as usize]).sum::<f64>()) / (ring.len() + 1) as f64
+                (current[v] + ring.iter().map(|&u| current[u as usize]).sum::<f64>())
+                    / (ring.len() + 1) as f64
             })
             .collect();
     }

@@ -33,21 +33,37 @@ pub fn signed_distance_grid(mesh: &TriMesh, bvh: &Bvh, voxel: f64, margin: f64) 
 
 /// [`signed_distance_grid`] on a given grid (`origin`, cubic `voxel`, `dims`); the mesh must lie
 /// inside it, at least a voxel from its border.
-pub fn signed_distance_on(mesh: &TriMesh, bvh: &Bvh, origin: DVec3, voxel: f64, dims: [usize; 3]) -> Grid {
+pub fn signed_distance_on(
+    mesh: &TriMesh,
+    bvh: &Bvh,
+    origin: DVec3,
+    voxel: f64,
+    dims: [usize; 3],
+) -> Grid {
     let [nx, ny, nz] = dims;
     let index = |i: usize, j: usize, k: usize| i + nx * (j + ny * k);
     let mut nodes = vec![Node::Outside; nx * ny * nz];
     let mut is_reached = vec![false; nx * ny * nz];
 
     // 1. Band: nodes within a voxel of a triangle's bounding box.
-    let to_node = |x: f64, axis: usize| ((x - origin[axis]) / voxel).clamp(0.0, (dims[axis] - 1) as f64);
+    let to_node =
+        |x: f64, axis: usize| ((x - origin[axis]) / voxel).clamp(0.0, (dims[axis] - 1) as f64);
     for f in 0..mesh.face_count() {
         let [a, b, c] = mesh.triangle(f);
         let low = a.min(b).min(c) - DVec3::splat(voxel);
         let high = a.max(b).max(c) + DVec3::splat(voxel);
-        let (i0, i1) = (to_node(low.x, 0).ceil() as usize, to_node(high.x, 0).floor() as usize);
-        let (j0, j1) = (to_node(low.y, 1).ceil() as usize, to_node(high.y, 1).floor() as usize);
-        let (k0, k1) = (to_node(low.z, 2).ceil() as usize, to_node(high.z, 2).floor() as usize);
+        let (i0, i1) = (
+            to_node(low.x, 0).ceil() as usize,
+            to_node(high.x, 0).floor() as usize,
+        );
+        let (j0, j1) = (
+            to_node(low.y, 1).ceil() as usize,
+            to_node(high.y, 1).floor() as usize,
+        );
+        let (k0, k1) = (
+            to_node(low.z, 2).ceil() as usize,
+            to_node(high.z, 2).floor() as usize,
+        );
         for k in k0..=k1 {
             for j in j0..=j1 {
                 for i in i0..=i1 {
@@ -62,7 +78,8 @@ pub fn signed_distance_on(mesh: &TriMesh, bvh: &Bvh, origin: DVec3, voxel: f64, 
     for k in 0..nz {
         for j in 0..ny {
             for i in 0..nx {
-                let on_border = i == 0 || j == 0 || k == 0 || i == nx - 1 || j == ny - 1 || k == nz - 1;
+                let on_border =
+                    i == 0 || j == 0 || k == 0 || i == nx - 1 || j == ny - 1 || k == nz - 1;
                 let n = index(i, j, k);
                 if on_border && nodes[n] != Node::Band {
                     is_reached[n] = true;
@@ -114,7 +131,13 @@ pub fn signed_distance_on(mesh: &TriMesh, bvh: &Bvh, origin: DVec3, voxel: f64, 
             Node::Outside => far as f32,
             Node::Inside => -far as f32,
             Node::Band => {
-                let p = origin + voxel * DVec3::new((n % nx) as f64, ((n / nx) % ny) as f64, (n / (nx * ny)) as f64);
+                let p = origin
+                    + voxel
+                        * DVec3::new(
+                            (n % nx) as f64,
+                            ((n / nx) % ny) as f64,
+                            (n / (nx * ny)) as f64,
+                        );
                 let Some(hit) = bvh.closest_point_within(p, far) else {
                     // Farther than `far` from the surface yet in the band: only beside
                     // triangles' box corners; its region decides the sign via a neighbour-free
@@ -122,8 +145,14 @@ pub fn signed_distance_on(mesh: &TriMesh, bvh: &Bvh, origin: DVec3, voxel: f64, 
                     return far as f32 * region_sign(bvh, mesh, &normals, p) as f32;
                 };
                 let face = mesh.faces[hit.triangle as usize];
-                let n: DVec3 = (0..3).map(|k| hit.barycentric[k] * normals[face[k] as usize]).sum();
-                let sign = if (p - hit.point).dot(n) >= 0.0 { 1.0 } else { -1.0 };
+                let n: DVec3 = (0..3)
+                    .map(|k| hit.barycentric[k] * normals[face[k] as usize])
+                    .sum();
+                let sign = if (p - hit.point).dot(n) >= 0.0 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 snap_off_zero(sign * hit.distance, snap) as f32
             }
         })
@@ -141,7 +170,9 @@ fn region_sign(bvh: &Bvh, mesh: &TriMesh, normals: &[DVec3], p: DVec3) -> f64 {
     match bvh.closest_point(p) {
         Some(hit) => {
             let face = mesh.faces[hit.triangle as usize];
-            let n: DVec3 = (0..3).map(|k| hit.barycentric[k] * normals[face[k] as usize]).sum();
+            let n: DVec3 = (0..3)
+                .map(|k| hit.barycentric[k] * normals[face[k] as usize])
+                .sum();
             if (p - hit.point).dot(n) >= 0.0 {
                 1.0
             } else {

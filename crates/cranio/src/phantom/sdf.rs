@@ -66,15 +66,13 @@ pub fn smooth_subtract(a: f64, b: f64, k: f64) -> f64 {
 
 /// Smooth union of many distances (folded left to right, so deterministic).
 pub fn smooth_union_all(values: impl IntoIterator<Item = f64>, k: f64) -> f64 {
-    values
-        .into_iter()
-        .fold(f64::INFINITY, |acc, d| {
-            if acc.is_infinite() {
-                d
-            } else {
-                smooth_union(acc, d, k)
-            }
-        })
+    values.into_iter().fold(f64::INFINITY, |acc, d| {
+        if acc.is_infinite() {
+            d
+        } else {
+            smooth_union(acc, d, k)
+        }
+    })
 }
 
 /// Central-difference gradient of `sdf` at `p` with step `h`.

@@ -76,7 +76,13 @@ pub fn built_in_template(options: &TemplateOptions) -> TemplatePair {
         projection_steps: 3,
     };
     let (skull, skin) = rayon::join(
-        || mesh_sdf(&skull_sdf, &skull_bounds, &mesh_options(options.skull_voxel)),
+        || {
+            mesh_sdf(
+                &skull_sdf,
+                &skull_bounds,
+                &mesh_options(options.skull_voxel),
+            )
+        },
         || mesh_sdf(&skin_sdf, &skin_bounds, &mesh_options(options.skin_voxel)),
     );
     let mut masks = skull_masks(&skull, &skull_shape, &skin_shape);
@@ -116,7 +122,11 @@ enum SkullOwner {
 
 fn skull_owner(shape: &SkullShape, p: DVec3) -> SkullOwner {
     let q = shape.parts(p);
-    let solid = q.cranium.min(q.mandible).min(q.upper_teeth).min(q.lower_teeth);
+    let solid = q
+        .cranium
+        .min(q.mandible)
+        .min(q.upper_teeth)
+        .min(q.lower_teeth);
     // The surface is max(solid, −cavities); the largest term owns the vertex.
     let cuts = [
         (-q.cavity, SkullOwner::Inner),
@@ -127,7 +137,13 @@ fn skull_owner(shape: &SkullShape, p: DVec3) -> SkullOwner {
     let (cut, owner) = cuts
         .iter()
         .copied()
-        .fold((f64::NEG_INFINITY, SkullOwner::Inner), |a, b| if b.0 > a.0 { b } else { a });
+        .fold((f64::NEG_INFINITY, SkullOwner::Inner), |a, b| {
+            if b.0 > a.0 {
+                b
+            } else {
+                a
+            }
+        });
     if cut > solid {
         return owner;
     }
@@ -160,12 +176,18 @@ fn faces_skin(skull: &SkullShape, skin: &SkinShape, p: DVec3, n: DVec3) -> bool 
 }
 
 fn indices(flags: &[bool]) -> Vec<u32> {
-    (0..flags.len() as u32).filter(|&v| flags[v as usize]).collect()
+    (0..flags.len() as u32)
+        .filter(|&v| flags[v as usize])
+        .collect()
 }
 
 fn skull_masks(mesh: &TriMesh, shape: &SkullShape, skin: &SkinShape) -> BTreeMap<String, Vec<u32>> {
     let normals = mesh.vertex_normals();
-    let owners: Vec<SkullOwner> = mesh.positions.par_iter().map(|&p| skull_owner(shape, p)).collect();
+    let owners: Vec<SkullOwner> = mesh
+        .positions
+        .par_iter()
+        .map(|&p| skull_owner(shape, p))
+        .collect();
     let outer: Vec<bool> = (0..mesh.vertex_count())
         .into_par_iter()
         .map(|v| {
@@ -199,7 +221,11 @@ fn skin_masks(mesh: &TriMesh, shape: &SkinShape) -> BTreeMap<String, Vec<u32>> {
         .map(|&p| {
             let q = shape.parts(p);
             let rest = q.base.min(q.eyelids).min(q.neck);
-            let candidates = [(q.nose, Owner::Nose), (q.lips, Owner::Lips), (q.ears, Owner::Ears)];
+            let candidates = [
+                (q.nose, Owner::Nose),
+                (q.lips, Owner::Lips),
+                (q.ears, Owner::Ears),
+            ];
             candidates
                 .iter()
                 .copied()
@@ -214,14 +240,30 @@ fn skin_masks(mesh: &TriMesh, shape: &SkinShape) -> BTreeMap<String, Vec<u32>> {
     };
     let hairline_normal = DVec3::new(0.0, 1.0, -0.45).normalize();
     let hair = |p: DVec3| (p - DVec3::new(0.0, 50.0, 0.0)).dot(hairline_normal) > 0.0;
-    let flags = |f: &dyn Fn(usize) -> bool| indices(&(0..mesh.vertex_count()).map(f).collect::<Vec<_>>());
+    let flags =
+        |f: &dyn Fn(usize) -> bool| indices(&(0..mesh.vertex_count()).map(f).collect::<Vec<_>>());
     let p = &mesh.positions;
     BTreeMap::from([
-        ("skin_nose".to_string(), flags(&|v| owners[v] == Owner::Nose)),
-        ("skin_lips".to_string(), flags(&|v| owners[v] == Owner::Lips)),
-        ("skin_ears".to_string(), flags(&|v| owners[v] == Owner::Ears)),
-        ("skin_eyes".to_string(), flags(&|v| owners[v] == Owner::Face && eye_region(p[v]))),
-        ("skin_hair".to_string(), flags(&|v| owners[v] == Owner::Face && hair(p[v]))),
+        (
+            "skin_nose".to_string(),
+            flags(&|v| owners[v] == Owner::Nose),
+        ),
+        (
+            "skin_lips".to_string(),
+            flags(&|v| owners[v] == Owner::Lips),
+        ),
+        (
+            "skin_ears".to_string(),
+            flags(&|v| owners[v] == Owner::Ears),
+        ),
+        (
+            "skin_eyes".to_string(),
+            flags(&|v| owners[v] == Owner::Face && eye_region(p[v])),
+        ),
+        (
+            "skin_hair".to_string(),
+            flags(&|v| owners[v] == Owner::Face && hair(p[v])),
+        ),
     ])
 }
 
@@ -258,25 +300,56 @@ fn midline_extreme(sdf: &impl Fn(DVec3) -> f64, y0: f64, y1: f64, deepest: bool)
 fn landmarks(mesh: &TriMesh, sdf: &impl Fn(DVec3) -> f64, is_skin: bool) -> Vec<Landmark> {
     let s2 = std::f64::consts::FRAC_1_SQRT_2;
     let mut found: Vec<(&str, Option<DVec3>)> = vec![
-        ("vertex", ray_hit(sdf, DVec3::new(0.0, 250.0, -12.0), -DVec3::Y)),
-        ("opisthocranion", ray_hit(sdf, DVec3::new(0.0, 15.0, -250.0), DVec3::Z)),
+        (
+            "vertex",
+            ray_hit(sdf, DVec3::new(0.0, 250.0, -12.0), -DVec3::Y),
+        ),
+        (
+            "opisthocranion",
+            ray_hit(sdf, DVec3::new(0.0, 15.0, -250.0), DVec3::Z),
+        ),
         ("glabella", midline_extreme(sdf, -8.0, 10.0, false)),
         ("nasion", midline_extreme(sdf, -24.0, -4.0, true)),
         ("pogonion", midline_extreme(sdf, -136.0, -112.0, false)),
-        ("menton", ray_hit(sdf, DVec3::new(0.0, -300.0, 84.0), DVec3::Y)),
+        (
+            "menton",
+            ray_hit(sdf, DVec3::new(0.0, -300.0, 84.0), DVec3::Y),
+        ),
         (
             "gnathion",
-            ray_hit(sdf, DVec3::new(0.0, -128.0 - 150.0 * s2, 86.0 + 150.0 * s2), DVec3::new(0.0, s2, -s2)),
+            ray_hit(
+                sdf,
+                DVec3::new(0.0, -128.0 - 150.0 * s2, 86.0 + 150.0 * s2),
+                DVec3::new(0.0, s2, -s2),
+            ),
         ),
-        ("porion_left", ray_hit(sdf, DVec3::new(250.0, -28.0, -6.0), -DVec3::X)),
-        ("porion_right", ray_hit(sdf, DVec3::new(-250.0, -28.0, -6.0), DVec3::X)),
-        ("zygion_left", ray_hit(sdf, DVec3::new(250.0, -38.0, 30.0), -DVec3::X)),
-        ("zygion_right", ray_hit(sdf, DVec3::new(-250.0, -38.0, 30.0), DVec3::X)),
+        (
+            "porion_left",
+            ray_hit(sdf, DVec3::new(250.0, -28.0, -6.0), -DVec3::X),
+        ),
+        (
+            "porion_right",
+            ray_hit(sdf, DVec3::new(-250.0, -28.0, -6.0), DVec3::X),
+        ),
+        (
+            "zygion_left",
+            ray_hit(sdf, DVec3::new(250.0, -38.0, 30.0), -DVec3::X),
+        ),
+        (
+            "zygion_right",
+            ray_hit(sdf, DVec3::new(-250.0, -38.0, 30.0), DVec3::X),
+        ),
     ];
     if is_skin {
         found.push(("pronasale", midline_extreme(sdf, -70.0, -20.0, false)));
-        found.push(("labrale_superius", ray_hit(sdf, DVec3::new(0.0, -84.0, 250.0), -DVec3::Z)));
-        found.push(("labrale_inferius", ray_hit(sdf, DVec3::new(0.0, -101.0, 250.0), -DVec3::Z)));
+        found.push((
+            "labrale_superius",
+            ray_hit(sdf, DVec3::new(0.0, -84.0, 250.0), -DVec3::Z),
+        ));
+        found.push((
+            "labrale_inferius",
+            ray_hit(sdf, DVec3::new(0.0, -101.0, 250.0), -DVec3::Z),
+        ));
     }
     found
         .into_iter()

@@ -34,15 +34,34 @@ fn template_meshes_are_closed_single_component_manifolds() {
     }
     // Proportions: head ≈ 150–180 × 230–250 × 220–240 mm (with ears and nose).
     let e = pair.skin.bounding_box().extent();
-    assert!((150.0..185.0).contains(&e.x) && (225.0..255.0).contains(&e.y) && (210.0..245.0).contains(&e.z), "{e}");
+    assert!(
+        (150.0..185.0).contains(&e.x)
+            && (225.0..255.0).contains(&e.y)
+            && (210.0..245.0).contains(&e.z),
+        "{e}"
+    );
 }
 
 #[test]
 fn masks_are_non_empty_and_disjoint_where_they_should_be() {
     let pair = coarse();
-    for name in ["skull_outer", "skull_teeth", "skull_inner", "skull_eval", "skin_eyes", "skin_ears", "skin_hair", "skin_nose", "skin_lips"] {
+    for name in [
+        "skull_outer",
+        "skull_teeth",
+        "skull_inner",
+        "skull_eval",
+        "skin_eyes",
+        "skin_ears",
+        "skin_hair",
+        "skin_nose",
+        "skin_lips",
+    ] {
         assert!(!pair.masks[name].is_empty(), "{name} empty");
-        let bound = if name.starts_with("skull") { pair.skull.vertex_count() } else { pair.skin.vertex_count() };
+        let bound = if name.starts_with("skull") {
+            pair.skull.vertex_count()
+        } else {
+            pair.skin.vertex_count()
+        };
         assert!(pair.masks[name].iter().all(|&v| (v as usize) < bound));
     }
     let outer = mask(pair, "skull_outer");
@@ -63,13 +82,20 @@ fn masks_are_non_empty_and_disjoint_where_they_should_be() {
 #[test]
 fn landmarks_are_on_the_meshes_and_anatomically_ordered() {
     let pair = coarse();
-    let get = |list: &[Landmark], name: &str| list.iter().find(|l| l.name == name).map(|l| l.position).unwrap();
+    let get = |list: &[Landmark], name: &str| {
+        list.iter()
+            .find(|l| l.name == name)
+            .map(|l| l.position)
+            .unwrap()
+    };
     for list in [&pair.skull_landmarks, &pair.skin_landmarks] {
         assert!(get(list, "porion_left").x > 50.0 && get(list, "porion_right").x < -50.0);
         assert!(get(list, "vertex").y > get(list, "nasion").y);
         assert!(get(list, "nasion").y > get(list, "gnathion").y);
     }
-    assert!(get(&pair.skin_landmarks, "pronasale").z > get(&pair.skin_landmarks, "nasion").z + 10.0);
+    assert!(
+        get(&pair.skin_landmarks, "pronasale").z > get(&pair.skin_landmarks, "nasion").z + 10.0
+    );
     // Soft tissue lies in front of bone.
     assert!(get(&pair.skin_landmarks, "nasion").z > get(&pair.skull_landmarks, "nasion").z);
 }
@@ -84,14 +110,23 @@ fn truth_tissue_thickness_stays_above_the_floor_and_varies() {
         let subject = population.subject(7, index);
         assert_eq!(subject.skull.vertex_count(), pair.skull.vertex_count());
         assert_eq!(subject.skin.faces, pair.skin.faces);
-        let outer: Vec<f64> = pair.masks["skull_outer"].iter().map(|&v| subject.radii[v as usize]).collect();
+        let outer: Vec<f64> = pair.masks["skull_outer"]
+            .iter()
+            .map(|&v| subject.radii[v as usize])
+            .collect();
         assert!(outer.iter().all(|r| r.is_finite()));
         let min = outer.iter().copied().fold(f64::INFINITY, f64::min);
         assert!(min > 1.0, "subject {index}: thinnest tissue {min} mm");
-        assert!(subject.radii.iter().filter(|r| r.is_nan()).count() + outer.len() == subject.radii.len());
+        assert!(
+            subject.radii.iter().filter(|r| r.is_nan()).count() + outer.len()
+                == subject.radii.len()
+        );
         means.push(outer.iter().sum::<f64>() / outer.len() as f64);
     }
-    assert!(means.windows(2).any(|w| (w[0] - w[1]).abs() > 0.2), "{means:?}");
+    assert!(
+        means.windows(2).any(|w| (w[0] - w[1]).abs() > 0.2),
+        "{means:?}"
+    );
 }
 
 #[test]
@@ -111,7 +146,11 @@ fn subjects_are_determined_by_seed_and_index() {
 fn distances_back(scan: &Scan, truth: &crate::mesh::TriMesh) -> Vec<f64> {
     let bvh = Bvh::new(truth);
     let back = scan.scan_from_truth.inverse();
-    scan.mesh.positions.iter().map(|&p| bvh.closest_point(back.apply(p)).unwrap().distance).collect()
+    scan.mesh
+        .positions
+        .iter()
+        .map(|&p| bvh.closest_point(back.apply(p)).unwrap().distance)
+        .collect()
 }
 
 #[test]
@@ -120,7 +159,12 @@ fn poses_map_observations_back_onto_the_truth_and_noise_matches() {
     let subject = Population::new(pair, &PopulationOptions::default()).subject(5, 0);
     let landmarks = LandmarkVertices::new(pair);
     let clean = observe(&subject, &landmarks, &coarse_observation(0.0), 5, 0);
-    for (scan, truth) in [(&clean.pair_skull, &subject.skull), (&clean.pair_skin, &subject.skin), (&clean.head, &subject.skin), (&clean.skull, &subject.skull)] {
+    for (scan, truth) in [
+        (&clean.pair_skull, &subject.skull),
+        (&clean.pair_skin, &subject.skin),
+        (&clean.head, &subject.skin),
+        (&clean.skull, &subject.skull),
+    ] {
         let d = distances_back(scan, truth);
         let mean = d.iter().sum::<f64>() / d.len() as f64;
         assert!(mean < 0.25, "re-meshing error {mean} mm");
@@ -128,17 +172,38 @@ fn poses_map_observations_back_onto_the_truth_and_noise_matches() {
         assert_ne!(scan.mesh.vertex_count(), truth.vertex_count());
     }
     assert!(edge_manifold_report(&clean.skull.mesh).is_closed());
-    assert!(!edge_manifold_report(&clean.head.mesh).is_closed(), "face scan has a boundary");
+    assert!(
+        !edge_manifold_report(&clean.head.mesh).is_closed(),
+        "face scan has a boundary"
+    );
     let sigma = 0.6;
     let noisy = observe(&subject, &landmarks, &coarse_observation(sigma), 5, 0);
     let d = distances_back(&noisy.skull, &subject.skull);
     let mean = d.iter().sum::<f64>() / d.len() as f64;
     let expected = sigma * (2.0 / std::f64::consts::PI).sqrt();
-    assert!((mean - expected).abs() < 0.15 * expected + 0.05, "mean |d| {mean}, expected {expected}");
+    assert!(
+        (mean - expected).abs() < 0.15 * expected + 0.05,
+        "mean |d| {mean}, expected {expected}"
+    );
     // Landmarks follow the pose.
-    let nasion = noisy.pair_skin.landmarks.iter().find(|l| l.name == "nasion").unwrap();
-    let back = noisy.pair_skin.scan_from_truth.inverse().apply(nasion.position);
-    assert!(Bvh::new(&subject.skin).closest_point(back).unwrap().distance < 1e-6);
+    let nasion = noisy
+        .pair_skin
+        .landmarks
+        .iter()
+        .find(|l| l.name == "nasion")
+        .unwrap();
+    let back = noisy
+        .pair_skin
+        .scan_from_truth
+        .inverse()
+        .apply(nasion.position);
+    assert!(
+        Bvh::new(&subject.skin)
+            .closest_point(back)
+            .unwrap()
+            .distance
+            < 1e-6
+    );
 }
 
 #[test]
@@ -148,14 +213,27 @@ fn dataset_bytes_depend_only_on_the_seed() {
         subjects: 2,
         seed,
         observation: coarse_observation(0.1),
-        ct: Some(CtOptions { voxel: 4.0, ..CtOptions::default() }),
+        ct: Some(CtOptions {
+            voxel: 4.0,
+            ..CtOptions::default()
+        }),
         ..DatasetOptions::default()
     };
     let dirs: Vec<_> = (0..3).map(|_| tempfile::tempdir().unwrap()).collect();
     for (dir, seed) in dirs.iter().zip([9, 9, 10]) {
         write_dataset(dir.path(), pair, &options(seed), |_| {}).unwrap();
     }
-    let files = ["dataset.json", "truth/001/skull.ply", "truth/002/radii.txt", "pairs/p001/skin.ply", "heads/h002.ply", "skulls/s001.ply", "truth/001/pose.json", "ct/p001.nii.gz", "template/masks/skull_outer.txt"];
+    let files = [
+        "dataset.json",
+        "truth/001/skull.ply",
+        "truth/002/radii.txt",
+        "pairs/p001/skin.ply",
+        "heads/h002.ply",
+        "skulls/s001.ply",
+        "truth/001/pose.json",
+        "ct/p001.nii.gz",
+        "template/masks/skull_outer.txt",
+    ];
     for file in files {
         let a = std::fs::read(dirs[0].path().join(file)).unwrap();
         let b = std::fs::read(dirs[1].path().join(file)).unwrap();
@@ -164,7 +242,9 @@ fn dataset_bytes_depend_only_on_the_seed() {
     let a = std::fs::read(dirs[0].path().join("truth/001/skull.ply")).unwrap();
     let c = std::fs::read(dirs[2].path().join("truth/001/skull.ply")).unwrap();
     assert_ne!(a, c);
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(dirs[0].path().join("dataset.json")).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dirs[0].path().join("dataset.json")).unwrap())
+            .unwrap();
     assert_eq!(json["pairs"].as_array().unwrap().len(), 2);
     assert_eq!(json["split"]["test"].as_array().unwrap().len(), 1);
     let radii = std::fs::read_to_string(dirs[0].path().join("truth/001/radii.txt")).unwrap();
@@ -178,12 +258,24 @@ fn a_user_template_pair_of_spheres_gives_consistent_subjects() {
     let pair = TemplatePair::from_meshes(skull, skin, Default::default(), Vec::new(), Vec::new());
     assert!(pair.mandible.is_none());
     let outer = &pair.masks["skull_outer"];
-    assert_eq!(outer.len(), pair.skull.vertex_count(), "every vertex of a sphere faces the skin");
+    assert_eq!(
+        outer.len(),
+        pair.skull.vertex_count(),
+        "every vertex of a sphere faces the skin"
+    );
     assert!(!pair.masks["skull_eval"].is_empty());
     let subject = generate_subject(&pair, &PopulationOptions::default(), 1, 0);
-    let radii: Vec<f64> = subject.radii.iter().copied().filter(|r| r.is_finite()).collect();
+    let radii: Vec<f64> = subject
+        .radii
+        .iter()
+        .copied()
+        .filter(|r| r.is_finite())
+        .collect();
     let mean = radii.iter().sum::<f64>() / radii.len() as f64;
-    assert!(radii.iter().all(|&r| r > 1.5) && (4.0..14.0).contains(&mean), "mean {mean}");
+    assert!(
+        radii.iter().all(|&r| r > 1.5) && (4.0..14.0).contains(&mean),
+        "mean {mean}"
+    );
 }
 
 #[test]
@@ -200,7 +292,12 @@ fn the_bielefeld_mean_pair_works_as_a_template() {
     let outer = pair.masks["skull_outer"].len();
     assert!(outer > pair.skull.vertex_count() / 12, "outer {outer}");
     let subject = generate_subject(&pair, &PopulationOptions::default(), 2, 0);
-    let mut radii: Vec<f64> = subject.radii.iter().copied().filter(|r| r.is_finite()).collect();
+    let mut radii: Vec<f64> = subject
+        .radii
+        .iter()
+        .copied()
+        .filter(|r| r.is_finite())
+        .collect();
     radii.sort_by(f64::total_cmp);
     let median = radii[radii.len() / 2];
     assert!((3.0..20.0).contains(&median), "median FSTT {median} mm");
@@ -211,7 +308,16 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
     let pair = coarse();
     let pose = crate::procrustes::Similarity::identity();
     let mut rng = crate::rng::Rng::new(1);
-    let volume = ct::synthesize_ct(&pair.skull, &pair.skin, &pose, &CtOptions { voxel: 3.0, ..CtOptions::default() }, &mut rng);
+    let volume = ct::synthesize_ct(
+        &pair.skull,
+        &pair.skin,
+        &pose,
+        &CtOptions {
+            voxel: 3.0,
+            ..CtOptions::default()
+        },
+        &mut rng,
+    );
     let [nx, ny, _] = volume.dims;
     let at = |p: glam::DVec3| {
         let o = glam::DVec3::from_array(volume.origin);
@@ -220,7 +326,12 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
     };
     assert!(at(glam::DVec3::from_array(volume.origin)) < -900);
     // Inside the vault wall (outer table ≈ 6.5 mm thick at the top, y ≈ 84).
-    let top = pair.skull_landmarks.iter().find(|l| l.name == "vertex").unwrap().position;
+    let top = pair
+        .skull_landmarks
+        .iter()
+        .find(|l| l.name == "vertex")
+        .unwrap()
+        .position;
     let bone = at(top - glam::DVec3::Y * 3.0);
     assert!(bone > 500, "bone {bone}");
     // The brain cavity counts as soft tissue in this phantom.
@@ -270,14 +381,36 @@ fn debug_render(mesh: &crate::mesh::TriMesh, stem: &str) {
         };
         for f in 0..mesh.face_count() {
             let t = mesh.triangle(f).map(to_px);
-            let minx = t.iter().map(|q| q.0).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-            let maxx = t.iter().map(|q| q.0).fold(f64::NEG_INFINITY, f64::max).ceil().min(w as f64 - 1.0) as usize;
-            let miny = t.iter().map(|q| q.1).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-            let maxy = t.iter().map(|q| q.1).fold(f64::NEG_INFINITY, f64::max).ceil().min(h as f64 - 1.0) as usize;
+            let minx = t
+                .iter()
+                .map(|q| q.0)
+                .fold(f64::INFINITY, f64::min)
+                .floor()
+                .max(0.0) as usize;
+            let maxx = t
+                .iter()
+                .map(|q| q.0)
+                .fold(f64::NEG_INFINITY, f64::max)
+                .ceil()
+                .min(w as f64 - 1.0) as usize;
+            let miny = t
+                .iter()
+                .map(|q| q.1)
+                .fold(f64::INFINITY, f64::min)
+                .floor()
+                .max(0.0) as usize;
+            let maxy = t
+                .iter()
+                .map(|q| q.1)
+                .fold(f64::NEG_INFINITY, f64::max)
+                .ceil()
+                .min(h as f64 - 1.0) as usize;
             for y in miny..=maxy {
                 for x in minx..=maxx {
                     let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
-                    let e = |a: (f64, f64, f64), b: (f64, f64, f64)| (b.0 - a.0) * (py - a.1) - (b.1 - a.1) * (px - a.0);
+                    let e = |a: (f64, f64, f64), b: (f64, f64, f64)| {
+                        (b.0 - a.0) * (py - a.1) - (b.1 - a.1) * (px - a.0)
+                    };
                     let (w0, w1, w2) = (e(t[1], t[2]), e(t[2], t[0]), e(t[0], t[1]));
                     let area = w0 + w1 + w2;
                     if area.abs() < 1e-12 {
@@ -306,7 +439,10 @@ fn debug_render(mesh: &crate::mesh::TriMesh, stem: &str) {
                     let dx = if dx.is_finite() { dx } else { 0.0 };
                     let dy = if dy.is_finite() { dy } else { 0.0 };
                     let n = glam::DVec3::new(-dx, dy, 1.0).normalize();
-                    img[y * w + x] = (40.0 + 200.0 * n.dot(glam::DVec3::new(-0.4, 0.5, 0.77).normalize()).max(0.0)) as u8;
+                    img[y * w + x] = (40.0
+                        + 200.0
+                            * n.dot(glam::DVec3::new(-0.4, 0.5, 0.77).normalize())
+                                .max(0.0)) as u8;
                 }
             }
         }

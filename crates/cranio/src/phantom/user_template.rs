@@ -30,9 +30,16 @@ impl TemplatePair {
     ) -> TemplatePair {
         let mut derived = BTreeMap::new();
         if !masks.contains_key("skull_outer") {
-            derived.insert("skull_outer".to_string(), outer_by_mutual_nearest(&skull, &skin));
+            derived.insert(
+                "skull_outer".to_string(),
+                outer_by_mutual_nearest(&skull, &skin),
+            );
         }
-        let outer = masks.get("skull_outer").or(derived.get("skull_outer")).cloned().unwrap_or_default();
+        let outer = masks
+            .get("skull_outer")
+            .or(derived.get("skull_outer"))
+            .cloned()
+            .unwrap_or_default();
         if !masks.contains_key("skull_eval") {
             let b = skull.bounding_box();
             let top = b.max.y - 0.2 * b.extent().y;
@@ -124,7 +131,10 @@ fn mandible_by_components(skull: &TriMesh) -> Option<Mandible> {
         return None;
     }
     Some(Mandible {
-        skull_weights: ids.iter().map(|&c| if c == jaw { 1.0 } else { 0.0 }).collect(),
+        skull_weights: ids
+            .iter()
+            .map(|&c| if c == jaw { 1.0 } else { 0.0 })
+            .collect(),
         hinge_point: 0.5 * (left + right),
         hinge_axis: axis,
     })
