@@ -151,11 +151,8 @@ pub fn observe(
             Some(acc.map_or(z, |a| a.max(z)))
         })
         .unwrap_or_else(|| subject.skin.bounding_box().center().z);
-    let face = front_of_head(
-        &add_normal_noise(&skin, options.noise_sigma, &mut rng),
-        options.face_cone_degrees,
-        ear_z + 15.0,
-    );
+    let noisy_skin = add_normal_noise(&skin, options.noise_sigma, &mut rng);
+    let face = front_of_head(&skin, &noisy_skin, options.face_cone_degrees, ear_z + 15.0);
     let head = posed(face, head_pose, &skin_landmarks);
 
     // Surface scan of the skull.
@@ -232,25 +229,18 @@ fn cut_calvaria(mesh: &TriMesh, rng: &mut Rng) -> TriMesh {
     super::meshing::drop_small_components(&clean::submesh(mesh, &keep).0, 0.01)
 }
 
-/// The front of a head: faces whose normal is within `cone_degrees` of +z, in front of
-/// `z > z_min` (ears and back cut), without the flat neck cap; largest component.
-fn front_of_head(mesh: &TriMesh, cone_degrees: f64, z_min: f64) -> TriMesh {
+/// The front of a head, selected on the clean `mesh` and cut from `noisy` (same topology): faces
+/// whose three vertices have a (smoothed) normal within `cone_degrees` of +z, lie in front of
+/// `z > z_min` (ears and back cut) and are not on the flat neck cap; largest component.
+fn front_of_head(mesh: &TriMesh, noisy: &TriMesh, cone_degrees: f64, z_min: f64) -> TriMesh {
     let cos = cone_degrees.to_radians().cos();
-    let normals = mesh.face_normals();
-    let faces: Vec<[u32; 3]> = mesh
-        .faces
-        .iter()
-        .zip(&normals)
-        .filter(|(f, n)| {
-            n.z > cos && n.y > -0.9 && f.iter().all(|&v| mesh.positions[v as usize].z > z_min)
-        })
-        .map(|(f, _)| *f)
+    let normals = mesh.vertex_normals();
+    let smooth = |values: Vec<f64>| super::population::smooth_vertex_values(mesh, &values, 4);
+    let nz = smooth(normals.iter().map(|n| n.z).collect());
+    let ny = smooth(normals.iter().map(|n| n.y).collect());
+    let keep: Vec<bool> = (0..mesh.vertex_count())
+        .map(|v| nz[v] > cos && ny[v] > -0.9 && mesh.positions[v].z > z_min)
         .collect();
-    let cut = TriMesh {
-        positions: mesh.positions.clone(),
-        faces,
-        colors: None,
-    };
-    let (cut, _) = clean::remove_unreferenced(&cut);
+    let (cut, _) = clean::submesh(noisy, &keep);
     super::meshing::largest_component(&cut)
 }

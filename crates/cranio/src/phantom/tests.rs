@@ -214,7 +214,7 @@ fn dataset_bytes_depend_only_on_the_seed() {
         seed,
         observation: coarse_observation(0.1),
         ct: Some(CtOptions {
-            voxel: 4.0,
+            voxel: 6.0,
             ..CtOptions::default()
         }),
         ..DatasetOptions::default()
