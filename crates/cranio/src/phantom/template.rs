@@ -12,6 +12,12 @@
 //!   `skin_eyes`: vertices in the eye regions in front of the orbits; `skin_hair`: vertices above
 //!   a plane tilted from the forehead hairline to the occiput, ears excluded.
 //!
+//! Topology (default options): both meshes are closed, consistently oriented, one component; the
+//! skull has genus 3 (Euler characteristic −4: handles where the zygomatic arches, rami and
+//! temporal blocks fuse), the skin genus 2 (the ears' smooth union). Coarser options may add
+//! handles. Marching-cubes samples are pushed off the iso-value by 12 % of a voxel (no slivers),
+//! then 4 Taubin λ|μ iterations and 3 Newton projections onto the SDF's zero set.
+//!
 //! Landmarks are found by rays against the SDFs (or, for the deepest / most prominent midline
 //! points, by the extreme of a fan of rays) and snapped to the nearest mesh vertex.
 
