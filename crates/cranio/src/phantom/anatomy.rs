@@ -276,7 +276,7 @@ impl SkinShape {
             bump(v(0.0, -150.0, 40.0), 30.0, 10.0), // under the jaw
         ];
         for center in mirrored(v(48.0, -62.0, 55.0)) {
-            bumps.push(bump(center, 22.0, 16.0)); // cheeks ≈ 20 mm
+            bumps.push(bump(center, 22.0, 20.0)); // cheeks ≈ 20 mm (measured region mean)
         }
         Self {
             skull: SkullShape::new(),
