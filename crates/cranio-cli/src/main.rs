@@ -24,6 +24,8 @@ enum Command {
     Info(commands::info::InfoArgs),
     /// Convert a mesh between PLY, OBJ, OFF and STL (format from the file extensions).
     Convert(commands::convert::ConvertArgs),
+    /// Write a synthetic dataset (template pair, CT pairs, face and skull scans, ground truth).
+    Phantom(commands::phantom::PhantomArgs),
 }
 
 /// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
@@ -47,6 +49,7 @@ fn main() -> std::process::ExitCode {
     let result = match &cli.command {
         Command::Info(args) => commands::info::run(args),
         Command::Convert(args) => commands::convert::run(args),
+        Command::Phantom(args) => commands::phantom::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

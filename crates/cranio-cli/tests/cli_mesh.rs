@@ -44,7 +44,11 @@ fn convert_round_trips_all_formats_and_info_reports_counts() {
     for name in ["a.obj", "b.off", "c.stl", "d.ply"] {
         let next = dir.path().join(name);
         let out = cranio(&["convert", path_str(&previous), path_str(&next)]);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         previous = next;
     }
     let back = cranio::io::read_mesh(&previous).unwrap();

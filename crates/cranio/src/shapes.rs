@@ -115,7 +115,12 @@ fn quad_faces(nu: u32, nv: u32, index: impl Fn(u32, u32) -> u32) -> Vec<[u32; 3]
     let mut faces = Vec::with_capacity((2 * nu * nv) as usize);
     for i in 0..nu {
         for j in 0..nv {
-            let (a, b, c, d) = (index(i, j), index(i + 1, j), index(i + 1, j + 1), index(i, j + 1));
+            let (a, b, c, d) = (
+                index(i, j),
+                index(i + 1, j),
+                index(i + 1, j + 1),
+                index(i, j + 1),
+            );
             faces.push([a, b, c]);
             faces.push([a, c, d]);
         }
