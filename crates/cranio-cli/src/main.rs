@@ -26,6 +26,8 @@ enum Command {
     Convert(commands::convert::ConvertArgs),
     /// Write a synthetic dataset (template pair, CT pairs, face and skull scans, ground truth).
     Phantom(commands::phantom::PhantomArgs),
+    /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
+    Render(commands::render::RenderArgs),
 }
 
 /// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(args) => commands::info::run(args),
         Command::Convert(args) => commands::convert::run(args),
         Command::Phantom(args) => commands::phantom::run(args),
+        Command::Render(args) => commands::render::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -16,6 +16,7 @@
 //! - [`procrustes`]: weighted rigid / similarity alignment (Umeyama).
 //! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
+//! - [`render`]: offline software rendering (z-buffer, Lambert) of meshes to images.
 //!
 //! Data:
 //! - [`phantom`]: built-in template pair, synthetic subjects with known truth, scanner-like
@@ -27,6 +28,7 @@ pub mod marching_cubes;
 pub mod mesh;
 pub mod phantom;
 pub mod procrustes;
+pub mod render;
 pub mod rng;
 pub mod shapes;
 pub mod solve;

@@ -6,7 +6,8 @@
 //! - [`write_mesh`] (binary PLY for `.ply`) and [`write_mesh_with`] ([`WriteOptions`]): a mesh
 //!   into a file, atomically;
 //! - [`write_atomic`] / [`write_text_atomic`]: any output through a temp file in the target folder
-//!   and a rename, so that a failed run leaves no half-written file.
+//!   and a rename, so that a failed run leaves no half-written file;
+//! - [`write_png`]: a rendered [`crate::render::Image`]; [`nifti`]: synthetic CT volumes.
 //!
 //! Each format module ([`ply`], [`obj`], [`stl`], [`off`]) has `parse(bytes, name)`,
 //! `read(reader, name)` and `write(writer, mesh, options)`, so that tests need no files.
@@ -33,9 +34,11 @@ pub mod obj;
 pub mod off;
 mod parse;
 pub mod ply;
+mod png;
 pub mod stl;
 
 pub use atomic::{write_atomic, write_text_atomic};
+pub use png::write_png;
 
 use crate::mesh::TriMesh;
 use std::path::Path;
