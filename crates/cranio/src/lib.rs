@@ -16,7 +16,12 @@
 //! - [`procrustes`]: weighted rigid / similarity alignment (Umeyama).
 //! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
+//!
+//! FSTT (§4):
+//! - [`sphere_mesh`]: exact wedge distance (Eq. 1), sphere-mesh / union-of-spheres SDF and offset surface (§4.1).
+//! - [`fstt`]: outer-skull region, initial radii, harmonic fill and the Eq. 2 radii optimisation (§4.2).
 
+pub mod fstt;
 pub mod io;
 pub mod laplace;
 pub mod marching_cubes;
@@ -26,6 +31,7 @@ pub mod rng;
 pub mod shapes;
 pub mod solve;
 pub mod spatial;
+pub mod sphere_mesh;
 
 pub use glam::DVec3;
 pub use mesh::TriMesh;

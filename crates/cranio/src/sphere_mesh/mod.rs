@@ -1,0 +1,326 @@
+//! FSTT offset of a skull as a sphere-mesh (§4.1, Eq. 1) or as a union of spheres ([GBA*18]).
+//!
+//! The facial soft tissue is one thickness radius per outer-skull vertex. Every skull triangle
+//! whose three corners carry a radius, convolved with the barycentrically interpolated sphere, is
+//! a *wedge* ([`wedge`]: exact closed-form distance, see its docs); the offset surface is the zero
+//! set of the minimum wedge signed distance (Eq. 1), extracted by marching cubes ([`offset`]).
+//!
+//! Entry points:
+//! - [`SphereMesh::new`] (wedges) / [`SphereMesh::union_of_spheres`] (one sphere per vertex, the
+//!   baseline) from a `#V` skull and `#V` radii (`NaN` = vertex without radius);
+//! - [`SphereMesh::signed_distance`], [`SphereMesh::signed_distance_clamped`] (narrow band),
+//!   [`SphereMesh::closest`] (closest sphere-mesh point `s = c + r (p − c)/‖p − c‖` with its
+//!   triangle and barycentric coordinates, §4.2), all pruned by a BVH over the primitives'
+//!   sphere-swept boxes;
+//! - [`offset_surface`] / [`sphere_mesh_offset`]: grid evaluation + marching cubes, outer
+//!   component only ([`OffsetOptions`]).
+//!
+//! Radius floor: every radius is raised to [`SphereMeshOptions::radius_floor`] (default
+//! [`RADIUS_FLOOR`] = 0.5 mm) when the sphere-mesh is built, so PCA instances whose radii dip
+//! below zero still give a valid offset.
+
+mod bvh;
+pub mod offset;
+#[cfg(test)]
+mod tests;
+pub mod wedge;
+
+pub(crate) use bvh::{ray_triangle, SphereBvh};
+pub use offset::{offset_surface, sphere_mesh_offset, OffsetOptions, OffsetSurface, Pruning};
+pub use wedge::{Wedge, WedgeHit};
+
+use crate::mesh::{Aabb, TriMesh};
+use glam::DVec3;
+
+/// Smallest radius a sphere-mesh uses, in mm (documented floor of §4.2 radii and PCA instances).
+pub const RADIUS_FLOOR: f64 = 0.5;
+
+/// Why a sphere-mesh could not be built.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SphereMeshError {
+    /// The radii do not match the skull's vertices.
+    #[error("{radii} radii for a skull of {vertices} vertices")]
+    RadiusCount { radii: usize, vertices: usize },
+    /// No triangle (or vertex, for a union of spheres) carries radii.
+    #[error("no skull {what} carries a radius: the FSTT region is empty")]
+    Empty { what: &'static str },
+    /// A radius or position is infinite.
+    #[error("vertex {vertex} has a non-finite position or an infinite radius")]
+    NonFinite { vertex: usize },
+}
+
+/// Options of [`SphereMesh::new`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SphereMeshOptions {
+    /// Radii below this are raised to it (mm); default [`RADIUS_FLOOR`].
+    pub radius_floor: f64,
+}
+
+impl Default for SphereMeshOptions {
+    fn default() -> Self {
+        Self {
+            radius_floor: RADIUS_FLOOR,
+        }
+    }
+}
+
+/// Which primitives a [`SphereMesh`] is made of.
+#[derive(Clone, Debug)]
+enum Primitives {
+    /// One wedge per skull triangle with three radii (Eq. 1).
+    Wedges(Vec<Wedge>),
+    /// One sphere per vertex with a radius: `(centre, radius)`.
+    Spheres(Vec<(DVec3, f64)>),
+}
+
+/// The closest point of a sphere-mesh to a query.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SphereMeshHit {
+    /// Primitive index: for wedges the skull face index, for spheres the skull vertex index.
+    pub source: u32,
+    /// Minimiser on that primitive (for spheres: barycentric `[1, 0, 0]`).
+    pub hit: WedgeHit,
+    /// Closest point on the sphere-mesh surface.
+    pub point: DVec3,
+    /// Outward unit normal there.
+    pub normal: DVec3,
+}
+
+/// A skull with FSTT radii as an implicit surface: wedges (§4.1) or a union of spheres.
+#[derive(Clone, Debug)]
+pub struct SphereMesh {
+    primitives: Primitives,
+    /// Skull face (wedges) or vertex (spheres) index of each primitive.
+    sources: Vec<u32>,
+    /// Bounding sphere `(centre, radius)` of each primitive: a leaf-level lower bound.
+    bounding: Vec<(DVec3, f64)>,
+    bvh: SphereBvh,
+    bounds: Aabb,
+}
+
+impl SphereMesh {
+    /// The sphere-mesh of `skull` (`#V` vertices) with `radii` (`#V`; `NaN` = no radius): one wedge
+    /// per face whose three corners have radii. Radii are raised to the floor.
+    ///
+    /// # Errors
+    /// [`SphereMeshError`] for a radius count mismatch, infinite data, or no wedge at all.
+    pub fn new(
+        skull: &TriMesh,
+        radii: &[f64],
+        options: &SphereMeshOptions,
+    ) -> Result<Self, SphereMeshError> {
+        let radii = checked_radii(skull, radii, options)?;
+        let mut wedges = Vec::new();
+        let mut sources = Vec::new();
+        for (f, face) in skull.faces.iter().enumerate() {
+            let r = face.map(|v| radii[v as usize]);
+            if r.iter().all(|r| !r.is_nan()) {
+                wedges.push(Wedge::new(skull.triangle(f), r));
+                sources.push(f as u32);
+            }
+        }
+        if wedges.is_empty() {
+            return Err(SphereMeshError::Empty { what: "triangle" });
+        }
+        let bounding = wedges
+            .iter()
+            .map(|w| {
+                let centre = (w.corners[0] + w.corners[1] + w.corners[2]) / 3.0;
+                let reach = (0..3)
+                    .map(|k| (w.corners[k] - centre).length() + w.radii[k])
+                    .fold(0.0, f64::max);
+                (centre, reach)
+            })
+            .collect();
+        let boxes: Vec<(Aabb, f64)> = wedges
+            .iter()
+            .map(|w| (Aabb::from_points(&w.corners), max3(w.radii)))
+            .collect();
+        Ok(Self::assemble(
+            Primitives::Wedges(wedges),
+            sources,
+            bounding,
+            &boxes,
+        ))
+    }
+
+    /// The union of spheres of [GBA*18]: one sphere per vertex with a radius (the baseline).
+    ///
+    /// # Errors
+    /// As [`SphereMesh::new`].
+    pub fn union_of_spheres(
+        skull: &TriMesh,
+        radii: &[f64],
+        options: &SphereMeshOptions,
+    ) -> Result<Self, SphereMeshError> {
+        let radii = checked_radii(skull, radii, options)?;
+        let (spheres, sources): (Vec<(DVec3, f64)>, Vec<u32>) = radii
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| !r.is_nan())
+            .map(|(v, &r)| ((skull.positions[v], r), v as u32))
+            .unzip();
+        if spheres.is_empty() {
+            return Err(SphereMeshError::Empty { what: "vertex" });
+        }
+        let boxes: Vec<(Aabb, f64)> = spheres
+            .iter()
+            .map(|&(c, r)| (Aabb::from_points(&[c]), r))
+            .collect();
+        let bounding = spheres.clone();
+        Ok(Self::assemble(
+            Primitives::Spheres(spheres),
+            sources,
+            bounding,
+            &boxes,
+        ))
+    }
+
+    fn assemble(
+        primitives: Primitives,
+        sources: Vec<u32>,
+        bounding: Vec<(DVec3, f64)>,
+        boxes: &[(Aabb, f64)],
+    ) -> Self {
+        let bounds = boxes
+            .iter()
+            .fold(Aabb::EMPTY, |acc, (b, r)| acc.union(b.expanded(*r)));
+        Self {
+            primitives,
+            sources,
+            bounding,
+            bvh: SphereBvh::new(boxes),
+            bounds,
+        }
+    }
+
+    /// Number of primitives (wedges or spheres).
+    pub fn len(&self) -> usize {
+        self.sources.len()
+    }
+
+    /// Whether there are no primitives (never true for a successfully built sphere-mesh).
+    pub fn is_empty(&self) -> bool {
+        self.sources.is_empty()
+    }
+
+    /// Box holding the whole offset volume (skeletons grown by their radii).
+    pub fn bounds(&self) -> Aabb {
+        self.bounds
+    }
+
+    /// Skull face (wedges) or vertex (spheres) index of every primitive.
+    pub fn sources(&self) -> &[u32] {
+        &self.sources
+    }
+
+    /// The wedges (empty for a union of spheres).
+    pub fn wedges(&self) -> &[Wedge] {
+        match &self.primitives {
+            Primitives::Wedges(w) => w,
+            Primitives::Spheres(_) => &[],
+        }
+    }
+
+    #[inline]
+    fn primitive_closest(&self, k: u32, x: DVec3) -> WedgeHit {
+        match &self.primitives {
+            Primitives::Wedges(w) => w[k as usize].closest(x),
+            Primitives::Spheres(s) => {
+                let (c, r) = s[k as usize];
+                WedgeHit {
+                    distance: (x - c).length() - r,
+                    barycentric: [1.0, 0.0, 0.0],
+                    center: c,
+                    radius: r,
+                }
+            }
+        }
+    }
+
+    #[inline]
+    fn pruned_distance(&self, k: u32, x: DVec3, best: f64) -> Option<f64> {
+        let (centre, reach) = self.bounding[k as usize];
+        if (x - centre).length() - reach >= best {
+            return None;
+        }
+        Some(self.primitive_closest(k, x).distance)
+    }
+
+    /// Eq. (1): the signed distance of `x` to the sphere-mesh (negative inside), exact.
+    pub fn signed_distance(&self, x: DVec3) -> f64 {
+        self.signed_distance_clamped(x, f64::INFINITY)
+    }
+
+    /// Eq. (1) clamped to `[−band, band]`: exact wherever `|dist(x)| < band`; otherwise `band` or
+    /// `−band` with the right sign. Every primitive whose lower bound is `≥ band` is skipped, and
+    /// the search stops as soon as some primitive is `< −band` away.
+    pub fn signed_distance_clamped(&self, x: DVec3, band: f64) -> f64 {
+        match self
+            .bvh
+            .nearest(x, band, -band, |k, best| self.pruned_distance(k, x, best))
+        {
+            Some((d, _)) => d.max(-band),
+            None => band,
+        }
+    }
+
+    /// Eq. (1) by a linear scan over all primitives (the unpruned reference).
+    pub fn signed_distance_brute_force(&self, x: DVec3) -> f64 {
+        (0..self.len() as u32)
+            .map(|k| self.primitive_closest(k, x).distance)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The closest sphere-mesh point to `x` (§4.2, Fig. 4): the primitive minimising Eq. (1), its
+    /// minimiser and `s = c + r (x − c)/‖x − c‖`. Ties go to the primitive found first.
+    pub fn closest(&self, x: DVec3) -> Option<SphereMeshHit> {
+        let (_, k) = self.bvh.nearest(x, f64::INFINITY, f64::NEG_INFINITY, |k, best| {
+            self.pruned_distance(k, x, best)
+        })?;
+        let hit = self.primitive_closest(k, x);
+        let fallback = match &self.primitives {
+            Primitives::Wedges(w) => w[k as usize].skeleton_normal(),
+            Primitives::Spheres(_) => DVec3::Z,
+        };
+        let normal = hit.normal(x, fallback);
+        Some(SphereMeshHit {
+            source: self.sources[k as usize],
+            hit,
+            point: hit.center + hit.radius * normal,
+            normal,
+        })
+    }
+}
+
+fn max3(r: [f64; 3]) -> f64 {
+    r[0].max(r[1]).max(r[2])
+}
+
+/// Radii checked against the skull and raised to the floor (`NaN` kept).
+fn checked_radii(
+    skull: &TriMesh,
+    radii: &[f64],
+    options: &SphereMeshOptions,
+) -> Result<Vec<f64>, SphereMeshError> {
+    if radii.len() != skull.vertex_count() {
+        return Err(SphereMeshError::RadiusCount {
+            radii: radii.len(),
+            vertices: skull.vertex_count(),
+        });
+    }
+    radii
+        .iter()
+        .zip(&skull.positions)
+        .enumerate()
+        .map(|(v, (&r, p))| {
+            if r.is_nan() {
+                Ok(f64::NAN)
+            } else if r.is_infinite() || !p.is_finite() {
+                Err(SphereMeshError::NonFinite { vertex: v })
+            } else {
+                Ok(r.max(options.radius_floor))
+            }
+        })
+        .collect()
+}
