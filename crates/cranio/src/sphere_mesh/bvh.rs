@@ -202,7 +202,7 @@ impl SphereBvh {
 }
 
 /// Möller–Trumbore: the parameter `t` where the ray `origin + t·direction` crosses triangle
-/// `abc` (either side), if it does.
+/// `abc` (either side, edges included up to a relative tolerance of 1e-9), if it does.
 #[inline]
 pub(crate) fn ray_triangle(origin: DVec3, direction: DVec3, [a, b, c]: [DVec3; 3]) -> Option<f64> {
     let (e1, e2) = (b - a, c - a);
@@ -214,12 +214,14 @@ pub(crate) fn ray_triangle(origin: DVec3, direction: DVec3, [a, b, c]: [DVec3; 3
     let inverse = 1.0 / det;
     let s = origin - a;
     let u = s.dot(p) * inverse;
-    if !(0.0..=1.0).contains(&u) {
+    // A small tolerance so that rays through an edge or a vertex are not lost between faces.
+    const SLACK: f64 = 1e-9;
+    if !(-SLACK..=1.0 + SLACK).contains(&u) {
         return None;
     }
     let q = s.cross(e1);
     let v = direction.dot(q) * inverse;
-    if v < 0.0 || u + v > 1.0 {
+    if v < -SLACK || u + v > 1.0 + SLACK {
         return None;
     }
     Some(e2.dot(q) * inverse)

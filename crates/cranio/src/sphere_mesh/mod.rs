@@ -275,9 +275,11 @@ impl SphereMesh {
     /// The closest sphere-mesh point to `x` (§4.2, Fig. 4): the primitive minimising Eq. (1), its
     /// minimiser and `s = c + r (x − c)/‖x − c‖`. Ties go to the primitive found first.
     pub fn closest(&self, x: DVec3) -> Option<SphereMeshHit> {
-        let (_, k) = self.bvh.nearest(x, f64::INFINITY, f64::NEG_INFINITY, |k, best| {
-            self.pruned_distance(k, x, best)
-        })?;
+        let (_, k) = self
+            .bvh
+            .nearest(x, f64::INFINITY, f64::NEG_INFINITY, |k, best| {
+                self.pruned_distance(k, x, best)
+            })?;
         let hit = self.primitive_closest(k, x);
         let fallback = match &self.primitives {
             Primitives::Wedges(w) => w[k as usize].skeleton_normal(),

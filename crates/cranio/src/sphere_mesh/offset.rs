@@ -86,10 +86,15 @@ pub fn sample_grid(sphere_mesh: &SphereMesh, options: &OffsetOptions) -> (Grid, 
     );
     let bounds = sphere_mesh.bounds().expanded(2.0 * voxel);
     let dims = (bounds.extent() / voxel).ceil().as_uvec3();
-    let dims = [dims.x as usize + 1, dims.y as usize + 1, dims.z as usize + 1];
+    let dims = [
+        dims.x as usize + 1,
+        dims.y as usize + 1,
+        dims.z as usize + 1,
+    ];
     let origin = bounds.min;
     let spacing = DVec3::splat(voxel);
-    let position = |x: usize, y: usize, z: usize| origin + spacing * DVec3::new(x as f64, y as f64, z as f64);
+    let position =
+        |x: usize, y: usize, z: usize| origin + spacing * DVec3::new(x as f64, y as f64, z as f64);
     let band = options.band_voxels.max(0.5) * voxel;
     let plane = dims[0] * dims[1];
     let mut values = vec![0f32; plane * dims[2]];
@@ -116,11 +121,7 @@ pub fn sample_grid(sphere_mesh: &SphereMesh, options: &OffsetOptions) -> (Grid, 
                 Pruning::NarrowBand => {
                     for y0 in (0..dims[1]).step_by(BLOCK) {
                         for x0 in (0..dims[0]).step_by(BLOCK) {
-                            let extent = [
-                                BLOCK.min(dims[0] - x0),
-                                BLOCK.min(dims[1] - y0),
-                                layers,
-                            ];
+                            let extent = [BLOCK.min(dims[0] - x0), BLOCK.min(dims[1] - y0), layers];
                             let half = DVec3::new(
                                 (extent[0] - 1) as f64,
                                 (extent[1] - 1) as f64,
@@ -171,7 +172,8 @@ pub fn fill_cavities(grid: &mut Grid) {
     for z in 0..nz {
         for y in 0..ny {
             for x in 0..nx {
-                let on_border = x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
+                let on_border =
+                    x == 0 || y == 0 || z == 0 || x + 1 == nx || y + 1 == ny || z + 1 == nz;
                 let i = grid.index(x, y, z);
                 if on_border && is_outside(grid.values[i]) {
                     is_reached[i] = true;

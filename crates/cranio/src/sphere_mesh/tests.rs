@@ -37,12 +37,22 @@ fn brute_force(x: DVec3, c: [DVec3; 3], r: [f64; 3]) -> f64 {
 
 fn random_wedge(rng: &mut Rng, case: usize) -> ([DVec3; 3], [f64; 3]) {
     let mut c = [rng.normal_vec3(), rng.normal_vec3(), rng.normal_vec3()];
-    let mut r = [rng.range(0.0, 0.5), rng.range(0.0, 0.5), rng.range(0.0, 0.5)];
+    let mut r = [
+        rng.range(0.0, 0.5),
+        rng.range(0.0, 0.5),
+        rng.range(0.0, 0.5),
+    ];
     match case % 5 {
-        1 => r = [rng.range(0.0, 4.0), rng.range(0.0, 0.2), rng.range(2.0, 6.0)], // radii > triangle
-        2 => r[rng.below(3)] = 0.0,                                                 // a zero radius
-        3 => c[2] = c[0] + rng.range(-0.5, 1.5) * (c[1] - c[0]),                    // collinear
-        4 => c[1] = c[0],                                                           // coincident
+        1 => {
+            r = [
+                rng.range(0.0, 4.0),
+                rng.range(0.0, 0.2),
+                rng.range(2.0, 6.0),
+            ]
+        } // radii > triangle
+        2 => r[rng.below(3)] = 0.0, // a zero radius
+        3 => c[2] = c[0] + rng.range(-0.5, 1.5) * (c[1] - c[0]), // collinear
+        4 => c[1] = c[0],           // coincident
         _ => {}
     }
     (c, r)
@@ -59,13 +69,24 @@ fn wedge_distance_matches_dense_simplex_sampling() {
             let hit = wedge.closest(x);
             let reference = brute_force(x, c, r);
             // Exact ≤ any sample; the refined sampling is within 1e-7 of the minimum.
-            assert!(hit.distance <= reference + 1e-12, "case {case}: {} > {reference}", hit.distance);
-            assert!(hit.distance >= reference - 1e-6, "case {case}: {} ≪ {reference}", hit.distance);
+            assert!(
+                hit.distance <= reference + 1e-12,
+                "case {case}: {} > {reference}",
+                hit.distance
+            );
+            assert!(
+                hit.distance >= reference - 1e-6,
+                "case {case}: {} ≪ {reference}",
+                hit.distance
+            );
             let [a, b, g] = hit.barycentric;
             assert!(a >= 0.0 && b >= 0.0 && g >= 0.0 && (a + b + g - 1.0).abs() < 1e-12);
             let centre = a * c[0] + b * c[1] + g * c[2];
             assert!((centre - hit.center).length() < 1e-9);
-            assert!(((x - centre).length() - (a * r[0] + b * r[1] + g * r[2]) - hit.distance).abs() < 1e-9);
+            assert!(
+                ((x - centre).length() - (a * r[0] + b * r[1] + g * r[2]) - hit.distance).abs()
+                    < 1e-9
+            );
         }
     }
 }
@@ -86,7 +107,11 @@ fn point_on_skeleton_has_distance_minus_radius_and_big_sphere_dominates() {
 fn fixture(subdivisions: u32, seed: u64) -> (crate::mesh::TriMesh, Vec<f64>) {
     let skull = icosphere(DVec3::new(3.0, -2.0, 1.0), 50.0, subdivisions);
     let mut rng = Rng::new(seed);
-    let radii = skull.positions.iter().map(|_| rng.range(2.0, 8.0)).collect();
+    let radii = skull
+        .positions
+        .iter()
+        .map(|_| rng.range(2.0, 8.0))
+        .collect();
     (skull, radii)
 }
 
@@ -121,8 +146,14 @@ fn pruned_clamped_and_closest_queries_match_linear_scan() {
         }
     }
     let wedges = SphereMesh::new(&skull, &radii, &Default::default()).unwrap();
-    let floor_wedge = wedges.wedges().iter().find(|w| w.radii.contains(&RADIUS_FLOOR));
-    assert!(floor_wedge.is_some(), "the 0.1 radius is raised to the floor");
+    let floor_wedge = wedges
+        .wedges()
+        .iter()
+        .find(|w| w.radii.contains(&RADIUS_FLOOR));
+    assert!(
+        floor_wedge.is_some(),
+        "the 0.1 radius is raised to the floor"
+    );
 }
 
 #[test]
@@ -132,7 +163,13 @@ fn constant_radius_offset_of_a_sphere_is_a_closed_sphere_and_pruning_is_exact() 
     let sm = SphereMesh::new(&skull, &radii, &Default::default()).unwrap();
     let options = OffsetOptions::default();
     let pruned = offset_surface(&sm, &options);
-    let exact = offset_surface(&sm, &OffsetOptions { pruning: Pruning::Exact, ..options });
+    let exact = offset_surface(
+        &sm,
+        &OffsetOptions {
+            pruning: Pruning::Exact,
+            ..options
+        },
+    );
     // In the band every sample is exact, and sign-change edges lie in the band: same surface.
     assert_eq!(pruned.mesh.positions, exact.mesh.positions);
     assert_eq!(pruned.mesh.faces, exact.mesh.faces);
@@ -159,16 +196,23 @@ fn union_of_spheres_is_bumpier_than_the_sphere_mesh() {
     let (skull, _) = fixture(2, 1);
     let radii = vec![4.0; skull.vertex_count()];
     let centre = DVec3::new(3.0, -2.0, 1.0);
-    let options = OffsetOptions { voxel: 1.0, ..Default::default() };
+    let options = OffsetOptions {
+        voxel: 1.0,
+        ..Default::default()
+    };
     let spread = |m: &crate::mesh::TriMesh| {
         let d: Vec<f64> = m.positions.iter().map(|p| (*p - centre).length()).collect();
-        d.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - d.iter().cloned().fold(f64::INFINITY, f64::min)
+        d.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+            - d.iter().cloned().fold(f64::INFINITY, f64::min)
     };
     let wedges = SphereMesh::new(&skull, &radii, &Default::default()).unwrap();
     let spheres = SphereMesh::union_of_spheres(&skull, &radii, &Default::default()).unwrap();
     let a = spread(&offset_surface(&wedges, &options).mesh);
     let b = spread(&offset_surface(&spheres, &options).mesh);
-    assert!(b > 1.5 * a, "union of spheres spread {b} vs sphere-mesh {a}");
+    assert!(
+        b > 1.5 * a,
+        "union of spheres spread {b} vs sphere-mesh {a}"
+    );
 }
 
 #[test]
