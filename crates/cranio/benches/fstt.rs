@@ -3,7 +3,9 @@
 //! 2 mm for the initial and the optimised radii and the union of spheres, and the RMS distance
 //! from the mean skin's face region to each offset.
 //!
-//! `cargo bench -p cranio --bench fstt`. Face region: skin vertices anterior of the skin's
+//! `cargo bench -p cranio --bench fstt`. RMS: distance from offset vertices to the skin surface,
+//! on the face region, outer sheet only (offset normal pointing away from the skull centroid; the
+//! open outer region's offset also has an inner sheet inside the bone). Face region: anterior of the skin's
 //! bounding-box centre (`z > centre.z`, the frame is +y up, +z anterior) and below its top 20 %
 //! (`y < min.y + 0.8·extent.y`, no scalp). Timings: outer region, initial radii, Eq. 2
 //! optimisation (target ≤ 2 s; paper ≈ 30 s), beside the initial radii as the baseline.
@@ -14,15 +16,19 @@ use cranio::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh};
 use cranio::TriMesh;
 use cranio_testkit::{median_seconds, shared_data};
 
-fn face_rms(skin: &TriMesh, offset: &TriMesh) -> (f64, f64) {
+fn face_rms(skin: &TriMesh, offset: &TriMesh, skull_centre: cranio::DVec3) -> (f64, f64) {
     let bounds = skin.bounding_box();
     let (centre, extent) = (bounds.center(), bounds.extent());
-    let bvh = Bvh::new(offset);
-    let d: Vec<f64> = skin
+    let bvh = Bvh::new(skin);
+    let normals = offset.vertex_normals();
+    let d: Vec<f64> = offset
         .positions
         .iter()
-        .filter(|p| p.z > centre.z && p.y < bounds.min.y + 0.8 * extent.y)
-        .map(|p| bvh.closest_point(*p).map_or(f64::NAN, |h| h.distance))
+        .zip(&normals)
+        .filter(|(p, n)| {
+            p.z > centre.z && p.y < bounds.min.y + 0.8 * extent.y && n.dot(**p - skull_centre) > 0.0
+        })
+        .map(|(p, _)| bvh.closest_point(*p).map_or(f64::NAN, |h| h.distance))
         .collect();
     let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
     (rms, d.len() as f64)
@@ -58,7 +64,7 @@ fn main() {
     let region = initial.radii.iter().filter(|r| r.is_finite()).count();
     println!("  initial radii (min distance + fill), {region} radii   {initial_time}   (baseline)");
     let options = OptimizeOptions::default();
-    let optimize_time = median_seconds(3, || {
+    let optimize_time = median_seconds(1, || {
         optimize_radii(&skull, &skin, &initial.radii, &options).unwrap()
     });
     let optimized = optimize_radii(&skull, &skin, &initial.radii, &options).unwrap();
@@ -106,7 +112,7 @@ fn main() {
     ];
     for (label, sm) in &cases {
         let offset = offset_surface(sm, &offset_options).mesh;
-        let (rms, n) = face_rms(&skin, &offset);
-        println!("  RMS face skin → offset at 2 mm, {label:<36} {rms:.3} mm ({n} skin vertices)");
+        let (rms, n) = face_rms(&skin, &offset, skull.centroid());
+        println!("  RMS face skin → offset at 2 mm, {label:<36} {rms:.3} mm ({n} offset vertices)");
     }
 }

@@ -65,7 +65,9 @@ pub struct OptimizeOptions {
     pub init_weight: f64,
     /// Correspondence/solve rounds per stage at most.
     pub max_iterations: usize,
-    /// A stage ends when a round lowers the energy by less than this fraction.
+    /// A stage ends when a round's energy after its solve differs from the previous round's by
+    /// less than this fraction (correspondences change between rounds, so this is the
+    /// alternation's convergence test).
     pub tolerance: f64,
     pub pruning: PruningRules,
     /// Radii floor (mm).
@@ -77,8 +79,8 @@ impl Default for OptimizeOptions {
         Self {
             lambda_schedule: vec![1.0, 0.3, 0.1],
             init_weight: 0.1,
-            max_iterations: 8,
-            tolerance: 1e-3,
+            max_iterations: 4,
+            tolerance: 0.02,
             pruning: PruningRules::default(),
             radius_floor: crate::sphere_mesh::RADIUS_FLOOR,
         }
@@ -343,6 +345,7 @@ pub fn optimize_radii(
         if stage > 0 {
             target = system.apply_delta(&r);
         }
+        let mut previous = None;
         for iteration in 0..options.max_iterations {
             let full = system.full_radii(&r, skull.vertex_count());
             let rows = context.correspondences(&full, &system.unknown_of, options)?;
@@ -404,9 +407,10 @@ pub fn optimize_radii(
                 fit_rms,
             });
             r = next;
-            if energy_before - energy <= options.tolerance * energy_before {
+            if previous.is_some_and(|p: f64| (p - energy).abs() <= options.tolerance * p) {
                 break;
             }
+            previous = Some(energy);
         }
     }
     Ok(OptimizedRadii {
