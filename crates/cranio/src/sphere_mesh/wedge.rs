@@ -84,7 +84,10 @@ impl Wedge {
             .length_squared()
             .max(e2.length_squared())
             .max((c3 - c2).length_squared());
-        let is_degenerate = !(cross.length_squared() > DEGENERATE_AREA_SQUARED * longest * longest);
+        let area_squared = cross.length_squared();
+        // NaN-safe: a non-finite area counts as degenerate.
+        let is_degenerate =
+            area_squared.is_nan() || area_squared <= DEGENERATE_AREA_SQUARED * longest * longest;
         let (normal, inverse_gram, gradient) = if is_degenerate {
             (DVec3::ZERO, [0.0; 3], DVec3::ZERO)
         } else {
@@ -194,7 +197,7 @@ fn edge_closest(x: DVec3, a: DVec3, b: DVec3, ra: f64, rb: f64) -> (f64, f64) {
     let length_squared = e.length_squared();
     let dr = rb - ra;
     let value = |t: f64| (w - t * e).length() - (ra + t * dr);
-    if !(length_squared > 0.0) {
+    if length_squared.is_nan() || length_squared <= 0.0 {
         // Coincident ends: the distance to the point is fixed; the larger radius wins.
         let t = if dr > 0.0 { 1.0 } else { 0.0 };
         return (value(t), t);
