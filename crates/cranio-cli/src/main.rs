@@ -26,6 +26,10 @@ enum Command {
     Convert(commands::convert::ConvertArgs),
     /// Write a synthetic dataset (template pair, CT pairs, face and skull scans, ground truth).
     Phantom(commands::phantom::PhantomArgs),
+    /// FSTT radii of a registered skull against the pair's skin (§4.2, Eq. 2).
+    Fstt(commands::fstt::FsttArgs),
+    /// FSTT offset surface of a skull with radii: sphere-mesh (Eq. 1) or union of spheres.
+    Offset(commands::offset::OffsetArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
 }
@@ -53,6 +57,8 @@ fn main() -> std::process::ExitCode {
         Command::Convert(args) => commands::convert::run(args),
         Command::Phantom(args) => commands::phantom::run(args),
         Command::Render(args) => commands::render::run(args),
+        Command::Fstt(args) => commands::fstt::run(args),
+        Command::Offset(args) => commands::offset::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -21,7 +21,14 @@
 //! Data:
 //! - [`phantom`]: built-in template pair, synthetic subjects with known truth, scanner-like
 //!   observations, the dataset folder (`cranio phantom`).
+//!
+//! FSTT (§4):
+//! - [`sphere_mesh`]: exact wedge distance (Eq. 1), sphere-mesh / union-of-spheres SDF and
+//!   offset surface (§4.1).
+//! - [`fstt`]: outer-skull region, initial radii, harmonic fill and the Eq. 2 radii
+//!   optimisation (§4.2).
 
+pub mod fstt;
 pub mod io;
 pub mod laplace;
 pub mod marching_cubes;
@@ -33,6 +40,7 @@ pub mod rng;
 pub mod shapes;
 pub mod solve;
 pub mod spatial;
+pub mod sphere_mesh;
 
 pub use glam::DVec3;
 pub use mesh::TriMesh;

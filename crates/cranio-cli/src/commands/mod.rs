@@ -1,6 +1,8 @@
 //! The subcommands, one module each.
 
 pub mod convert;
+pub mod fstt;
 pub mod info;
+pub mod offset;
 pub mod phantom;
 pub mod render;
