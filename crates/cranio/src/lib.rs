@@ -6,6 +6,9 @@
 //!
 //! The pipeline and one line per module are in `ARCHITECTURE.md` at the repository root.
 //!
+//! Pipeline stages:
+//! - [`ct`]: CT extraction (§3): a head CT volume → cleaned skull and outer-skin meshes.
+//!
 //! Foundations (used by every stage):
 //! - [`mesh`]: indexed triangle mesh, normals, areas, topology queries and cleaning.
 //! - [`io`]: the only module that touches files — mesh formats, atomic writes.
@@ -17,6 +20,7 @@
 //! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
 
+pub mod ct;
 pub mod io;
 pub mod laplace;
 pub mod marching_cubes;

@@ -1,0 +1,455 @@
+//! Binary voxel masks and the voxel-level operations of CT extraction: thresholding, connected
+//! components, flood fill from the outside, cavity filling, slice-wise hole filling and
+//! morphology.
+//!
+//! A [`Mask`] lives on the *work grid*: the volume's voxels plus a margin of [`PAD`] voxels on
+//! every side. The outermost layer is a wall that no flood enters (so neighbour offsets need no
+//! bounds checks) and the layer inside it is background, joining all of the volume's border into
+//! one outside region and keeping every extracted surface closed. Work-grid voxel `p` is volume
+//! voxel `p − PAD`.
+//!
+//! Connectivity (digital topology pairs foreground and background connectivities): foreground
+//! components use [`Connectivity::TwentySix`] where thin structures must stay whole (bone) and
+//! [`Connectivity::Six`] where thin bridges should separate (head vs table); background regions
+//! (outside air, cavities) always use 6-connectivity, so air never leaks through a diagonal gap
+//! between two skin voxels.
+
+use std::collections::VecDeque;
+
+use rayon::prelude::*;
+
+/// Margin (in voxels) of the work grid around the volume.
+pub const PAD: usize = 2;
+
+const BACKGROUND: u8 = 0;
+const FOREGROUND: u8 = 1;
+const WALL: u8 = 2;
+
+/// Voxel neighbourhoods for connected components.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Connectivity {
+    /// Face neighbours.
+    Six,
+    /// Face, edge and corner neighbours.
+    TwentySix,
+}
+
+/// A binary mask on the padded work grid: `#nx·ny·nz` bytes, x fastest.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mask {
+    /// Work-grid dimensions (volume dims + 2·[`PAD`]).
+    pub dims: [usize; 3],
+    data: Vec<u8>,
+}
+
+/// Size and one voxel of a connected component.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Component {
+    pub seed: usize,
+    pub voxel_count: usize,
+}
+
+impl Mask {
+    /// The mask `predicate(volume voxel index)` on the work grid for a volume of `volume_dims`.
+    pub fn from_fn(volume_dims: [usize; 3], predicate: impl Fn(usize) -> bool + Sync) -> Self {
+        Self::build(volume_dims, |_, q| predicate(q))
+    }
+
+    /// The mask `predicate(work-grid index)` (evaluated on volume voxels only; the margin stays
+    /// background).
+    pub fn from_work_fn(volume_dims: [usize; 3], predicate: impl Fn(usize) -> bool + Sync) -> Self {
+        Self::build(volume_dims, |w, _| predicate(w))
+    }
+
+    fn build(volume_dims: [usize; 3], predicate: impl Fn(usize, usize) -> bool + Sync) -> Self {
+        let dims = volume_dims.map(|n| n + 2 * PAD);
+        let [nx, ny, nz] = dims;
+        let mut data = vec![BACKGROUND; nx * ny * nz];
+        data.par_chunks_mut(nx * ny)
+            .enumerate()
+            .for_each(|(k, slab)| {
+                for j in 0..ny {
+                    for i in 0..nx {
+                        let is_wall = [i, j, k]
+                            .iter()
+                            .zip(dims)
+                            .any(|(&c, n)| c == 0 || c == n - 1);
+                        let is_volume = [i, j, k]
+                            .iter()
+                            .zip(dims)
+                            .all(|(&c, n)| c >= PAD && c < n - PAD);
+                        slab[i + nx * j] = if is_wall {
+                            WALL
+                        } else if is_volume {
+                            let q = (i - PAD)
+                                + volume_dims[0] * ((j - PAD) + volume_dims[1] * (k - PAD));
+                            if predicate(k * nx * ny + j * nx + i, q) {
+                                FOREGROUND
+                            } else {
+                                BACKGROUND
+                            }
+                        } else {
+                            BACKGROUND
+                        }
+                    }
+                }
+            });
+        Self { dims, data }
+    }
+
+    /// Voxels with `values[q] >= threshold` (NaN counts as below).
+    pub fn threshold(volume_dims: [usize; 3], values: &[f32], threshold: f32) -> Self {
+        Self::from_fn(volume_dims, |q| values[q] >= threshold)
+    }
+
+    #[inline]
+    pub fn contains(&self, index: usize) -> bool {
+        self.data[index] == FOREGROUND
+    }
+
+    pub fn len(&self) -> usize {
+        self.data.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// Number of foreground voxels.
+    pub fn count(&self) -> usize {
+        self.data
+            .par_chunks(1 << 16)
+            .map(|c| c.iter().filter(|&&v| v == FOREGROUND).count())
+            .sum()
+    }
+
+    /// Work-grid coordinates of a linear index.
+    pub fn coordinates(&self, index: usize) -> [usize; 3] {
+        let [nx, ny, _] = self.dims;
+        [index % nx, (index / nx) % ny, index / (nx * ny)]
+    }
+
+    fn offsets(&self, connectivity: Connectivity) -> Vec<isize> {
+        let (sx, sy) = (1isize, self.dims[0] as isize);
+        let sz = sy * self.dims[1] as isize;
+        let mut offsets = Vec::new();
+        for dz in -1..=1isize {
+            for dy in -1..=1isize {
+                for dx in -1..=1isize {
+                    let order = dx.abs() + dy.abs() + dz.abs();
+                    let wanted = match connectivity {
+                        Connectivity::Six => order == 1,
+                        Connectivity::TwentySix => order >= 1,
+                    };
+                    if wanted {
+                        offsets.push(dx * sx + dy * sy + dz * sz);
+                    }
+                }
+            }
+        }
+        offsets
+    }
+
+    /// Sets every voxel for which `keep(work index)` is false to background.
+    pub fn retain(&mut self, keep: impl Fn(usize) -> bool + Sync) {
+        let chunk = 1 << 16;
+        self.data
+            .par_chunks_mut(chunk)
+            .enumerate()
+            .for_each(|(c, values)| {
+                for (offset, v) in values.iter_mut().enumerate() {
+                    if *v == FOREGROUND && !keep(c * chunk + offset) {
+                        *v = BACKGROUND;
+                    }
+                }
+            });
+    }
+
+    /// Sets every volume (non-margin) background voxel for which `add(work index)` is true to
+    /// foreground.
+    pub fn set_where(&mut self, add: impl Fn(usize) -> bool + Sync) {
+        let dims = self.dims;
+        let slab = dims[0] * dims[1];
+        self.data
+            .par_chunks_mut(slab)
+            .enumerate()
+            .skip(PAD)
+            .take(dims[2] - 2 * PAD)
+            .for_each(|(k, values)| {
+                for j in PAD..dims[1] - PAD {
+                    for i in PAD..dims[0] - PAD {
+                        let local = i + dims[0] * j;
+                        if values[local] == BACKGROUND && add(k * slab + local) {
+                            values[local] = FOREGROUND;
+                        }
+                    }
+                }
+            });
+    }
+
+    /// Every foreground component, in order of their smallest voxel index (deterministic).
+    pub fn components(&self, connectivity: Connectivity) -> Vec<Component> {
+        let offsets = self.offsets(connectivity);
+        let mut is_seen = vec![false; self.data.len()];
+        let mut queue = VecDeque::new();
+        let mut components = Vec::new();
+        for seed in 0..self.data.len() {
+            if self.data[seed] != FOREGROUND || is_seen[seed] {
+                continue;
+            }
+            let voxel_count = flood(
+                &self.data,
+                FOREGROUND,
+                seed,
+                &offsets,
+                &mut is_seen,
+                &mut queue,
+            );
+            components.push(Component { seed, voxel_count });
+        }
+        components
+    }
+
+    /// Keeps only the largest foreground component (ties: the one found first). Returns the
+    /// components removed (count, voxels) or `None` for an empty mask.
+    pub fn keep_largest_component(&mut self, connectivity: Connectivity) -> Option<(usize, usize)> {
+        let components = self.components(connectivity);
+        let largest =
+            components
+                .iter()
+                .copied()
+                .reduce(|a, b| if b.voxel_count > a.voxel_count { b } else { a })?;
+        let offsets = self.offsets(connectivity);
+        let mut is_kept = vec![false; self.data.len()];
+        flood(
+            &self.data,
+            FOREGROUND,
+            largest.seed,
+            &offsets,
+            &mut is_kept,
+            &mut VecDeque::new(),
+        );
+        self.retain(|i| is_kept[i]);
+        let removed_voxels: usize =
+            components.iter().map(|c| c.voxel_count).sum::<usize>() - largest.voxel_count;
+        Some((components.len() - 1, removed_voxels))
+    }
+
+    /// Background voxels 6-connected to the margin (the outside), as a bool per work voxel.
+    pub fn outside(&self) -> Vec<bool> {
+        let offsets = self.offsets(Connectivity::Six);
+        let mut is_outside = vec![false; self.data.len()];
+        let seed = self.dims[0] * self.dims[1] + self.dims[0] + 1; // (1, 1, 1): margin
+        flood(
+            &self.data,
+            BACKGROUND,
+            seed,
+            &offsets,
+            &mut is_outside,
+            &mut VecDeque::new(),
+        );
+        is_outside
+    }
+
+    /// Fills enclosed background regions (6-connected, not reaching the outside) of at most
+    /// `max_voxels` voxels (`usize::MAX`: all). Returns (regions filled, voxels filled).
+    pub fn fill_cavities(&mut self, max_voxels: usize) -> (usize, usize) {
+        let offsets = self.offsets(Connectivity::Six);
+        let mut is_seen = self.outside();
+        let mut queue = VecDeque::new();
+        let mut filled = (0, 0);
+        let mut region = Vec::new();
+        for seed in 0..self.data.len() {
+            if self.data[seed] != BACKGROUND || is_seen[seed] {
+                continue;
+            }
+            region.clear();
+            let count = flood_collect(
+                &self.data,
+                BACKGROUND,
+                seed,
+                &offsets,
+                &mut is_seen,
+                &mut queue,
+                &mut region,
+            );
+            if count <= max_voxels {
+                for &i in &region {
+                    self.data[i] = FOREGROUND;
+                }
+                filled.0 += 1;
+                filled.1 += count;
+            }
+        }
+        filled
+    }
+
+    /// Fills, in every slice perpendicular to `axis`, the background regions (4-connected in the
+    /// slice) that do not reach the slice's margin: tubes along `axis` (airway) become solid.
+    pub fn fill_slice_holes(&mut self, axis: usize) {
+        let dims = self.dims;
+        let (a, b) = match axis {
+            0 => (1, 2),
+            1 => (0, 2),
+            _ => (0, 1),
+        };
+        let stride = |d: usize| match d {
+            0 => 1,
+            1 => dims[0],
+            _ => dims[0] * dims[1],
+        };
+        let (sa, sb, sn) = (stride(a), stride(b), stride(axis));
+        let (na, nb) = (dims[a], dims[b]);
+        let slices: Vec<Vec<usize>> = (PAD..dims[axis] - PAD)
+            .into_par_iter()
+            .map(|s| {
+                let base = s * sn;
+                let at = |u: usize, v: usize| base + u * sa + v * sb;
+                let mut is_reached = vec![false; na * nb];
+                let mut stack = vec![(1usize, 1usize)];
+                is_reached[1 + na] = true;
+                while let Some((u, v)) = stack.pop() {
+                    for (du, dv) in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
+                        let (nu, nv) = ((u as isize + du) as usize, (v as isize + dv) as usize);
+                        if nu == 0 || nv == 0 || nu >= na - 1 || nv >= nb - 1 {
+                            continue;
+                        }
+                        let local = nu + na * nv;
+                        if !is_reached[local] && self.data[at(nu, nv)] == BACKGROUND {
+                            is_reached[local] = true;
+                            stack.push((nu, nv));
+                        }
+                    }
+                }
+                let mut holes = Vec::new();
+                for v in PAD..nb - PAD {
+                    for u in PAD..na - PAD {
+                        if !is_reached[u + na * v] && self.data[at(u, v)] == BACKGROUND {
+                            holes.push(at(u, v));
+                        }
+                    }
+                }
+                holes
+            })
+            .collect();
+        for index in slices.into_iter().flatten() {
+            self.data[index] = FOREGROUND;
+        }
+    }
+
+    /// `steps` rounds of erosion with the 6-neighbour (diamond) element.
+    pub fn erode(&mut self, steps: usize) {
+        for _ in 0..steps {
+            self.morphology_step(FOREGROUND, BACKGROUND);
+        }
+    }
+
+    /// `steps` rounds of dilation with the 6-neighbour (diamond) element (never into the margin).
+    pub fn dilate(&mut self, steps: usize) {
+        for _ in 0..steps {
+            self.morphology_step(BACKGROUND, FOREGROUND);
+        }
+    }
+
+    /// One round: a `from` voxel with a `to` face neighbour becomes `to` (volume voxels only).
+    fn morphology_step(&mut self, from: u8, to: u8) {
+        let offsets = self.offsets(Connectivity::Six);
+        let dims = self.dims;
+        let slab = dims[0] * dims[1];
+        let data = &self.data;
+        let changed: Vec<Vec<usize>> = (PAD..dims[2] - PAD)
+            .into_par_iter()
+            .map(|k| {
+                let mut changed = Vec::new();
+                for j in PAD..dims[1] - PAD {
+                    let row = k * slab + j * dims[0];
+                    for i in row + PAD..row + dims[0] - PAD {
+                        if data[i] == from
+                            && offsets
+                                .iter()
+                                .any(|&o| data[(i as isize + o) as usize] == to)
+                        {
+                            changed.push(i);
+                        }
+                    }
+                }
+                changed
+            })
+            .collect();
+        for index in changed.into_iter().flatten() {
+            self.data[index] = to;
+        }
+    }
+
+    /// The smallest work-grid box `[min, max]` (inclusive) holding every foreground voxel.
+    pub fn bounding_box(&self) -> Option<([usize; 3], [usize; 3])> {
+        let mut bounds: Option<([usize; 3], [usize; 3])> = None;
+        for (index, &v) in self.data.iter().enumerate() {
+            if v == FOREGROUND {
+                let c = self.coordinates(index);
+                bounds = Some(match bounds {
+                    None => (c, c),
+                    Some((lo, hi)) => (
+                        std::array::from_fn(|a| lo[a].min(c[a])),
+                        std::array::from_fn(|a| hi[a].max(c[a])),
+                    ),
+                });
+            }
+        }
+        bounds
+    }
+}
+
+/// BFS over voxels equal to `class` from `seed`, marking `is_seen`; returns the region's size.
+fn flood(
+    data: &[u8],
+    class: u8,
+    seed: usize,
+    offsets: &[isize],
+    is_seen: &mut [bool],
+    queue: &mut VecDeque<usize>,
+) -> usize {
+    let mut count = 0;
+    is_seen[seed] = true;
+    queue.push_back(seed);
+    while let Some(index) = queue.pop_front() {
+        count += 1;
+        for &o in offsets {
+            let next = (index as isize + o) as usize;
+            if !is_seen[next] && data[next] == class {
+                is_seen[next] = true;
+                queue.push_back(next);
+            }
+        }
+    }
+    count
+}
+
+/// [`flood`] that also records the region's voxels.
+fn flood_collect(
+    data: &[u8],
+    class: u8,
+    seed: usize,
+    offsets: &[isize],
+    is_seen: &mut [bool],
+    queue: &mut VecDeque<usize>,
+    region: &mut Vec<usize>,
+) -> usize {
+    is_seen[seed] = true;
+    queue.push_back(seed);
+    while let Some(index) = queue.pop_front() {
+        region.push(index);
+        for &o in offsets {
+            let next = (index as isize + o) as usize;
+            if !is_seen[next] && data[next] == class {
+                is_seen[next] = true;
+                queue.push_back(next);
+            }
+        }
+    }
+    region.len()
+}
+
+#[cfg(test)]
+#[path = "mask_tests.rs"]
+mod tests;
