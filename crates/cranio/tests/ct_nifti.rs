@@ -95,7 +95,8 @@ fn every_datatype_decodes_with_scaling() {
     let stored: Vec<f64> = (0..60).map(|i| (i * 3) as f64).collect();
     let template = encode_nifti(&oblique_volume(true));
     let dir = tempfile::tempdir().unwrap();
-    let cases: [(i16, i16, fn(f64) -> Vec<u8>); 6] = [
+    type Encode = fn(f64) -> Vec<u8>;
+    let cases: [(i16, i16, Encode); 6] = [
         (2, 8, |v| vec![v as u8]),
         (512, 16, |v| (v as u16).to_le_bytes().to_vec()),
         (4, 16, |v| (-(v as i16)).to_le_bytes().to_vec()),

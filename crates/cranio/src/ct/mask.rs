@@ -235,6 +235,30 @@ impl Mask {
         Some((components.len() - 1, removed_voxels))
     }
 
+    /// Foreground voxels of `self` 6-connected (through foreground of `self`) to a foreground
+    /// voxel of `seeds` that is also in `self`, as a bool per work voxel.
+    pub fn reachable_from(&self, seeds: &Mask) -> Vec<bool> {
+        assert_eq!(self.dims, seeds.dims, "masks on different grids");
+        let offsets = self.offsets(Connectivity::Six);
+        let mut is_reached = vec![false; self.data.len()];
+        let mut queue: VecDeque<usize> = (0..self.data.len())
+            .filter(|&w| self.contains(w) && seeds.contains(w))
+            .collect();
+        for &w in &queue {
+            is_reached[w] = true;
+        }
+        while let Some(index) = queue.pop_front() {
+            for &o in &offsets {
+                let next = (index as isize + o) as usize;
+                if !is_reached[next] && self.data[next] == FOREGROUND {
+                    is_reached[next] = true;
+                    queue.push_back(next);
+                }
+            }
+        }
+        is_reached
+    }
+
     /// Background voxels 6-connected to the margin (the outside), as a bool per work voxel.
     pub fn outside(&self) -> Vec<bool> {
         let offsets = self.offsets(Connectivity::Six);

@@ -42,21 +42,46 @@ pub fn skin_mask(
     report.filled_voxels = head.count() - before;
 
     let opening = voxels(options.opening_mm, volume);
-    let mut core = head.clone();
-    core.erode(opening);
-    if let Some((removed, removed_voxels)) = core.keep_largest_component(Connectivity::Six) {
-        report.components_removed = removed;
-        core.dilate(opening + 1);
-        let before = head.count();
-        head.retain(|w| core.contains(w));
-        report.component_voxels_removed = removed_voxels.max(before - head.count());
-    }
-    if let Some((removed, removed_voxels)) = head.keep_largest_component(Connectivity::Six) {
-        report.components_removed += removed;
-        report.component_voxels_removed += removed_voxels;
-    }
+    let (removed, removed_voxels) = remove_attached_objects(&mut head, opening);
+    report.components_removed = removed;
+    report.component_voxels_removed = removed_voxels;
     report.kept_voxels = head.count();
     head
+}
+
+/// Separates the head from objects touching it (head holder, table) by an opening of radius
+/// `radius` voxels, keeping the largest part and restoring thin parts of the head (ears, nose)
+/// that the opening removed but that do not lead to the removed objects. Returns (components
+/// removed, voxels removed).
+///
+/// With `E` = erode(head, r), `C` = its largest component, `O` = E ∖ C (the other objects'
+/// cores): the head's opening is `head ∩ dilate(C, r)`, the objects' region is
+/// `head ∩ dilate(O, r)`, and what is left over (thin structures) is removed only where it is
+/// 6-connected to the objects' region.
+fn remove_attached_objects(head: &mut Mask, radius: usize) -> (usize, usize) {
+    let before = head.count();
+    let mut core = head.clone();
+    core.erode(radius);
+    let mut others = core.clone();
+    let Some((removed, _)) = core.keep_largest_component(Connectivity::Six) else {
+        return (0, 0);
+    };
+    others.retain(|w| !core.contains(w));
+    core.dilate(radius);
+    others.dilate(radius);
+    let objects = {
+        let mut region = head.clone();
+        region.retain(|w| !core.contains(w) && others.contains(w));
+        region
+    };
+    let mut leftover = head.clone();
+    leftover.retain(|w| !core.contains(w));
+    let attached = leftover.reachable_from(&objects);
+    head.retain(|w| !attached[w]);
+    let (more, _) = head
+        .keep_largest_component(Connectivity::Six)
+        .unwrap_or((0, 0));
+    (removed + more, before - head.count())
 }
 
 /// Skin mask, then surface: the largest mesh component, normals out.

@@ -9,6 +9,9 @@ use rayon::prelude::*;
 
 use super::mask::{Mask, PAD};
 use super::Volume;
+use glam::DVec3;
+
+use crate::marching_cubes::{marching_cubes, Grid};
 use crate::mesh::clean::submesh;
 use crate::mesh::topology::connected_components;
 use crate::mesh::TriMesh;
@@ -38,7 +41,7 @@ pub fn mask_surface(volume: &Volume, mask: &Mask, options: &SurfaceOptions) -> (
     let field = field_values(volume, mask, lo, dims, options.iso);
     let mesh = contour(dims, field, options.iso);
     // Box-local voxel coordinates → volume voxel coordinates → world.
-    let shift = glam::DVec3::new(
+    let shift = DVec3::new(
         lo[0] as f64 - PAD as f64,
         lo[1] as f64 - PAD as f64,
         lo[2] as f64 - PAD as f64,
@@ -91,7 +94,8 @@ fn field_values(
                     };
                     let is_above = value >= iso;
                     slab[i + dims[0] * j] = match (mask.contains(w), is_above) {
-                        (true, true) | (false, false) if value.is_finite() => value,
+                        (true, true) if value.is_finite() => value.max(just_above(iso)),
+                        (false, false) if value.is_finite() => value,
                         (true, _) => iso + contrast,
                         (false, _) => iso - contrast,
                     };
@@ -101,11 +105,18 @@ fn field_values(
     field
 }
 
-/// Marching cubes of the box-local field at `iso`, in box voxel coordinates, triangles wound so
-/// that normals point towards decreasing values (out of the tissue).
-fn contour(dims: [usize; 3], values: Vec<f32>, iso: f32) -> TriMesh {
-    let _ = (dims, values, iso);
-    todo!("marching cubes lands from the marching_cubes helper")
+/// The smallest f32 step above `iso` (marching cubes counts `value == iso` as outside).
+fn just_above(iso: f32) -> f32 {
+    iso + (iso.abs() * f32::EPSILON).max(f32::MIN_POSITIVE)
+}
+
+/// Marching cubes of the box-local field at `iso`, in box voxel coordinates, normals out of the
+/// tissue. The shared marching cubes treats `value < iso` as inside with normals towards
+/// increasing value, so it contours the negated field (tissue = high CT values).
+fn contour(dims: [usize; 3], mut values: Vec<f32>, iso: f32) -> TriMesh {
+    values.par_iter_mut().for_each(|v| *v = -*v);
+    let grid = Grid::new(DVec3::ZERO, DVec3::ONE, dims, values);
+    marching_cubes(&grid, -iso)
 }
 
 /// Drops mesh components with fewer than `fraction` × the largest component's faces.

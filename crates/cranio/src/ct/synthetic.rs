@@ -2,7 +2,7 @@
 //!
 //! World RAS+ mm, values in HU: a spherical head (radius 80 mm, soft tissue 40 HU) on a neck
 //! cylinder (radius 40 mm, z < −50) that runs out of the volume's bottom; a skull shell (outer
-//! radius 70, inner 64, 1000 HU); an airway tube (radius 6 at x = 0, y = +20, from the neck's cut
+//! radius 70, inner 62, 1000 HU); an airway tube (radius 6 at x = 0, y = +20, from the neck's cut
 //! up to z = 20, air); a spine cylinder (radius 10 at y = −25, z < −60, bone) fused to the
 //! skull; a table slab behind the head (y ∈ [−97, −90], 200 HU) joined to the head by a thin rod
 //! (radius 2, along y at x = z = 0). Edges are ramps one voxel wide (partial-volume effect), so
@@ -19,7 +19,7 @@ pub const TABLE: f32 = 200.0;
 pub const HEAD_RADIUS: f64 = 80.0;
 pub const NECK_RADIUS: f64 = 40.0;
 pub const SKULL_OUTER_RADIUS: f64 = 70.0;
-pub const SKULL_INNER_RADIUS: f64 = 64.0;
+pub const SKULL_INNER_RADIUS: f64 = 62.0;
 pub const AIRWAY_AXIS: [f64; 2] = [0.0, 20.0];
 pub const AIRWAY_RADIUS: f64 = 6.0;
 pub const AIRWAY_TOP: f64 = 20.0;

@@ -191,10 +191,10 @@ fn volume_dims(dim: &[i16; 8]) -> Result<[usize; 3], Failure> {
         }
     };
     for axis in 4..=7 {
-        if size(axis)? > 1 {
+        let extent = size(axis)?;
+        if extent > 1 {
             return Err(Failure::Unsupported(format!(
-                "{rank}-D volume (dim[{axis}] = {}); cranio reads 3-D CT volumes",
-                dim[axis]
+                "{rank}-D volume (dim[{axis}] = {extent}); cranio reads 3-D CT volumes"
             )));
         }
     }
