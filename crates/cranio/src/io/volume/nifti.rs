@@ -10,7 +10,7 @@
 //! Writing ([`write_nifti`]): little-endian f32 (or i16 when every value is an exact i16), with
 //! the affine as sform and, when it is a rotation times a diagonal, also as qform.
 
-use std::io::Read;
+use std::io::{Read, Write};
 use std::path::Path;
 
 use glam::{DAffine3, DMat3, DQuat, DVec3};
@@ -404,22 +404,21 @@ pub fn encode_nifti(volume: &Volume) -> Vec<u8> {
     bytes
 }
 
-/// Writes `volume` as NIfTI-1 (gzip-compressed when the name ends in `.gz`), see [`encode_nifti`].
+/// Writes `volume` as NIfTI-1 (gzip-compressed when the name ends in `.gz`), see
+/// [`encode_nifti`]; atomically (temp file + rename, [`crate::io::write_atomic`]).
 ///
 /// # Errors
-/// [`VolumeError::Io`] when the file cannot be written.
-pub fn write_nifti(path: &Path, volume: &Volume) -> Result<(), VolumeError> {
-    use std::io::Write;
+/// [`crate::io::IoError`] when the file cannot be written.
+pub fn write_nifti(path: &Path, volume: &Volume) -> Result<(), crate::io::IoError> {
     let bytes = encode_nifti(volume);
     let is_gzip = path.extension().is_some_and(|e| e == "gz");
-    let out = if is_gzip {
-        let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-        encoder
-            .write_all(&bytes)
-            .and_then(|_| encoder.finish())
-            .map_err(|e| VolumeError::io(path, e))?
-    } else {
-        bytes
-    };
-    std::fs::write(path, out).map_err(|e| VolumeError::io(path, e))
+    crate::io::write_atomic(path, |out| {
+        if is_gzip {
+            let mut encoder = flate2::write::GzEncoder::new(out, flate2::Compression::fast());
+            encoder.write_all(&bytes)?;
+            encoder.finish().map(|_| ())
+        } else {
+            out.write_all(&bytes)
+        }
+    })
 }
