@@ -18,10 +18,10 @@ use crate::ct::Volume;
 #[derive(Debug, thiserror::Error)]
 pub enum VolumeError {
     /// The file or folder could not be opened or read.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {cause}", path.display())]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     /// The bytes are not a valid file of the expected format (bad magic, truncated, bad header).
     #[error("{}: {reason}", path.display())]
@@ -57,10 +57,10 @@ impl VolumeError {
         }
     }
 
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+    pub(crate) fn io(path: &Path, cause: std::io::Error) -> Self {
         Self::Io {
             path: path.to_path_buf(),
-            source,
+            cause,
         }
     }
 }

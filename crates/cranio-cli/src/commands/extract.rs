@@ -1,0 +1,171 @@
+//! `cranio extract --ct PATH --out DIR`: a head CT (NIfTI file or DICOM folder) → `DIR/skin.ply`,
+//! `DIR/skull.ply` and `DIR/report.json` (§3; see `cranio::ct`).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use cranio::ct::{extract_with_progress, ExtractOptions, Stage};
+use serde_json::json;
+
+use crate::report;
+
+#[derive(clap::Args, Debug)]
+pub struct ExtractArgs {
+    /// The CT: a .nii / .nii.gz file or a folder holding one DICOM series.
+    #[arg(long)]
+    pub ct: PathBuf,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Skin iso-value in the volume's units (HU for calibrated CT; e.g. 500 for raw headsq).
+    #[arg(long, default_value_t = -300.0, allow_negative_numbers = true)]
+    pub skin_hu: f32,
+    /// Bone iso-value in the volume's units (e.g. 1150 for raw headsq).
+    #[arg(long, default_value_t = 300.0, allow_negative_numbers = true)]
+    pub bone_hu: f32,
+    /// Keep only world z in [Z0, Z1] mm, written `Z0:Z1` (e.g. `--crop=-80:120`).
+    #[arg(long, value_name = "Z0:Z1", allow_hyphen_values = true)]
+    pub crop: Option<String>,
+    /// Remove bone below this world z (mm) instead of the automatic cut plane.
+    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    pub cut_z: Option<f64>,
+    /// Skull: only the outer surface (fill the intracranial cavity too).
+    #[arg(long)]
+    pub outer_only: bool,
+    /// Taubin smoothing iterations on both meshes.
+    #[arg(long, default_value_t = 0)]
+    pub smooth: usize,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Parses `Z0:Z1` (mm, finite, Z0 ≠ Z1).
+fn parse_crop(text: &str) -> Result<(f64, f64)> {
+    let Some((a, b)) = text.split_once(':') else {
+        bail!("--crop {text:?}: expected Z0:Z1 (world z in mm)");
+    };
+    let parse = |s: &str| -> Result<f64> {
+        s.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .with_context(|| format!("--crop {text:?}: {s:?} is not a number"))
+    };
+    let (z0, z1) = (parse(a)?, parse(b)?);
+    if z0 == z1 {
+        bail!("--crop {text:?}: the range is empty");
+    }
+    Ok((z0, z1))
+}
+
+fn stage_message(stage: Stage) -> &'static str {
+    match stage {
+        Stage::SkinMask => "skin: threshold, outside air, table",
+        Stage::SkinSurface => "skin: marching cubes",
+        Stage::SkullMask => "skull: threshold, cut, cavities",
+        Stage::SkullSurface => "skull: marching cubes",
+    }
+}
+
+pub fn run(args: &ExtractArgs) -> Result<()> {
+    let crop_z = args.crop.as_deref().map(parse_crop).transpose()?;
+    let options = ExtractOptions {
+        skin_threshold: args.skin_hu,
+        bone_threshold: args.bone_hu,
+        crop_z,
+        cut_z: args.cut_z,
+        is_outer_only: args.outer_only,
+        smoothing_iterations: args.smooth,
+        ..ExtractOptions::default()
+    };
+    let progress = indicatif::ProgressBar::new(Stage::ALL.len() as u64 + 2);
+    progress.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} ({elapsed})")
+            .expect("a valid progress template"),
+    );
+    progress.enable_steady_tick(Duration::from_millis(200));
+    progress.set_message("reading the volume");
+
+    let start = Instant::now();
+    let volume = cranio::io::volume::read_volume(&args.ct)?;
+    let seconds_read = start.elapsed().as_secs_f64();
+    progress.inc(1);
+    let ct_name = args.ct.display().to_string();
+    let result = extract_with_progress(&volume, &options, &mut |stage| {
+        if stage != Stage::SkinMask {
+            progress.inc(1);
+        }
+        progress.set_message(stage_message(stage));
+    })
+    .with_context(|| ct_name.clone())?;
+    progress.inc(1);
+    progress.set_message("writing");
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create the folder", args.out.display()))?;
+    let skin_path = args.out.join("skin.ply");
+    let skull_path = args.out.join("skull.ply");
+    let report_path = args.out.join("report.json");
+    cranio::io::write_mesh(&skin_path, &result.skin)?;
+    cranio::io::write_mesh(&skull_path, &result.skull)?;
+    let summary = json!({
+        "ct": ct_name,
+        "skin": skin_path.display().to_string(),
+        "skull": skull_path.display().to_string(),
+        "seconds_read": seconds_read,
+        "extraction": serde_json::to_value(&result.report)?,
+    });
+    cranio::io::write_text_atomic(&report_path, &serde_json::to_string_pretty(&summary)?)?;
+    progress.inc(1);
+    progress.finish_and_clear();
+
+    let r = &result.report;
+    report::emit(args.json, &summary, || {
+        let size = r.voxel_size_mm;
+        println!(
+            "{ct_name}: {}×{}×{} voxels of {:.3}×{:.3}×{:.3} mm",
+            r.dims[0], r.dims[1], r.dims[2], size[0], size[1], size[2]
+        );
+        let cut = match (r.cut_z_mm, r.is_cut_automatic) {
+            (Some(z), true) => format!("cut below z = {z:.1} mm (automatic)"),
+            (Some(z), false) => format!("cut below z = {z:.1} mm"),
+            (None, _) => "no cut".to_string(),
+        };
+        for (name, tissue, path) in [
+            ("skin", &r.skin, &skin_path),
+            ("skull", &r.skull, &skull_path),
+        ] {
+            println!(
+                "{name}: threshold {}, {} vertices, {} faces, {} components removed → {}",
+                tissue.threshold,
+                tissue.vertices,
+                tissue.faces,
+                tissue.components_removed,
+                path.display()
+            );
+        }
+        println!(
+            "skull {cut}; {:.2} s; report → {}",
+            r.seconds_total,
+            report_path.display()
+        );
+    });
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_crop;
+
+    #[test]
+    fn crop_ranges_parse_with_negative_numbers_and_reject_garbage() {
+        assert_eq!(parse_crop("-80:120").unwrap(), (-80.0, 120.0));
+        assert_eq!(parse_crop(" 5.5 : -2 ").unwrap(), (5.5, -2.0));
+        for bad in ["80", "a:3", "3:3", "1:inf"] {
+            let message = format!("{:#}", parse_crop(bad).unwrap_err());
+            assert!(message.starts_with("--crop"), "{message}");
+        }
+    }
+}
