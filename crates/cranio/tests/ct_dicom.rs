@@ -45,6 +45,12 @@ fn write_slice(path: &Path, spec: &SliceSpec) {
     let instance_uid = format!("2.25.{}{}", 1000 + spec.k, spec.position[2].abs() as u64);
     let pixel_data = if spec.transfer_syntax == uids::EXPLICIT_VR_LITTLE_ENDIAN {
         DataElement::new(tags::PIXEL_DATA, VR::OW, PrimitiveValue::from(pixels))
+    } else if spec.transfer_syntax == uids::RLE_LOSSLESS {
+        DataElement::new(
+            tags::PIXEL_DATA,
+            VR::OB,
+            PixelFragmentSequence::new(vec![0u32], vec![rle_encode_16bit(&pixels)]),
+        )
     } else {
         DataElement::new(
             tags::PIXEL_DATA,
@@ -85,9 +91,47 @@ fn write_slice(path: &Path, spec: &SliceSpec) {
         .unwrap();
 }
 
+/// DICOM RLE Lossless (PS3.5 Annex G) of little-endian 16-bit samples: a 64-byte header with
+/// two segment offsets, then the high-byte and the low-byte planes as PackBits literal runs.
+fn rle_encode_16bit(pixels: &[u8]) -> Vec<u8> {
+    let planes: Vec<Vec<u8>> = [1usize, 0]
+        .iter()
+        .map(|&byte| {
+            let plane: Vec<u8> = pixels.chunks_exact(2).map(|p| p[byte]).collect();
+            let mut segment = Vec::new();
+            for run in plane.chunks(128) {
+                segment.push((run.len() - 1) as u8);
+                segment.extend_from_slice(run);
+            }
+            if segment.len() % 2 == 1 {
+                segment.push(0x80); // no-op
+            }
+            segment
+        })
+        .collect();
+    let mut header = [0u32; 16];
+    header[0] = 2;
+    header[1] = 64;
+    header[2] = 64 + planes[0].len() as u32;
+    let mut out: Vec<u8> = header.iter().flat_map(|v| v.to_le_bytes()).collect();
+    for plane in planes {
+        out.extend(plane);
+    }
+    out
+}
+
 /// Writes the series (slice k at z = 30 + 2.5·k) into `dir`, under shuffled file names; `skip`
 /// leaves slices out.
 fn write_series(dir: &Path, series_uid: &str, skip: &[usize]) -> Vec<PathBuf> {
+    write_series_with(dir, series_uid, skip, uids::EXPLICIT_VR_LITTLE_ENDIAN)
+}
+
+fn write_series_with(
+    dir: &Path,
+    series_uid: &str,
+    skip: &[usize],
+    transfer_syntax: &str,
+) -> Vec<PathBuf> {
     let names = [5, 2, 7, 0, 3, 6, 1, 4];
     let mut paths = Vec::new();
     for k in (0..SLICES).filter(|k| !skip.contains(k)) {
@@ -101,7 +145,7 @@ fn write_series(dir: &Path, series_uid: &str, skip: &[usize]) -> Vec<PathBuf> {
             series_uid,
             position,
             k,
-            transfer_syntax: uids::EXPLICIT_VR_LITTLE_ENDIAN,
+            transfer_syntax,
         };
         write_slice(&path, &spec);
         paths.push(path);
@@ -111,9 +155,14 @@ fn write_series(dir: &Path, series_uid: &str, skip: &[usize]) -> Vec<PathBuf> {
 
 #[test]
 fn a_written_series_reads_back_with_the_same_voxels_and_geometry() {
-    let dir = tempfile::tempdir().unwrap();
-    write_series(dir.path(), "2.25.77", &[]);
-    let volume = read_volume(dir.path()).unwrap();
+    for transfer_syntax in [uids::EXPLICIT_VR_LITTLE_ENDIAN, uids::RLE_LOSSLESS] {
+        let dir = tempfile::tempdir().unwrap();
+        write_series_with(dir.path(), "2.25.77", &[], transfer_syntax);
+        check_round_trip(&read_volume(dir.path()).unwrap());
+    }
+}
+
+fn check_round_trip(volume: &cranio::ct::Volume) {
     assert_eq!(volume.dims, [COLUMNS, ROWS, SLICES]);
     for k in 0..SLICES {
         for j in 0..ROWS {
