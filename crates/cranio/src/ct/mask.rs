@@ -361,48 +361,124 @@ impl Mask {
         }
     }
 
-    /// `steps` rounds of erosion with the 6-neighbour (diamond) element.
+    /// Erosion by the diamond (6-neighbour, city-block) element of radius `steps`: foreground
+    /// voxels within L1 distance `steps` of background (the margin counts as background) become
+    /// background. Equal to `steps` rounds of 6-neighbour erosion, in six sweeps.
     pub fn erode(&mut self, steps: usize) {
-        for _ in 0..steps {
-            self.morphology_step(FOREGROUND, BACKGROUND);
+        if steps == 0 {
+            return;
         }
+        let distance = self.l1_distance(BACKGROUND, 1, steps);
+        let limit = steps.min(u16::MAX as usize - 1) as u16;
+        self.relabel(|w, v| v == FOREGROUND && distance[w] <= limit, BACKGROUND);
     }
 
-    /// `steps` rounds of dilation with the 6-neighbour (diamond) element (never into the margin).
+    /// Dilation by the diamond element of radius `steps` (never into the margin). Equal to
+    /// `steps` rounds of 6-neighbour dilation, in six sweeps.
     pub fn dilate(&mut self, steps: usize) {
-        for _ in 0..steps {
-            self.morphology_step(BACKGROUND, FOREGROUND);
+        if steps == 0 {
+            return;
         }
+        let distance = self.l1_distance(FOREGROUND, PAD, steps);
+        let limit = steps.min(u16::MAX as usize - 1) as u16;
+        self.relabel(|w, v| v == BACKGROUND && distance[w] <= limit, FOREGROUND);
     }
 
-    /// One round: a `from` voxel with a `to` face neighbour becomes `to` (volume voxels only).
-    fn morphology_step(&mut self, from: u8, to: u8) {
-        let offsets = self.offsets(Connectivity::Six);
+    /// Sets volume voxels with `select(index, value)` to `to`.
+    fn relabel(&mut self, select: impl Fn(usize, u8) -> bool + Sync, to: u8) {
         let dims = self.dims;
         let slab = dims[0] * dims[1];
-        let data = &self.data;
-        let changed: Vec<Vec<usize>> = (PAD..dims[2] - PAD)
-            .into_par_iter()
-            .map(|k| {
-                let mut changed = Vec::new();
+        self.data
+            .par_chunks_mut(slab)
+            .enumerate()
+            .skip(PAD)
+            .take(dims[2] - 2 * PAD)
+            .for_each(|(k, values)| {
                 for j in PAD..dims[1] - PAD {
-                    let row = k * slab + j * dims[0];
-                    for i in row + PAD..row + dims[0] - PAD {
-                        if data[i] == from
-                            && offsets
-                                .iter()
-                                .any(|&o| data[(i as isize + o) as usize] == to)
-                        {
-                            changed.push(i);
+                    for i in PAD..dims[0] - PAD {
+                        let local = i + dims[0] * j;
+                        if select(k * slab + local, values[local]) {
+                            values[local] = to;
                         }
                     }
                 }
-                changed
+            });
+    }
+
+    /// City-block (L1) distance, capped at `cap + 1`, from the voxels of class `source`, over the
+    /// box of voxels at least `inset` from the grid's faces (`PAD`: the volume; 1: the volume and
+    /// the background margin). Exact by separability: a forward and a backward sweep of
+    /// `d[i] = min(d[i], d[i∓1] + 1)` along x, then y, then z. Voxels outside the box keep the cap.
+    fn l1_distance(&self, source: u8, inset: usize, cap: usize) -> Vec<u16> {
+        let cap = (cap.min(u16::MAX as usize - 2) + 1) as u16;
+        let [nx, ny, nz] = self.dims;
+        let slab = nx * ny;
+        let inside = |c: usize, n: usize| c >= inset && c < n - inset;
+        let mut d: Vec<u16> = self
+            .data
+            .par_iter()
+            .enumerate()
+            .map(|(w, &v)| {
+                let (i, j, k) = (w % nx, (w / nx) % ny, w / slab);
+                if v == source && inside(i, nx) && inside(j, ny) && inside(k, nz) {
+                    0
+                } else {
+                    cap
+                }
             })
             .collect();
-        for index in changed.into_iter().flatten() {
-            self.data[index] = to;
+        let (lo_x, hi_x) = (inset, nx - inset);
+        let (lo_y, hi_y) = (inset, ny - inset);
+        // x and y: lines inside each z-slab.
+        d.par_chunks_mut(slab)
+            .enumerate()
+            .filter(|(k, _)| inside(*k, nz))
+            .for_each(|(_, plane)| {
+                for j in lo_y..hi_y {
+                    let row = &mut plane[j * nx..(j + 1) * nx];
+                    for i in lo_x + 1..hi_x {
+                        row[i] = row[i].min(row[i - 1].saturating_add(1));
+                    }
+                    for i in (lo_x..hi_x - 1).rev() {
+                        row[i] = row[i].min(row[i + 1].saturating_add(1));
+                    }
+                }
+                for i in lo_x..hi_x {
+                    for j in lo_y + 1..hi_y {
+                        plane[i + j * nx] =
+                            plane[i + j * nx].min(plane[i + (j - 1) * nx].saturating_add(1));
+                    }
+                    for j in (lo_y..hi_y - 1).rev() {
+                        plane[i + j * nx] =
+                            plane[i + j * nx].min(plane[i + (j + 1) * nx].saturating_add(1));
+                    }
+                }
+            });
+        // z: slab against slab, each slab update split over rows.
+        let sweep = |d: &mut [u16], from: usize, to: usize| {
+            let (a, b) = if from < to {
+                let (head, tail) = d.split_at_mut(to * slab);
+                (&head[from * slab..(from + 1) * slab], &mut tail[..slab])
+            } else {
+                let (head, tail) = d.split_at_mut(from * slab);
+                (&tail[..slab], &mut head[to * slab..(to + 1) * slab])
+            };
+            b.par_chunks_mut(nx)
+                .zip(a.par_chunks(nx))
+                .for_each(|(target, previous)| {
+                    for (t, p) in target.iter_mut().zip(previous) {
+                        *t = (*t).min(p.saturating_add(1));
+                    }
+                });
+        };
+        for k in inset + 1..nz - inset {
+            sweep(&mut d, k - 1, k);
         }
+        for k in (inset..nz - inset - 1).rev() {
+            sweep(&mut d, k + 1, k);
+        }
+        // Columns outside the x-y box started at the cap and z sweeps stay within a column.
+        d
     }
 
     /// The smallest work-grid box `[min, max]` (inclusive) holding every foreground voxel.

@@ -195,3 +195,55 @@ fn the_outside_reaches_around_a_solid_touching_the_volume_border() {
     assert_eq!(outside_volume_voxels, background_volume_voxels);
     assert_eq!(background_volume_voxels, 4 * n * n);
 }
+
+#[test]
+fn morphology_matches_brute_force_city_block_balls() {
+    let dims = [9, 8, 7];
+    let mut rng = Rng::new(3);
+    let is_set: Vec<bool> = (0..dims.iter().product::<usize>())
+        .map(|_| rng.uniform() < 0.2)
+        .collect();
+    let coordinates = |q: usize| {
+        [
+            q % dims[0],
+            (q / dims[0]) % dims[1],
+            q / (dims[0] * dims[1]),
+        ]
+    };
+    let l1 = |a: [usize; 3], b: [i64; 3]| (0..3).map(|i| (a[i] as i64 - b[i]).abs()).sum::<i64>();
+    for radius in [1usize, 2, 3] {
+        let r = radius as i64;
+        let mut dilated = Mask::from_fn(dims, |q| is_set[q]);
+        dilated.dilate(radius);
+        let expected: Vec<bool> = (0..is_set.len())
+            .map(|q| {
+                (0..is_set.len())
+                    .any(|p| is_set[p] && l1(coordinates(q), coordinates(p).map(|c| c as i64)) <= r)
+            })
+            .collect();
+        assert_eq!(
+            dilated,
+            Mask::from_fn(dims, |q| expected[q]),
+            "dilate {radius}"
+        );
+        // Erosion: outside the volume is background.
+        let mut eroded = Mask::from_fn(dims, |q| !is_set[q]);
+        eroded.erode(radius);
+        let expected: Vec<bool> = (0..is_set.len())
+            .map(|q| {
+                let c = coordinates(q);
+                let near_border =
+                    (0..3).any(|a| (c[a] as i64) < r || (dims[a] as i64 - 1 - c[a] as i64) < r);
+                !is_set[q]
+                    && !near_border
+                    && !(0..is_set.len())
+                        .any(|p| is_set[p] && l1(c, coordinates(p).map(|v| v as i64)) <= r)
+            })
+            .collect();
+        assert_eq!(
+            eroded,
+            Mask::from_fn(dims, |q| expected[q]),
+            "erode {radius}"
+        );
+    }
+}
