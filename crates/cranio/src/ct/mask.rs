@@ -211,28 +211,41 @@ impl Mask {
     }
 
     /// Keeps only the largest foreground component (ties: the one found first). Returns the
-    /// components removed (count, voxels) or `None` for an empty mask.
+    /// components removed (count, voxels) or `None` for an empty mask. One labelling pass: each
+    /// voxel gets its component's number (`u32`), so no second flood is needed.
     pub fn keep_largest_component(&mut self, connectivity: Connectivity) -> Option<(usize, usize)> {
-        let components = self.components(connectivity);
-        let largest =
-            components
-                .iter()
-                .copied()
-                .reduce(|a, b| if b.voxel_count > a.voxel_count { b } else { a })?;
         let offsets = self.offsets(connectivity);
-        let mut is_kept = vec![false; self.data.len()];
-        flood(
-            &self.data,
-            FOREGROUND,
-            largest.seed,
-            &offsets,
-            &mut is_kept,
-            &mut VecDeque::new(),
-        );
-        self.retain(|i| is_kept[i]);
-        let removed_voxels: usize =
-            components.iter().map(|c| c.voxel_count).sum::<usize>() - largest.voxel_count;
-        Some((components.len() - 1, removed_voxels))
+        let mut label = vec![0u32; self.data.len()];
+        let mut sizes: Vec<usize> = Vec::new();
+        let mut queue = VecDeque::new();
+        for seed in 0..self.data.len() {
+            if self.data[seed] != FOREGROUND || label[seed] != 0 {
+                continue;
+            }
+            sizes.push(0);
+            let id = sizes.len() as u32;
+            label[seed] = id;
+            queue.push_back(seed);
+            while let Some(index) = queue.pop_front() {
+                sizes[id as usize - 1] += 1;
+                for &o in &offsets {
+                    let next = (index as isize + o) as usize;
+                    if label[next] == 0 && self.data[next] == FOREGROUND {
+                        label[next] = id;
+                        queue.push_back(next);
+                    }
+                }
+            }
+        }
+        let (largest, &largest_size) =
+            sizes
+                .iter()
+                .enumerate()
+                .reduce(|a, b| if b.1 > a.1 { b } else { a })?;
+        let keep = largest as u32 + 1;
+        self.retain(|i| label[i] == keep);
+        let total: usize = sizes.iter().sum();
+        Some((sizes.len() - 1, total - largest_size))
     }
 
     /// Foreground voxels of `self` 6-connected (through foreground of `self`) to a foreground
