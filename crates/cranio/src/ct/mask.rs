@@ -14,8 +14,6 @@
 //! (outside air, cavities) always use 6-connectivity, so air never leaks through a diagonal gap
 //! between two skin voxels.
 
-use std::collections::VecDeque;
-
 use rayon::prelude::*;
 
 /// Margin (in voxels) of the work grid around the volume.
@@ -147,6 +145,9 @@ impl Mask {
                 }
             }
         }
+        // Floods use a stack (depth first): pushing ±x last makes them walk along rows, which
+        // keeps memory access local (a breadth-first wave over a whole volume thrashes caches).
+        offsets.sort_by_key(|o| std::cmp::Reverse(o.abs()));
         offsets
     }
 
@@ -191,7 +192,7 @@ impl Mask {
     pub fn components(&self, connectivity: Connectivity) -> Vec<Component> {
         let offsets = self.offsets(connectivity);
         let mut is_seen = vec![false; self.data.len()];
-        let mut queue = VecDeque::new();
+        let mut queue = Vec::new();
         let mut components = Vec::new();
         for seed in 0..self.data.len() {
             if self.data[seed] != FOREGROUND || is_seen[seed] {
@@ -217,7 +218,7 @@ impl Mask {
         let offsets = self.offsets(connectivity);
         let mut label = vec![0u32; self.data.len()];
         let mut sizes: Vec<usize> = Vec::new();
-        let mut queue = VecDeque::new();
+        let mut queue = Vec::new();
         for seed in 0..self.data.len() {
             if self.data[seed] != FOREGROUND || label[seed] != 0 {
                 continue;
@@ -225,14 +226,14 @@ impl Mask {
             sizes.push(0);
             let id = sizes.len() as u32;
             label[seed] = id;
-            queue.push_back(seed);
-            while let Some(index) = queue.pop_front() {
+            queue.push(seed);
+            while let Some(index) = queue.pop() {
                 sizes[id as usize - 1] += 1;
                 for &o in &offsets {
                     let next = (index as isize + o) as usize;
                     if label[next] == 0 && self.data[next] == FOREGROUND {
                         label[next] = id;
-                        queue.push_back(next);
+                        queue.push(next);
                     }
                 }
             }
@@ -254,18 +255,18 @@ impl Mask {
         assert_eq!(self.dims, seeds.dims, "masks on different grids");
         let offsets = self.offsets(Connectivity::Six);
         let mut is_reached = vec![false; self.data.len()];
-        let mut queue: VecDeque<usize> = (0..self.data.len())
+        let mut queue: Vec<usize> = (0..self.data.len())
             .filter(|&w| self.contains(w) && seeds.contains(w))
             .collect();
         for &w in &queue {
             is_reached[w] = true;
         }
-        while let Some(index) = queue.pop_front() {
+        while let Some(index) = queue.pop() {
             for &o in &offsets {
                 let next = (index as isize + o) as usize;
                 if !is_reached[next] && self.data[next] == FOREGROUND {
                     is_reached[next] = true;
-                    queue.push_back(next);
+                    queue.push(next);
                 }
             }
         }
@@ -283,7 +284,7 @@ impl Mask {
             seed,
             &offsets,
             &mut is_outside,
-            &mut VecDeque::new(),
+            &mut Vec::new(),
         );
         is_outside
     }
@@ -293,7 +294,7 @@ impl Mask {
     pub fn fill_cavities(&mut self, max_voxels: usize) -> (usize, usize) {
         let offsets = self.offsets(Connectivity::Six);
         let mut is_seen = self.outside();
-        let mut queue = VecDeque::new();
+        let mut queue = Vec::new();
         let mut filled = (0, 0);
         let mut region = Vec::new();
         for seed in 0..self.data.len() {
@@ -520,18 +521,18 @@ fn flood(
     seed: usize,
     offsets: &[isize],
     is_seen: &mut [bool],
-    queue: &mut VecDeque<usize>,
+    queue: &mut Vec<usize>,
 ) -> usize {
     let mut count = 0;
     is_seen[seed] = true;
-    queue.push_back(seed);
-    while let Some(index) = queue.pop_front() {
+    queue.push(seed);
+    while let Some(index) = queue.pop() {
         count += 1;
         for &o in offsets {
             let next = (index as isize + o) as usize;
             if !is_seen[next] && data[next] == class {
                 is_seen[next] = true;
-                queue.push_back(next);
+                queue.push(next);
             }
         }
     }
@@ -545,18 +546,18 @@ fn flood_collect(
     seed: usize,
     offsets: &[isize],
     is_seen: &mut [bool],
-    queue: &mut VecDeque<usize>,
+    queue: &mut Vec<usize>,
     region: &mut Vec<usize>,
 ) -> usize {
     is_seen[seed] = true;
-    queue.push_back(seed);
-    while let Some(index) = queue.pop_front() {
+    queue.push(seed);
+    while let Some(index) = queue.pop() {
         region.push(index);
         for &o in offsets {
             let next = (index as isize + o) as usize;
             if !is_seen[next] && data[next] == class {
                 is_seen[next] = true;
-                queue.push_back(next);
+                queue.push(next);
             }
         }
     }
