@@ -26,6 +26,8 @@ enum Command {
     Convert(commands::convert::ConvertArgs),
     /// Write a synthetic dataset (template pair, CT pairs, face and skull scans, ground truth).
     Phantom(commands::phantom::PhantomArgs),
+    /// Extract the skull and the outer skin from a head CT (NIfTI file or DICOM folder).
+    Extract(commands::extract::ExtractArgs),
     /// FSTT radii of a registered skull against the pair's skin (§4.2, Eq. 2).
     Fstt(commands::fstt::FsttArgs),
     /// FSTT offset surface of a skull with radii: sphere-mesh (Eq. 1) or union of spheres.
@@ -57,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Convert(args) => commands::convert::run(args),
         Command::Phantom(args) => commands::phantom::run(args),
         Command::Render(args) => commands::render::run(args),
+        Command::Extract(args) => commands::extract::run(args),
         Command::Fstt(args) => commands::fstt::run(args),
         Command::Offset(args) => commands::offset::run(args),
     };

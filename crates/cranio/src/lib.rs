@@ -6,6 +6,9 @@
 //!
 //! The pipeline and one line per module are in `ARCHITECTURE.md` at the repository root.
 //!
+//! Pipeline stages:
+//! - [`ct`]: CT extraction (§3): a head CT volume → cleaned skull and outer-skin meshes.
+//!
 //! Foundations (used by every stage):
 //! - [`mesh`]: indexed triangle mesh, normals, areas, topology queries and cleaning.
 //! - [`io`]: the only module that touches files — mesh formats, atomic writes.
@@ -28,6 +31,7 @@
 //! - [`fstt`]: outer-skull region, initial radii, harmonic fill and the Eq. 2 radii
 //!   optimisation (§4.2).
 
+pub mod ct;
 pub mod fstt;
 pub mod io;
 pub mod laplace;

@@ -1,6 +1,7 @@
 //! The subcommands, one module each.
 
 pub mod convert;
+pub mod extract;
 pub mod fstt;
 pub mod info;
 pub mod offset;

@@ -7,7 +7,10 @@
 //!   into a file, atomically;
 //! - [`write_atomic`] / [`write_text_atomic`]: any output through a temp file in the target folder
 //!   and a rename, so that a failed run leaves no half-written file;
-//! - [`write_png`]: a rendered [`crate::render::Image`]; [`nifti`]: synthetic CT volumes.
+//! - [`write_png`]: a rendered [`crate::render::Image`];
+//! - [`volume`]: CT volumes — NIfTI-1 read/write, DICOM series read.
+//!
+//! - [`volume`]: CT volumes — NIfTI-1 files and DICOM series ([`volume::read_volume`]).
 //!
 //! Each format module ([`ply`], [`obj`], [`stl`], [`off`]) has `parse(bytes, name)`,
 //! `read(reader, name)` and `write(writer, mesh, options)`, so that tests need no files.
@@ -29,13 +32,13 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
-pub mod nifti;
 pub mod obj;
 pub mod off;
 mod parse;
 pub mod ply;
 mod png;
 pub mod stl;
+pub mod volume;
 
 pub use atomic::{write_atomic, write_text_atomic};
 pub use png::write_png;

@@ -4,7 +4,7 @@
 
 use super::meshing::covering_grid;
 use super::remesh::signed_distance_on;
-use crate::io::nifti::VolumeI16;
+use crate::ct::Volume;
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
 use crate::rng::Rng;
@@ -44,7 +44,7 @@ pub fn synthesize_ct(
     scan_from_truth: &Similarity,
     options: &CtOptions,
     rng: &mut Rng,
-) -> VolumeI16 {
+) -> Volume {
     let skull = skull.map_positions(|p| scan_from_truth.apply(p));
     let skin = skin.map_positions(|p| scan_from_truth.apply(p));
     let voxel = options.voxel;
@@ -64,16 +64,16 @@ pub fn synthesize_ct(
             let hu = AIR_HU
                 + (options.soft_tissue_hu - AIR_HU) * tissue
                 + (bone_hu - options.soft_tissue_hu) * bone;
+            // Whole HU in the 12-bit CT range, so the NIfTI writer stores it as i16.
             (hu + options.noise_hu * rng.normal())
                 .round()
-                .clamp(-1024.0, 3071.0) as i16
+                .clamp(-1024.0, 3071.0) as f32
         })
         .collect();
-    let o: DVec3 = origin;
-    VolumeI16 {
-        dims,
-        spacing: [voxel; 3],
-        origin: [o.x, o.y, o.z],
-        values,
-    }
+    let world_from_voxel = glam::DAffine3::from_scale_rotation_translation(
+        DVec3::splat(voxel),
+        glam::DQuat::IDENTITY,
+        origin,
+    );
+    Volume::new(dims, values, world_from_voxel)
 }

@@ -22,7 +22,7 @@ use super::ct::{synthesize_ct, CtOptions};
 use super::observe::{observe, LandmarkVertices, ObservationOptions, Scan};
 use super::population::{Population, PopulationOptions, Subject};
 use super::{Landmark, PhantomError, TemplatePair};
-use crate::io::nifti::write_nifti;
+use crate::io::volume::nifti::write_nifti;
 use crate::io::{
     write_mesh, write_mesh_with, write_text_atomic, IoError, IoErrorKind, Precision, WriteOptions,
 };
@@ -336,11 +336,7 @@ fn write_subject(
             &mut rng,
         );
         let path = format!("ct/p{id}.nii.gz");
-        write_nifti(
-            &dir.join(&path),
-            &volume,
-            &format!("cranio phantom subject {id}"),
-        )?;
+        write_nifti(&dir.join(&path), &volume)?;
         pair["ct"] = json!(path);
     }
     let truth_entry = json!({

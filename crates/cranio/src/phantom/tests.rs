@@ -319,12 +319,12 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
         &mut rng,
     );
     let [nx, ny, _] = volume.dims;
+    let origin = volume.world_from_voxel.translation;
     let at = |p: glam::DVec3| {
-        let o = glam::DVec3::from_array(volume.origin);
-        let i = ((p - o) / 3.0).round();
+        let i = ((p - origin) / 3.0).round();
         volume.values[i.x as usize + nx * (i.y as usize + ny * i.z as usize)]
     };
-    assert!(at(glam::DVec3::from_array(volume.origin)) < -900);
+    assert!(at(origin) < -900.0);
     // Inside the vault wall (outer table ≈ 6.5 mm thick at the top, y ≈ 84).
     let top = pair
         .skull_landmarks
@@ -333,7 +333,7 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
         .unwrap()
         .position;
     let bone = at(top - glam::DVec3::Y * 3.0);
-    assert!(bone > 500, "bone {bone}");
+    assert!(bone > 500.0, "bone {bone}");
     // The brain cavity counts as soft tissue in this phantom.
     assert!((at(glam::DVec3::new(0.0, 20.0, -10.0)) as f64 - 40.0).abs() < 100.0);
 }
