@@ -15,6 +15,8 @@
 //! - [`marching_cubes`]: watertight iso-surfaces with shared vertices.
 //! - [`procrustes`]: weighted rigid / similarity alignment (Umeyama).
 //! - [`rng`]: a small deterministic random number generator (fixed seeds everywhere).
+//! - [`registration`]: template-to-scan fitting — initial alignment, similarity ICP, PCA-model fit,
+//!   nonrigid deformation with bending regularisation (§3, §4.3).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
 
 pub mod io;
@@ -22,6 +24,7 @@ pub mod laplace;
 pub mod marching_cubes;
 pub mod mesh;
 pub mod procrustes;
+pub mod registration;
 pub mod rng;
 pub mod shapes;
 pub mod solve;

@@ -8,6 +8,8 @@
 //! - [`write_atomic`] / [`write_text_atomic`]: any output through a temp file in the target folder
 //!   and a rename, so that a failed run leaves no half-written file.
 //!
+//! - [`landmarks`]: named landmark files (cranio JSON, Slicer `.mrk.json`, MeshLab `.pp`).
+//!
 //! Each format module ([`ply`], [`obj`], [`stl`], [`off`]) has `parse(bytes, name)`,
 //! `read(reader, name)` and `write(writer, mesh, options)`, so that tests need no files.
 //!
@@ -28,6 +30,7 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
+pub mod landmarks;
 pub mod obj;
 pub mod off;
 mod parse;

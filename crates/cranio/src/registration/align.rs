@@ -1,0 +1,309 @@
+//! Initial alignment of the template to a scan (§5.3 "coarse initial alignment"): from named
+//! landmarks ([`landmark_alignment`]) or automatically ([`automatic_alignment`]).
+//!
+//! Automatic method: area-weighted centroids, principal axes and RMS radii of template and scan;
+//! hypotheses `x ↦ s·E_S·Q·E_Tᵀ·(x − c_T) + c_S` for the 24 proper axis permutations/sign flips
+//! `Q` (the 4 PCA sign choices × the 6 axis orders, so close eigenvalues cannot mislead it), with
+//! `s = r_S / r_T` (a scan in metres or in arbitrary units gets the right scale). An open scan
+//! (a face that covers only the front of the head) also gets scales `1.5 s` and `2 s`, since its
+//! RMS radius is smaller than the whole template's. Every hypothesis is refined by a coarse
+//! similarity ICP on a few thousand points; the best few (lowest trimmed residual) are refined by
+//! the full ICP, and the lowest trimmed residual wins.
+//!
+//! The score is the RMS of the closest 85 % of the scan → template distances (template frame),
+//! plus template → scan for a closed scan; for an open scan only scan → template counts, so the
+//! part of the template the scan does not cover cannot bias the choice.
+
+use super::correspondence::{
+    find_correspondences, target_samples, CorrespondenceOptions, Directions,
+};
+use super::icp::{similarity_icp, IcpOptions};
+use super::surface::{strided_indices, TargetSurface, TemplateSurface};
+use super::{FitState, RegistrationError, Stage};
+use crate::procrustes::{self, Similarity};
+use glam::{DMat3, DVec3};
+
+/// Options of [`automatic_alignment`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AutoAlignOptions {
+    /// Points per direction in the coarse ICP of each hypothesis.
+    pub coarse_samples: usize,
+    pub coarse_iterations: usize,
+    /// How many of the best coarse hypotheses get the full ICP.
+    pub refined_hypotheses: usize,
+    /// The full ICP of the refined hypotheses.
+    pub icp: IcpOptions,
+    /// Fraction of the closest pairs scored.
+    pub score_fraction: f64,
+}
+
+impl Default for AutoAlignOptions {
+    fn default() -> Self {
+        Self {
+            coarse_samples: 1500,
+            coarse_iterations: 12,
+            refined_hypotheses: 2,
+            icp: IcpOptions::default(),
+            score_fraction: 0.85,
+        }
+    }
+}
+
+/// The outcome of [`automatic_alignment`].
+#[derive(Clone, Debug)]
+pub struct AlignmentResult {
+    pub target_from_template: Similarity,
+    /// Trimmed RMS residual of the chosen hypothesis (mm, template frame).
+    pub score: f64,
+    /// Coarse scores of all hypotheses, in the order tried.
+    pub hypothesis_scores: Vec<f64>,
+}
+
+/// `target_from_template` from ≥ 3 corresponding landmarks (`template[i]` ↔ `target[i]`).
+///
+/// # Errors
+/// [`RegistrationError::Landmarks`] with fewer than 3 pairs or collinear landmarks.
+pub fn landmark_alignment(
+    template: &[DVec3],
+    target: &[DVec3],
+) -> Result<Similarity, RegistrationError> {
+    if template.len() != target.len() || template.len() < 3 {
+        return Err(RegistrationError::Landmarks(format!(
+            "{} landmark pair(s) match by name; at least 3 are needed",
+            template.len().min(target.len())
+        )));
+    }
+    procrustes::fit_similarity(template, target, None)
+        .map_err(|e| RegistrationError::Landmarks(e.to_string()))
+}
+
+/// Area-weighted centroid, principal axes (columns, descending variance, proper rotation) and
+/// RMS radius of a surface's vertices.
+pub(super) fn moments(points: &[DVec3], weights: &[f64]) -> (DVec3, DMat3, f64) {
+    let total: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let centroid = points
+        .iter()
+        .zip(weights)
+        .fold(DVec3::ZERO, |acc, (p, w)| acc + *p * *w)
+        / total;
+    let mut covariance = [[0.0f64; 3]; 3];
+    for (p, w) in points.iter().zip(weights) {
+        let d = (*p - centroid).to_array();
+        for (i, row) in covariance.iter_mut().enumerate() {
+            for (j, c) in row.iter_mut().enumerate() {
+                *c += w * d[i] * d[j];
+            }
+        }
+    }
+    for row in &mut covariance {
+        for c in row {
+            *c /= total;
+        }
+    }
+    let trace = covariance[0][0] + covariance[1][1] + covariance[2][2];
+    let (_, mut axes) = symmetric_eigen(covariance);
+    if axes.determinant() < 0.0 {
+        axes.z_axis = -axes.z_axis;
+    }
+    (centroid, axes, trace.max(0.0).sqrt())
+}
+
+/// Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3×3 matrix (Jacobi).
+fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], DMat3) {
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _ in 0..50 {
+        let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
+        let scale = a[0][0].abs() + a[1][1].abs() + a[2][2].abs();
+        if off <= 1e-15 * scale.max(f64::MIN_POSITIVE) {
+            break;
+        }
+        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
+            if a[p][q].abs() < f64::MIN_POSITIVE {
+                continue;
+            }
+            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let t = if theta == 0.0 { 1.0 } else { t };
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for k in 0..3 {
+                let (akp, akq) = (a[k][p], a[k][q]);
+                a[k][p] = c * akp - s * akq;
+                a[k][q] = s * akp + c * akq;
+            }
+            for k in 0..3 {
+                let (apk, aqk) = (a[p][k], a[q][k]);
+                a[p][k] = c * apk - s * aqk;
+                a[q][k] = s * apk + c * aqk;
+            }
+            for row in &mut v {
+                let (vp, vq) = (row[p], row[q]);
+                row[p] = c * vp - s * vq;
+                row[q] = s * vp + c * vq;
+            }
+        }
+    }
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&i, &j| a[j][j].total_cmp(&a[i][i]));
+    let values = order.map(|i| a[i][i]);
+    let column = |i: usize| DVec3::new(v[0][i], v[1][i], v[2][i]);
+    let axes = DMat3::from_cols(column(order[0]), column(order[1]), column(order[2]));
+    (values, axes)
+}
+
+/// The 24 proper rotations that permute and flip the coordinate axes.
+fn axis_rotations() -> Vec<DMat3> {
+    let permutations = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
+    let mut result = Vec::with_capacity(24);
+    for perm in permutations {
+        for signs in 0..8u32 {
+            let mut cols = [DVec3::ZERO; 3];
+            for (c, &axis) in perm.iter().enumerate() {
+                let sign = if signs & (1 << c) != 0 { -1.0 } else { 1.0 };
+                cols[c][axis] = sign;
+            }
+            let q = DMat3::from_cols(cols[0], cols[1], cols[2]);
+            if q.determinant() > 0.0 {
+                result.push(q);
+            }
+        }
+    }
+    result
+}
+
+/// Trimmed RMS residual of an alignment (see the module docs).
+pub fn alignment_score(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    samples: usize,
+    fraction: f64,
+) -> f64 {
+    let options = CorrespondenceOptions {
+        directions: if target.has_boundary {
+            Directions::TargetToTemplate
+        } else {
+            Directions::Both
+        },
+        median_factor: f64::INFINITY,
+        keep_fraction: fraction,
+        max_normal_angle_degrees: 180.0,
+        max_samples: samples,
+        ..Default::default()
+    };
+    let pairs = find_correspondences(
+        template,
+        target,
+        target_from_template,
+        &strided_indices(template.mesh.vertex_count(), samples),
+        &target_samples(target, samples),
+        &options,
+    );
+    pairs.rms()
+}
+
+/// Automatic `target_from_template` for a scan in any pose and scale (see the module docs).
+/// States of the refined hypotheses are reported with stage [`Stage::Alignment`].
+///
+/// # Errors
+/// [`RegistrationError::AlignmentFailed`] when no hypothesis could be refined.
+pub fn automatic_alignment(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    options: &AutoAlignOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<AlignmentResult, RegistrationError> {
+    let template_weights = TargetSurface::new(template.mesh.clone()).vertex_areas;
+    let (c_t, e_t, r_t) = moments(&template.mesh.positions, &template_weights);
+    let (c_s, e_s, r_s) = moments(&target.mesh.positions, &target.vertex_areas);
+    if !(r_t > 0.0 && r_s > 0.0) {
+        return Err(RegistrationError::AlignmentFailed(
+            "the template or the scan has no extent".into(),
+        ));
+    }
+    let scales: &[f64] = if target.has_boundary {
+        &[1.0, 1.5, 2.0]
+    } else {
+        &[1.0]
+    };
+    let coarse = IcpOptions {
+        iterations: options.coarse_iterations,
+        correspondences: CorrespondenceOptions {
+            max_samples: options.coarse_samples,
+            keep_fraction: 0.9,
+            ..options.icp.correspondences
+        },
+        ..options.icp
+    };
+    let mut candidates: Vec<(f64, Similarity)> = Vec::new();
+    for &scale_factor in scales {
+        for q in axis_rotations() {
+            let rotation = e_s * q * e_t.transpose();
+            let scale = scale_factor * r_s / r_t;
+            let initial = Similarity {
+                scale,
+                rotation,
+                translation: c_s - scale * (rotation * c_t),
+            };
+            let refined = similarity_icp(template, target, initial, &coarse, &mut |_| {})
+                .map(|r| r.target_from_template)
+                .unwrap_or(initial);
+            let score = alignment_score(
+                template,
+                target,
+                &refined,
+                options.coarse_samples,
+                options.score_fraction,
+            );
+            candidates.push((
+                if score.is_finite() {
+                    score
+                } else {
+                    f64::INFINITY
+                },
+                refined,
+            ));
+        }
+    }
+    let hypothesis_scores: Vec<f64> = candidates.iter().map(|c| c.0).collect();
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    order.sort_by(|&a, &b| candidates[a].0.total_cmp(&candidates[b].0).then(a.cmp(&b)));
+    let mut best: Option<(f64, Similarity)> = None;
+    for &k in order.iter().take(options.refined_hypotheses.max(1)) {
+        let forward = &mut |state: &FitState| {
+            on_state(&FitState {
+                stage: Stage::Alignment,
+                ..*state
+            })
+        };
+        let Ok(result) = similarity_icp(template, target, candidates[k].1, &options.icp, forward)
+        else {
+            continue;
+        };
+        let score = alignment_score(
+            template,
+            target,
+            &result.target_from_template,
+            options.icp.correspondences.max_samples,
+            options.score_fraction,
+        );
+        if best.as_ref().is_none_or(|b| score < b.0) {
+            best = Some((score, result.target_from_template));
+        }
+    }
+    let (score, target_from_template) = best.ok_or_else(|| {
+        RegistrationError::AlignmentFailed("no orientation hypothesis could be refined".into())
+    })?;
+    Ok(AlignmentResult {
+        target_from_template,
+        score,
+        hypothesis_scores,
+    })
+}

@@ -1,0 +1,335 @@
+//! Registration: fit a template (skull or head, template frame in mm) to a scan in any pose, scale
+//! and topology (§3, §4.3 of the paper; the model fit is the machinery of §5.3).
+//!
+//! Pipeline of [`register`]:
+//! 1. initial alignment — [`align::landmark_alignment`] from ≥ 3 named landmarks, or
+//!    [`align::automatic_alignment`] (principal axes × 24 orientation hypotheses, scale from RMS
+//!    radii, each refined by ICP);
+//! 2. [`icp::similarity_icp`]: bidirectional closest points pruned by distance, normal angle, scan
+//!    boundary and template masks ([`correspondence`]), weighted Umeyama per iteration;
+//! 3. optionally [`model_fit::fit_linear_model`]: similarity + Tikhonov-regularised PCA weights,
+//!    alternating (shared with the model fitting of §5.3);
+//! 4. [`nonrigid::nonrigid_deform`]: fit + bending energy (cotangent Laplacian of the
+//!    displacement) under a stiff-to-soft schedule, factored once per step.
+//!
+//! Frames (DESIGN.md): every energy is computed in the template frame after mapping the scan by
+//! the inverse of the current `target_from_template` similarity, so a scan in metres fits exactly
+//! as the same scan in mm; [`Registration::mesh`] is mapped back into the scan's frame. Every
+//! iterative stage reports a [`FitState`] per iteration through a `&mut dyn FnMut(&FitState)`.
+
+pub mod align;
+pub mod correspondence;
+pub mod icp;
+pub mod model_fit;
+pub mod nonrigid;
+pub mod surface;
+#[cfg(test)]
+mod tests;
+
+pub use align::{automatic_alignment, landmark_alignment, AlignmentResult, AutoAlignOptions};
+pub use correspondence::{CorrespondenceOptions, Directions};
+pub use icp::{similarity_icp, IcpOptions, IcpResult};
+pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
+pub use nonrigid::{nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver};
+pub use surface::{TargetSurface, TemplateSurface};
+
+use crate::mesh::TriMesh;
+use crate::procrustes::{ProcrustesError, Similarity};
+use crate::solve::SolveError;
+use glam::DVec3;
+
+/// Which stage a [`FitState`] belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[serde(tag = "name", rename_all = "snake_case")]
+pub enum Stage {
+    /// ICP refinement of the automatic alignment's best hypotheses.
+    Alignment,
+    /// Similarity ICP.
+    Similarity,
+    /// PCA-model fit (similarity and weights alternating).
+    Model,
+    /// Nonrigid deformation at stiffness step `step` with relative stiffness `stiffness`.
+    Nonrigid { step: usize, stiffness: f64 },
+}
+
+/// One iteration of an iterative fit (STYLE.md rule 8).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FitState {
+    pub stage: Stage,
+    /// Iteration within the stage, from 0.
+    pub iteration: usize,
+    /// The iteration's energy with its (fixed) correspondences before the update.
+    pub energy_start: f64,
+    /// The same energy after the update (≤ `energy_start`).
+    pub energy: f64,
+    /// RMS distance of the iteration's kept pairs after the update (mm, template frame).
+    pub rms: f64,
+    /// Number of kept correspondences.
+    pub correspondences: usize,
+    /// The current alignment.
+    pub target_from_template: Similarity,
+}
+
+/// Why a registration failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RegistrationError {
+    #[error("landmarks: {0}")]
+    Landmarks(String),
+    #[error("automatic alignment failed: {0}")]
+    AlignmentFailed(String),
+    #[error("{stage:?}: only {count} correspondence(s) survived pruning")]
+    NoCorrespondences { stage: Stage, count: usize },
+    #[error("similarity fit: {0}")]
+    Procrustes(ProcrustesError),
+    #[error("{0}")]
+    Solve(#[from] SolveError),
+    #[error("the template has no triangles")]
+    EmptyTemplate,
+    #[error("the model's weight system is not positive definite (check its standard deviations)")]
+    ModelNotPositiveDefinite,
+    #[error("the model has {model} vertices but the template {template}")]
+    ModelMismatch { model: usize, template: usize },
+}
+
+/// How the first alignment is found.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum InitialAlignment {
+    /// [`automatic_alignment`].
+    #[default]
+    Automatic,
+    /// From corresponding landmarks (template frame, scan frame), matched already.
+    Landmarks {
+        template: Vec<DVec3>,
+        target: Vec<DVec3>,
+    },
+    /// A given `target_from_template`.
+    Given(Similarity),
+}
+
+/// Options of [`register`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegisterOptions {
+    pub initial: InitialAlignment,
+    pub automatic: AutoAlignOptions,
+    pub icp: IcpOptions,
+    pub model: ModelFitOptions,
+    /// `None`: stop after the similarity (and model) fit.
+    pub nonrigid: Option<NonrigidOptions>,
+}
+
+impl Default for RegisterOptions {
+    fn default() -> Self {
+        Self {
+            initial: InitialAlignment::Automatic,
+            automatic: AutoAlignOptions::default(),
+            icp: IcpOptions::default(),
+            model: ModelFitOptions::default(),
+            nonrigid: Some(NonrigidOptions::default()),
+        }
+    }
+}
+
+/// Summary of one stage of [`register`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StageSummary {
+    pub stage: String,
+    pub iterations: usize,
+    /// Energy after each iteration.
+    pub energies: Vec<f64>,
+    /// RMS after the last iteration (mm, template frame).
+    pub rms: f64,
+    pub seconds: f64,
+}
+
+/// Symmetric surface distances between the registered mesh and the scan (mm, template frame).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SurfaceDistances {
+    /// RMS over scan vertices of the distance to the registered surface.
+    pub target_to_registered_rms: f64,
+    /// RMS over registered vertices of the distance to the scan.
+    pub registered_to_target_rms: f64,
+}
+
+/// The outcome of [`register`].
+#[derive(Clone, Debug)]
+pub struct Registration {
+    /// The registered template: template topology, scan frame.
+    pub mesh: TriMesh,
+    /// `#V` registered positions in the template frame.
+    pub template_frame_positions: Vec<DVec3>,
+    pub target_from_template: Similarity,
+    /// PCA weights when a model was fitted.
+    pub model_weights: Option<Vec<f64>>,
+    pub stages: Vec<StageSummary>,
+    pub distances: SurfaceDistances,
+}
+
+/// Registers `template` (template frame, mm) to `target` (any frame, units, topology; a mesh or a
+/// point cloud). `is_excluded` (`#V`) masks template vertices out of the correspondences; `model`
+/// (a PCA model of the template) adds the model-fit stage. Every iteration is reported to
+/// `on_state`.
+///
+/// # Errors
+/// [`RegistrationError`] for too few landmarks, failed alignment, a mismatched model, or a
+/// numerical failure.
+///
+/// # Panics
+/// If `is_excluded` is not `#V` long.
+pub fn register(
+    template: &TriMesh,
+    target: &TriMesh,
+    is_excluded: Option<&[bool]>,
+    model: Option<&LinearShapeModel>,
+    options: &RegisterOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Registration, RegistrationError> {
+    if template.is_point_cloud() {
+        return Err(RegistrationError::EmptyTemplate);
+    }
+    let mut surface = TemplateSurface::new(template.clone(), is_excluded);
+    let target = TargetSurface::new(target.clone());
+    let mut stages = Vec::new();
+    let mut recorder = StageRecorder::default();
+
+    let initial = match &options.initial {
+        InitialAlignment::Automatic => {
+            recorder.start("alignment");
+            let result = automatic_alignment(&surface, &target, &options.automatic, &mut |s| {
+                recorder.record(s);
+                on_state(s)
+            })?;
+            stages.push(recorder.finish());
+            result.target_from_template
+        }
+        InitialAlignment::Landmarks {
+            template: lt,
+            target: ls,
+        } => landmark_alignment(lt, ls)?,
+        InitialAlignment::Given(s) => *s,
+    };
+
+    recorder.start("similarity");
+    let icp = similarity_icp(&surface, &target, initial, &options.icp, &mut |s| {
+        recorder.record(s);
+        on_state(s)
+    })?;
+    stages.push(recorder.finish());
+    let mut similarity = icp.target_from_template;
+
+    let mut model_weights = None;
+    if let Some(model) = model {
+        recorder.start("model");
+        let fit = fit_linear_model(
+            model,
+            &surface,
+            &target,
+            similarity,
+            &options.model,
+            &mut |s| {
+                recorder.record(s);
+                on_state(s)
+            },
+        )?;
+        stages.push(recorder.finish());
+        similarity = fit.target_from_template;
+        surface.set_positions(fit.positions);
+        model_weights = Some(fit.weights);
+    }
+
+    if let Some(nonrigid) = &options.nonrigid {
+        recorder.start("nonrigid");
+        let result = nonrigid_deform(&surface, &target, &similarity, nonrigid, &mut |s| {
+            recorder.record(s);
+            on_state(s)
+        })?;
+        stages.push(recorder.finish());
+        surface.set_positions(result.positions);
+    }
+
+    let distances = surface_distances(&surface, &target, &similarity);
+    let template_frame_positions = surface.mesh.positions.clone();
+    let mut mesh = surface.mesh;
+    mesh.positions = template_frame_positions
+        .iter()
+        .map(|&p| similarity.apply(p))
+        .collect();
+    Ok(Registration {
+        mesh,
+        template_frame_positions,
+        target_from_template: similarity,
+        model_weights,
+        stages,
+        distances,
+    })
+}
+
+/// [`SurfaceDistances`] of the template surface (template frame) and the scan.
+pub fn surface_distances(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+) -> SurfaceDistances {
+    let template_from_target = target_from_template.inverse();
+    let scan: Vec<DVec3> = target
+        .mesh
+        .positions
+        .iter()
+        .map(|&p| template_from_target.apply(p))
+        .collect();
+    let rms = |d: Vec<f64>| (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
+    let to_registered = template
+        .bvh
+        .closest_points(&scan, None)
+        .into_iter()
+        .map(|h| h.map_or(0.0, |h| h.distance))
+        .collect();
+    let queries: Vec<DVec3> = template
+        .mesh
+        .positions
+        .iter()
+        .map(|&p| target_from_template.apply(p))
+        .collect();
+    let to_target = target
+        .closest_points(&queries)
+        .into_iter()
+        .zip(&queries)
+        .map(|(h, q)| h.map_or(0.0, |h| h.point.distance(*q) / target_from_template.scale))
+        .collect();
+    SurfaceDistances {
+        target_to_registered_rms: rms(to_registered),
+        registered_to_target_rms: rms(to_target),
+    }
+}
+
+/// Collects the states of one stage into a [`StageSummary`].
+#[derive(Default)]
+struct StageRecorder {
+    name: &'static str,
+    energies: Vec<f64>,
+    rms: f64,
+    started: Option<std::time::Instant>,
+}
+
+impl StageRecorder {
+    fn start(&mut self, name: &'static str) {
+        self.name = name;
+        self.energies.clear();
+        self.rms = f64::NAN;
+        self.started = Some(std::time::Instant::now());
+    }
+
+    fn record(&mut self, state: &FitState) {
+        self.energies.push(state.energy);
+        self.rms = state.rms;
+    }
+
+    fn finish(&mut self) -> StageSummary {
+        StageSummary {
+            stage: self.name.to_owned(),
+            iterations: self.energies.len(),
+            energies: std::mem::take(&mut self.energies),
+            rms: self.rms,
+            seconds: self.started.map_or(0.0, |t| t.elapsed().as_secs_f64()),
+        }
+    }
+}

@@ -1,0 +1,176 @@
+//! Meshes prepared for the repeated closest-point queries of ICP: the scan ([`TargetSurface`], in
+//! its own frame, built once) and the deforming template ([`TemplateSurface`], template frame).
+
+use crate::mesh::topology::Edges;
+use crate::mesh::TriMesh;
+use crate::spatial::{Bvh, KdTree};
+use glam::DVec3;
+
+/// Up to this many evenly strided points are used per correspondence direction by default.
+pub const DEFAULT_MAX_SAMPLES: usize = 100_000;
+
+/// `count` evenly strided indices out of `0..n` (all of them when `n ≤ count`).
+pub fn strided_indices(n: usize, count: usize) -> Vec<u32> {
+    if n <= count || count == 0 {
+        return (0..n as u32).collect();
+    }
+    (0..count).map(|k| ((k * n) / count) as u32).collect()
+}
+
+/// A scan prepared for closest-point queries in its own (scan) frame.
+#[derive(Clone, Debug)]
+pub struct TargetSurface {
+    pub mesh: TriMesh,
+    /// Closest points on the triangles; `None` for a point cloud.
+    bvh: Option<Bvh>,
+    /// Nearest vertex for a point cloud.
+    kdtree: Option<KdTree>,
+    /// `#F` unit face normals (scan frame).
+    pub face_normals: Vec<DVec3>,
+    /// `#V` unit vertex normals (zero for a point cloud).
+    pub vertex_normals: Vec<DVec3>,
+    /// `#F`: the face touches a boundary vertex of the scan (hits there are pruned).
+    pub is_boundary_face: Vec<bool>,
+    /// `#V` vertex weights proportional to their share of the surface area (1 for a point cloud).
+    pub vertex_areas: Vec<f64>,
+    /// Whether the scan has an open boundary (a partial scan such as a face).
+    pub has_boundary: bool,
+}
+
+/// A closest point on the scan, in the scan frame.
+#[derive(Clone, Copy, Debug)]
+pub struct TargetHit {
+    pub point: DVec3,
+    /// Unit normal there (zero for a point cloud).
+    pub normal: DVec3,
+    pub is_on_boundary: bool,
+}
+
+impl TargetSurface {
+    pub fn new(mesh: TriMesh) -> Self {
+        let is_cloud = mesh.is_point_cloud();
+        let face_normals = mesh.face_normals();
+        let vertex_normals = if is_cloud {
+            vec![DVec3::ZERO; mesh.vertex_count()]
+        } else {
+            mesh.vertex_normals()
+        };
+        let mut is_boundary_vertex = vec![false; mesh.vertex_count()];
+        if !is_cloud {
+            let edges = Edges::new(&mesh);
+            for (e, faces) in edges.faces_of.iter().enumerate() {
+                if faces.len() == 1 {
+                    for v in edges.vertices[e] {
+                        is_boundary_vertex[v as usize] = true;
+                    }
+                }
+            }
+        }
+        let has_boundary = is_boundary_vertex.iter().any(|&b| b);
+        let is_boundary_face = mesh
+            .faces
+            .iter()
+            .map(|f| f.iter().any(|&v| is_boundary_vertex[v as usize]))
+            .collect();
+        let vertex_areas = if is_cloud {
+            vec![1.0; mesh.vertex_count()]
+        } else {
+            let mut areas = vec![0.0; mesh.vertex_count()];
+            for (face, area) in mesh.faces.iter().zip(mesh.face_areas()) {
+                for &v in face {
+                    areas[v as usize] += area / 3.0;
+                }
+            }
+            areas
+        };
+        let (bvh, kdtree) = if is_cloud {
+            (None, Some(KdTree::new(&mesh.positions)))
+        } else {
+            (Some(Bvh::new(&mesh)), None)
+        };
+        Self {
+            mesh,
+            bvh,
+            kdtree,
+            face_normals,
+            vertex_normals,
+            is_boundary_face,
+            vertex_areas,
+            has_boundary,
+        }
+    }
+
+    /// The closest scan point to each of `points` (scan frame), in parallel, deterministic.
+    pub fn closest_points(&self, points: &[DVec3]) -> Vec<Option<TargetHit>> {
+        if let Some(bvh) = &self.bvh {
+            bvh.closest_points(points, None)
+                .into_iter()
+                .map(|hit| {
+                    hit.map(|h| TargetHit {
+                        point: h.point,
+                        normal: self.face_normals[h.triangle as usize],
+                        is_on_boundary: self.is_boundary_face[h.triangle as usize],
+                    })
+                })
+                .collect()
+        } else {
+            let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
+            tree.nearest_batch(points)
+                .into_iter()
+                .map(|hit| {
+                    hit.map(|(i, _)| TargetHit {
+                        point: self.mesh.positions[i as usize],
+                        normal: DVec3::ZERO,
+                        is_on_boundary: false,
+                    })
+                })
+                .collect()
+        }
+    }
+}
+
+/// The template in the template frame with its current positions: faces, normals, BVH and the
+/// vertices excluded from correspondences (template masks).
+#[derive(Clone, Debug)]
+pub struct TemplateSurface {
+    pub mesh: TriMesh,
+    pub bvh: Bvh,
+    /// `#V` unit vertex normals of the current positions.
+    pub vertex_normals: Vec<DVec3>,
+    /// `#F` unit face normals of the current positions.
+    pub face_normals: Vec<DVec3>,
+    /// `#V`: excluded from correspondences (teeth, inner skull, ears, …).
+    pub is_excluded: Vec<bool>,
+}
+
+impl TemplateSurface {
+    /// # Panics
+    /// If `is_excluded` is given with a length other than `#V`.
+    #[track_caller]
+    pub fn new(mesh: TriMesh, is_excluded: Option<&[bool]>) -> Self {
+        let is_excluded = match is_excluded {
+            Some(mask) => {
+                assert_eq!(mask.len(), mesh.vertex_count(), "mask length is not #V");
+                mask.to_vec()
+            }
+            None => vec![false; mesh.vertex_count()],
+        };
+        Self {
+            bvh: Bvh::new(&mesh),
+            vertex_normals: mesh.vertex_normals(),
+            face_normals: mesh.face_normals(),
+            mesh,
+            is_excluded,
+        }
+    }
+
+    /// Moves the vertices to `positions` (`#V`) and rebuilds normals and BVH.
+    #[track_caller]
+    pub fn set_positions(&mut self, positions: Vec<DVec3>) {
+        assert_eq!(positions.len(), self.mesh.vertex_count());
+        self.mesh.positions = positions;
+        self.bvh = Bvh::new(&self.mesh);
+        self.vertex_normals = self.mesh.vertex_normals();
+        self.face_normals = self.mesh.face_normals();
+    }
+}
