@@ -5,14 +5,16 @@
 //! hypotheses `x ↦ s·E_S·Q·E_Tᵀ·(x − c_T) + c_S` for the 24 proper axis permutations/sign flips
 //! `Q` (the 4 PCA sign choices × the 6 axis orders, so close eigenvalues cannot mislead it), with
 //! `s = r_S / r_T` (a scan in metres or in arbitrary units gets the right scale). An open scan
-//! (a face that covers only the front of the head) also gets scales `1.5 s` and `2 s`, since its
-//! RMS radius is smaller than the whole template's. Every hypothesis is refined by a coarse
+//! (a face that covers only the front of the head) gets the same single scale: its ICP pairs
+//! template → scan drop hits on the scan's boundary, so the uncovered part of the template does
+//! not pull, while the pairs in both directions keep the scale from collapsing. Every hypothesis is refined by a coarse
 //! similarity ICP on a few thousand points; the best few (lowest trimmed residual) are refined by
 //! the full ICP, and the lowest trimmed residual wins.
 //!
 //! The score is the RMS of the closest 85 % of the scan → template distances (template frame),
-//! plus template → scan for a closed scan; for an open scan only scan → template counts, so the
-//! part of the template the scan does not cover cannot bias the choice.
+//! plus template → scan (hits on the scan's boundary dropped, so the part of the template an open
+//! scan does not cover cannot bias the choice; scan → template alone would favour a shrunken scan
+//! fitted into a patch of the template).
 
 use super::correspondence::{
     find_correspondences, target_samples, CorrespondenceOptions, Directions,
@@ -40,8 +42,8 @@ pub struct AutoAlignOptions {
 impl Default for AutoAlignOptions {
     fn default() -> Self {
         Self {
-            coarse_samples: 1500,
-            coarse_iterations: 12,
+            coarse_samples: 1000,
+            coarse_iterations: 8,
             refined_hypotheses: 2,
             icp: IcpOptions::default(),
             score_fraction: 0.85,
@@ -187,11 +189,7 @@ pub fn alignment_score(
     fraction: f64,
 ) -> f64 {
     let options = CorrespondenceOptions {
-        directions: if target.has_boundary {
-            Directions::TargetToTemplate
-        } else {
-            Directions::Both
-        },
+        directions: Directions::Both,
         median_factor: f64::INFINITY,
         keep_fraction: fraction,
         max_normal_angle_degrees: 180.0,
@@ -228,11 +226,9 @@ pub fn automatic_alignment(
             "the template or the scan has no extent".into(),
         ));
     }
-    let scales: &[f64] = if target.has_boundary {
-        &[1.0, 1.5, 2.0]
-    } else {
-        &[1.0]
-    };
+    // One scale hypothesis: more (e.g. larger ones for a face scan) let a shrunken scan win
+    // by fitting into a patch of the template; the bidirectional ICP adjusts the scale.
+    let scales: &[f64] = &[1.0];
     let coarse = IcpOptions {
         iterations: options.coarse_iterations,
         correspondences: CorrespondenceOptions {

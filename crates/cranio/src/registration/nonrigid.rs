@@ -22,7 +22,7 @@
 //!   it is and moved by the bending term only — a proximal step whose fixed point is the minimiser
 //!   of the pruned energy).
 //!
-//! The schedule runs from stiff to soft (default `k = 50, 10, 2, 0.5`).
+//! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each).
 
 use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
@@ -49,11 +49,14 @@ pub struct NonrigidOptions {
 impl Default for NonrigidOptions {
     fn default() -> Self {
         Self {
-            stiffness: vec![50.0, 10.0, 2.0, 0.5],
-            iterations_per_step: 2,
+            stiffness: vec![20.0, 5.0, 1.0, 0.2],
+            iterations_per_step: 3,
             min_confidence: 0.05,
+            // No trimming: the trimmed pairs would be the regions not yet reached, which then
+            // never get pulled; outliers are dropped by the median rule instead.
             correspondences: CorrespondenceOptions {
-                min_distance: 0.5,
+                min_distance: 1.0,
+                keep_fraction: 1.0,
                 ..Default::default()
             },
         }
