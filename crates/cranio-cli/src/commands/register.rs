@@ -1,0 +1,185 @@
+//! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
+//! [--exclude M] [--model MODEL]`: fits the template to a scan (§3, §4.3) and writes R (template
+//! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
+
+use crate::report;
+use anyhow::{bail, Context, Result};
+use cranio::io::landmarks::{match_landmarks, read_landmarks};
+use cranio::registration::{self, FitState, InitialAlignment, RegisterOptions, Stage};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct RegisterArgs {
+    /// Template mesh (template frame, mm).
+    #[arg(long)]
+    pub template: PathBuf,
+    /// Scan to fit (any pose, units and topology).
+    #[arg(long)]
+    pub target: PathBuf,
+    /// Output mesh (template topology, the scan's frame).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Landmarks on the scan (.json, .mrk.json, .pp); needs --template-landmarks.
+    #[arg(long, requires = "template_landmarks")]
+    pub landmarks: Option<PathBuf>,
+    /// Landmarks on the template, matched to --landmarks by name.
+    #[arg(long, requires = "landmarks")]
+    pub template_landmarks: Option<PathBuf>,
+    /// Text file of template vertex indices (one per line) left out of the correspondences.
+    #[arg(long)]
+    pub exclude: Vec<PathBuf>,
+    /// A shape model (not yet readable by this command: model files come with issue 6).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Stop after the similarity fit (no nonrigid deformation).
+    #[arg(long)]
+    pub similarity_only: bool,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Reads a mask file: template vertex indices, one per line (blank lines and `#` comments skipped).
+fn read_mask(path: &Path, vertex_count: usize, mask: &mut [bool]) -> Result<()> {
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    for (line_number, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let index: usize = line.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "{}: line {}: {line:?} is not a vertex index",
+                path.display(),
+                line_number + 1
+            )
+        })?;
+        if index >= vertex_count {
+            bail!(
+                "{}: line {}: vertex {index} out of range (the template has {vertex_count})",
+                path.display(),
+                line_number + 1
+            );
+        }
+        mask[index] = true;
+    }
+    Ok(())
+}
+
+/// `R.transform.json` beside `R`.
+fn transform_path(out: &Path) -> PathBuf {
+    let mut name = out.as_os_str().to_owned();
+    name.push(".transform.json");
+    PathBuf::from(name)
+}
+
+pub fn run(args: &RegisterArgs) -> Result<()> {
+    if let Some(model) = &args.model {
+        bail!(
+            "{}: reading shape models is not implemented yet (the model file format lands with \
+             the PCA issue)",
+            model.display()
+        );
+    }
+    let template = cranio::io::read_mesh(&args.template)?;
+    let target = cranio::io::read_mesh(&args.target)?;
+    if template.is_point_cloud() {
+        bail!("{}: the template has no triangles", args.template.display());
+    }
+    let mut mask = vec![false; template.vertex_count()];
+    for path in &args.exclude {
+        read_mask(path, template.vertex_count(), &mut mask)?;
+    }
+    let initial = match (&args.landmarks, &args.template_landmarks) {
+        (Some(target_path), Some(template_path)) => {
+            let on_target = read_landmarks(target_path)?;
+            let on_template = read_landmarks(template_path)?;
+            let (names, template_points, target_points) = match_landmarks(&on_template, &on_target);
+            if names.len() < 3 {
+                bail!(
+                    "{}: only {} landmark name(s) match {}; at least 3 are needed",
+                    target_path.display(),
+                    names.len(),
+                    template_path.display()
+                );
+            }
+            InitialAlignment::Landmarks {
+                template: template_points,
+                target: target_points,
+            }
+        }
+        _ => InitialAlignment::Automatic,
+    };
+    let options = RegisterOptions {
+        initial,
+        nonrigid: if args.similarity_only {
+            None
+        } else {
+            RegisterOptions::default().nonrigid
+        },
+        ..Default::default()
+    };
+    let progress = indicatif::ProgressBar::new_spinner();
+    progress.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+    let started = std::time::Instant::now();
+    let mut on_state = |state: &FitState| {
+        let stage = match state.stage {
+            Stage::Alignment => "alignment".to_owned(),
+            Stage::Similarity => "similarity".to_owned(),
+            Stage::Model => "model".to_owned(),
+            Stage::Nonrigid { stiffness, .. } => format!("nonrigid k={stiffness}"),
+        };
+        progress.set_message(format!(
+            "{stage} iteration {}: rms {:.3} mm",
+            state.iteration, state.rms
+        ));
+        progress.tick();
+    };
+    let masked = mask.iter().any(|&m| m);
+    let result = registration::register(
+        &template,
+        &target,
+        masked.then_some(mask.as_slice()),
+        None,
+        &options,
+        &mut on_state,
+    )
+    .with_context(|| format!("{}: registration failed", args.target.display()))?;
+    progress.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+
+    cranio::io::write_mesh(&args.out, &result.mesh)?;
+    let transform_file = transform_path(&args.out);
+    let transform = serde_json::to_string_pretty(&result.target_from_template)
+        .expect("a similarity always serialises");
+    cranio::io::write_text_atomic(&transform_file, &(transform + "\n"))?;
+
+    let summary = json!({
+        "template": args.template.display().to_string(),
+        "target": args.target.display().to_string(),
+        "out": args.out.display().to_string(),
+        "transform": transform_file.display().to_string(),
+        "target_from_template": result.target_from_template,
+        "stages": result.stages,
+        "distances_mm": result.distances,
+        "seconds": seconds,
+    });
+    report::emit(args.json, &summary, || {
+        for stage in &result.stages {
+            println!(
+                "{}: {} iterations, rms {:.3} mm, {:.2} s",
+                stage.stage, stage.iterations, stage.rms, stage.seconds
+            );
+        }
+        println!(
+            "{} → {}: scan→registered RMS {:.3} mm, registered→scan RMS {:.3} mm, scale {:.6}",
+            args.target.display(),
+            args.out.display(),
+            result.distances.target_to_registered_rms,
+            result.distances.registered_to_target_rms,
+            result.target_from_template.scale
+        );
+    });
+    Ok(())
+}
