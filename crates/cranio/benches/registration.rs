@@ -1,0 +1,83 @@
+//! Registration benchmark: the Bielefeld mean skull (69k v) → the Yahoo skull and the mean skin
+//! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
+//! RMS and the nonrigid time beside the similarity-ICP time of the same run (baseline).
+
+use cranio::registration::{
+    nonrigid_deform, register, InitialAlignment, NonrigidOptions, RegisterOptions, TargetSurface,
+    TemplateSurface,
+};
+use cranio_testkit::{median_seconds, shared_data};
+
+fn case(name: &str, template: &str, target: &str) {
+    let (Some(template_path), Some(target_path)) = (shared_data(template), shared_data(target))
+    else {
+        return;
+    };
+    let template = cranio::io::read_mesh(&template_path).unwrap();
+    let target = cranio::io::read_mesh(&target_path).unwrap();
+    let started = std::time::Instant::now();
+    let similarity = register(
+        &template,
+        &target,
+        None,
+        None,
+        &RegisterOptions {
+            nonrigid: None,
+            ..Default::default()
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    let alignment_seconds = started.elapsed().as_secs_f64();
+    let surface = TemplateSurface::new(template.clone(), None);
+    let target_surface = TargetSurface::new(target.clone());
+    let pose = similarity.target_from_template;
+    let mut last = None;
+    let timing = median_seconds(3, || {
+        let r = nonrigid_deform(
+            &surface,
+            &target_surface,
+            &pose,
+            &NonrigidOptions::default(),
+            &mut |_| {},
+        )
+        .unwrap();
+        last = Some(r.factorizations);
+    });
+    let full = register(
+        &template,
+        &target,
+        None,
+        None,
+        &RegisterOptions {
+            initial: InitialAlignment::Given(pose),
+            ..Default::default()
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    println!(
+        "{name}: {} template v, {} scan v; scale {:.5}\n  automatic alignment + similarity ICP: {:.2} s \
+         (baseline); similarity RMS scan→template {:.3} mm, template→scan {:.3} mm\n  \
+         nonrigid: {timing} ({} factorisations); after nonrigid RMS scan→registered {:.3} mm, \
+         registered→scan {:.3} mm (template-frame mm)",
+        template.vertex_count(),
+        target.vertex_count(),
+        pose.scale,
+        alignment_seconds,
+        similarity.distances.target_to_registered_rms,
+        similarity.distances.registered_to_target_rms,
+        last.unwrap_or(0),
+        full.distances.target_to_registered_rms,
+        full.distances.registered_to_target_rms,
+    );
+}
+
+fn main() {
+    case("skull", "bielefeld-mean/skull.off", "yahoo-skull/skull.obj");
+    case(
+        "skin",
+        "bielefeld-mean/skin.off",
+        "lee-perry-smith/LeePerrySmith.obj",
+    );
+}
