@@ -18,11 +18,16 @@
 //! - [`registration`]: template-to-scan fitting — initial alignment, similarity ICP, PCA-model fit,
 //!   nonrigid deformation with bending regularisation (§3, §4.3).
 //! - [`shapes`]: analytic fixture meshes (icosphere, torus, grid) for tests and benchmarks.
+//!
+//! Data:
+//! - [`phantom`]: built-in template pair, synthetic subjects with known truth, scanner-like
+//!   observations, the dataset folder (`cranio phantom`).
 
 pub mod io;
 pub mod laplace;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod phantom;
 pub mod procrustes;
 pub mod registration;
 pub mod rng;

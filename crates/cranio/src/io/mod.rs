@@ -31,6 +31,7 @@
 
 mod atomic;
 pub mod landmarks;
+pub mod nifti;
 pub mod obj;
 pub mod off;
 mod parse;
@@ -197,6 +198,15 @@ pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
     let format = Format::from_path(path)?;
     let bytes = std::fs::read(path).map_err(|e| IoError::at(path, e))?;
     format.parse(&bytes, &path.display().to_string())
+}
+
+/// All bytes of `reader`; `name` is used in errors. The per-format `read` functions parse these.
+fn read_all(mut reader: impl std::io::Read, name: &str) -> Result<Vec<u8>, IoError> {
+    let mut bytes = Vec::new();
+    reader
+        .read_to_end(&mut bytes)
+        .map_err(|e| IoError::new(name, e))?;
+    Ok(bytes)
 }
 
 /// Writes `mesh` atomically with the default [`WriteOptions`] (binary PLY for `.ply`, binary STL
