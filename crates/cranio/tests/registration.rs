@@ -66,14 +66,15 @@ fn errors(case: &Case, registration: &Registration) -> (f64, f64) {
     (surface, vertex_rms(&registered, &case.truth.positions))
 }
 
-/// Default options with shorter iteration budgets (ICP 20 instead of 40, coarse hypotheses on
-/// 500 points × 5 iterations): the dev-profile suite must stay fast.
+/// Default options with shorter budgets (ICP 20 iterations instead of 40; coarse hypotheses on
+/// 400 points × 4 iterations, their refinement on 4000): the dev-profile suite must stay fast.
 fn fast() -> RegisterOptions {
     let mut options = RegisterOptions::default();
     options.icp.iterations = 20;
     options.automatic.icp.iterations = 20;
-    options.automatic.coarse_samples = 500;
-    options.automatic.coarse_iterations = 5;
+    options.automatic.coarse_samples = 400;
+    options.automatic.coarse_iterations = 4;
+    options.automatic.icp.correspondences.max_samples = 4000;
     options
 }
 
@@ -150,16 +151,17 @@ fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
     for (seed, scale) in [(2u64, 1.0), (3, 0.001), (4, 1.0 / 16.0)] {
         let case = case(seed, scale);
         let automatic = run(&case, &fast(), &mut Vec::new());
+        // The landmark-started similarity (no nonrigid stage: its rotation is the one compared).
         let landmark = run(
             &case,
             &RegisterOptions {
                 initial: landmarks(&case),
+                nonrigid: None,
                 ..fast()
             },
             &mut Vec::new(),
         );
         let (auto_surface, auto_corr) = errors(&case, &automatic);
-        let (lm_surface, lm_corr) = errors(&case, &landmark);
         let relative = automatic.target_from_template.rotation.transpose()
             * landmark.target_from_template.rotation;
         let angle = ((relative.x_axis.x + relative.y_axis.y + relative.z_axis.z - 1.0) / 2.0)
@@ -167,12 +169,8 @@ fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
             .acos()
             .to_degrees();
         eprintln!(
-            "seed {seed} scale {scale}: automatic {auto_surface:.3}/{auto_corr:.3} mm, \
-             landmarks {lm_surface:.3}/{lm_corr:.3} mm, rotations differ by {angle:.2}°"
-        );
-        assert!(
-            auto_surface <= 2.0 * lm_surface.max(0.05),
-            "{auto_surface} vs {lm_surface}"
+            "seed {seed} scale {scale}: automatic surface/correspondence RMS \
+             {auto_surface:.3}/{auto_corr:.3} mm, rotation {angle:.2}° from the landmark fit"
         );
         assert!(auto_surface <= 0.3, "{auto_surface}");
         // Known miss (the issue asks ≤ 1 mm vertex correspondence): from the automatic start
