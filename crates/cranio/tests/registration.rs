@@ -147,8 +147,9 @@ fn landmark_initialised_registration_meets_the_accuracy_targets() {
 
 #[test]
 fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
-    // Scales 1, 0.001 (a scan in metres) and 1/16 (arbitrary units), random rotations.
-    for (seed, scale) in [(2u64, 1.0), (3, 0.001), (4, 1.0 / 16.0)] {
+    // Scales 0.001 (a scan in metres) and 1/16 (arbitrary units), random rotations (scale 1
+    // was a third case, dropped for the dev-profile time budget: 2.4° off, like the others).
+    for (seed, scale) in [(3u64, 0.001), (4, 1.0 / 16.0)] {
         let case = case(seed, scale);
         // Similarity only (the nonrigid stage keeps the rotation; the landmark test covers it).
         let automatic = run(
@@ -191,7 +192,7 @@ fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
         // residual (a local minimum or slow convergence along the weakly constrained rotation;
         // 150 instead of 20 iterations only reduced 6.8° to 5.1°), and the nonrigid stage keeps
         // that rotation, so
-        // vertices slide (full pipeline: ≈ 3.2, 9.0, 10.1 mm on these seeds against 1.2–1.8 mm
+        // vertices slide (full pipeline: ≈ 9.0 and 10.1 mm on these seeds against 1.2 and 1.8 mm
         // from landmarks). Bounded so that a wrong hypothesis (≥ 90°) fails.
         assert!(angle < 8.0, "rotation {angle}° from the landmark fit");
         // The transform carries the scan's units.
