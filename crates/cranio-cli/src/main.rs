@@ -32,6 +32,8 @@ enum Command {
     Fstt(commands::fstt::FsttArgs),
     /// FSTT offset surface of a skull with radii: sphere-mesh (Eq. 1) or union of spheres.
     Offset(commands::offset::OffsetArgs),
+    /// Fit a template (skull or head) to a scan: alignment, similarity ICP, nonrigid deformation.
+    Register(commands::register::RegisterArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
 }
@@ -58,6 +60,7 @@ fn main() -> std::process::ExitCode {
         Command::Info(args) => commands::info::run(args),
         Command::Convert(args) => commands::convert::run(args),
         Command::Phantom(args) => commands::phantom::run(args),
+        Command::Register(args) => commands::register::run(args),
         Command::Render(args) => commands::render::run(args),
         Command::Extract(args) => commands::extract::run(args),
         Command::Fstt(args) => commands::fstt::run(args),

@@ -8,6 +8,8 @@
 //!
 //! Pipeline stages:
 //! - [`ct`]: CT extraction (§3): a head CT volume → cleaned skull and outer-skin meshes.
+//! - [`registration`]: template-to-scan fitting — initial alignment, similarity ICP, PCA-model fit,
+//!   nonrigid deformation with bending regularisation (§3, §4.3).
 //!
 //! Foundations (used by every stage):
 //! - [`mesh`]: indexed triangle mesh, normals, areas, topology queries and cleaning.
@@ -39,6 +41,7 @@ pub mod marching_cubes;
 pub mod mesh;
 pub mod phantom;
 pub mod procrustes;
+pub mod registration;
 pub mod render;
 pub mod rng;
 pub mod shapes;

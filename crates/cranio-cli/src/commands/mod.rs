@@ -6,4 +6,5 @@ pub mod fstt;
 pub mod info;
 pub mod offset;
 pub mod phantom;
+pub mod register;
 pub mod render;

@@ -12,6 +12,8 @@
 //!
 //! - [`volume`]: CT volumes — NIfTI-1 files and DICOM series ([`volume::read_volume`]).
 //!
+//! - [`landmarks`]: named landmark files (cranio JSON, Slicer `.mrk.json`, MeshLab `.pp`).
+//!
 //! Each format module ([`ply`], [`obj`], [`stl`], [`off`]) has `parse(bytes, name)`,
 //! `read(reader, name)` and `write(writer, mesh, options)`, so that tests need no files.
 //!
@@ -32,6 +34,7 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
+pub mod landmarks;
 pub mod obj;
 pub mod off;
 mod parse;

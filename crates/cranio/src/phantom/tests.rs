@@ -337,4 +337,3 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
     // The brain cavity counts as soft tissue in this phantom.
     assert!((at(glam::DVec3::new(0.0, 20.0, -10.0)) as f64 - 40.0).abs() < 100.0);
 }
-
