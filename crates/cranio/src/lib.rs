@@ -32,13 +32,23 @@
 //!   offset surface (§4.1).
 //! - [`fstt`]: outer-skull region, initial radii, harmonic fill and the Eq. 2 radii
 //!   optimisation (§4.2).
+//!
+//! Models (§3, §5, §6):
+//! - [`pca`]: PCA models of skulls, heads and FSTT radii (Gram-matrix eigen-decomposition).
+//! - [`multilinear`]: the data tensor, HOSVD and Eq. 5 evaluation of the multilinear model.
+//! - [`linear`]: the Eq. 9 linear baseline.
+//! - [`model`]: the model bundle (`cranio build` output) read by every model-taking command.
 
 pub mod ct;
 pub mod fstt;
 pub mod io;
 pub mod laplace;
+pub mod linear;
 pub mod marching_cubes;
 pub mod mesh;
+pub mod model;
+pub mod multilinear;
+pub mod pca;
 pub mod phantom;
 pub mod procrustes;
 pub mod registration;

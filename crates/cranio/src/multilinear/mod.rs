@@ -1,0 +1,131 @@
+//! The multilinear model of skull shape × FSTT (§5.2, Eq. 3–5 of the paper).
+//!
+//! Training data (§5.1) form the data tensor `D ∈ R^{d_vert × d_skull × d_fstt}`: sample `(a, b)` is
+//! skull variant `a` with FSTT variant `b`, its stacked skin-then-skull vertex coordinates centred by
+//! the mean/mean sample `X̄`. HOSVD gives `D = M ×_skull U_skull ×_fstt U_fstt` (Eq. 3), and the model
+//! evaluates `X(w_skull, w_fstt) = X̄ + M ×_skull w_skull ×_fstt w_fstt` (Eq. 5).
+//!
+//! Layout (shared with the model file and the authors' `mlm_tensor.tensor`): the core tensor is
+//! `d_vert × r_skull × r_fstt`, f32, with element `(v, s, f)` at `(v · r_skull + s) · r_fstt + f`;
+//! coordinates are skin vertices first, then skull vertices, xyz interleaved, in mm.
+//!
+//! Entry points: [`DataTensor`] (the training set as HOSVD input), [`MultilinearModel`]
+//! (`from_data`, `evaluate`, the partial contractions used by fitting).
+
+use faer::Mat;
+
+/// The training set of §5.1 as HOSVD input (see the module doc for the layout).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DataTensor {
+    /// Template skin vertex count `N`.
+    pub n_skin: usize,
+    /// Template skull vertex count `M`.
+    pub n_skull: usize,
+    /// Number of skull variants `d_skull` (rows of the design).
+    pub d_skull: usize,
+    /// Number of FSTT variants `d_fstt`.
+    pub d_fstt: usize,
+    /// The mean/mean sample `X̄` (`d_vert = 3(N + M)` values, skin first, mm).
+    pub mean: Vec<f32>,
+    /// The `d_skull · d_fstt` samples, *not* centred, sample `(a, b)` contiguous at
+    /// `(a · d_fstt + b) · d_vert`.
+    pub samples: Vec<f32>,
+    /// Design of the skull variants: `d_skull × k_skull` PCA coordinates (σ units) that generated
+    /// them, row-major.
+    pub c_skull: Vec<f64>,
+    /// Number of skull-PCA modes sampled `k_skull`.
+    pub k_skull: usize,
+    /// Design of the FSTT variants: `d_fstt × k_fstt`, row-major.
+    pub c_fstt: Vec<f64>,
+    /// Number of FSTT-PCA modes sampled `k_fstt`.
+    pub k_fstt: usize,
+}
+
+impl DataTensor {
+    /// `d_vert = 3(N + M)`.
+    pub fn d_vert(&self) -> usize {
+        3 * (self.n_skin + self.n_skull)
+    }
+
+    /// Sample `(a, b)`, not centred.
+    pub fn sample(&self, a: usize, b: usize) -> &[f32] {
+        let d = self.d_vert();
+        let start = (a * self.d_fstt + b) * d;
+        &self.samples[start..start + d]
+    }
+}
+
+/// The affine map from user-facing PCA coordinates `c` (σ units) to model weights:
+/// `w(c) = offset + matrix · c` (DESIGN.md "Model parameters").
+#[derive(Clone, Debug, PartialEq)]
+pub struct DesignMap {
+    /// `r` values (the weights at `c = 0`).
+    pub offset: Vec<f64>,
+    /// `r × k`.
+    pub matrix: Mat<f64>,
+}
+
+/// The multilinear model (Eq. 5) with the priors of Eq. 7 and the parameter maps.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MultilinearModel {
+    pub n_skin: usize,
+    pub n_skull: usize,
+    /// Retained skull / FSTT modes of the core.
+    pub r_skull: usize,
+    pub r_fstt: usize,
+    /// `X̄`, `d_vert` values (skin first, mm).
+    pub mean: Vec<f32>,
+    /// `d_vert × r_skull × r_fstt` (layout in the module doc).
+    pub core: Vec<f32>,
+    /// `d_skull × r_skull`: row `a` = weights of skull variant `a`.
+    pub u_skull: Mat<f64>,
+    /// `d_fstt × r_fstt`.
+    pub u_fstt: Mat<f64>,
+    /// Prior mean `w̄` (column means of `U`) and spread (column standard deviations), Eq. 7.
+    pub w_mean_skull: Vec<f64>,
+    pub w_mean_fstt: Vec<f64>,
+    pub w_sd_skull: Vec<f64>,
+    pub w_sd_fstt: Vec<f64>,
+    /// `c_skull → w_skull` and `c_fstt → w_fstt`; `None` for models without a stored design
+    /// (the authors' published models).
+    pub design_skull: Option<DesignMap>,
+    pub design_fstt: Option<DesignMap>,
+}
+
+impl MultilinearModel {
+    /// `d_vert = 3(N + M)`.
+    pub fn d_vert(&self) -> usize {
+        3 * (self.n_skin + self.n_skull)
+    }
+
+    /// Eq. 5: `X̄ + M ×_skull w_skull ×_fstt w_fstt` (`d_vert` values, skin first).
+    ///
+    /// # Panics
+    /// If the weight vectors are not `r_skull` / `r_fstt` long.
+    #[track_caller]
+    pub fn evaluate(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
+        assert_eq!(
+            w_skull.len(),
+            self.r_skull,
+            "one skull weight per retained mode"
+        );
+        assert_eq!(
+            w_fstt.len(),
+            self.r_fstt,
+            "one FSTT weight per retained mode"
+        );
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        self.mean
+            .iter()
+            .zip(self.core.chunks_exact(rs * rf))
+            .map(|(&m, slab)| {
+                let mut sum = 0.0f64;
+                for (s, row) in slab.chunks_exact(rf).enumerate() {
+                    let inner: f64 = row.iter().zip(w_fstt).map(|(&c, &w)| c as f64 * w).sum();
+                    sum += w_skull[s] * inner;
+                }
+                m + sum as f32
+            })
+            .collect()
+    }
+}
