@@ -128,4 +128,39 @@ impl MultilinearModel {
             })
             .collect()
     }
+
+    /// `A(w_fstt) = M ×_fstt w_fstt`: `d_vert × r_skull`, row-major (`v · r_skull + s`). With it
+    /// Eq. 5 is linear in `w_skull`: `X = X̄ + A w_skull` (what fitting for `w_skull` and the
+    /// slider cache use).
+    ///
+    /// # Panics
+    /// If `w_fstt` is not `r_fstt` long.
+    #[track_caller]
+    pub fn contract_fstt(&self, w_fstt: &[f64]) -> Vec<f32> {
+        assert_eq!(w_fstt.len(), self.r_fstt, "one FSTT weight per retained mode");
+        self.core
+            .chunks_exact(self.r_fstt)
+            .map(|row| row.iter().zip(w_fstt).map(|(&c, &w)| c as f64 * w).sum::<f64>() as f32)
+            .collect()
+    }
+
+    /// `B(w_skull) = M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`);
+    /// `X = X̄ + B w_fstt`.
+    ///
+    /// # Panics
+    /// If `w_skull` is not `r_skull` long.
+    #[track_caller]
+    pub fn contract_skull(&self, w_skull: &[f64]) -> Vec<f32> {
+        assert_eq!(w_skull.len(), self.r_skull, "one skull weight per retained mode");
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let mut out = vec![0.0f32; self.d_vert() * rf];
+        for (slab, row_out) in self.core.chunks_exact(rs * rf).zip(out.chunks_exact_mut(rf)) {
+            let mut acc = vec![0.0f64; rf];
+            for (s, row) in slab.chunks_exact(rf).enumerate() {
+                acc.iter_mut().zip(row).for_each(|(a, &c)| *a += w_skull[s] * c as f64);
+            }
+            row_out.iter_mut().zip(&acc).for_each(|(o, &a)| *o = a as f32);
+        }
+        out
+    }
 }
