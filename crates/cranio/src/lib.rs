@@ -38,8 +38,10 @@
 //! - [`multilinear`]: the data tensor, HOSVD and Eq. 5 evaluation of the multilinear model.
 //! - [`linear`]: the Eq. 9 linear baseline.
 //! - [`model`]: the model bundle (`cranio build` output) read by every model-taking command.
+//! - [`eval`]: surface distances on a mask, distance colours, paired intervals (§6).
 
 pub mod ct;
+pub mod eval;
 pub mod fstt;
 pub mod io;
 pub mod laplace;
