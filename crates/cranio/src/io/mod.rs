@@ -34,6 +34,7 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
+pub mod dataset;
 pub mod landmarks;
 pub mod obj;
 pub mod off;

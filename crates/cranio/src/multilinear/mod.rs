@@ -10,7 +10,21 @@
 //! coordinates are skin vertices first, then skull vertices, xyz interleaved, in mm.
 //!
 //! Entry points: [`DataTensor`] (the training set as HOSVD input), [`MultilinearModel`]
-//! (`from_data`, `evaluate`, the partial contractions used by fitting).
+//! ([`MultilinearModel::from_data`] with [`HosvdOptions`] / [`HosvdReport`] in `hosvd.rs`;
+//! [`MultilinearModel::evaluate`], the partial contractions and [`SkullCache`] in `eval.rs`;
+//! `weights_*` / `coordinates_*` between σ coordinates and weights in `params.rs`),
+//! [`ModelError`].
+
+mod error;
+mod eval;
+mod hosvd;
+mod params;
+#[cfg(test)]
+pub(crate) mod tests;
+
+pub use error::ModelError;
+pub use eval::SkullCache;
+pub use hosvd::{HosvdOptions, HosvdReport};
 
 use faer::Mat;
 
@@ -96,71 +110,5 @@ impl MultilinearModel {
     /// `d_vert = 3(N + M)`.
     pub fn d_vert(&self) -> usize {
         3 * (self.n_skin + self.n_skull)
-    }
-
-    /// Eq. 5: `X̄ + M ×_skull w_skull ×_fstt w_fstt` (`d_vert` values, skin first).
-    ///
-    /// # Panics
-    /// If the weight vectors are not `r_skull` / `r_fstt` long.
-    #[track_caller]
-    pub fn evaluate(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
-        assert_eq!(
-            w_skull.len(),
-            self.r_skull,
-            "one skull weight per retained mode"
-        );
-        assert_eq!(
-            w_fstt.len(),
-            self.r_fstt,
-            "one FSTT weight per retained mode"
-        );
-        let (rs, rf) = (self.r_skull, self.r_fstt);
-        self.mean
-            .iter()
-            .zip(self.core.chunks_exact(rs * rf))
-            .map(|(&m, slab)| {
-                let mut sum = 0.0f64;
-                for (s, row) in slab.chunks_exact(rf).enumerate() {
-                    let inner: f64 = row.iter().zip(w_fstt).map(|(&c, &w)| c as f64 * w).sum();
-                    sum += w_skull[s] * inner;
-                }
-                m + sum as f32
-            })
-            .collect()
-    }
-
-    /// `A(w_fstt) = M ×_fstt w_fstt`: `d_vert × r_skull`, row-major (`v · r_skull + s`). With it
-    /// Eq. 5 is linear in `w_skull`: `X = X̄ + A w_skull` (what fitting for `w_skull` and the
-    /// slider cache use).
-    ///
-    /// # Panics
-    /// If `w_fstt` is not `r_fstt` long.
-    #[track_caller]
-    pub fn contract_fstt(&self, w_fstt: &[f64]) -> Vec<f32> {
-        assert_eq!(w_fstt.len(), self.r_fstt, "one FSTT weight per retained mode");
-        self.core
-            .chunks_exact(self.r_fstt)
-            .map(|row| row.iter().zip(w_fstt).map(|(&c, &w)| c as f64 * w).sum::<f64>() as f32)
-            .collect()
-    }
-
-    /// `B(w_skull) = M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`);
-    /// `X = X̄ + B w_fstt`.
-    ///
-    /// # Panics
-    /// If `w_skull` is not `r_skull` long.
-    #[track_caller]
-    pub fn contract_skull(&self, w_skull: &[f64]) -> Vec<f32> {
-        assert_eq!(w_skull.len(), self.r_skull, "one skull weight per retained mode");
-        let (rs, rf) = (self.r_skull, self.r_fstt);
-        let mut out = vec![0.0f32; self.d_vert() * rf];
-        for (slab, row_out) in self.core.chunks_exact(rs * rf).zip(out.chunks_exact_mut(rf)) {
-            let mut acc = vec![0.0f64; rf];
-            for (s, row) in slab.chunks_exact(rf).enumerate() {
-                acc.iter_mut().zip(row).for_each(|(a, &c)| *a += w_skull[s] * c as f64);
-            }
-            row_out.iter_mut().zip(&acc).for_each(|(o, &a)| *o = a as f32);
-        }
-        out
     }
 }

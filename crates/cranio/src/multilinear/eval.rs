@@ -1,0 +1,221 @@
+//! Eq. 5 and its partial contractions, fast.
+//!
+//! `X = X̄ + M ×_skull w_skull ×_fstt w_fstt` reads each core slab `M_v` (`r_skull·r_fstt` f32
+//! values) once and dots it with the outer product `W = w_skull ⊗ w_fstt` (f64, precomputed, stays
+//! in L1). That is both contractions in one pass: on the paper's full 281,088 × 64 × 32 model
+//! the core is 2.3 GB and the evaluation is bound by memory bandwidth, so one streaming pass beats
+//! contracting one mode after the other (which writes and rereads an intermediate).
+//!
+//! Accuracy: products of f32 core values and f64 weights are accumulated in f64 (eight
+//! independent partial sums per slab, added pairwise), then `X̄ + Σ` is rounded once to f32. The
+//! f64 arithmetic costs nothing measurable next to the memory traffic and keeps the result within
+//! one f32 rounding of the exact sum of the stored core.
+//!
+//! Parallel: rayon over fixed chunks of coordinates; every output value is computed by one
+//! thread in a fixed order, so results are bit-identical for any thread count.
+//!
+//! [`SkullCache`]: for a slider over FSTT with a fixed skull, `B(w_skull) = M ×_skull w_skull`
+//! (`d_vert × r_fstt`) is computed once; each FSTT change is then `X̄ + B w_fstt`.
+
+use super::MultilinearModel;
+use rayon::prelude::*;
+
+/// Output coordinates per parallel task.
+const COORDS_PER_TASK: usize = 2048;
+
+/// `Σ_i x_i y_i` with f64 accumulation in eight lanes, summed pairwise.
+#[inline]
+fn dot(x: &[f32], y: &[f64]) -> f64 {
+    debug_assert_eq!(x.len(), y.len());
+    let mut lanes = [0.0f64; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for i in 0..8 {
+            lanes[i] += a[i] as f64 * b[i];
+        }
+    }
+    for (i, (&a, &b)) in xr.iter().zip(yr).enumerate() {
+        lanes[i] += a as f64 * b;
+    }
+    let quads = [
+        lanes[0] + lanes[4],
+        lanes[1] + lanes[5],
+        lanes[2] + lanes[6],
+        lanes[3] + lanes[7],
+    ];
+    (quads[0] + quads[2]) + (quads[1] + quads[3])
+}
+
+/// `B(w_skull)` for fast re-evaluation at many `w_fstt` (see the module doc).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SkullCache {
+    /// The skull weights the cache was built for (`r_skull`).
+    pub w_skull: Vec<f64>,
+    /// `M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`), f32.
+    pub contracted: Vec<f32>,
+}
+
+impl MultilinearModel {
+    /// Eq. 5: `X̄ + M ×_skull w_skull ×_fstt w_fstt` (`d_vert` values, skin first, mm).
+    ///
+    /// # Panics
+    /// If the weight vectors are not `r_skull` / `r_fstt` long.
+    #[track_caller]
+    pub fn evaluate(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
+        self.check_weights(w_skull, w_fstt);
+        let outer: Vec<f64> = w_skull
+            .iter()
+            .flat_map(|&s| w_fstt.iter().map(move |&f| s * f))
+            .collect();
+        let slab = self.r_skull * self.r_fstt;
+        let mut out = vec![0.0f32; self.d_vert()];
+        out.par_chunks_mut(COORDS_PER_TASK)
+            .enumerate()
+            .for_each(|(task, chunk)| {
+                let v0 = task * COORDS_PER_TASK;
+                let core = &self.core[v0 * slab..(v0 + chunk.len()) * slab];
+                for ((x, m), slab) in chunk
+                    .iter_mut()
+                    .zip(&self.mean[v0..])
+                    .zip(core.chunks_exact(slab))
+                {
+                    *x = (*m as f64 + dot(slab, &outer)) as f32;
+                }
+            });
+        out
+    }
+
+    /// Eq. 5 as a plain triple loop (`v`, `s`, `f`), single-threaded: the reference the fast
+    /// version is tested and benchmarked against.
+    #[track_caller]
+    pub fn evaluate_naive(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
+        self.check_weights(w_skull, w_fstt);
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let mut out = Vec::with_capacity(self.d_vert());
+        for v in 0..self.d_vert() {
+            let mut sum = 0.0f64;
+            for s in 0..rs {
+                for f in 0..rf {
+                    sum += self.core[(v * rs + s) * rf + f] as f64 * w_skull[s] * w_fstt[f];
+                }
+            }
+            out.push((self.mean[v] as f64 + sum) as f32);
+        }
+        out
+    }
+
+    /// `A(w_fstt) = M ×_fstt w_fstt`: `d_vert × r_skull`, row-major (`v · r_skull + s`). With it
+    /// Eq. 5 is linear in `w_skull`: `X = X̄ + A w_skull` (what fitting for `w_skull` uses).
+    ///
+    /// # Panics
+    /// If `w_fstt` is not `r_fstt` long.
+    #[track_caller]
+    pub fn contract_fstt(&self, w_fstt: &[f64]) -> Vec<f32> {
+        assert_eq!(
+            w_fstt.len(),
+            self.r_fstt,
+            "one FSTT weight per retained mode"
+        );
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let mut out = vec![0.0f32; self.d_vert() * rs];
+        out.par_chunks_mut(COORDS_PER_TASK * rs)
+            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
+            .for_each(|(out, core)| {
+                for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
+                    *o = dot(row, w_fstt) as f32;
+                }
+            });
+        out
+    }
+
+    /// `B(w_skull) = M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`);
+    /// `X = X̄ + B w_fstt`.
+    ///
+    /// # Panics
+    /// If `w_skull` is not `r_skull` long.
+    #[track_caller]
+    pub fn contract_skull(&self, w_skull: &[f64]) -> Vec<f32> {
+        assert_eq!(
+            w_skull.len(),
+            self.r_skull,
+            "one skull weight per retained mode"
+        );
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let mut out = vec![0.0f32; self.d_vert() * rf];
+        out.par_chunks_mut(COORDS_PER_TASK * rf)
+            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
+            .for_each(|(out, core)| {
+                let mut acc = vec![0.0f64; rf];
+                for (row_out, slab) in out.chunks_exact_mut(rf).zip(core.chunks_exact(rs * rf)) {
+                    acc.iter_mut().for_each(|a| *a = 0.0);
+                    for (row, &w) in slab.chunks_exact(rf).zip(w_skull) {
+                        acc.iter_mut()
+                            .zip(row)
+                            .for_each(|(a, &c)| *a += w * c as f64);
+                    }
+                    row_out
+                        .iter_mut()
+                        .zip(&acc)
+                        .for_each(|(o, &a)| *o = a as f32);
+                }
+            });
+        out
+    }
+
+    /// Precomputes `B(w_skull)` for [`Self::evaluate_with_skull_cache`].
+    ///
+    /// # Panics
+    /// If `w_skull` is not `r_skull` long.
+    #[track_caller]
+    pub fn skull_cache(&self, w_skull: &[f64]) -> SkullCache {
+        SkullCache {
+            w_skull: w_skull.to_vec(),
+            contracted: self.contract_skull(w_skull),
+        }
+    }
+
+    /// Eq. 5 from a [`SkullCache`]: `X̄ + B(w_skull) w_fstt` (`d_vert · r_fstt` work instead of
+    /// `d_vert · r_skull · r_fstt`). Equals [`Self::evaluate`] up to the f32 rounding of `B`.
+    ///
+    /// # Panics
+    /// If `w_fstt` is not `r_fstt` long or the cache was built for another model size.
+    #[track_caller]
+    pub fn evaluate_with_skull_cache(&self, cache: &SkullCache, w_fstt: &[f64]) -> Vec<f32> {
+        assert_eq!(
+            w_fstt.len(),
+            self.r_fstt,
+            "one FSTT weight per retained mode"
+        );
+        let rf = self.r_fstt;
+        assert_eq!(
+            cache.contracted.len(),
+            self.d_vert() * rf,
+            "a skull cache of this model"
+        );
+        let mut out = vec![0.0f32; self.d_vert()];
+        out.par_chunks_mut(COORDS_PER_TASK)
+            .zip(self.mean.par_chunks(COORDS_PER_TASK))
+            .zip(cache.contracted.par_chunks(COORDS_PER_TASK * rf))
+            .for_each(|((out, mean), contracted)| {
+                for ((x, &m), row) in out.iter_mut().zip(mean).zip(contracted.chunks_exact(rf)) {
+                    *x = (m as f64 + dot(row, w_fstt)) as f32;
+                }
+            });
+        out
+    }
+
+    #[track_caller]
+    fn check_weights(&self, w_skull: &[f64], w_fstt: &[f64]) {
+        assert_eq!(
+            w_skull.len(),
+            self.r_skull,
+            "one skull weight per retained mode"
+        );
+        assert_eq!(
+            w_fstt.len(),
+            self.r_fstt,
+            "one FSTT weight per retained mode"
+        );
+    }
+}
