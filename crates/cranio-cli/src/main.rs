@@ -34,6 +34,10 @@ enum Command {
     Offset(commands::offset::OffsetArgs),
     /// Fit a template (skull or head) to a scan: alignment, similarity ICP, nonrigid deformation.
     Register(commands::register::RegisterArgs),
+    /// Build a model from a dataset: registration, PCA, §5.1 training set, HOSVD, linear model.
+    Build(commands::build::BuildArgs),
+    /// Distance from an estimate to a reference surface: RMS, mean, p95, max; coloured mesh + PNG.
+    Compare(commands::compare::CompareArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
 }
@@ -65,6 +69,8 @@ fn main() -> std::process::ExitCode {
         Command::Extract(args) => commands::extract::run(args),
         Command::Fstt(args) => commands::fstt::run(args),
         Command::Offset(args) => commands::offset::run(args),
+        Command::Build(args) => commands::build::run(args),
+        Command::Compare(args) => commands::compare::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -60,6 +60,7 @@ pub mod shapes;
 pub mod solve;
 pub mod spatial;
 pub mod sphere_mesh;
+pub mod training;
 
 pub use glam::DVec3;
 pub use mesh::TriMesh;

@@ -1,7 +1,6 @@
 //! `cranio fstt --skull S --skin K --out radii.txt [--raw-skull RS] [--no-optimize]`: FSTT radii
 //! of a registered skull against its pair's skin (§4.2).
 
-use super::offset::read_radii;
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::fstt::{estimate_radii, FsttOptions};
@@ -34,21 +33,6 @@ pub struct FsttArgs {
     pub json: bool,
 }
 
-fn read_mask(path: &Path, vertices: usize) -> Result<Vec<bool>> {
-    let values = read_radii(path)?;
-    let mut mask = vec![false; vertices];
-    for v in values {
-        if v.fract() != 0.0 || v < 0.0 || v as usize >= vertices {
-            bail!(
-                "{}: {v} is not a vertex index below {vertices}",
-                path.display()
-            );
-        }
-        mask[v as usize] = true;
-    }
-    Ok(mask)
-}
-
 pub fn run(args: &FsttArgs) -> Result<()> {
     let start = Instant::now();
     let skull = cranio::io::read_mesh(&args.skull)?;
@@ -61,7 +45,7 @@ pub fn run(args: &FsttArgs) -> Result<()> {
     let mask = args
         .outer_mask
         .as_deref()
-        .map(|p| read_mask(p, skull.vertex_count()))
+        .map(|p| cranio::io::dataset::read_mask_flags(p, skull.vertex_count()))
         .transpose()?;
     let options = FsttOptions {
         is_initial_only: args.no_optimize,

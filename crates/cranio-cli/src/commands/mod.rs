@@ -1,5 +1,7 @@
 //! The subcommands, one module each.
 
+pub mod build;
+pub mod compare;
 pub mod convert;
 pub mod extract;
 pub mod fstt;

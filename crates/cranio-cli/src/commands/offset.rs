@@ -30,21 +30,6 @@ pub struct OffsetArgs {
     pub json: bool,
 }
 
-/// Reads a radii file: one value per line (`nan` allowed), blank lines and `#` comments skipped.
-pub fn read_radii(path: &Path) -> Result<Vec<f64>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-    text.lines()
-        .enumerate()
-        .map(|(i, line)| (i, line.trim()))
-        .filter(|(_, line)| !line.is_empty() && !line.starts_with('#'))
-        .map(|(i, line)| {
-            line.parse::<f64>().with_context(|| {
-                format!("{}: line {}: not a number: {line:?}", path.display(), i + 1)
-            })
-        })
-        .collect()
-}
-
 pub fn run(args: &OffsetArgs) -> Result<()> {
     if !(args.voxel.is_finite() && args.voxel > 0.0) {
         bail!(
@@ -54,7 +39,7 @@ pub fn run(args: &OffsetArgs) -> Result<()> {
     }
     let start = Instant::now();
     let skull = cranio::io::read_mesh(&args.skull)?;
-    let radii = read_radii(&args.radii)?;
+    let radii = cranio::io::dataset::read_radii(&args.radii, Some(skull.vertex_count()))?;
     let build = if args.union_of_spheres {
         SphereMesh::union_of_spheres
     } else {

@@ -40,33 +40,6 @@ pub struct RegisterArgs {
     pub json: bool,
 }
 
-/// Reads a mask file: template vertex indices, one per line (blank lines and `#` comments skipped).
-fn read_mask(path: &Path, vertex_count: usize, mask: &mut [bool]) -> Result<()> {
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
-    for (line_number, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let index: usize = line.parse().map_err(|_| {
-            anyhow::anyhow!(
-                "{}: line {}: {line:?} is not a vertex index",
-                path.display(),
-                line_number + 1
-            )
-        })?;
-        if index >= vertex_count {
-            bail!(
-                "{}: line {}: vertex {index} out of range (the template has {vertex_count})",
-                path.display(),
-                line_number + 1
-            );
-        }
-        mask[index] = true;
-    }
-    Ok(())
-}
-
 /// `R.transform.json` beside `R`.
 fn transform_path(out: &Path) -> PathBuf {
     let mut name = out.as_os_str().to_owned();
@@ -89,7 +62,12 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
     }
     let mut mask = vec![false; template.vertex_count()];
     for path in &args.exclude {
-        read_mask(path, template.vertex_count(), &mut mask)?;
+        for (m, e) in mask
+            .iter_mut()
+            .zip(cranio::io::dataset::read_mask_flags(path, template.vertex_count())?)
+        {
+            *m |= e;
+        }
     }
     let initial = match (&args.landmarks, &args.template_landmarks) {
         (Some(target_path), Some(template_path)) => {

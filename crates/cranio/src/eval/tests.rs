@@ -27,7 +27,10 @@ fn point_cloud_reference_uses_nearest_vertex() {
         faces: vec![],
         colors: None,
     };
-    let d = surface_distances(&cloud, &[DVec3::new(1.0, 0.0, 0.0), DVec3::new(2.5, 0.0, 0.0)]);
+    let d = surface_distances(
+        &cloud,
+        &[DVec3::new(1.0, 0.0, 0.0), DVec3::new(2.5, 0.0, 0.0)],
+    );
     assert_eq!(d, vec![1.0, 0.5]);
 }
 
@@ -56,7 +59,9 @@ fn colours_run_blue_to_red_and_clamp() {
     assert_eq!(distance_color(f64::NAN, 3.0), [128, 128, 128]);
     // Monotone in "redness minus blueness".
     let key = |c: [u8; 3]| c[0] as i32 - c[2] as i32;
-    let keys: Vec<i32> = (0..=30).map(|i| key(distance_color(i as f64 * 0.1, 3.0))).collect();
+    let keys: Vec<i32> = (0..=30)
+        .map(|i| key(distance_color(i as f64 * 0.1, 3.0)))
+        .collect();
     assert!(keys.windows(2).all(|w| w[0] <= w[1]));
 }
 
@@ -70,10 +75,15 @@ fn paired_interval_covers_the_true_difference() {
         let a: Vec<f64> = (0..25).map(|_| 2.0 + rng.normal()).collect();
         let b: Vec<f64> = a.iter().map(|x| x - 0.3 + 0.2 * rng.normal()).collect();
         let interval = PairedInterval::of(&a, &b).unwrap();
-        assert!(interval.low <= interval.mean_difference && interval.mean_difference <= interval.high);
+        assert!(
+            interval.low <= interval.mean_difference && interval.mean_difference <= interval.high
+        );
         covered += usize::from(interval.low <= 0.3 && 0.3 <= interval.high);
     }
-    assert!((178..=200).contains(&covered), "{covered} of 200 intervals cover");
+    assert!(
+        (178..=200).contains(&covered),
+        "{covered} of 200 intervals cover"
+    );
     assert!(PairedInterval::of(&[1.0], &[2.0]).is_none());
 }
 

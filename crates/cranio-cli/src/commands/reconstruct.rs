@@ -1,0 +1,390 @@
+//! `cranio skull-from-face --model M --face F --out DIR [--linear] [--landmarks L]` and
+//! `cranio face-from-skull --model M --skull S --out DIR [--variants N] [--linear]`: fit the model
+//! (§5.3, Eq. 6–8; the linear model of Eq. 9 with `--linear`) to a scan and write the skull, the
+//! skin and `params.json` in the scan's frame (DESIGN.md "Command line").
+
+use crate::report;
+use anyhow::{bail, Context, Result};
+use cranio::fit::{fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart};
+use cranio::io::landmarks::{match_landmarks, read_landmarks};
+use cranio::mesh::TriMesh;
+use cranio::model::CranioModel;
+use cranio::registration::InitialAlignment;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args, Debug)]
+pub struct SkullFromFaceArgs {
+    /// Model file (.cranio) or a folder in the authors' format.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Face or head scan (mesh or point cloud, any pose, units, topology).
+    #[arg(long)]
+    pub face: PathBuf,
+    /// Output folder: skull.ply, skin.ply, params.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Fit the linear model (Eq. 9) instead of the multilinear one.
+    #[arg(long)]
+    pub linear: bool,
+    /// Landmarks on the scan, matched by name to the model's skin landmarks (`--model-landmarks`).
+    #[arg(long, requires = "model_landmarks")]
+    pub landmarks: Option<PathBuf>,
+    /// Landmarks on the model's mean skin (template frame).
+    #[arg(long, requires = "landmarks")]
+    pub model_landmarks: Option<PathBuf>,
+    /// Regularisation weight λ of Eq. 8.
+    #[arg(long)]
+    pub regularization: Option<f64>,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct FaceFromSkullArgs {
+    /// Model file (.cranio) or a folder in the authors' format.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Skull scan or CT surface (mesh or point cloud, any pose, units, topology).
+    #[arg(long)]
+    pub skull: PathBuf,
+    /// Output folder: skin.ply, skin_fstt_<±x.xx>.ply, skull.ply, params.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write N faces at FSTT values evenly spaced in [−2, +2] σ along FSTT mode 1.
+    #[arg(long, default_value_t = 0)]
+    pub variants: usize,
+    /// Fit the linear model (Eq. 9) instead of the multilinear one (no variants).
+    #[arg(long)]
+    pub linear: bool,
+    /// Landmarks on the scan, matched by name to `--model-landmarks` (model skull).
+    #[arg(long, requires = "model_landmarks")]
+    pub landmarks: Option<PathBuf>,
+    /// Landmarks on the model's mean skull (template frame).
+    #[arg(long, requires = "landmarks")]
+    pub model_landmarks: Option<PathBuf>,
+    /// Regularisation weight λ of Eq. 8.
+    #[arg(long)]
+    pub regularization: Option<f64>,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Landmark initialisation when both files are given.
+pub fn initial_alignment(
+    scan_landmarks: Option<&Path>,
+    model_landmarks: Option<&Path>,
+) -> Result<InitialAlignment> {
+    let (Some(scan), Some(model)) = (scan_landmarks, model_landmarks) else {
+        return Ok(InitialAlignment::Automatic);
+    };
+    let on_scan = read_landmarks(scan)?;
+    let on_model = read_landmarks(model)?;
+    let (names, model_points, scan_points) = match_landmarks(&on_model, &on_scan);
+    if names.len() < 3 {
+        bail!(
+            "{}: only {} landmark name(s) match {}; at least 3 are needed",
+            scan.display(),
+            names.len(),
+            model.display()
+        );
+    }
+    Ok(InitialAlignment::Landmarks {
+        template: model_points,
+        target: scan_points,
+    })
+}
+
+/// Reads a model and a scan and fits one of the two models to the scan.
+pub fn fit_scan(
+    model: &CranioModel,
+    scan: &TriMesh,
+    scan_path: &Path,
+    part: ModelPart,
+    linear: bool,
+    initial: InitialAlignment,
+    regularization: Option<f64>,
+    quiet: bool,
+) -> Result<Fit> {
+    let mut options = FitOptions {
+        part,
+        initial,
+        ..FitOptions::default()
+    };
+    if let Some(lambda) = regularization {
+        if !(lambda >= 0.0 && lambda.is_finite()) {
+            bail!("--regularization: must be a non-negative number, got {lambda}");
+        }
+        options.regularization = lambda;
+    }
+    let progress = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new_spinner()
+    };
+    let mut on_state = |state: &FitState| {
+        progress.set_message(format!(
+            "fit iteration {}: {} pairs, rms {:.3} mm",
+            state.iteration, state.correspondences, state.rms
+        ));
+        progress.tick();
+    };
+    let fit = if linear {
+        fit_linear(model, scan, &options, &mut on_state)
+    } else {
+        fit_multilinear(model, scan, &options, &mut on_state)
+    }
+    .with_context(|| format!("{}: fit failed", scan_path.display()))?;
+    progress.finish_and_clear();
+    Ok(fit)
+}
+
+/// `params.json` (DESIGN.md): c and w of both modes (or of the LM), the pose, energies, RMS, time.
+pub fn params_json(fit: &Fit) -> Value {
+    let mut value = json!({
+        "scan_from_model": fit.scan_from_model,
+        "energies": fit.energies,
+        "rms_mm": fit.rms_mm,
+        "iterations": fit.iterations,
+        "seconds": fit.seconds,
+    });
+    match (&fit.weights, &fit.coordinates) {
+        (
+            FitWeights::Multilinear { skull, fstt },
+            FitWeights::Multilinear {
+                skull: c_skull,
+                fstt: c_fstt,
+            },
+        ) => {
+            value["model"] = "multilinear".into();
+            value["w_skull"] = json!(skull);
+            value["w_fstt"] = json!(fstt);
+            value["c_skull"] = json!(c_skull);
+            value["c_fstt"] = json!(c_fstt);
+        }
+        (FitWeights::Linear(w), FitWeights::Linear(c)) => {
+            value["model"] = "linear".into();
+            value["w"] = json!(w);
+            value["c"] = json!(c);
+        }
+        _ => {}
+    }
+    value
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| anyhow::anyhow!("{}: cannot create the folder: {e}", dir.display()))
+}
+
+fn write_params(dir: &Path, params: &Value) -> Result<()> {
+    cranio::io::write_text_atomic(
+        &dir.join("params.json"),
+        &format!("{}\n", serde_json::to_string_pretty(params)?),
+    )?;
+    Ok(())
+}
+
+pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
+    let model = CranioModel::load(&args.model)?;
+    let scan = cranio::io::read_mesh(&args.face)?;
+    let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
+    let fit = fit_scan(
+        &model,
+        &scan,
+        &args.face,
+        ModelPart::Skin,
+        args.linear,
+        initial,
+        args.regularization,
+        args.json,
+    )?;
+    create_dir(&args.out)?;
+    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
+    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
+    let params = params_json(&fit);
+    write_params(&args.out, &params)?;
+    report::emit(args.json, &params, || {
+        println!(
+            "{} → {}: skull.ply, skin.ply, params.json ({} iterations, fit RMS {:.3} mm, {:.2} s)",
+            args.face.display(),
+            args.out.display(),
+            fit.iterations,
+            fit.rms_mm,
+            fit.seconds
+        );
+    });
+    Ok(())
+}
+
+/// `skin_fstt_<±x.xx>.ply`.
+pub fn variant_name(value: f64) -> String {
+    format!("skin_fstt_{value:+.2}.ply")
+}
+
+/// The `n` values evenly spaced in `[−2, 2]` (one: 0).
+pub fn variant_values(n: usize) -> Vec<f64> {
+    match n {
+        0 => Vec::new(),
+        1 => vec![0.0],
+        _ => (0..n)
+            .map(|i| -2.0 + 4.0 * i as f64 / (n - 1) as f64)
+            .collect(),
+    }
+}
+
+/// The fitted skin with `c_fstt = (value, 0, …)` at the fitted skull weights, in the scan frame.
+pub fn fstt_variant(model: &CranioModel, fit: &Fit, value: f64) -> Result<TriMesh> {
+    let FitWeights::Multilinear { skull, .. } = &fit.weights else {
+        bail!("FSTT variants need the multilinear model");
+    };
+    let mlm = &model.multilinear;
+    let k = mlm.fstt_coordinates().max(1);
+    let mut c = vec![0.0; k];
+    c[0] = value;
+    let w_fstt = mlm.weights_fstt(&c)?;
+    let x = mlm.evaluate(skull, &w_fstt);
+    let positions = x[..3 * mlm.n_skin]
+        .chunks_exact(3)
+        .map(|p| {
+            fit.scan_from_model
+                .apply(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        })
+        .collect();
+    Ok(TriMesh::new(positions, model.skin_faces.clone()))
+}
+
+pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
+    if args.linear && args.variants > 0 {
+        bail!("--variants: the linear model has no FSTT parameters (drop --linear)");
+    }
+    let model = CranioModel::load(&args.model)?;
+    let scan = cranio::io::read_mesh(&args.skull)?;
+    let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
+    let fit = fit_scan(
+        &model,
+        &scan,
+        &args.skull,
+        ModelPart::Skull,
+        args.linear,
+        initial,
+        args.regularization,
+        args.json,
+    )?;
+    let variants: Vec<(f64, TriMesh)> = variant_values(args.variants)
+        .into_iter()
+        .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
+        .collect::<Result<_>>()?;
+    create_dir(&args.out)?;
+    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
+    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
+    let mut names = Vec::new();
+    for (value, mesh) in &variants {
+        let name = variant_name(*value);
+        cranio::io::write_mesh(&args.out.join(&name), mesh)?;
+        names.push(name);
+    }
+    let mut params = params_json(&fit);
+    params["variants"] = json!(names);
+    write_params(&args.out, &params)?;
+    report::emit(args.json, &params, || {
+        println!(
+            "{} → {}: skin.ply, skull.ply, {} variant(s), params.json ({} iterations, fit RMS \
+             {:.3} mm, {:.2} s)",
+            args.skull.display(),
+            args.out.display(),
+            names.len(),
+            fit.iterations,
+            fit.rms_mm,
+            fit.seconds
+        );
+    });
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct WeightArgs {
+    /// Model file (.cranio) or a folder in the authors' format.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The user's face mesh (any topology; it keeps its own).
+    #[arg(long)]
+    pub face: PathBuf,
+    /// Change along FSTT mode 1, in σ (negative: thinner).
+    #[arg(long, allow_hyphen_values = true)]
+    pub fstt_sigma: f64,
+    /// Output mesh.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `cranio weight` (§6.3): fit the MLM to the face, then move the face by the model's skin
+/// displacement for `c_fstt[0] += D`.
+pub fn run_weight(args: &WeightArgs) -> Result<()> {
+    if !args.fstt_sigma.is_finite() {
+        bail!("--fstt-sigma: must be a number, got {}", args.fstt_sigma);
+    }
+    let model = CranioModel::load(&args.model)?;
+    let face = cranio::io::read_mesh(&args.face)?;
+    let fit = fit_scan(
+        &model,
+        &face,
+        &args.face,
+        ModelPart::Skin,
+        false,
+        InitialAlignment::Automatic,
+        None,
+        args.json,
+    )?;
+    let (FitWeights::Multilinear { skull, fstt }, FitWeights::Multilinear { fstt: c_fstt, .. }) =
+        (&fit.weights, &fit.coordinates)
+    else {
+        bail!("weight change needs the multilinear model");
+    };
+    let mlm = &model.multilinear;
+    let mut c_new = c_fstt.clone();
+    if c_new.is_empty() {
+        bail!("{}: the model has no FSTT coordinates", args.model.display());
+    }
+    c_new[0] += args.fstt_sigma;
+    let w_new = mlm.weights_fstt(&c_new)?;
+    let moved = cranio::fit::transfer_weight_change(
+        &model,
+        skull,
+        fstt,
+        &w_new,
+        &fit.scan_from_model,
+        &face,
+    )
+    .with_context(|| format!("{}", args.face.display()))?;
+    cranio::io::write_mesh(&args.out, &moved)?;
+    let displacement: Vec<f64> = moved
+        .positions
+        .iter()
+        .zip(&face.positions)
+        .map(|(a, b)| a.distance(*b))
+        .collect();
+    let mean = displacement.iter().sum::<f64>() / displacement.len().max(1) as f64;
+    let max = displacement.iter().copied().fold(0.0, f64::max);
+    let mut summary = params_json(&fit);
+    summary["c_fstt_new"] = json!(c_new);
+    summary["w_fstt_new"] = json!(w_new);
+    summary["displacement_mean"] = json!(mean);
+    summary["displacement_max"] = json!(max);
+    report::emit(args.json, &summary, || {
+        println!(
+            "{} → {}: FSTT mode 1 {:+.2} σ, displacement mean {:.3} / max {:.3} (scan units)",
+            args.face.display(),
+            args.out.display(),
+            args.fstt_sigma,
+            mean,
+            max
+        );
+    });
+    Ok(())
+}

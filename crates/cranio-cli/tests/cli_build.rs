@@ -1,0 +1,141 @@
+//! `cranio build` as a user runs it: a build killed with SIGKILL half way and restarted finishes
+//! with a byte-identical model and recomputes no finished sample; bad input gives one clear line.
+
+use cranio::phantom::{built_in_template, write_dataset, DatasetOptions, TemplateOptions};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant, SystemTime};
+
+fn coarse_dataset(dir: &Path) {
+    let template = built_in_template(&TemplateOptions::coarse());
+    let mut options = DatasetOptions {
+        subjects: 4,
+        seed: 9,
+        test_fraction: 0.0,
+        ..DatasetOptions::default()
+    };
+    options.observation.skull_voxel = 4.0;
+    options.observation.skin_voxel = 4.0;
+    write_dataset(dir, &template, &options, |_| {}).unwrap();
+}
+
+fn build_command(dataset: &Path, out: &Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_cranio"));
+    command.args([
+        "build",
+        "--dataset",
+        dataset.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quick",
+        "--skull-modes",
+        "2",
+        "--fstt-modes",
+        "2",
+        "--json",
+    ]);
+    command
+}
+
+/// Finished sample files under `work` with their modification times.
+fn finished_samples(work: &Path) -> Vec<(PathBuf, SystemTime)> {
+    let Ok(entries) = std::fs::read_dir(work) else {
+        return Vec::new();
+    };
+    let mut files = Vec::new();
+    for dir in entries.filter_map(Result::ok) {
+        if !dir.file_name().to_string_lossy().starts_with("samples-") {
+            continue;
+        }
+        for f in std::fs::read_dir(dir.path()).into_iter().flatten().filter_map(Result::ok) {
+            let path = f.path();
+            if path.extension().is_some_and(|e| e == "bin") {
+                let modified = f.metadata().and_then(|m| m.modified()).unwrap();
+                files.push((path, modified));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+#[test]
+fn a_killed_build_resumes_to_identical_output_without_recomputing_samples() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = dir.path().join("data");
+    coarse_dataset(&dataset);
+
+    // Reference: one uninterrupted build.
+    let reference = dir.path().join("reference.cranio");
+    let out = build_command(&dataset, &reference).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let total = summary["samples"].as_u64().unwrap() as usize;
+    assert_eq!(total, 4 * 4 + 1);
+
+    // The same build, killed (SIGKILL) once a few samples are stored.
+    let model = dir.path().join("model.cranio");
+    let work = dir.path().join("model.cranio.work");
+    let mut child = build_command(&dataset, &model)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while finished_samples(&work).len() < 4 {
+        assert!(
+            started.elapsed() < Duration::from_secs(600),
+            "no samples appeared"
+        );
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL on unix
+    child.wait().unwrap();
+    let before = finished_samples(&work);
+    assert!(!before.is_empty());
+    assert!(!model.exists(), "a killed build leaves no model file");
+
+    // Restart: finishes, reuses every stored sample, same bytes as the reference.
+    let out = build_command(&dataset, &model).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        summary["samples_cached"].as_u64().unwrap() as usize,
+        before.len(),
+        "every sample finished before the kill is reused"
+    );
+    let after = finished_samples(&work);
+    assert_eq!(after.len(), total);
+    for (path, modified) in &before {
+        let now = after.iter().find(|(p, _)| p == path).unwrap().1;
+        assert_eq!(now, *modified, "{} was recomputed", path.display());
+    }
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        std::fs::read(&reference).unwrap(),
+        "the resumed build's model is byte-identical"
+    );
+}
+
+#[test]
+fn bad_datasets_give_one_line_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nothing");
+    let out = build_command(&missing, &dir.path().join("m.cranio")).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.starts_with("error: ") && stderr.contains("nothing"), "{stderr}");
+
+    std::fs::create_dir_all(&missing).unwrap();
+    std::fs::write(missing.join("dataset.json"), "{\"template\": {\"skull\": \"t.ply\"}}").unwrap();
+    let out = build_command(&missing, &dir.path().join("m.cranio")).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("dataset.json") && stderr.contains("t.ply"), "{stderr}");
+    assert!(!dir.path().join("m.cranio").exists());
+}

@@ -1,0 +1,310 @@
+//! Registration of the dataset's CT pairs and skull scans for model building (§3), with their
+//! FSTT radii (§4.2). Results are cached in the work folder (`pairs/<id>.json`): a re-run of a
+//! killed build does not register a pair twice.
+
+use super::{BuildEvent, BuildOptions, Template, TrainingError};
+use crate::fstt::{estimate_radii, FsttOptions};
+use crate::io::dataset::{PairEntry, ScanEntry};
+use crate::io::landmarks::{match_landmarks, read_landmarks, Landmark};
+use crate::io::{read_mesh, write_text_atomic, IoError, IoErrorKind};
+use crate::mesh::TriMesh;
+use crate::procrustes::Similarity;
+use crate::registration::{register, InitialAlignment, RegisterOptions, Registration};
+use glam::DVec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A pair in template topology and the template frame (the skull's inverse rigid alignment).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegisteredPair {
+    pub id: String,
+    pub subject: String,
+    pub skull: Vec<DVec3>,
+    pub skin: Vec<DVec3>,
+    /// `#V_skull` FSTT radii (`NaN` off the outer region; JSON `null`).
+    #[serde(with = "nan_as_null")]
+    pub radii: Vec<f64>,
+    /// `scan_from_template` of the skull registration.
+    pub scan_from_template: Similarity,
+    /// Symmetric RMS distances of the skull and skin registrations (mm).
+    pub skull_rms: f64,
+    pub skin_rms: f64,
+}
+
+/// A skull scan in template topology and the template frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegisteredSkull {
+    pub id: String,
+    pub skull: Vec<DVec3>,
+    pub rms: f64,
+}
+
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(values: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(values.iter().map(|v| v.is_finite().then_some(*v)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let values: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(values.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// Registration options of a build: defaults, or fewer iterations when `is_fast`.
+pub(crate) fn register_options(initial: InitialAlignment, is_fast: bool) -> RegisterOptions {
+    let mut options = RegisterOptions {
+        initial,
+        ..RegisterOptions::default()
+    };
+    if is_fast {
+        options.icp.iterations = 15;
+        if let Some(nonrigid) = options.nonrigid.as_mut() {
+            nonrigid.stiffness = vec![10.0, 1.0, 0.2];
+            nonrigid.iterations_per_step = 2;
+        }
+    }
+    options
+}
+
+/// Landmark alignment when both sides have ≥ 3 matching names, else automatic.
+fn initial_alignment(template: Option<&[Landmark]>, scan: Option<&Path>) -> Result<InitialAlignment, IoError> {
+    let (Some(template), Some(path)) = (template, scan) else {
+        return Ok(InitialAlignment::Automatic);
+    };
+    let on_scan = read_landmarks(path)?;
+    let (names, template_points, target_points) = match_landmarks(template, &on_scan);
+    Ok(if names.len() >= 3 {
+        InitialAlignment::Landmarks {
+            template: template_points,
+            target: target_points,
+        }
+    } else {
+        InitialAlignment::Automatic
+    })
+}
+
+fn fit(
+    id: &str,
+    template: &TriMesh,
+    scan: &TriMesh,
+    is_excluded: Option<&[bool]>,
+    options: &RegisterOptions,
+) -> Result<Registration, TrainingError> {
+    register(template, scan, is_excluded, None, options, &mut |_| {}).map_err(|source| {
+        TrainingError::Registration {
+            id: id.to_owned(),
+            source,
+        }
+    })
+}
+
+fn symmetric_rms(r: &Registration) -> f64 {
+    let d = r.distances;
+    (0.5 * (d.target_to_registered_rms.powi(2) + d.registered_to_target_rms.powi(2))).sqrt()
+}
+
+/// Cache file of an item; its content is only trusted when `key` matches.
+#[derive(Serialize, Deserialize)]
+struct Cached<T> {
+    key: String,
+    value: T,
+}
+
+fn cache_path(work_dir: &Path, kind: &str, id: &str) -> PathBuf {
+    work_dir.join(kind).join(format!("{id}.json"))
+}
+
+/// Reads a cached item whose key matches.
+fn read_cached<T: for<'de> Deserialize<'de>>(path: &Path, key: &str) -> Option<T> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let cached: Cached<T> = serde_json::from_str(&text).ok()?;
+    (cached.key == key).then_some(cached.value)
+}
+
+fn write_cached<T: Serialize>(path: &Path, key: &str, value: T) -> Result<(), IoError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| IoError::new(dir.display().to_string(), IoErrorKind::Os(e)))?;
+    }
+    let text = serde_json::to_string(&Cached {
+        key: key.to_owned(),
+        value,
+    })
+    .map_err(|e| IoError::new(path.display().to_string(), IoErrorKind::Malformed(e.to_string())))?;
+    write_text_atomic(path, &text)
+}
+
+/// The cache key of an input: its files' sizes and modification times and the options.
+fn input_key(template: &Template, files: &[&Path], is_fast: bool) -> String {
+    let mut key = format!(
+        "v1 fast={is_fast} template={}+{}",
+        template.skull.vertex_count(),
+        template.skin.vertex_count()
+    );
+    for f in files {
+        let meta = std::fs::metadata(f).ok();
+        let len = meta.as_ref().map_or(0, |m| m.len());
+        let modified = meta
+            .and_then(|m| m.modified().ok())
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map_or(0, |d| d.as_nanos());
+        key.push_str(&format!(" {}:{len}:{modified}", f.display()));
+    }
+    key
+}
+
+/// Registers one pair: skull (landmarks when given), skin (the skin landmarks, or the skull's
+/// alignment), both mapped into the template frame by the skull's inverse rigid part; radii on
+/// the template's `skull_outer`, undefined where the registered skull is > 2 mm from the pair's
+/// own skull.
+fn register_pair(
+    template: &Template,
+    entry: &PairEntry,
+    is_outer: &[bool],
+    skin_excluded: &[bool],
+    is_fast: bool,
+) -> Result<RegisteredPair, TrainingError> {
+    let skull_scan = read_mesh(&entry.skull)?;
+    let skin_scan = read_mesh(&entry.skin)?;
+    let initial = initial_alignment(template.skull_landmarks.as_deref(), entry.skull_landmarks.as_deref())?;
+    let skull = fit(
+        &format!("{} skull", entry.id),
+        &template.skull,
+        &skull_scan,
+        None,
+        &register_options(initial, is_fast),
+    )?;
+    let skin_initial = match initial_alignment(
+        template.skin_landmarks.as_deref(),
+        entry.skin_landmarks.as_deref(),
+    )? {
+        InitialAlignment::Automatic => InitialAlignment::Given(skull.target_from_template),
+        landmarks => landmarks,
+    };
+    let skin = fit(
+        &format!("{} skin", entry.id),
+        &template.skin,
+        &skin_scan,
+        Some(skin_excluded),
+        &register_options(skin_initial, is_fast),
+    )?;
+    // Radii in the scan frame (mm), where the pair's own surfaces are.
+    let radii = estimate_radii(
+        &skull.mesh,
+        &skin_scan,
+        Some(&skull_scan),
+        Some(is_outer),
+        &FsttOptions::default(),
+    )
+    .map_err(|source| TrainingError::Fstt {
+        id: entry.id.clone(),
+        source,
+    })?;
+    let template_from_scan = skull.target_from_template.rigid_part().inverse();
+    let to_template = |mesh: &TriMesh| -> Vec<DVec3> {
+        mesh.positions.iter().map(|&p| template_from_scan.apply(p)).collect()
+    };
+    Ok(RegisteredPair {
+        id: entry.id.clone(),
+        subject: entry.subject.clone(),
+        skull: to_template(&skull.mesh),
+        skin: to_template(&skin.mesh),
+        radii: radii.radii,
+        scan_from_template: skull.target_from_template,
+        skull_rms: symmetric_rms(&skull),
+        skin_rms: symmetric_rms(&skin),
+    })
+}
+
+/// Registers every pair (in parallel), reading finished ones from the work folder.
+///
+/// # Errors
+/// The first pair that fails, by id.
+pub fn register_pairs(
+    template: &Template,
+    entries: &[&PairEntry],
+    options: &BuildOptions,
+    progress: &(dyn Fn(BuildEvent) + Sync),
+) -> Result<Vec<RegisteredPair>, TrainingError> {
+    progress(BuildEvent::Stage {
+        name: "registering pairs",
+        total: entries.len(),
+    });
+    let is_outer = template.flags(&["skull_outer"], template.skull.vertex_count());
+    // Hair and ears are where CT skins and the template disagree most (DESIGN.md masks).
+    let skin_excluded = template.flags(&["skin_hair", "skin_ears"], template.skin.vertex_count());
+    entries
+        .par_iter()
+        .map(|entry| {
+            let mut files = vec![entry.skull.as_path(), entry.skin.as_path()];
+            files.extend(entry.skull_landmarks.as_deref());
+            files.extend(entry.skin_landmarks.as_deref());
+            let key = input_key(template, &files, options.is_fast);
+            let path = cache_path(&options.work_dir, "pairs", &entry.id);
+            if let Some(pair) = read_cached::<RegisteredPair>(&path, &key) {
+                progress(BuildEvent::Item {
+                    id: entry.id.clone(),
+                    cached: true,
+                });
+                return Ok(pair);
+            }
+            let pair = register_pair(template, entry, &is_outer, &skin_excluded, options.is_fast)?;
+            write_cached(&path, &key, &pair)?;
+            progress(BuildEvent::Item {
+                id: entry.id.clone(),
+                cached: false,
+            });
+            Ok(pair)
+        })
+        .collect()
+}
+
+/// Registers skull scans for the skull PCA (template frame by the inverse rigid alignment).
+///
+/// # Errors
+/// The first scan that fails, by id.
+pub fn register_skull_scans(
+    template: &Template,
+    entries: &[&ScanEntry],
+    options: &BuildOptions,
+    progress: &(dyn Fn(BuildEvent) + Sync),
+) -> Result<Vec<RegisteredSkull>, TrainingError> {
+    progress(BuildEvent::Stage {
+        name: "registering skull scans",
+        total: entries.len(),
+    });
+    entries
+        .par_iter()
+        .map(|entry| {
+            let mut files = vec![entry.mesh.as_path()];
+            files.extend(entry.landmarks.as_deref());
+            let key = input_key(template, &files, options.is_fast);
+            let path = cache_path(&options.work_dir, "skulls", &entry.id);
+            if let Some(skull) = read_cached::<RegisteredSkull>(&path, &key) {
+                progress(BuildEvent::Item {
+                    id: entry.id.clone(),
+                    cached: true,
+                });
+                return Ok(skull);
+            }
+            let scan = read_mesh(&entry.mesh)?;
+            let initial = initial_alignment(template.skull_landmarks.as_deref(), entry.landmarks.as_deref())?;
+            let r = fit(&entry.id, &template.skull, &scan, None, &register_options(initial, options.is_fast))?;
+            let template_from_scan = r.target_from_template.rigid_part().inverse();
+            let skull = RegisteredSkull {
+                id: entry.id.clone(),
+                skull: r.mesh.positions.iter().map(|&p| template_from_scan.apply(p)).collect(),
+                rms: symmetric_rms(&r),
+            };
+            write_cached(&path, &key, &skull)?;
+            progress(BuildEvent::Item {
+                id: entry.id.clone(),
+                cached: false,
+            });
+            Ok(skull)
+        })
+        .collect()
+}

@@ -1,0 +1,114 @@
+use super::*;
+use crate::phantom::{built_in_template, write_dataset, DatasetOptions, TemplateOptions};
+
+#[test]
+fn design_is_the_full_factorial_plus_the_mean() {
+    let design = Design::factorial(3, 2, 2.0);
+    assert_eq!(design.skull.len(), 8);
+    assert_eq!(design.fstt.len(), 4);
+    assert_eq!(design.len(), 33, "the paper's 2^(k_s+k_f) + 1");
+    // Every sign pattern once; each column sums to zero (the design is centred).
+    let mut seen: Vec<&Vec<f64>> = design.skull.iter().collect();
+    seen.dedup();
+    assert_eq!(seen.len(), 8);
+    for j in 0..3 {
+        assert_eq!(design.skull.iter().map(|r| r[j]).sum::<f64>(), 0.0);
+        assert!(design.skull.iter().all(|r| r[j].abs() == 2.0));
+    }
+}
+
+/// A coarse phantom dataset (≈ 3k skull, 2k skin vertices) of `subjects` subjects.
+pub(crate) fn coarse_dataset(dir: &std::path::Path, subjects: usize) -> Dataset {
+    let template = built_in_template(&TemplateOptions::coarse());
+    let mut options = DatasetOptions {
+        subjects,
+        seed: 5,
+        test_fraction: 0.0,
+        ..DatasetOptions::default()
+    };
+    options.observation.skull_voxel = 4.0;
+    options.observation.skin_voxel = 4.0;
+    write_dataset(dir, &template, &options, |_| {}).unwrap();
+    Dataset::read(dir).unwrap()
+}
+
+#[test]
+fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = coarse_dataset(&dir.path().join("data"), 5);
+    let mut options = BuildOptions::quick(dir.path().join("work"));
+    options.skull_modes = 2;
+    options.fstt_modes = 1;
+    let (model, report) = build_model(&dataset, &options, &|_| {}).unwrap();
+    assert_eq!(report.pairs, 5);
+    assert_eq!(report.samples, 4 * 2 + 1);
+    assert_eq!(report.samples_cached, 0);
+    assert!(
+        report.reconstruction_max_mm < 1e-3,
+        "untruncated HOSVD reproduces the samples: {} mm",
+        report.reconstruction_max_mm
+    );
+    assert!(report.head_fit_rms_mean_mm < 2.0, "head fits: {}", report.head_fit_rms_mean_mm);
+    // The affine c → w map is exact at the corners of the full factorial design.
+    let mlm = &model.multilinear;
+    let design = Design::factorial(2, 1, 2.0);
+    for (a, c) in design.skull.iter().enumerate() {
+        let w = mlm.weights_skull(c).unwrap();
+        for (k, wk) in w.iter().enumerate() {
+            assert!((wk - mlm.u_skull[(a, k)]).abs() < 1e-3, "row {a} col {k}");
+        }
+    }
+    // Skull and skin of the mean/mean sample are in the template frame and near the template.
+    let n_skin = mlm.n_skin;
+    let skull_mean: Vec<f32> = mlm.mean[3 * n_skin..].to_vec();
+    let template = Template::read(&dataset).unwrap();
+    let max_offset = skull_mean
+        .chunks_exact(3)
+        .zip(&template.skull.positions)
+        .map(|(p, q)| (glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) - *q).length())
+        .fold(0.0, f64::max);
+    assert!(max_offset < 25.0, "mean skull {max_offset} mm from the template");
+
+    // A re-run reads everything; with three samples removed it recomputes exactly those.
+    let (again, report) = build_model(&dataset, &options, &|_| {}).unwrap();
+    assert_eq!(report.samples_cached, 9);
+    assert_eq!(again, model, "a resumed build gives the same model");
+    let sample_dir = std::fs::read_dir(dir.path().join("work"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .find(|e| e.file_name().to_string_lossy().starts_with("samples-"))
+        .unwrap()
+        .path();
+    let mut files: Vec<_> = std::fs::read_dir(&sample_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    for f in files.iter().take(3) {
+        std::fs::remove_file(f).unwrap();
+    }
+    let recomputed = std::sync::atomic::AtomicUsize::new(0);
+    let (third, report) = build_model(&dataset, &options, &|e| {
+        if let BuildEvent::Item { cached: false, .. } = e {
+            recomputed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert_eq!(report.samples_cached, 6);
+    assert_eq!(recomputed.into_inner(), 3, "only the missing samples are recomputed");
+    assert_eq!(third, model, "recomputed samples are bit-identical");
+}
+
+#[test]
+fn too_few_pairs_and_a_missing_outer_mask_are_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut dataset = coarse_dataset(&dir.path().join("data"), 2);
+    let mut options = BuildOptions::quick(dir.path().join("work"));
+    options.subjects = Some(vec![dataset.pairs[0].subject.clone()]);
+    let error = build_model(&dataset, &options, &|_| {}).unwrap_err();
+    assert!(error.to_string().contains("at least 2"), "{error}");
+    options.subjects = None;
+    dataset.template.masks.remove("skull_outer");
+    let error = build_model(&dataset, &options, &|_| {}).unwrap_err();
+    assert!(error.to_string().contains("skull_outer"), "{error}");
+}
