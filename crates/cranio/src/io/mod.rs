@@ -14,6 +14,9 @@
 //!
 //! - [`landmarks`]: named landmark files (cranio JSON, Slicer `.mrk.json`, MeshLab `.pp`).
 //!
+//! - [`model_file`]: the `.cranio` model file (safetensors); [`authors_model`]: the authors'
+//!   published model folder (`mlm_tensor.tensor`, `matrix_U_*.matrix`, mean meshes).
+//!
 //! Each format module ([`ply`], [`obj`], [`stl`], [`off`]) has `parse(bytes, name)`,
 //! `read(reader, name)` and `write(writer, mesh, options)`, so that tests need no files.
 //!
@@ -34,8 +37,10 @@
 //! preallocation is bounded by the file size, not by the counts a header claims.
 
 mod atomic;
+pub mod authors_model;
 pub mod dataset;
 pub mod landmarks;
+pub mod model_file;
 pub mod obj;
 pub mod off;
 mod parse;

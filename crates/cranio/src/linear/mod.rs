@@ -271,7 +271,7 @@ mod tests {
         }
         // λ_k = Σ_samples (u_kᵀ(x − X̄))² / (n − 1).
         let n = data.d_skull * data.d_fstt + 1;
-        let mut sum = vec![0.0f64; 5];
+        let mut sum = [0.0f64; 5];
         let mut add = |x: &[f32]| {
             for (s, w) in sum.iter_mut().zip(model.project(x)) {
                 *s += w * w;

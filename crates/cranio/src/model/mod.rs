@@ -3,10 +3,15 @@
 //! bundle was built from, and provenance. The file format is in `io::model_file` (safetensors) and
 //! the authors' published folder format in `io::authors_model`.
 
+#[cfg(test)]
+mod tests;
+
+use crate::io::IoError;
 use crate::linear::LinearModel;
 use crate::multilinear::MultilinearModel;
 use crate::pca::Pca;
 use std::collections::BTreeMap;
+use std::path::Path;
 
 /// Everything a reconstruction needs.
 #[derive(Clone, Debug, PartialEq)]
@@ -26,4 +31,28 @@ pub struct CranioModel {
     pub pca_fstt: Option<Pca>,
     /// Provenance: build command, inputs, licence of the template data, … (free-form JSON object).
     pub metadata: serde_json::Map<String, serde_json::Value>,
+}
+
+impl CranioModel {
+    /// Writes the bundle as a `.cranio` file (safetensors, `io::model_file`), atomically.
+    ///
+    /// # Errors
+    /// An [`IoError`] naming `path` if it cannot be written; no file is then left there.
+    pub fn save(&self, path: &Path) -> Result<(), IoError> {
+        crate::io::model_file::write(path, self)
+    }
+
+    /// Reads a model: the authors' published folder format if `path` is a directory
+    /// (`io::authors_model`), else a `.cranio` file (`io::model_file`).
+    ///
+    /// # Errors
+    /// An [`IoError`] naming the offending file and the cause (missing, corrupt, inconsistent
+    /// shapes, checksum mismatch, …).
+    pub fn load(path: &Path) -> Result<CranioModel, IoError> {
+        if path.is_dir() {
+            crate::io::authors_model::read_authors_model(path)
+        } else {
+            crate::io::model_file::read(path)
+        }
+    }
 }

@@ -95,9 +95,9 @@ impl MultilinearModel {
         let mut out = Vec::with_capacity(self.d_vert());
         for v in 0..self.d_vert() {
             let mut sum = 0.0f64;
-            for s in 0..rs {
-                for f in 0..rf {
-                    sum += self.core[(v * rs + s) * rf + f] as f64 * w_skull[s] * w_fstt[f];
+            for (s, &ws) in w_skull.iter().enumerate() {
+                for (f, &wf) in w_fstt.iter().enumerate() {
+                    sum += self.core[(v * rs + s) * rf + f] as f64 * ws * wf;
                 }
             }
             out.push((self.mean[v] as f64 + sum) as f32);
