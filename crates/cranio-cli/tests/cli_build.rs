@@ -47,7 +47,11 @@ fn finished_samples(work: &Path) -> Vec<(PathBuf, SystemTime)> {
         if !dir.file_name().to_string_lossy().starts_with("samples-") {
             continue;
         }
-        for f in std::fs::read_dir(dir.path()).into_iter().flatten().filter_map(Result::ok) {
+        for f in std::fs::read_dir(dir.path())
+            .into_iter()
+            .flatten()
+            .filter_map(Result::ok)
+        {
             let path = f.path();
             if path.extension().is_some_and(|e| e == "bin") {
                 let modified = f.metadata().and_then(|m| m.modified()).unwrap();
@@ -68,7 +72,11 @@ fn a_killed_build_resumes_to_identical_output_without_recomputing_samples() {
     // Reference: one uninterrupted build.
     let reference = dir.path().join("reference.cranio");
     let out = build_command(&dataset, &reference).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let total = summary["samples"].as_u64().unwrap() as usize;
     assert_eq!(total, 4 * 4 + 1);
@@ -100,7 +108,11 @@ fn a_killed_build_resumes_to_identical_output_without_recomputing_samples() {
 
     // Restart: finishes, reuses every stored sample, same bytes as the reference.
     let out = build_command(&dataset, &model).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(
         summary["samples_cached"].as_u64().unwrap() as usize,
@@ -124,18 +136,32 @@ fn a_killed_build_resumes_to_identical_output_without_recomputing_samples() {
 fn bad_datasets_give_one_line_errors() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nothing");
-    let out = build_command(&missing, &dir.path().join("m.cranio")).output().unwrap();
+    let out = build_command(&missing, &dir.path().join("m.cranio"))
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
-    assert!(stderr.starts_with("error: ") && stderr.contains("nothing"), "{stderr}");
+    assert!(
+        stderr.starts_with("error: ") && stderr.contains("nothing"),
+        "{stderr}"
+    );
 
     std::fs::create_dir_all(&missing).unwrap();
-    std::fs::write(missing.join("dataset.json"), "{\"template\": {\"skull\": \"t.ply\"}}").unwrap();
-    let out = build_command(&missing, &dir.path().join("m.cranio")).output().unwrap();
+    std::fs::write(
+        missing.join("dataset.json"),
+        "{\"template\": {\"skull\": \"t.ply\"}}",
+    )
+    .unwrap();
+    let out = build_command(&missing, &dir.path().join("m.cranio"))
+        .output()
+        .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
-    assert!(stderr.contains("dataset.json") && stderr.contains("t.ply"), "{stderr}");
+    assert!(
+        stderr.contains("dataset.json") && stderr.contains("t.ply"),
+        "{stderr}"
+    );
     assert!(!dir.path().join("m.cranio").exists());
 }

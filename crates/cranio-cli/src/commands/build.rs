@@ -112,10 +112,9 @@ pub fn build_and_save(
     let (mut model, report) = build_model(dataset, options, &|e| progress.event(e))
         .with_context(|| format!("{}", dataset.root.display()))?;
     progress.finish();
-    model.metadata.insert(
-        "dataset".into(),
-        dataset.root.display().to_string().into(),
-    );
+    model
+        .metadata
+        .insert("dataset".into(), dataset.root.display().to_string().into());
     model.save(out)?;
     Ok(report)
 }
@@ -150,12 +149,18 @@ pub fn run(args: &BuildArgs) -> Result<()> {
     if let Some(k) = args.fstt_modes {
         options.fstt_modes = k;
     }
-    if options.skull_modes == 0 || options.fstt_modes == 0 || options.skull_modes + options.fstt_modes > 16 {
+    if options.skull_modes == 0
+        || options.fstt_modes == 0
+        || options.skull_modes + options.fstt_modes > 16
+    {
         bail!("--skull-modes / --fstt-modes: each ≥ 1, together ≤ 16 (2^(k_s+k_f) samples)");
     }
     if args.train_split {
         if dataset.train.is_empty() {
-            bail!("{}: --train-split: the dataset has no split", args.dataset.display());
+            bail!(
+                "{}: --train-split: the dataset has no split",
+                args.dataset.display()
+            );
         }
         options.subjects = Some(dataset.train.clone());
     }

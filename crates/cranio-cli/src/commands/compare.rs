@@ -35,11 +35,17 @@ pub struct CompareArgs {
 
 pub fn run(args: &CompareArgs) -> Result<()> {
     if !(args.max_color.is_finite() && args.max_color > 0.0) {
-        bail!("--max-color: must be a positive number of mm, got {}", args.max_color);
+        bail!(
+            "--max-color: must be a positive number of mm, got {}",
+            args.max_color
+        );
     }
     let reference = cranio::io::read_mesh(&args.reference)?;
     if reference.positions.is_empty() {
-        bail!("{}: the reference has no vertices", args.reference.display());
+        bail!(
+            "{}: the reference has no vertices",
+            args.reference.display()
+        );
     }
     let mut estimate = cranio::io::read_mesh(&args.estimate)?;
     let mask = match &args.mask {

@@ -2,10 +2,10 @@
 //! of a registered skull against its pair's skin (§4.2).
 
 use crate::report;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use cranio::fstt::{estimate_radii, FsttOptions};
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]

@@ -5,7 +5,7 @@ use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh};
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args, Debug)]

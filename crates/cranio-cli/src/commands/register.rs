@@ -62,10 +62,10 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
     }
     let mut mask = vec![false; template.vertex_count()];
     for path in &args.exclude {
-        for (m, e) in mask
-            .iter_mut()
-            .zip(cranio::io::dataset::read_mask_flags(path, template.vertex_count())?)
-        {
+        for (m, e) in mask.iter_mut().zip(cranio::io::dataset::read_mask_flags(
+            path,
+            template.vertex_count(),
+        )?) {
             *m |= e;
         }
     }

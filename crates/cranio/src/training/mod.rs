@@ -152,7 +152,8 @@ pub struct BuildReport {
     pub reconstruction_max_mm: f64,
     pub reconstruction_rms_mm: f64,
     pub linear_modes: usize,
-    /// Mean RMS of the head fits to the offsets (mm).
+    /// Mean over samples of the RMS distance from the fitted head to its offset surface, on the
+    /// head vertices the fit uses (mm; §4.3, the paper reports 0.51 mm).
     pub head_fit_rms_mean_mm: f64,
     /// Wall-clock seconds per stage.
     pub seconds: BTreeMap<String, f64>,
@@ -250,7 +251,10 @@ pub fn build_model(
         )));
     }
     std::fs::create_dir_all(&options.work_dir).map_err(|e| {
-        IoError::new(options.work_dir.display().to_string(), crate::io::IoErrorKind::Os(e))
+        IoError::new(
+            options.work_dir.display().to_string(),
+            crate::io::IoErrorKind::Os(e),
+        )
     })?;
 
     // 1. Registration and FSTT radii of the pairs (and skull scans).
@@ -296,10 +300,11 @@ pub fn build_model(
         .map(|p| flatten(&p.skull))
         .chain(skull_scans.iter().map(|s| flatten(&s.skull)))
         .collect();
-    let pca_skull = Pca::fit(&skull_samples, &pca_options).map_err(|source| TrainingError::Pca {
-        what: "skull",
-        source,
-    })?;
+    let pca_skull =
+        Pca::fit(&skull_samples, &pca_options).map_err(|source| TrainingError::Pca {
+            what: "skull",
+            source,
+        })?;
     let head_samples: Vec<Vec<f64>> = registered.iter().map(|p| flatten(&p.skin)).collect();
     let pca_head = Pca::fit(&head_samples, &pca_options).map_err(|source| TrainingError::Pca {
         what: "head",
@@ -313,7 +318,9 @@ pub fn build_model(
         .filter(|&v| registered.iter().all(|p| p.radii[v as usize].is_finite()))
         .collect();
     if outer.is_empty() {
-        return Err(TrainingError::Data("no outer skull vertex has a radius in every pair".into()));
+        return Err(TrainingError::Data(
+            "no outer skull vertex has a radius in every pair".into(),
+        ));
     }
     let fstt_samples: Vec<Vec<f64>> = registered
         .iter()
@@ -361,14 +368,18 @@ pub fn build_model(
     };
     let (multilinear, hosvd) = MultilinearModel::from_data_with_report(&data, &options.hosvd)?;
     lap("hosvd", &mut clock);
-    let linear: LinearModel = todo!("LinearModel::from_data lands from the modelio branch");
+    let linear = LinearModel::from_data(&data, data.d_skull + data.d_fstt)?;
     lap("linear", &mut clock);
 
     let mut metadata = serde_json::Map::new();
     metadata.insert("units".into(), "mm".into());
     metadata.insert(
         "pairs".into(),
-        registered.iter().map(|p| p.id.clone()).collect::<Vec<_>>().into(),
+        registered
+            .iter()
+            .map(|p| p.id.clone())
+            .collect::<Vec<_>>()
+            .into(),
     );
     metadata.insert("skull_modes".into(), skull_modes.into());
     metadata.insert("fstt_modes".into(), fstt_modes.into());

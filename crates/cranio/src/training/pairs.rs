@@ -70,7 +70,10 @@ pub(crate) fn register_options(initial: InitialAlignment, is_fast: bool) -> Regi
 }
 
 /// Landmark alignment when both sides have ≥ 3 matching names, else automatic.
-fn initial_alignment(template: Option<&[Landmark]>, scan: Option<&Path>) -> Result<InitialAlignment, IoError> {
+fn initial_alignment(
+    template: Option<&[Landmark]>,
+    scan: Option<&Path>,
+) -> Result<InitialAlignment, IoError> {
     let (Some(template), Some(path)) = (template, scan) else {
         return Ok(InitialAlignment::Automatic);
     };
@@ -133,7 +136,12 @@ fn write_cached<T: Serialize>(path: &Path, key: &str, value: T) -> Result<(), Io
         key: key.to_owned(),
         value,
     })
-    .map_err(|e| IoError::new(path.display().to_string(), IoErrorKind::Malformed(e.to_string())))?;
+    .map_err(|e| {
+        IoError::new(
+            path.display().to_string(),
+            IoErrorKind::Malformed(e.to_string()),
+        )
+    })?;
     write_text_atomic(path, &text)
 }
 
@@ -169,7 +177,10 @@ fn register_pair(
 ) -> Result<RegisteredPair, TrainingError> {
     let skull_scan = read_mesh(&entry.skull)?;
     let skin_scan = read_mesh(&entry.skin)?;
-    let initial = initial_alignment(template.skull_landmarks.as_deref(), entry.skull_landmarks.as_deref())?;
+    let initial = initial_alignment(
+        template.skull_landmarks.as_deref(),
+        entry.skull_landmarks.as_deref(),
+    )?;
     let skull = fit(
         &format!("{} skull", entry.id),
         &template.skull,
@@ -205,7 +216,10 @@ fn register_pair(
     })?;
     let template_from_scan = skull.target_from_template.rigid_part().inverse();
     let to_template = |mesh: &TriMesh| -> Vec<DVec3> {
-        mesh.positions.iter().map(|&p| template_from_scan.apply(p)).collect()
+        mesh.positions
+            .iter()
+            .map(|&p| template_from_scan.apply(p))
+            .collect()
     };
     Ok(RegisteredPair {
         id: entry.id.clone(),
@@ -291,12 +305,26 @@ pub fn register_skull_scans(
                 return Ok(skull);
             }
             let scan = read_mesh(&entry.mesh)?;
-            let initial = initial_alignment(template.skull_landmarks.as_deref(), entry.landmarks.as_deref())?;
-            let r = fit(&entry.id, &template.skull, &scan, None, &register_options(initial, options.is_fast))?;
+            let initial = initial_alignment(
+                template.skull_landmarks.as_deref(),
+                entry.landmarks.as_deref(),
+            )?;
+            let r = fit(
+                &entry.id,
+                &template.skull,
+                &scan,
+                None,
+                &register_options(initial, options.is_fast),
+            )?;
             let template_from_scan = r.target_from_template.rigid_part().inverse();
             let skull = RegisteredSkull {
                 id: entry.id.clone(),
-                skull: r.mesh.positions.iter().map(|&p| template_from_scan.apply(p)).collect(),
+                skull: r
+                    .mesh
+                    .positions
+                    .iter()
+                    .map(|&p| template_from_scan.apply(p))
+                    .collect(),
                 rms: symmetric_rms(&r),
             };
             write_cached(&path, &key, &skull)?;

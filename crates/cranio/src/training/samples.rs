@@ -72,6 +72,9 @@ impl Default for SampleOptions {
     }
 }
 
+/// Template skin farther than this from the template skull (mm) has no bone to offset from.
+pub const NO_BONE_DISTANCE: f64 = 25.0;
+
 /// What one sample needs, shared by all samples.
 pub struct Generator<'a> {
     skull_faces: Vec<[u32; 3]>,
@@ -140,7 +143,14 @@ impl<'a> Generator<'a> {
             modes: (0..pca_head.modes())
                 .map(|k| {
                     let sd = pca_head.variances[k].sqrt();
-                    to_points(&pca_head.basis.col(k).iter().map(|b| b * sd).collect::<Vec<_>>())
+                    to_points(
+                        &pca_head
+                            .basis
+                            .col(k)
+                            .iter()
+                            .map(|b| b * sd)
+                            .collect::<Vec<_>>(),
+                    )
                 })
                 .collect(),
             standard_deviations: vec![1.0; pca_head.modes()],
@@ -148,10 +158,16 @@ impl<'a> Generator<'a> {
         let mut head_template = template.skin.clone();
         head_template.positions = head_model.mean.clone();
         head_template.colors = None;
-        let head_excluded = template.flags(
+        // What the offset cannot represent: nose, lips, eyes, ears (§4.3), and skin with no bone
+        // within NO_BONE_DISTANCE beneath it (the neck).
+        let mut head_excluded = template.flags(
             &["skin_nose", "skin_lips", "skin_eyes", "skin_ears"],
             n_skin,
         );
+        let to_skull = crate::eval::surface_distances(&template.skull, &template.skin.positions);
+        for (e, d) in head_excluded.iter_mut().zip(to_skull) {
+            *e |= d > NO_BONE_DISTANCE;
+        }
         let mut key = 0xcbf2_9ce4_8422_2325u64;
         for pca in [pca_skull, pca_head, pca_fstt] {
             hash_pca(&mut key, pca);
@@ -159,7 +175,13 @@ impl<'a> Generator<'a> {
         for &v in outer {
             fnv(&mut key, &v.to_le_bytes());
         }
-        for v in template.skin.faces.iter().chain(&template.skull.faces).flatten() {
+        for v in template
+            .skin
+            .faces
+            .iter()
+            .chain(&template.skull.faces)
+            .flatten()
+        {
             fnv(&mut key, &v.to_le_bytes());
         }
         fnv(
@@ -213,13 +235,18 @@ impl<'a> Generator<'a> {
     ///
     /// # Errors
     /// [`TrainingError::Sample`] when the offset or the fit fails.
-    pub fn head(&self, name: &str, skull: &TriMesh, radii: &[f64]) -> Result<(Vec<DVec3>, f64), TrainingError> {
+    pub fn head(
+        &self,
+        name: &str,
+        skull: &TriMesh,
+        radii: &[f64],
+    ) -> Result<(Vec<DVec3>, f64), TrainingError> {
         let failed = |message: String| TrainingError::Sample {
             sample: name.to_owned(),
             message,
         };
-        let sphere_mesh =
-            SphereMesh::new(skull, radii, &Default::default()).map_err(|e| failed(e.to_string()))?;
+        let sphere_mesh = SphereMesh::new(skull, radii, &Default::default())
+            .map_err(|e| failed(e.to_string()))?;
         let offset = offset_surface(
             &sphere_mesh,
             &OffsetOptions {
@@ -227,8 +254,10 @@ impl<'a> Generator<'a> {
                 ..OffsetOptions::default()
             },
         );
-        let mut options =
-            super::pairs::register_options(InitialAlignment::Given(Similarity::identity()), self.is_fast);
+        let mut options = super::pairs::register_options(
+            InitialAlignment::Given(Similarity::identity()),
+            self.is_fast,
+        );
         options.model.regularization = self.options.head_regularization;
         let fit = register(
             &self.head_template,
@@ -239,7 +268,11 @@ impl<'a> Generator<'a> {
             &mut |_| {},
         )
         .map_err(|e| failed(e.to_string()))?;
-        Ok((fit.mesh.positions, fit.distances.registered_to_target_rms))
+        let distances = crate::eval::surface_distances(&offset.mesh, &fit.mesh.positions);
+        let kept: Vec<bool> = self.head_excluded.iter().map(|e| !e).collect();
+        let rms = crate::eval::DistanceStats::from_distances(&distances, Some(&kept))
+            .map_or(f64::NAN, |s| s.rms);
+        Ok((fit.mesh.positions, rms))
     }
 }
 

@@ -48,16 +48,42 @@ fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
         "untruncated HOSVD reproduces the samples: {} mm",
         report.reconstruction_max_mm
     );
-    assert!(report.head_fit_rms_mean_mm < 2.0, "head fits: {}", report.head_fit_rms_mean_mm);
-    // The affine c → w map is exact at the corners of the full factorial design.
+    assert!(
+        report.head_fit_rms_mean_mm < 2.0,
+        "head fits: {}",
+        report.head_fit_rms_mean_mm
+    );
+    // The affine c → w map at the design corners gives (nearly) the corner samples. Exact for a
+    // bilinear generator (multilinear::tests); the head fits are not exactly linear in c, which
+    // shows in the interaction columns of U, whose geometric weight is small.
     let mlm = &model.multilinear;
     let design = Design::factorial(2, 1, 2.0);
-    for (a, c) in design.skull.iter().enumerate() {
-        let w = mlm.weights_skull(c).unwrap();
-        for (k, wk) in w.iter().enumerate() {
-            assert!((wk - mlm.u_skull[(a, k)]).abs() < 1e-3, "row {a} col {k}");
+    let (mut worst, mut sum, mut count) = (0.0f64, 0.0f64, 0usize);
+    for (a, cs) in design.skull.iter().enumerate() {
+        for (b, cf) in design.fstt.iter().enumerate() {
+            let mapped = mlm.evaluate(
+                &mlm.weights_skull(cs).unwrap(),
+                &mlm.weights_fstt(cf).unwrap(),
+            );
+            let row = |u: &faer::Mat<f64>, i: usize| {
+                (0..u.ncols()).map(|k| u[(i, k)]).collect::<Vec<_>>()
+            };
+            let sample = mlm.evaluate(&row(&mlm.u_skull, a), &row(&mlm.u_fstt, b));
+            for (p, q) in mapped.chunks_exact(3).zip(sample.chunks_exact(3)) {
+                let d =
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                worst = worst.max(f64::from(d));
+                sum += f64::from(d * d);
+                count += 1;
+            }
         }
     }
+    let rms = (sum / count as f64).sqrt();
+    println!("X(w(c)) vs the corner samples: RMS {rms:.3} mm, max {worst:.3} mm");
+    assert!(
+        rms < 0.3 && worst < 3.0,
+        "X(w(c)) vs the corners: RMS {rms}, max {worst} mm"
+    );
     // Skull and skin of the mean/mean sample are in the template frame and near the template.
     let n_skin = mlm.n_skin;
     let skull_mean: Vec<f32> = mlm.mean[3 * n_skin..].to_vec();
@@ -67,7 +93,10 @@ fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
         .zip(&template.skull.positions)
         .map(|(p, q)| (glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) - *q).length())
         .fold(0.0, f64::max);
-    assert!(max_offset < 25.0, "mean skull {max_offset} mm from the template");
+    assert!(
+        max_offset < 25.0,
+        "mean skull {max_offset} mm from the template"
+    );
 
     // A re-run reads everything; with three samples removed it recomputes exactly those.
     let (again, report) = build_model(&dataset, &options, &|_| {}).unwrap();
@@ -95,7 +124,11 @@ fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
     })
     .unwrap();
     assert_eq!(report.samples_cached, 6);
-    assert_eq!(recomputed.into_inner(), 3, "only the missing samples are recomputed");
+    assert_eq!(
+        recomputed.into_inner(),
+        3,
+        "only the missing samples are recomputed"
+    );
     assert_eq!(third, model, "recomputed samples are bit-identical");
 }
 
