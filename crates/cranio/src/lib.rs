@@ -42,6 +42,7 @@
 
 pub mod ct;
 pub mod eval;
+pub mod fit;
 pub mod fstt;
 pub mod io;
 pub mod laplace;

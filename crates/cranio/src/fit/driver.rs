@@ -1,0 +1,412 @@
+//! The block-coordinate loop of §5.3 shared by the MLM and the LM (see the module docs of
+//! [`crate::fit`]), and the two public entry points.
+
+use super::blocks::{affine_rows, BlockModel};
+use super::sample::uniform_subsample;
+use super::weights::{solve_block, BlockPrior, Pairs};
+use super::{
+    Fit, FitError, FitOptions, FitState, FitWeights, ModelPart, PoseUpdate, Step, StepEnergy,
+};
+use crate::mesh::TriMesh;
+use crate::model::CranioModel;
+use crate::procrustes::{self, Similarity};
+use crate::registration::correspondence::{find_correspondences, Correspondences, Directions};
+use crate::registration::surface::{strided_indices, TargetSurface, TemplateSurface};
+use crate::registration::{automatic_alignment, landmark_alignment, InitialAlignment};
+use glam::DVec3;
+use std::ops::Range;
+
+/// The fitted part of the model: its vertex range in `X`, faces (part-local) and pruning mask.
+pub(crate) struct PartGeometry {
+    pub first_vertex: usize,
+    pub vertex_count: usize,
+    pub faces: Vec<[u32; 3]>,
+    pub is_excluded: Vec<bool>,
+}
+
+impl PartGeometry {
+    pub fn rows(&self) -> Range<usize> {
+        3 * self.first_vertex..3 * (self.first_vertex + self.vertex_count)
+    }
+}
+
+/// The part's geometry, after checking the bundle's consistency.
+pub(crate) fn part_geometry(
+    model: &CranioModel,
+    n_skin: usize,
+    n_skull: usize,
+    options: &FitOptions,
+) -> Result<PartGeometry, FitError> {
+    let check = |faces: &[[u32; 3]], n: usize, name: &str| {
+        if faces.iter().flatten().any(|&v| v as usize >= n) {
+            return Err(FitError::BadModel(format!(
+                "a {name} face refers past the {n} {name} vertices"
+            )));
+        }
+        Ok(())
+    };
+    check(&model.skin_faces, n_skin, "skin")?;
+    check(&model.skull_faces, n_skull, "skull")?;
+    let shifted = || {
+        model
+            .skull_faces
+            .iter()
+            .map(|f| f.map(|v| v + n_skin as u32))
+    };
+    let (first_vertex, vertex_count, faces): (usize, usize, Vec<[u32; 3]>) = match options.part {
+        ModelPart::Skin => (0, n_skin, model.skin_faces.clone()),
+        ModelPart::Skull => (n_skin, n_skull, model.skull_faces.clone()),
+        ModelPart::Both => (
+            0,
+            n_skin + n_skull,
+            model.skin_faces.iter().copied().chain(shifted()).collect(),
+        ),
+    };
+    if faces.is_empty() {
+        return Err(FitError::NoSurface(match options.part {
+            ModelPart::Skull => "skull",
+            _ => "skin",
+        }));
+    }
+    let mut is_excluded = vec![false; vertex_count];
+    let names = options
+        .masks
+        .clone()
+        .unwrap_or_else(|| options.part.default_masks());
+    for name in &names {
+        let Some(indices) = model.masks.get(name) else {
+            continue;
+        };
+        let (offset, n) = if name.starts_with("skull_") {
+            (n_skin, n_skull)
+        } else {
+            (0, n_skin)
+        };
+        for &v in indices {
+            if v as usize >= n {
+                return Err(FitError::BadModel(format!(
+                    "mask {name} refers to vertex {v} of {n}"
+                )));
+            }
+            let global = offset + v as usize;
+            if (first_vertex..first_vertex + vertex_count).contains(&global) {
+                is_excluded[global - first_vertex] = true;
+            }
+        }
+    }
+    Ok(PartGeometry {
+        first_vertex,
+        vertex_count,
+        faces,
+        is_excluded,
+    })
+}
+
+/// Coordinates (`3n`) → points.
+pub(crate) fn to_points(x: &[f64]) -> Vec<DVec3> {
+    x.chunks_exact(3)
+        .map(|c| DVec3::new(c[0], c[1], c[2]))
+        .collect()
+}
+
+/// The kept pairs in part-local corners (forward pairs: a vertex; backward: a surface point).
+fn pairs_of(found: &Correspondences, surface: &TemplateSurface) -> Pairs {
+    let mut pairs = Pairs::default();
+    for p in &found.forward {
+        pairs.corners.push(([p.vertex; 3], [1.0, 0.0, 0.0]));
+        pairs.targets.push(p.target);
+        pairs.weights.push(1.0);
+    }
+    for p in &found.backward {
+        pairs
+            .corners
+            .push((surface.mesh.faces[p.triangle as usize], p.barycentric));
+        pairs.targets.push(p.target);
+        pairs.weights.push(p.weight);
+    }
+    pairs
+}
+
+/// What the loop returns.
+struct LoopResult {
+    weights: Vec<Vec<f64>>,
+    scan_from_model: Similarity,
+    energies: Vec<f64>,
+    rms: f64,
+}
+
+fn check_scan(scan: &TriMesh) -> Result<(), FitError> {
+    if scan.positions.is_empty() {
+        return Err(FitError::EmptyScan);
+    }
+    if let Some(i) = scan.positions.iter().position(|p| !p.is_finite()) {
+        return Err(FitError::NonFiniteScan(i));
+    }
+    Ok(())
+}
+
+/// Block-coordinate descent (similarity, then each block) alternated with new pairs.
+fn fit_blocks(
+    model: &dyn BlockModel,
+    part: &PartGeometry,
+    initial_weights: Vec<Vec<f64>>,
+    scan: &TriMesh,
+    options: &FitOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<LoopResult, FitError> {
+    check_scan(scan)?;
+    let rows = part.rows();
+    let priors: Vec<BlockPrior> = (0..model.block_count())
+        .map(|b| {
+            let (mean, spread) = model.prior(b);
+            BlockPrior::new(mean, spread, options.regularization, options.fixed_spread)
+        })
+        .collect();
+    let regularization =
+        |w: &[Vec<f64>]| -> f64 { priors.iter().zip(w).map(|(p, w)| p.energy(w)).sum() };
+    let mut weights = initial_weights;
+    let mean = model.mean(rows.clone());
+    let mut x = affine_rows(
+        &mean,
+        &model.jacobian(0, &weights, rows.clone()),
+        &weights[0],
+    );
+    let mut surface = TemplateSurface::new(
+        TriMesh::new(to_points(&x), part.faces.clone()),
+        Some(&part.is_excluded),
+    );
+    let target = TargetSurface::new(scan.clone());
+    let mut similarity = match &options.initial {
+        InitialAlignment::Automatic => {
+            automatic_alignment(&surface, &target, &options.automatic, &mut |_| {})
+                .map_err(|e| FitError::Alignment(e.to_string()))?
+                .target_from_template
+        }
+        InitialAlignment::Landmarks { template, target } => {
+            landmark_alignment(template, target).map_err(|e| FitError::Alignment(e.to_string()))?
+        }
+        InitialAlignment::Given(s) => *s,
+    };
+    let mut correspondence_options = options.correspondences;
+    if scan.is_point_cloud() && correspondence_options.directions == Directions::Both {
+        correspondence_options.directions = Directions::TargetToTemplate;
+    }
+    let template_samples = strided_indices(part.vertex_count, correspondence_options.max_samples);
+    let scan_samples = uniform_subsample(&scan.positions, options.max_scan_points);
+
+    let mut energies = Vec::new();
+    let mut rms = f64::NAN;
+    let mut previous = f64::INFINITY;
+    for iteration in 0..options.max_iterations {
+        if iteration > 0 {
+            surface.set_positions(to_points(&x));
+        }
+        let found = find_correspondences(
+            &surface,
+            &target,
+            &similarity,
+            &template_samples,
+            &scan_samples,
+            &correspondence_options,
+        );
+        if found.len() < 3 {
+            return Err(FitError::NoCorrespondences {
+                iteration,
+                count: found.len(),
+            });
+        }
+        let mut pairs = pairs_of(&found, &surface);
+        let mut steps = vec![StepEnergy {
+            step: Step::Correspondences,
+            energy: pairs.fit_energy(&x) + regularization(&weights),
+        }];
+
+        if options.pose == PoseUpdate::Similarity {
+            let model_points = pairs.model_points(&x);
+            let gamma =
+                procrustes::fit_similarity(&pairs.targets, &model_points, Some(&pairs.weights))
+                    .map_err(FitError::Procrustes)?;
+            pairs.targets.iter_mut().for_each(|y| *y = gamma.apply(*y));
+            similarity = similarity.compose(&gamma.inverse());
+            steps.push(StepEnergy {
+                step: Step::Similarity,
+                energy: pairs.fit_energy(&x) + regularization(&weights),
+            });
+        }
+
+        for (block, prior) in priors.iter().enumerate() {
+            let jacobian = model.jacobian(block, &weights, rows.clone());
+            weights[block] = solve_block(&pairs, &mean, &jacobian, prior)?;
+            x = affine_rows(&mean, &jacobian, &weights[block]);
+            steps.push(StepEnergy {
+                step: model.step(block),
+                energy: pairs.fit_energy(&x) + regularization(&weights),
+            });
+        }
+        let fit = pairs.fit_energy(&x);
+        let energy = fit + regularization(&weights);
+        rms = fit.sqrt();
+        energies.push(energy);
+        on_state(&FitState {
+            iteration,
+            correspondences: pairs.len(),
+            steps,
+            energy,
+            rms,
+            scan_from_model: similarity,
+            weights: weights.clone(),
+        });
+        if (previous - energy).abs() <= options.relative_tolerance * energy.max(f64::MIN_POSITIVE) {
+            break;
+        }
+        previous = energy;
+    }
+    Ok(LoopResult {
+        weights,
+        scan_from_model: similarity,
+        energies,
+        rms,
+    })
+}
+
+/// Skin and skull meshes of `X` (model frame coordinates `x`, all rows) in the scan's frame.
+fn meshes(
+    model: &CranioModel,
+    n_skin: usize,
+    x: &[f64],
+    s: &Similarity,
+) -> (Vec<DVec3>, TriMesh, TriMesh) {
+    let points = to_points(x);
+    let mapped: Vec<DVec3> = points.iter().map(|&p| s.apply(p)).collect();
+    let skin = TriMesh::new(mapped[..n_skin].to_vec(), model.skin_faces.clone());
+    let skull = TriMesh::new(mapped[n_skin..].to_vec(), model.skull_faces.clone());
+    (points, skin, skull)
+}
+
+fn check_multilinear(model: &CranioModel) -> Result<(), FitError> {
+    let m = &model.multilinear;
+    let d = m.d_vert();
+    let problem = if m.mean.len() != d {
+        Some(format!("mean has {} values, expected {d}", m.mean.len()))
+    } else if m.core.len() != d * m.r_skull * m.r_fstt {
+        Some(format!(
+            "core has {} values, expected {d}·{}·{}",
+            m.core.len(),
+            m.r_skull,
+            m.r_fstt
+        ))
+    } else if m.w_mean_skull.len() != m.r_skull
+        || m.w_sd_skull.len() != m.r_skull
+        || m.w_mean_fstt.len() != m.r_fstt
+        || m.w_sd_fstt.len() != m.r_fstt
+    {
+        Some("prior means/spreads do not match the core's ranks".to_owned())
+    } else {
+        None
+    };
+    problem.map_or(Ok(()), |p| Err(FitError::BadModel(p)))
+}
+
+/// Fits the multilinear model (Eq. 5) of `model` to `scan` (any frame, units, topology; a mesh
+/// or a point cloud), starting from the prior mean `(w̄_skull, w̄_fstt)`.
+///
+/// # Errors
+/// [`FitError`] for an empty or non-finite scan, an inconsistent model, a failed alignment, too
+/// few correspondences, or a singular weight system.
+pub fn fit_multilinear(
+    model: &CranioModel,
+    scan: &TriMesh,
+    options: &FitOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Fit, FitError> {
+    let started = std::time::Instant::now();
+    check_multilinear(model)?;
+    let mlm = &model.multilinear;
+    let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
+    let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
+    let result = fit_blocks(mlm, &part, initial, scan, options, on_state)?;
+    let all = 0..mlm.d_vert();
+    let x = affine_rows(
+        &mlm.mean(all.clone()),
+        &mlm.jacobian(0, &result.weights, all),
+        &result.weights[0],
+    );
+    let (model_positions, skin, skull) = meshes(model, mlm.n_skin, &x, &result.scan_from_model);
+    let mut weights = result.weights.into_iter();
+    let (w_skull, w_fstt) = (
+        weights.next().unwrap_or_default(),
+        weights.next().unwrap_or_default(),
+    );
+    Ok(Fit {
+        coordinates: FitWeights::Multilinear {
+            skull: mlm.coordinates_skull(&w_skull),
+            fstt: mlm.coordinates_fstt(&w_fstt),
+        },
+        weights: FitWeights::Multilinear {
+            skull: w_skull,
+            fstt: w_fstt,
+        },
+        scan_from_model: result.scan_from_model,
+        iterations: result.energies.len(),
+        energies: result.energies,
+        rms_mm: result.rms,
+        seconds: started.elapsed().as_secs_f64(),
+        model_positions,
+        skin,
+        skull,
+    })
+}
+
+/// Fits the linear model (Eq. 9, `model.linear`) to `scan`, starting from `w = 0` (its mean);
+/// one weight solve per iteration with the eigenvalues as prior variances.
+///
+/// # Errors
+/// [`FitError::NoLinearModel`], and as [`fit_multilinear`].
+pub fn fit_linear(
+    model: &CranioModel,
+    scan: &TriMesh,
+    options: &FitOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Fit, FitError> {
+    let started = std::time::Instant::now();
+    let lm = model.linear.as_ref().ok_or(FitError::NoLinearModel)?;
+    let d = lm.d_vert();
+    if lm.mean.len() != d || lm.basis.len() != d * lm.modes() {
+        return Err(FitError::BadModel(format!(
+            "linear model: mean {} / basis {} values for d_vert {d} and {} modes",
+            lm.mean.len(),
+            lm.basis.len(),
+            lm.modes()
+        )));
+    }
+    let part = part_geometry(model, lm.n_skin, lm.n_skull, options)?;
+    let result = fit_blocks(
+        lm,
+        &part,
+        vec![vec![0.0; lm.modes()]],
+        scan,
+        options,
+        on_state,
+    )?;
+    let w = result.weights.into_iter().next().unwrap_or_default();
+    let all = 0..d;
+    let x = affine_rows(&lm.mean(all.clone()), &lm.jacobian(0, &[], all), &w);
+    let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);
+    let c = w
+        .iter()
+        .zip(&lm.variances)
+        .map(|(w, v)| if *v > 0.0 { w / v.sqrt() } else { 0.0 })
+        .collect();
+    Ok(Fit {
+        coordinates: FitWeights::Linear(c),
+        weights: FitWeights::Linear(w),
+        scan_from_model: result.scan_from_model,
+        iterations: result.energies.len(),
+        energies: result.energies,
+        rms_mm: result.rms,
+        seconds: started.elapsed().as_secs_f64(),
+        model_positions,
+        skin,
+        skull,
+    })
+}

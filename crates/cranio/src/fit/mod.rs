@@ -1,0 +1,234 @@
+//! Fitting the multilinear model (§5.3, Eq. 6–8) and the linear baseline (§6, Eq. 9) to a scan —
+//! a face/skin scan or a skull, mesh or point cloud, any topology, pose, scale and units — and
+//! the weight-change transfer of §6.3.
+//!
+//! Entry points:
+//! - [`fit_multilinear`] / [`fit_linear`] ([`FitOptions`], [`ModelPart`]) → [`Fit`]: weights,
+//!   `scan_from_model`, energies, RMS, seconds, and the skin and skull `X(w)` in the scan's frame;
+//!   one [`FitState`] per iteration through `on_state`.
+//! - [`transfer_weight_change`]: the skin displacement `X(w_s, w̃_f) − X(w_s, w_f)` carried onto a
+//!   face mesh of any topology (§6.3).
+//! - [`uniform_subsample`]: the ≈ 100k-point subsampling of the scan.
+//! - [`synthetic`]: smooth synthetic models (tests, benchmarks).
+//!
+//! Method (§5.3). The model is initialised at its prior mean (`X(w̄_s, w̄_f)`, the mean of the
+//! training samples; `X̄` for the LM) and aligned to the scan (registration's automatic
+//! alignment, landmarks, or a given similarity). Each iteration finds closest-point pairs
+//! `(x_i(w), y_i)` between the current model surface — the skin part, the skull part or both of
+//! `X`, a vertex or a barycentric surface point — and the subsampled scan mapped into the model
+//! frame by the current `scan_from_model = S` (both directions, pruned by distance, normal angle,
+//! the scan's boundary and the template masks, [`crate::registration::correspondence`]), then
+//! lowers, for these fixed pairs with weights `ω_i`,
+//!
+//! `E = Σ ω_i ‖x_i(w) − Γ y_i‖² / Σ ω_i + λ · E_reg(w)` (Eq. 6 in the model's mm frame, Eq. 8),
+//!
+//! `E_reg = Σ_blocks (1/r_b) Σ_k ((w_k − w̄_k) / σ_k)²` (Eq. 7),
+//!
+//! by block-coordinate descent: the similarity `Γ` (weighted Umeyama, scan → model; then
+//! `S ← S ∘ Γ⁻¹`), then each weight block by an exact Tikhonov least-squares solve. Eq. 5 is linear
+//! in each block: `X = X̄ + A(w_fstt) w_skull` and `X = X̄ + B(w_skull) w_fstt`; the LM is
+//! `X = X̄ + U w` with `w̄ = 0`, `σ_k² =` its eigenvalues. Columns whose spread is (near) zero stay
+//! at `w̄`. Every step minimises `E` over its block exactly, so `E` never increases for fixed pairs.
+//! Iterations stop when `E` changes by less than `relative_tolerance`.
+//!
+//! Units: every distance and energy is in the model frame (mm); a scan in metres gets the same
+//! weights, and its results are mapped back into the scan's frame.
+
+mod blocks;
+mod driver;
+mod sample;
+pub mod synthetic;
+mod transfer;
+mod weights;
+
+#[cfg(test)]
+mod tests;
+#[cfg(test)]
+mod tests_linear;
+
+pub use driver::{fit_linear, fit_multilinear};
+pub use sample::uniform_subsample;
+pub use transfer::transfer_weight_change;
+
+use crate::mesh::TriMesh;
+use crate::procrustes::{ProcrustesError, Similarity};
+use crate::registration::{AutoAlignOptions, CorrespondenceOptions, InitialAlignment};
+
+/// Which part of the model geometry the scan shows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelPart {
+    /// A face or head scan: correspondences on the model's skin (skull from face).
+    #[default]
+    Skin,
+    /// A skull (scan or CT surface): correspondences on the model's skull (face from skull).
+    Skull,
+    /// Skin and skull together (e.g. a CT pair).
+    Both,
+}
+
+impl ModelPart {
+    /// The masks pruned by default (§5.3: teeth, inner skull, hair, ears, eyes).
+    pub fn default_masks(self) -> Vec<String> {
+        let skin = ["skin_hair", "skin_ears", "skin_eyes"];
+        let skull = ["skull_teeth", "skull_inner"];
+        let names: Vec<&str> = match self {
+            ModelPart::Skin => skin.to_vec(),
+            ModelPart::Skull => skull.to_vec(),
+            ModelPart::Both => skin.iter().chain(&skull).copied().collect(),
+        };
+        names.into_iter().map(str::to_owned).collect()
+    }
+}
+
+/// Default regularisation weight `λ` of Eq. 8: 1, the paper's unweighted sum `E_fit + E_reg`
+/// (with `E_fit` a mean squared distance in mm² and `E_reg` a mean squared σ-distance per mode).
+pub const DEFAULT_REGULARIZATION: f64 = 1.0;
+
+/// Whether the fit refines the pose.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PoseUpdate {
+    /// A similarity step (weighted Umeyama) every iteration (the default).
+    #[default]
+    Similarity,
+    /// `scan_from_model` stays at the initial alignment (a known pose).
+    Fixed,
+}
+
+/// Options of [`fit_multilinear`] and [`fit_linear`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitOptions {
+    pub part: ModelPart,
+    /// How the first `scan_from_model` is found (`template` points are in the model frame).
+    pub initial: InitialAlignment,
+    /// Whether the similarity is refined each iteration or kept at `initial`.
+    pub pose: PoseUpdate,
+    /// Used when `initial` is [`InitialAlignment::Automatic`].
+    pub automatic: AutoAlignOptions,
+    /// `λ` of Eq. 8 (0: no prior).
+    pub regularization: f64,
+    pub max_iterations: usize,
+    /// Stop when `E` after an iteration changes by less than this fraction.
+    pub relative_tolerance: f64,
+    /// The scan is uniformly subsampled to about this many points ([`uniform_subsample`]).
+    pub max_scan_points: usize,
+    /// Pruning; `max_samples` bounds the model vertices queried. A point cloud scan (no normals,
+    /// no boundary) uses scan → model pairs only.
+    pub correspondences: CorrespondenceOptions,
+    /// Template masks (by name) whose vertices are left out of the correspondences; `None`: the
+    /// part's [`ModelPart::default_masks`]. Masks the model lacks are skipped.
+    pub masks: Option<Vec<String>>,
+    /// Columns with spread `σ_k ≤ fixed_spread · max σ` are fixed at `w̄_k`.
+    pub fixed_spread: f64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            part: ModelPart::Skin,
+            initial: InitialAlignment::Automatic,
+            pose: PoseUpdate::Similarity,
+            automatic: AutoAlignOptions::default(),
+            regularization: DEFAULT_REGULARIZATION,
+            max_iterations: 20,
+            relative_tolerance: 1e-5,
+            max_scan_points: 100_000,
+            correspondences: CorrespondenceOptions {
+                max_samples: 100_000,
+                ..Default::default()
+            },
+            masks: None,
+            fixed_spread: 1e-9,
+        }
+    }
+}
+
+/// One step of an iteration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Step {
+    /// New correspondences (the energy before any update of the iteration).
+    Correspondences,
+    Similarity,
+    /// `w_skull` given `w_fstt` (MLM).
+    SkullWeights,
+    /// `w_fstt` given `w_skull` (MLM).
+    FsttWeights,
+    /// `w` (LM).
+    Weights,
+}
+
+/// The energy `E` after one step.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct StepEnergy {
+    pub step: Step,
+    pub energy: f64,
+}
+
+/// One iteration of a fit (STYLE.md rule 8).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FitState {
+    pub iteration: usize,
+    /// Kept correspondences of the iteration.
+    pub correspondences: usize,
+    /// `E` for this iteration's fixed pairs: before the updates, then after each step.
+    pub steps: Vec<StepEnergy>,
+    /// `E` after the last step.
+    pub energy: f64,
+    /// `sqrt(E_fit)` after the last step (mm, model frame).
+    pub rms: f64,
+    pub scan_from_model: Similarity,
+    /// The weight blocks after the iteration (`[w_skull, w_fstt]` or `[w]`).
+    pub weights: Vec<Vec<f64>>,
+}
+
+/// The fitted weights, or their user-facing coordinates `c` (σ units, DESIGN.md "Model
+/// parameters": `coordinates_skull` / `coordinates_fstt` of the MLM; `w_k / √λ_k` for the LM).
+#[derive(Clone, Debug, PartialEq)]
+pub enum FitWeights {
+    Multilinear { skull: Vec<f64>, fstt: Vec<f64> },
+    Linear(Vec<f64>),
+}
+
+/// The outcome of a fit.
+#[derive(Clone, Debug)]
+pub struct Fit {
+    pub weights: FitWeights,
+    /// `c` of `weights` (same variant).
+    pub coordinates: FitWeights,
+    pub scan_from_model: Similarity,
+    /// `E` after each iteration.
+    pub energies: Vec<f64>,
+    /// `sqrt(E_fit)` of the last iteration (mm, model frame).
+    pub rms_mm: f64,
+    pub iterations: usize,
+    pub seconds: f64,
+    /// `X(w)` in the model frame (`#V_skin + #V_skull` positions, skin first).
+    pub model_positions: Vec<glam::DVec3>,
+    /// Skin and skull of `X(w)` with the template faces, in the scan's frame.
+    pub skin: TriMesh,
+    pub skull: TriMesh,
+}
+
+/// Why a fit failed.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    #[error("the scan has no points")]
+    EmptyScan,
+    #[error("the scan has non-finite coordinates (vertex {0})")]
+    NonFiniteScan(usize),
+    #[error("the model has no {0} triangles")]
+    NoSurface(&'static str),
+    #[error("the model is inconsistent: {0}")]
+    BadModel(String),
+    #[error("the model has no linear (Eq. 9) part")]
+    NoLinearModel,
+    #[error("alignment: {0}")]
+    Alignment(String),
+    #[error("iteration {iteration}: only {count} correspondence(s) survived pruning")]
+    NoCorrespondences { iteration: usize, count: usize },
+    #[error("similarity fit: {0}")]
+    Procrustes(ProcrustesError),
+    #[error("the weight system is singular (too few correspondences or no prior)")]
+    Singular,
+}

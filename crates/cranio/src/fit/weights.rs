@@ -1,0 +1,217 @@
+//! The energy of Eq. 6–8 for fixed pairs and the exact minimiser over one linear weight block.
+//!
+//! With pairs `(x_i, y_i)`, `x_i = Σ_c β_ic X_{v_ic}` (barycentric), weights `ω_i` (`W = Σ ω_i`),
+//! and a block `X = X̄ + J w`, the pair Jacobian is `P_i = Σ_c β_ic J_{v_ic}` (`3 × r`) and the
+//! block step solves
+//!
+//! `(Σ ω_i P_iᵀ P_i / W + D) w = Σ ω_i P_iᵀ (y_i − x̄_i) / W + D w̄`, `D = diag(λ / (r σ_k²))`
+//!
+//! over the free columns (`σ_k > fixed_spread · max σ`), the fixed ones held at `w̄_k`. The Gram
+//! matrix is summed over fixed chunks of pairs (faer matmul per chunk, chunks added in order):
+//! bit-identical for any thread count.
+
+use super::FitError;
+use faer::linalg::matmul::matmul;
+use faer::linalg::solvers::Solve;
+use faer::{Accum, Mat, MatRef, Par};
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// Pairs per chunk of the Gram sums.
+const PAIR_CHUNK: usize = 1024;
+
+/// The kept pairs of one iteration in part-local vertex indices (model frame).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Pairs {
+    /// Corner vertices and barycentrics of the model point `x_i`.
+    pub corners: Vec<([u32; 3], [f64; 3])>,
+    /// Scan points `y_i` (model frame).
+    pub targets: Vec<DVec3>,
+    /// `ω_i`.
+    pub weights: Vec<f64>,
+}
+
+impl Pairs {
+    pub fn len(&self) -> usize {
+        self.corners.len()
+    }
+
+    /// The model points `x_i` for part coordinates `x` (`3 n_part`).
+    pub fn model_points(&self, x: &[f64]) -> Vec<DVec3> {
+        self.corners
+            .iter()
+            .map(|(v, b)| {
+                (0..3).fold(DVec3::ZERO, |acc, c| {
+                    let i = 3 * v[c] as usize;
+                    acc + b[c] * DVec3::new(x[i], x[i + 1], x[i + 2])
+                })
+            })
+            .collect()
+    }
+
+    /// `E_fit = Σ ω_i ‖x_i − y_i‖² / Σ ω_i` for part coordinates `x`.
+    pub fn fit_energy(&self, x: &[f64]) -> f64 {
+        let points = self.model_points(x);
+        let mut sum = 0.0;
+        let mut total = 0.0;
+        for ((p, y), w) in points.iter().zip(&self.targets).zip(&self.weights) {
+            sum += w * p.distance_squared(*y);
+            total += w;
+        }
+        sum / total.max(f64::MIN_POSITIVE)
+    }
+}
+
+/// The prior of one block: mean, spread, which columns are free, and `λ / r`.
+#[derive(Clone, Debug)]
+pub(crate) struct BlockPrior {
+    pub mean: Vec<f64>,
+    pub spread: Vec<f64>,
+    pub is_free: Vec<bool>,
+    pub weight: f64,
+}
+
+impl BlockPrior {
+    pub fn new(mean: Vec<f64>, spread: Vec<f64>, lambda: f64, fixed_spread: f64) -> Self {
+        let largest = spread
+            .iter()
+            .copied()
+            .filter(|s| s.is_finite())
+            .fold(0.0f64, f64::max);
+        let is_free = spread
+            .iter()
+            .map(|&s| s.is_finite() && s > fixed_spread * largest && s > 0.0)
+            .collect();
+        let weight = lambda / mean.len().max(1) as f64;
+        Self {
+            mean,
+            spread,
+            is_free,
+            weight,
+        }
+    }
+
+    /// `(λ / r) Σ_free ((w_k − w̄_k) / σ_k)²`.
+    pub fn energy(&self, w: &[f64]) -> f64 {
+        let mut sum = 0.0;
+        for k in 0..w.len() {
+            if self.is_free[k] {
+                let z = (w[k] - self.mean[k]) / self.spread[k];
+                sum += z * z;
+            }
+        }
+        self.weight * sum
+    }
+}
+
+/// The exact minimiser of `E` over one block (module docs). `mean`: `X̄` on the part (`3 n`),
+/// `jacobian`: `J` (`3n × r`, row-major).
+///
+/// # Errors
+/// [`FitError::Singular`] when the free columns are not determined (no prior and too few pairs).
+pub(crate) fn solve_block(
+    pairs: &Pairs,
+    mean: &[f64],
+    jacobian: &[f64],
+    prior: &BlockPrior,
+) -> Result<Vec<f64>, FitError> {
+    let r = prior.mean.len();
+    let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let chunks: Vec<(Mat<f64>, Mat<f64>)> = (0..pairs.len())
+        .into_par_iter()
+        .step_by(PAIR_CHUNK)
+        .map(|start| {
+            let end = (start + PAIR_CHUNK).min(pairs.len());
+            let rows = 3 * (end - start);
+            let mut p = vec![0.0; rows * r];
+            let mut residual = vec![0.0; rows];
+            for (i, pair) in (start..end).enumerate() {
+                let (v, b) = pairs.corners[pair];
+                let scale = (pairs.weights[pair] / total).sqrt();
+                let y = pairs.targets[pair].to_array();
+                for k in 0..3 {
+                    let row = &mut p[(3 * i + k) * r..(3 * i + k + 1) * r];
+                    let mut x_bar = 0.0;
+                    for c in 0..3 {
+                        if b[c] == 0.0 {
+                            continue;
+                        }
+                        let source = 3 * v[c] as usize + k;
+                        x_bar += b[c] * mean[source];
+                        let j = &jacobian[source * r..(source + 1) * r];
+                        row.iter_mut().zip(j).for_each(|(o, &a)| *o += b[c] * a);
+                    }
+                    row.iter_mut().for_each(|o| *o *= scale);
+                    residual[3 * i + k] = scale * (y[k] - x_bar);
+                }
+            }
+            let p = MatRef::from_row_major_slice(&p, rows, r);
+            let residual = MatRef::from_column_major_slice(&residual, rows, 1);
+            let mut gram = Mat::<f64>::zeros(r, r);
+            let mut rhs = Mat::<f64>::zeros(r, 1);
+            matmul(&mut gram, Accum::Replace, p.transpose(), p, 1.0, Par::Seq);
+            matmul(
+                &mut rhs,
+                Accum::Replace,
+                p.transpose(),
+                residual,
+                1.0,
+                Par::Seq,
+            );
+            (gram, rhs)
+        })
+        .collect();
+    let mut gram = Mat::<f64>::zeros(r, r);
+    let mut rhs = Mat::<f64>::zeros(r, 1);
+    for (g, h) in &chunks {
+        gram += g;
+        rhs += h;
+    }
+
+    let free: Vec<usize> = (0..r).filter(|&k| prior.is_free[k]).collect();
+    let mut w = prior.mean.clone();
+    if free.is_empty() {
+        return Ok(w);
+    }
+    let n = free.len();
+    let mut system = Mat::<f64>::zeros(n, n);
+    let mut b = Mat::<f64>::zeros(n, 1);
+    for (a, &ka) in free.iter().enumerate() {
+        let mut value = rhs[(ka, 0)];
+        for k in 0..r {
+            if !prior.is_free[k] {
+                value -= gram[(ka, k)] * prior.mean[k];
+            }
+        }
+        let d = prior.weight / (prior.spread[ka] * prior.spread[ka]);
+        b[(a, 0)] = value + d * prior.mean[ka];
+        for (c, &kc) in free.iter().enumerate() {
+            system[(a, c)] = gram[(ka, kc)];
+        }
+        system[(a, a)] += d;
+    }
+    let solution = match system.llt(faer::Side::Lower) {
+        Ok(llt) => llt.solve(&b),
+        Err(_) => {
+            // A rank-deficient, unregularised block: a relative ridge of 1e-12 picks the
+            // minimum-change solution without moving a determined one measurably.
+            let trace: f64 = (0..n).map(|a| system[(a, a)]).sum();
+            let ridge = 1e-12 * trace / n as f64 + f64::MIN_POSITIVE;
+            for a in 0..n {
+                system[(a, a)] += ridge;
+            }
+            system
+                .llt(faer::Side::Lower)
+                .map_err(|_| FitError::Singular)?
+                .solve(&b)
+        }
+    };
+    for (a, &k) in free.iter().enumerate() {
+        w[k] = solution[(a, 0)];
+    }
+    if w.iter().all(|x| x.is_finite()) {
+        Ok(w)
+    } else {
+        Err(FitError::Singular)
+    }
+}
