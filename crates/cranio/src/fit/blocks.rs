@@ -26,6 +26,8 @@ pub(crate) trait BlockModel: Sync {
     fn prior(&self, block: usize) -> (Vec<f64>, Vec<f64>);
     /// The step name of block `b`.
     fn step(&self, block: usize) -> super::Step;
+    /// The part of `X(w + δ) − X(w)` that is not linear in `δ`, on `rows` (`None`: linear).
+    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>>;
 }
 
 /// `X̄ + J w` (`J`: `n × r` row-major).
@@ -66,6 +68,16 @@ impl BlockModel for MultilinearModel {
         } else {
             (self.w_mean_fstt.clone(), self.w_sd_fstt.clone())
         }
+    }
+
+    /// `M ×_skull δ_skull ×_fstt δ_fstt`.
+    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>> {
+        let zeros = vec![0.0; rows.len()];
+        Some(affine_rows(
+            &zeros,
+            &self.jacobian(1, delta, rows),
+            &delta[1],
+        ))
     }
 
     fn step(&self, block: usize) -> super::Step {
@@ -146,6 +158,10 @@ impl BlockModel for LinearModel {
 
     fn step(&self, _block: usize) -> super::Step {
         super::Step::Weights
+    }
+
+    fn second_order(&self, _delta: &[Vec<f64>], _rows: Range<usize>) -> Option<Vec<f64>> {
+        None
     }
 }
 

@@ -2,10 +2,12 @@
 //! [`crate::fit`]), and the two public entry points.
 
 use super::blocks::{affine_rows, BlockModel};
+use super::joint::{joint_step, JointInput};
 use super::sample::uniform_subsample;
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
-    Fit, FitError, FitOptions, FitState, FitWeights, ModelPart, PoseUpdate, Step, StepEnergy,
+    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, Step,
+    StepEnergy,
 };
 use crate::mesh::TriMesh;
 use crate::model::CranioModel;
@@ -234,13 +236,51 @@ fn fit_blocks(
             });
         }
 
+        let mut last_jacobian = Vec::new();
         for (block, prior) in priors.iter().enumerate() {
             let jacobian = model.jacobian(block, &weights, rows.clone());
-            weights[block] = solve_block(&pairs, &mean, &jacobian, prior)?;
+            weights[block] = solve_block(&pairs, &mean, &jacobian, prior, &weights[block])?;
             x = affine_rows(&mean, &jacobian, &weights[block]);
             steps.push(StepEnergy {
                 step: model.step(block),
                 energy: pairs.fit_energy(&x) + regularization(&weights),
+            });
+            last_jacobian = jacobian;
+        }
+        if options.joint == JointStep::GaussNewton {
+            let last = priors.len() - 1;
+            let mut jacobians: Vec<Vec<f64>> = (0..last)
+                .map(|b| model.jacobian(b, &weights, rows.clone()))
+                .collect();
+            jacobians.push(std::mem::take(&mut last_jacobian));
+            let energy = steps.last().map_or(f64::INFINITY, |s| s.energy);
+            let update = joint_step(&JointInput {
+                model,
+                rows: rows.clone(),
+                pairs: &pairs,
+                x: &x,
+                jacobians: &jacobians,
+                priors: &priors,
+                weights: &weights,
+                has_pose: options.pose == PoseUpdate::Similarity,
+                energy,
+            })?;
+            let energy = match update {
+                Some(update) => {
+                    weights = update.weights;
+                    x = update.x;
+                    pairs
+                        .targets
+                        .iter_mut()
+                        .for_each(|y| *y = update.gamma.apply(*y));
+                    similarity = similarity.compose(&update.gamma.inverse());
+                    update.energy
+                }
+                None => energy,
+            };
+            steps.push(StepEnergy {
+                step: Step::Joint,
+                energy,
             });
         }
         let fit = pairs.fit_energy(&x);

@@ -36,6 +36,7 @@
 
 mod blocks;
 mod driver;
+mod joint;
 mod sample;
 pub mod synthetic;
 mod transfer;
@@ -95,6 +96,18 @@ pub enum PoseUpdate {
     Fixed,
 }
 
+/// The accelerator after the block steps of an iteration.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum JointStep {
+    /// A Gauss–Newton step in all parameters at once (similarity and every weight block), with
+    /// backtracking on the exact energy, taken only if it lowers `E` (the default: plain block
+    /// descent crawls on correlated blocks).
+    #[default]
+    GaussNewton,
+    /// Block-coordinate descent only (the paper's §5.3 scheme as written).
+    Off,
+}
+
 /// Options of [`fit_multilinear`] and [`fit_linear`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitOptions {
@@ -103,6 +116,8 @@ pub struct FitOptions {
     pub initial: InitialAlignment,
     /// Whether the similarity is refined each iteration or kept at `initial`.
     pub pose: PoseUpdate,
+    /// Whether a joint Gauss–Newton step follows the block steps (`joint.rs`).
+    pub joint: JointStep,
     /// Used when `initial` is [`InitialAlignment::Automatic`].
     pub automatic: AutoAlignOptions,
     /// `λ` of Eq. 8 (0: no prior).
@@ -128,6 +143,7 @@ impl Default for FitOptions {
             part: ModelPart::Skin,
             initial: InitialAlignment::Automatic,
             pose: PoseUpdate::Similarity,
+            joint: JointStep::GaussNewton,
             automatic: AutoAlignOptions::default(),
             regularization: DEFAULT_REGULARIZATION,
             max_iterations: 20,
@@ -156,6 +172,8 @@ pub enum Step {
     FsttWeights,
     /// `w` (LM).
     Weights,
+    /// The joint Gauss–Newton step (its energy equals the previous step's when rejected).
+    Joint,
 }
 
 /// The energy `E` after one step.

@@ -36,7 +36,7 @@ pub struct SyntheticModelOptions {
     pub width: f64,
     /// Weight of the skull × FSTT interaction fields.
     pub interaction: f64,
-    /// Keep a linear model (Eq. 9) of the samples.
+    /// Keep a linear model (Eq. 9) of the samples, with `r_skull + r_fstt` modes (§6).
     pub has_linear: bool,
     pub seed: u64,
 }
@@ -191,8 +191,9 @@ pub fn synthetic_model(
         let pca = Pca::fit(
             &samples,
             &PcaOptions {
+                // §6: as many modes as the MLM has (`d = d_skull + d_fstt`).
+                max_modes: multilinear.r_skull + multilinear.r_fstt,
                 relative_tolerance: 1e-8,
-                ..Default::default()
             },
         )
         .map_err(|e| ModelError::InvalidOption(format!("linear model PCA: {e}")))?;

@@ -1,6 +1,6 @@
 //! Tests of the LM fit (Eq. 9, §6) on the trained synthetic models of [`super::tests`].
 
-use super::tests::{draw, fixture, landmarks, max_distance, points, random_pose, rms};
+use super::tests::{draw, fixture, landmarks, max_distance, points, random_pose, surface_rms};
 use super::*;
 use crate::rng::Rng;
 
@@ -82,7 +82,12 @@ fn linear_skin_fit_decreases_the_energy_and_is_unit_free() {
         let kinds: Vec<Step> = state.steps.iter().map(|s| s.step).collect();
         assert_eq!(
             kinds,
-            [Step::Correspondences, Step::Similarity, Step::Weights]
+            [
+                Step::Correspondences,
+                Step::Similarity,
+                Step::Weights,
+                Step::Joint
+            ]
         );
         for pair in state.steps.windows(2) {
             assert!(
@@ -93,7 +98,7 @@ fn linear_skin_fit_decreases_the_energy_and_is_unit_free() {
             );
         }
     }
-    let skin_rms = rms(&fit.skin.positions, &scan.positions) / pose.scale;
+    let skin_rms = surface_rms(&fit.skin, &scan.positions) / pose.scale;
     assert!(skin_rms < 0.05, "skin RMS {skin_rms} mm");
 
     let metres = scan.map_positions(|p| 0.001 * p);

@@ -12,10 +12,12 @@
 
 use super::FitError;
 use faer::linalg::matmul::matmul;
-use faer::linalg::solvers::Solve;
 use faer::{Accum, Mat, MatRef, Par};
 use glam::DVec3;
 use rayon::prelude::*;
+
+/// Eigenvalues of the block system at most this fraction of the largest are null directions.
+const NULL_EIGENVALUE: f64 = 1e-10;
 
 /// Pairs per chunk of the Gram sums.
 const PAIR_CHUNK: usize = 1024;
@@ -104,18 +106,15 @@ impl BlockPrior {
     }
 }
 
-/// The exact minimiser of `E` over one block (module docs). `mean`: `X̄` on the part (`3 n`),
-/// `jacobian`: `J` (`3n × r`, row-major).
-///
-/// # Errors
-/// [`FitError::Singular`] when the free columns are not determined (no prior and too few pairs).
-pub(crate) fn solve_block(
+/// The weighted normal equations `(Σ ω_i P_iᵀ P_i / W, Σ ω_i P_iᵀ r_i / W)` of a linear least
+/// squares over the pairs, `n` unknowns. `fill(pair, k, row)` writes row `k ∈ 0..3` of `P_i`
+/// (`n` values, zeroed) and returns `r_i[k]`. Summed over fixed chunks of pairs (faer matmul per
+/// chunk, chunks added in order): bit-identical for any thread count.
+pub(crate) fn normal_equations(
     pairs: &Pairs,
-    mean: &[f64],
-    jacobian: &[f64],
-    prior: &BlockPrior,
-) -> Result<Vec<f64>, FitError> {
-    let r = prior.mean.len();
+    n: usize,
+    fill: &(dyn Fn(usize, usize, &mut [f64]) -> f64 + Sync),
+) -> (Mat<f64>, Mat<f64>) {
     let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
     let chunks: Vec<(Mat<f64>, Mat<f64>)> = (0..pairs.len())
         .into_par_iter()
@@ -123,32 +122,21 @@ pub(crate) fn solve_block(
         .map(|start| {
             let end = (start + PAIR_CHUNK).min(pairs.len());
             let rows = 3 * (end - start);
-            let mut p = vec![0.0; rows * r];
+            let mut p = vec![0.0; rows * n];
             let mut residual = vec![0.0; rows];
             for (i, pair) in (start..end).enumerate() {
-                let (v, b) = pairs.corners[pair];
                 let scale = (pairs.weights[pair] / total).sqrt();
-                let y = pairs.targets[pair].to_array();
                 for k in 0..3 {
-                    let row = &mut p[(3 * i + k) * r..(3 * i + k + 1) * r];
-                    let mut x_bar = 0.0;
-                    for c in 0..3 {
-                        if b[c] == 0.0 {
-                            continue;
-                        }
-                        let source = 3 * v[c] as usize + k;
-                        x_bar += b[c] * mean[source];
-                        let j = &jacobian[source * r..(source + 1) * r];
-                        row.iter_mut().zip(j).for_each(|(o, &a)| *o += b[c] * a);
-                    }
+                    let row = &mut p[(3 * i + k) * n..(3 * i + k + 1) * n];
+                    let r = fill(pair, k, row);
                     row.iter_mut().for_each(|o| *o *= scale);
-                    residual[3 * i + k] = scale * (y[k] - x_bar);
+                    residual[3 * i + k] = scale * r;
                 }
             }
-            let p = MatRef::from_row_major_slice(&p, rows, r);
+            let p = MatRef::from_row_major_slice(&p, rows, n);
             let residual = MatRef::from_column_major_slice(&residual, rows, 1);
-            let mut gram = Mat::<f64>::zeros(r, r);
-            let mut rhs = Mat::<f64>::zeros(r, 1);
+            let mut gram = Mat::<f64>::zeros(n, n);
+            let mut rhs = Mat::<f64>::zeros(n, 1);
             matmul(&mut gram, Accum::Replace, p.transpose(), p, 1.0, Par::Seq);
             matmul(
                 &mut rhs,
@@ -161,13 +149,93 @@ pub(crate) fn solve_block(
             (gram, rhs)
         })
         .collect();
-    let mut gram = Mat::<f64>::zeros(r, r);
-    let mut rhs = Mat::<f64>::zeros(r, 1);
+    let mut gram = Mat::<f64>::zeros(n, n);
+    let mut rhs = Mat::<f64>::zeros(n, 1);
     for (g, h) in &chunks {
         gram += g;
         rhs += h;
     }
+    (gram, rhs)
+}
 
+/// Adds `Σ_c β_c J_{3 v_c + k}` (`J`: row-major with `r` columns) to `row` and returns
+/// `Σ_c β_c x_{3 v_c + k}`.
+pub(crate) fn interpolate_row(
+    corners: &([u32; 3], [f64; 3]),
+    k: usize,
+    x: &[f64],
+    jacobian: &[f64],
+    r: usize,
+    row: &mut [f64],
+) -> f64 {
+    let (v, b) = corners;
+    let mut value = 0.0;
+    for c in 0..3 {
+        if b[c] == 0.0 {
+            continue;
+        }
+        let source = 3 * v[c] as usize + k;
+        value += b[c] * x[source];
+        let j = &jacobian[source * r..(source + 1) * r];
+        row.iter_mut().zip(j).for_each(|(o, &a)| *o += b[c] * a);
+    }
+    value
+}
+
+/// The minimum-norm solution of the symmetric positive semi-definite `system δ = rhs` by its
+/// eigen-decomposition (eigenvalues ≤ `NULL_EIGENVALUE` · max are null directions). Without a
+/// prior the bilinear model has exactly null directions (`(α w_s, w_f / α)`, and `A(w̄_fstt)`
+/// annihilates the near-constant skull column); any minimiser there has the same energy, and
+/// the minimum-norm step does not move along them.
+///
+/// # Errors
+/// [`FitError::Singular`] for a zero system or a failed eigen-solve.
+pub(crate) fn minimum_norm_solve(system: &Mat<f64>, rhs: &[f64]) -> Result<Vec<f64>, FitError> {
+    let n = rhs.len();
+    let eigen = system
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|_| FitError::Singular)?;
+    let (values, vectors) = (eigen.S().column_vector(), eigen.U());
+    let largest = (0..n).map(|j| values[j]).fold(0.0f64, f64::max);
+    if !(largest > 0.0 && largest.is_finite()) {
+        return Err(FitError::Singular);
+    }
+    let mut delta = vec![0.0; n];
+    for j in 0..n {
+        if values[j] <= NULL_EIGENVALUE * largest {
+            continue;
+        }
+        let projection: f64 = (0..n).map(|a| vectors[(a, j)] * rhs[a]).sum::<f64>() / values[j];
+        for (a, d) in delta.iter_mut().enumerate() {
+            *d += projection * vectors[(a, j)];
+        }
+    }
+    if delta.iter().all(|d| d.is_finite()) {
+        Ok(delta)
+    } else {
+        Err(FitError::Singular)
+    }
+}
+
+/// The exact minimiser of `E` over one block (module docs) closest to `current` (the block's
+/// weights before the step; it differs only along null directions of the system).
+/// `mean`: `X̄` on the part (`3 n`), `jacobian`: `J` (`3n × r`, row-major).
+///
+/// # Errors
+/// [`FitError::Singular`] when the system is zero (no pairs and no prior) or the eigen-solve
+/// fails.
+pub(crate) fn solve_block(
+    pairs: &Pairs,
+    mean: &[f64],
+    jacobian: &[f64],
+    prior: &BlockPrior,
+    current: &[f64],
+) -> Result<Vec<f64>, FitError> {
+    let r = prior.mean.len();
+    let (gram, rhs) = normal_equations(pairs, r, &|pair, k, row| {
+        let x_bar = interpolate_row(&pairs.corners[pair], k, mean, jacobian, r, row);
+        pairs.targets[pair][k] - x_bar
+    });
     let free: Vec<usize> = (0..r).filter(|&k| prior.is_free[k]).collect();
     let mut w = prior.mean.clone();
     if free.is_empty() {
@@ -175,7 +243,7 @@ pub(crate) fn solve_block(
     }
     let n = free.len();
     let mut system = Mat::<f64>::zeros(n, n);
-    let mut b = Mat::<f64>::zeros(n, 1);
+    let mut b = vec![0.0; n];
     for (a, &ka) in free.iter().enumerate() {
         let mut value = rhs[(ka, 0)];
         for k in 0..r {
@@ -184,34 +252,21 @@ pub(crate) fn solve_block(
             }
         }
         let d = prior.weight / (prior.spread[ka] * prior.spread[ka]);
-        b[(a, 0)] = value + d * prior.mean[ka];
+        b[a] = value + d * prior.mean[ka];
         for (c, &kc) in free.iter().enumerate() {
             system[(a, c)] = gram[(ka, kc)];
         }
         system[(a, a)] += d;
     }
-    let solution = match system.llt(faer::Side::Lower) {
-        Ok(llt) => llt.solve(&b),
-        Err(_) => {
-            // A rank-deficient, unregularised block: a relative ridge of 1e-12 picks the
-            // minimum-change solution without moving a determined one measurably.
-            let trace: f64 = (0..n).map(|a| system[(a, a)]).sum();
-            let ridge = 1e-12 * trace / n as f64 + f64::MIN_POSITIVE;
-            for a in 0..n {
-                system[(a, a)] += ridge;
-            }
-            system
-                .llt(faer::Side::Lower)
-                .map_err(|_| FitError::Singular)?
-                .solve(&b)
+    // Relative to the current weights: `system δ = b − system w_current`.
+    for (a, value) in b.iter_mut().enumerate() {
+        for (c, &kc) in free.iter().enumerate() {
+            *value -= system[(a, c)] * current[kc];
         }
-    };
-    for (a, &k) in free.iter().enumerate() {
-        w[k] = solution[(a, 0)];
     }
-    if w.iter().all(|x| x.is_finite()) {
-        Ok(w)
-    } else {
-        Err(FitError::Singular)
+    let delta = minimum_norm_solve(&system, &b)?;
+    for (&k, d) in free.iter().zip(&delta) {
+        w[k] = current[k] + d;
     }
+    Ok(w)
 }

@@ -1,0 +1,200 @@
+//! The joint Gauss–Newton step that follows the block steps of an iteration (an accelerator of
+//! the §5.3 block-coordinate descent, for the same fixed pairs and the same energy `E`).
+//!
+//! Block-coordinate descent on a bilinear model crawls when the blocks are correlated (skull
+//! size vs. similarity scale, `w_skull` vs. `w_fstt`). The joint step linearises `E` in all
+//! parameters at once — the free columns of every weight block and, unless the pose is fixed, the
+//! similarity `Γ(y) = c + e^{δs} R(δω) (y − c) + δt` about the pairs' target centroid `c` — solves
+//! the regularised linear least squares (minimum-norm: null directions such as `(α w_s, w_f / α)`
+//! stay put), and backtracks `t ∈ {1, ½, ¼, ⅛}` on the exact energy: Eq. 5 along the step is
+//! `X(w + tδ) = X + t Σ_b J_b δ_b + t² M ×_s δ_s ×_f δ_f` (exact, bilinear). The step is taken only
+//! if it lowers `E`, so `E` still never increases.
+
+use super::blocks::{affine_rows, BlockModel};
+use super::weights::{interpolate_row, minimum_norm_solve, normal_equations, BlockPrior, Pairs};
+use super::FitError;
+use crate::procrustes::Similarity;
+use glam::{DMat3, DVec3};
+use std::ops::Range;
+
+/// Backtracking factors of the step.
+const STEPS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
+
+/// An accepted joint step.
+pub(crate) struct JointUpdate {
+    pub weights: Vec<Vec<f64>>,
+    /// Part coordinates at the new weights.
+    pub x: Vec<f64>,
+    /// The target update `Γ` (identity for a fixed pose).
+    pub gamma: Similarity,
+    pub energy: f64,
+}
+
+/// The inputs of [`joint_step`], all at the current parameters.
+pub(crate) struct JointInput<'a> {
+    pub model: &'a dyn BlockModel,
+    pub rows: Range<usize>,
+    pub pairs: &'a Pairs,
+    /// Part coordinates `X` (`3 n_part`).
+    pub x: &'a [f64],
+    /// `J_b` on the part rows (row-major, `r_b` columns) for every block.
+    pub jacobians: &'a [Vec<f64>],
+    pub priors: &'a [BlockPrior],
+    pub weights: &'a [Vec<f64>],
+    pub has_pose: bool,
+    /// `E` at the current parameters.
+    pub energy: f64,
+}
+
+fn cross_matrix_row(u: DVec3, k: usize) -> [f64; 3] {
+    match k {
+        0 => [0.0, -u.z, u.y],
+        1 => [u.z, 0.0, -u.x],
+        _ => [-u.y, u.x, 0.0],
+    }
+}
+
+/// `Γ_t` of the module docs.
+fn similarity_step(center: DVec3, pose: &[f64], t: f64) -> Similarity {
+    let omega = t * DVec3::new(pose[3], pose[4], pose[5]);
+    let rotation = if omega.length() > 0.0 {
+        DMat3::from_axis_angle(omega.normalize(), omega.length())
+    } else {
+        DMat3::IDENTITY
+    };
+    let scale = (t * pose[6]).exp();
+    let translation =
+        center + t * DVec3::new(pose[0], pose[1], pose[2]) - scale * (rotation * center);
+    Similarity {
+        scale,
+        rotation,
+        translation,
+    }
+}
+
+/// The joint step (module docs); `None` when no backtracking factor lowers `E`.
+///
+/// # Errors
+/// [`FitError::Singular`] when the joint system cannot be solved.
+pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitError> {
+    let pairs = input.pairs;
+    let free: Vec<Vec<usize>> = input
+        .priors
+        .iter()
+        .map(|p| (0..p.mean.len()).filter(|&k| p.is_free[k]).collect())
+        .collect();
+    let offsets: Vec<usize> = free
+        .iter()
+        .scan(0, |acc, f| {
+            let start = *acc;
+            *acc += f.len();
+            Some(start)
+        })
+        .collect();
+    let n_weights: usize = free.iter().map(Vec::len).sum();
+    let n_pose = if input.has_pose { 7 } else { 0 };
+    let n = n_weights + n_pose;
+    if n == 0 {
+        return Ok(None);
+    }
+    let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let center = pairs
+        .targets
+        .iter()
+        .zip(&pairs.weights)
+        .fold(DVec3::ZERO, |acc, (y, w)| acc + *w * *y)
+        / total;
+    let ranks: Vec<usize> = input.priors.iter().map(|p| p.mean.len()).collect();
+    let (mut system, rhs) = normal_equations(pairs, n, &|pair, k, row| {
+        let corners = &pairs.corners[pair];
+        let mut x = 0.0;
+        let mut scratch = Vec::new();
+        for (b, jacobian) in input.jacobians.iter().enumerate() {
+            scratch.clear();
+            scratch.resize(ranks[b], 0.0);
+            x = interpolate_row(corners, k, input.x, jacobian, ranks[b], &mut scratch);
+            for (a, &column) in free[b].iter().enumerate() {
+                row[offsets[b] + a] = scratch[column];
+            }
+        }
+        let y = pairs.targets[pair];
+        if input.has_pose {
+            let u = y - center;
+            let pose = &mut row[n_weights..];
+            pose[k] = -1.0;
+            pose[3..6].copy_from_slice(&cross_matrix_row(u, k));
+            pose[6] = -u[k];
+        }
+        y[k] - x
+    });
+    let mut b: Vec<f64> = (0..n).map(|a| rhs[(a, 0)]).collect();
+    for (block, prior) in input.priors.iter().enumerate() {
+        for (a, &column) in free[block].iter().enumerate() {
+            let d = prior.weight / (prior.spread[column] * prior.spread[column]);
+            let i = offsets[block] + a;
+            system[(i, i)] += d;
+            b[i] -= d * (input.weights[block][column] - prior.mean[column]);
+        }
+    }
+    let delta = minimum_norm_solve(&system, &b)?;
+    let deltas: Vec<Vec<f64>> = free
+        .iter()
+        .enumerate()
+        .map(|(block, columns)| {
+            let mut d = vec![0.0; ranks[block]];
+            for (a, &column) in columns.iter().enumerate() {
+                d[column] = delta[offsets[block] + a];
+            }
+            d
+        })
+        .collect();
+    let zeros = vec![0.0; input.x.len()];
+    let mut first = zeros.clone();
+    for (jacobian, d) in input.jacobians.iter().zip(&deltas) {
+        let term = affine_rows(&zeros, jacobian, d);
+        first.iter_mut().zip(&term).for_each(|(f, t)| *f += t);
+    }
+    let second = input.model.second_order(&deltas, input.rows.clone());
+    let pose = &delta[n_weights..];
+    for t in STEPS {
+        let weights: Vec<Vec<f64>> = input
+            .weights
+            .iter()
+            .zip(&deltas)
+            .map(|(w, d)| w.iter().zip(d).map(|(w, d)| w + t * d).collect())
+            .collect();
+        let x: Vec<f64> = match &second {
+            Some(second) => input
+                .x
+                .iter()
+                .zip(&first)
+                .zip(second)
+                .map(|((x, f), s)| x + t * f + t * t * s)
+                .collect(),
+            None => input.x.iter().zip(&first).map(|(x, f)| x + t * f).collect(),
+        };
+        let gamma = if input.has_pose {
+            similarity_step(center, pose, t)
+        } else {
+            Similarity::identity()
+        };
+        let mut moved = pairs.clone();
+        moved.targets.iter_mut().for_each(|y| *y = gamma.apply(*y));
+        let energy = moved.fit_energy(&x)
+            + input
+                .priors
+                .iter()
+                .zip(&weights)
+                .map(|(p, w)| p.energy(w))
+                .sum::<f64>();
+        if energy < input.energy {
+            return Ok(Some(JointUpdate {
+                weights,
+                x,
+                gamma,
+                energy,
+            }));
+        }
+    }
+    Ok(None)
+}
