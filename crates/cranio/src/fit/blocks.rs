@@ -99,10 +99,24 @@ fn contract_fstt_rows(core: &[f32], rs: usize, rf: usize, w_fstt: &[f64]) -> Vec
         .zip(core.par_chunks(ROW_CHUNK * rs * rf))
         .for_each(|(out, core)| {
             for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
-                *o = row.iter().zip(w_fstt).map(|(&c, &w)| c as f64 * w).sum();
+                *o = dot(row, w_fstt);
             }
         });
     out
+}
+
+/// `Σ a_k b_k` with four independent accumulators (vectorisable).
+fn dot(a: &[f32], b: &[f64]) -> f64 {
+    let mut sums = [0.0f64; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        for k in 0..4 {
+            sums[k] += a[k] as f64 * b[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(&a, &b)| a as f64 * b).sum();
+    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
 }
 
 /// `B = core ×_skull w_skull` on the given core rows: `n × r_f`.

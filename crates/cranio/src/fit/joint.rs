@@ -11,7 +11,7 @@
 //! if it lowers `E`, so `E` still never increases.
 
 use super::blocks::{affine_rows, BlockModel};
-use super::weights::{interpolate_row, minimum_norm_solve, normal_equations, BlockPrior, Pairs};
+use super::weights::{minimum_norm_solve, normal_equations, BlockPrior, Pairs};
 use super::FitError;
 use crate::procrustes::Similarity;
 use glam::{DMat3, DVec3};
@@ -106,15 +106,20 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         / total;
     let ranks: Vec<usize> = input.priors.iter().map(|p| p.mean.len()).collect();
     let (mut system, rhs) = normal_equations(pairs, n, &|pair, k, row| {
-        let corners = &pairs.corners[pair];
+        let (v, beta) = &pairs.corners[pair];
         let mut x = 0.0;
-        let mut scratch = Vec::new();
-        for (b, jacobian) in input.jacobians.iter().enumerate() {
-            scratch.clear();
-            scratch.resize(ranks[b], 0.0);
-            x = interpolate_row(corners, k, input.x, jacobian, ranks[b], &mut scratch);
-            for (a, &column) in free[b].iter().enumerate() {
-                row[offsets[b] + a] = scratch[column];
+        for c in 0..3 {
+            if beta[c] == 0.0 {
+                continue;
+            }
+            let source = 3 * v[c] as usize + k;
+            x += beta[c] * input.x[source];
+            for (b, jacobian) in input.jacobians.iter().enumerate() {
+                let j = &jacobian[source * ranks[b]..(source + 1) * ranks[b]];
+                let out = &mut row[offsets[b]..offsets[b] + free[b].len()];
+                for (o, &column) in out.iter_mut().zip(&free[b]) {
+                    *o += beta[c] * j[column];
+                }
             }
         }
         let y = pairs.targets[pair];

@@ -147,7 +147,7 @@ impl Default for FitOptions {
             automatic: AutoAlignOptions::default(),
             regularization: DEFAULT_REGULARIZATION,
             max_iterations: 20,
-            relative_tolerance: 1e-5,
+            relative_tolerance: 1e-4,
             max_scan_points: 100_000,
             correspondences: CorrespondenceOptions {
                 max_samples: 100_000,

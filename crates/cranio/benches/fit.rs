@@ -1,0 +1,128 @@
+//! Model-fit benchmark (§5.3 MLM fit, §6 LM fit): a 64 × 32 multilinear model at Bielefeld size
+//! (the real mean skin, 24,574 v, and skull, 69,122 v, of `bielefeld-mean/` as `X̄` and template
+//! faces; the core is random noise in the Eq. 5 layout — the authors' tensor is not shipped — so
+//! the figures are timings, not accuracies) fitted to a ≈ 100k-point skin scan (a model instance,
+//! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The LM fit (96 modes,
+//! the paper's `d = d_skull + d_fstt`) of the same scan is timed beside it (paper: MLM 28–30 s,
+//! LM 8–10 s). Medians over a few runs.
+
+use cranio::fit::synthetic::random_core_model;
+use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights};
+use cranio::procrustes::Similarity;
+use cranio::registration::InitialAlignment;
+use cranio::rng::Rng;
+use cranio::{DVec3, TriMesh};
+use cranio_testkit::{median_seconds, shared_data};
+use std::collections::HashMap;
+
+/// One midpoint subdivision (4 faces per face, a vertex per edge).
+fn subdivide(mesh: &TriMesh) -> TriMesh {
+    let mut positions = mesh.positions.clone();
+    let mut midpoint: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut faces = Vec::with_capacity(4 * mesh.faces.len());
+    for f in &mesh.faces {
+        let mut m = [0u32; 3];
+        for k in 0..3 {
+            let (a, b) = (f[k].min(f[(k + 1) % 3]), f[k].max(f[(k + 1) % 3]));
+            m[k] = *midpoint.entry((a, b)).or_insert_with(|| {
+                positions.push(0.5 * (positions[a as usize] + positions[b as usize]));
+                positions.len() as u32 - 1
+            });
+        }
+        faces.push([f[0], m[0], m[2]]);
+        faces.push([f[1], m[1], m[0]]);
+        faces.push([f[2], m[2], m[1]]);
+        faces.push(m);
+    }
+    TriMesh::new(positions, faces)
+}
+
+fn main() {
+    let (Some(skin_path), Some(skull_path)) = (
+        shared_data("bielefeld-mean/skin.off"),
+        shared_data("bielefeld-mean/skull.off"),
+    ) else {
+        println!("fit: skipped (no ../shared/data/bielefeld-mean)");
+        return;
+    };
+    let skin = cranio::io::read_mesh(&skin_path).unwrap();
+    let skull = cranio::io::read_mesh(&skull_path).unwrap();
+    let started = std::time::Instant::now();
+    let model = random_core_model(&skin, &skull, 64, 32, 96, 0.5, 7);
+    let build_seconds = started.elapsed().as_secs_f64();
+    let mlm = &model.multilinear;
+
+    // The scan: X(w) at prior draws, subdivided, at a random pose and scale.
+    let mut rng = Rng::new(8);
+    let draw = |mean: &[f64], sd: &[f64], rng: &mut Rng| -> Vec<f64> {
+        mean.iter()
+            .zip(sd)
+            .map(|(m, s)| m + s * rng.normal())
+            .collect()
+    };
+    let w_s = draw(&mlm.w_mean_skull, &mlm.w_sd_skull, &mut rng);
+    let w_f = draw(&mlm.w_mean_fstt, &mlm.w_sd_fstt, &mut rng);
+    let x = mlm.evaluate(&w_s, &w_f);
+    let instance: Vec<DVec3> = x[..3 * mlm.n_skin]
+        .chunks_exact(3)
+        .map(|c| DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64))
+        .collect();
+    let pose = Similarity {
+        scale: 0.001,
+        rotation: glam::DMat3::from_quat(rng.rotation()),
+        translation: DVec3::new(0.1, -0.2, 0.05),
+    };
+    let scan =
+        subdivide(&TriMesh::new(instance, skin.faces.clone())).map_positions(|p| pose.apply(p));
+    // Start 2 mm / 2° / 2 % off.
+    let start = pose.compose(&Similarity {
+        scale: 1.02,
+        rotation: glam::DMat3::from_rotation_y(2f64.to_radians()),
+        translation: DVec3::new(2.0, -1.0, 1.0),
+    });
+    let options = FitOptions {
+        initial: InitialAlignment::Given(start),
+        ..Default::default()
+    };
+
+    let mut summary = (0, 0.0, 0.0);
+    let mlm_timing = median_seconds(3, || {
+        let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();
+        summary = (
+            fit.iterations,
+            fit.rms_mm,
+            fit.scan_from_model.scale / pose.scale,
+        );
+        if let FitWeights::Multilinear { skull, .. } = &fit.weights {
+            std::hint::black_box(skull.len());
+        }
+    });
+    let mut lm_summary = (0, 0.0);
+    let lm_timing = median_seconds(3, || {
+        let fit = fit_linear(&model, &scan, &options, &mut |_| {}).unwrap();
+        lm_summary = (fit.iterations, fit.rms_mm);
+    });
+    let single_iteration = FitOptions {
+        max_iterations: 1,
+        ..options.clone()
+    };
+    let one_iteration = median_seconds(3, || {
+        fit_multilinear(&model, &scan, &single_iteration, &mut |_| {}).unwrap();
+    });
+    println!(
+        "fit: MLM 64 × 32 on the Bielefeld mean skin ({} v) + skull ({} v), d_vert {}; RANDOM \
+         core (timing only; built in {build_seconds:.2} s); scan {} points (metres, random pose)\n  \
+         MLM fit: {mlm_timing} ({} iterations, pair RMS {:.3} mm, scale ratio {:.4}); one \
+         iteration incl. setup: {one_iteration}\n  LM fit (96 modes): {lm_timing} ({} iterations, \
+         pair RMS {:.3} mm)   [paper: MLM 28–30 s, LM 8–10 s]",
+        skin.vertex_count(),
+        skull.vertex_count(),
+        mlm.d_vert(),
+        scan.vertex_count(),
+        summary.0,
+        summary.1,
+        summary.2,
+        lm_summary.0,
+        lm_summary.1,
+    );
+}
