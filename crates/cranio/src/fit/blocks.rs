@@ -123,7 +123,8 @@ fn dot(a: &[f32], b: &[f64]) -> f64 {
 fn contract_skull_rows(core: &[f32], rs: usize, rf: usize, w_skull: &[f64]) -> Vec<f64> {
     let slab = rs * rf;
     if slab == 0 {
-        return vec![0.0; if rs == 0 { 0 } else { core.len() / rs }];
+        // A rank-0 model (rejected by the fit's model check): nothing to contract.
+        return Vec::new();
     }
     let mut out = vec![0.0; core.len() / rs];
     out.par_chunks_mut(ROW_CHUNK * rf)
@@ -216,7 +217,7 @@ mod tests {
         let full = linear.evaluate(&w);
         let x = affine_rows(
             &linear.mean(rows.clone()),
-            &linear.jacobian(0, &[w.clone()], rows.clone()),
+            &linear.jacobian(0, std::slice::from_ref(&w), rows.clone()),
             &w,
         );
         for (i, value) in rows.zip(&x) {

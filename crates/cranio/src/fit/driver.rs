@@ -326,7 +326,9 @@ fn meshes(
 fn check_multilinear(model: &CranioModel) -> Result<(), FitError> {
     let m = &model.multilinear;
     let d = m.d_vert();
-    let problem = if m.mean.len() != d {
+    let problem = if m.r_skull == 0 || m.r_fstt == 0 {
+        Some(format!("ranks {} × {}", m.r_skull, m.r_fstt))
+    } else if m.mean.len() != d {
         Some(format!("mean has {} values, expected {d}", m.mean.len()))
     } else if m.core.len() != d * m.r_skull * m.r_fstt {
         Some(format!(

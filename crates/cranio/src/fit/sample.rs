@@ -20,7 +20,7 @@ pub fn uniform_subsample(points: &[DVec3], count: usize) -> Vec<u32> {
     }
     let bounds = Aabb::from_points(points.iter().filter(|p| p.is_finite()));
     let diagonal = bounds.diagonal();
-    if !(diagonal > 0.0) {
+    if diagonal.is_nan() || diagonal <= 0.0 {
         return finite().take(1).collect();
     }
     let select = |cell: f64| -> Vec<u32> {

@@ -95,13 +95,10 @@ impl BlockPrior {
 
     /// `(λ / r) Σ_free ((w_k − w̄_k) / σ_k)²`.
     pub fn energy(&self, w: &[f64]) -> f64 {
-        let mut sum = 0.0;
-        for k in 0..w.len() {
-            if self.is_free[k] {
-                let z = (w[k] - self.mean[k]) / self.spread[k];
-                sum += z * z;
-            }
-        }
+        let sum: f64 = (0..w.len())
+            .filter(|&k| self.is_free[k])
+            .map(|k| ((w[k] - self.mean[k]) / self.spread[k]).powi(2))
+            .sum();
         self.weight * sum
     }
 }
