@@ -38,6 +38,8 @@
 //! - [`multilinear`]: the data tensor, HOSVD and Eq. 5 evaluation of the multilinear model.
 //! - [`linear`]: the Eq. 9 linear baseline.
 //! - [`model`]: the model bundle (`cranio build` output) read by every model-taking command.
+//! - [`fit`]: fitting the MLM (§5.3, Eq. 6–8) or the LM (Eq. 9) to a face/skin or skull scan, and
+//!   the §6.3 weight-change transfer onto a user mesh.
 //! - [`eval`]: surface distances on a mask, distance colours, paired intervals (§6).
 
 pub mod ct;

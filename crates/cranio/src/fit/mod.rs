@@ -28,8 +28,17 @@
 //! `S ← S ∘ Γ⁻¹`), then each weight block by an exact Tikhonov least-squares solve. Eq. 5 is linear
 //! in each block: `X = X̄ + A(w_fstt) w_skull` and `X = X̄ + B(w_skull) w_fstt`; the LM is
 //! `X = X̄ + U w` with `w̄ = 0`, `σ_k² =` its eigenvalues. Columns whose spread is (near) zero stay
-//! at `w̄`. Every step minimises `E` over its block exactly, so `E` never increases for fixed pairs.
-//! Iterations stop when `E` changes by less than `relative_tolerance`.
+//! at `w̄`; each block solve is the minimum-change minimiser (pseudo-inverse: without a prior the
+//! bilinear model has exact null directions such as `(α w_s, w_f / α)`). Every step minimises `E`
+//! over its block exactly, so `E` never increases for fixed pairs. Block descent alone crawls on
+//! correlated blocks (skull size vs. similarity scale), so by default ([`JointStep`]) a joint
+//! Gauss–Newton step in all parameters follows, with backtracking on the exact energy and taken
+//! only when it lowers `E` (`joint.rs`). Iterations stop when `E` changes by less than
+//! `relative_tolerance`.
+//!
+//! Files: `driver.rs` (the loop, entry points), `blocks.rs` (the models as linear-per-block
+//! Jacobians), `weights.rs` (pairs, energy, normal equations, block solve), `joint.rs`,
+//! `sample.rs`, `transfer.rs`, `synthetic.rs`.
 //!
 //! Units: every distance and energy is in the model frame (mm); a scan in metres gets the same
 //! weights, and its results are mapped back into the scan's frame.
@@ -84,6 +93,8 @@ impl ModelPart {
 
 /// Default regularisation weight `λ` of Eq. 8: 1, the paper's unweighted sum `E_fit + E_reg`
 /// (with `E_fit` a mean squared distance in mm² and `E_reg` a mean squared σ-distance per mode).
+/// Not yet validated on phantom subjects (DESIGN.md asks for that); the tests use `λ ≤ 1e-6` for
+/// noise-free scans.
 pub const DEFAULT_REGULARIZATION: f64 = 1.0;
 
 /// Whether the fit refines the pose.
