@@ -36,6 +36,16 @@ enum Command {
     Register(commands::register::RegisterArgs),
     /// Build a model from a dataset: registration, PCA, §5.1 training set, HOSVD, linear model.
     Build(commands::build::BuildArgs),
+    /// The whole pipeline on the built-in phantom: population, model, both reconstructions, table.
+    Demo(commands::demo::DemoArgs),
+    /// Estimate the skull from a face scan (§5.3): skull.ply, skin.ply, params.json.
+    SkullFromFace(commands::reconstruct::SkullFromFaceArgs),
+    /// Estimate faces from a skull (§5.3, §6.1): skin.ply, FSTT variants, skull.ply, params.json.
+    FaceFromSkull(commands::reconstruct::FaceFromSkullArgs),
+    /// Simulate a weight change on a face scan (§6.3): the face moved by the model's displacement.
+    Weight(commands::reconstruct::WeightArgs),
+    /// k-fold cross-validation on a dataset's pairs: MLM vs LM vs mean, both directions.
+    Evaluate(commands::evaluate::EvaluateArgs),
     /// Distance from an estimate to a reference surface: RMS, mean, p95, max; coloured mesh + PNG.
     Compare(commands::compare::CompareArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
@@ -71,6 +81,11 @@ fn main() -> std::process::ExitCode {
         Command::Offset(args) => commands::offset::run(args),
         Command::Build(args) => commands::build::run(args),
         Command::Compare(args) => commands::compare::run(args),
+        Command::Demo(args) => commands::demo::run(args),
+        Command::SkullFromFace(args) => commands::reconstruct::run_skull_from_face(args),
+        Command::FaceFromSkull(args) => commands::reconstruct::run_face_from_skull(args),
+        Command::Weight(args) => commands::reconstruct::run_weight(args),
+        Command::Evaluate(args) => commands::evaluate::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

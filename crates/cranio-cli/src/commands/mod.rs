@@ -3,10 +3,13 @@
 pub mod build;
 pub mod compare;
 pub mod convert;
+pub mod demo;
+pub mod evaluate;
 pub mod extract;
 pub mod fstt;
 pub mod info;
 pub mod offset;
 pub mod phantom;
+pub mod reconstruct;
 pub mod register;
 pub mod render;

@@ -250,7 +250,7 @@ pub fn fstt_variant(model: &CranioModel, fit: &Fit, value: f64) -> Result<TriMes
         .chunks_exact(3)
         .map(|p| {
             fit.scan_from_model
-                .apply(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+                .apply(cranio::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
         })
         .collect();
     Ok(TriMesh::new(positions, model.skin_faces.clone()))
