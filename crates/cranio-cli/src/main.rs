@@ -34,6 +34,8 @@ enum Command {
     Offset(commands::offset::OffsetArgs),
     /// Fit a template (skull or head) to a scan: alignment, similarity ICP, nonrigid deformation.
     Register(commands::register::RegisterArgs),
+    /// The model at given parameters (Eq. 5): skin and skull meshes and params.json.
+    Instance(commands::instance::InstanceArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
 }
@@ -65,6 +67,7 @@ fn main() -> std::process::ExitCode {
         Command::Extract(args) => commands::extract::run(args),
         Command::Fstt(args) => commands::fstt::run(args),
         Command::Offset(args) => commands::offset::run(args),
+        Command::Instance(args) => commands::instance::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

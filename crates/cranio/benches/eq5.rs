@@ -1,1 +1,116 @@
-fn main() {}
+//! Eq. 5, `X = X̄ + M ×_skull w_skull ×_fstt w_fstt`, at the paper's full model size
+//! (281,088 coordinates × 64 skull × 32 FSTT modes, a 2.3 GB f32 core) and at the reduced public
+//! model size (× 7 × 4): the fast streaming `evaluate` beside the plain triple loop
+//! `evaluate_naive`, in the same run (DESIGN.md "Targets": ≤ 0.12 s (numpy/BLAS speed) for the
+//! full model, task target ≤ 0.3 s; ≤ 5 ms reduced), plus the skull-cache path an FSTT slider
+//! uses.
+//!
+//! `cargo bench -p cranio --bench eq5`
+
+use cranio::multilinear::MultilinearModel;
+use cranio::rng::Rng;
+use cranio_testkit::{median_seconds, Timing};
+use faer::Mat;
+use rayon::prelude::*;
+
+/// `3·(24,574 + 69,122)`: the Bielefeld skin and skull vertex counts.
+const D_VERT: usize = 281_088;
+
+/// A model with a random core in [−1, 1) (filled in parallel, one seeded stream per chunk).
+fn random_model(r_skull: usize, r_fstt: usize, seed: u64) -> MultilinearModel {
+    let base = Rng::new(seed);
+    let slab = r_skull * r_fstt;
+    let mut core = vec![0.0f32; D_VERT * slab];
+    core.par_chunks_mut(1 << 20)
+        .enumerate()
+        .for_each(|(chunk, values)| {
+            let mut rng = base.fork(chunk as u64);
+            for v in values {
+                *v = (rng.next_u64() >> 40) as f32 / (1u64 << 23) as f32 - 1.0;
+            }
+        });
+    let mut rng = base.fork(u64::MAX);
+    let mean = (0..D_VERT)
+        .map(|_| rng.range(-100.0, 100.0) as f32)
+        .collect();
+    let u = |rows: usize, r: usize, rng: &mut Rng| Mat::from_fn(rows, r, |_, _| rng.normal());
+    let mut model = MultilinearModel {
+        n_skin: 24_574,
+        n_skull: 69_122,
+        r_skull,
+        r_fstt,
+        mean,
+        core,
+        u_skull: u(64, r_skull, &mut rng),
+        u_fstt: u(32, r_fstt, &mut rng),
+        w_mean_skull: Vec::new(),
+        w_mean_fstt: Vec::new(),
+        w_sd_skull: Vec::new(),
+        w_sd_fstt: Vec::new(),
+        design_skull: None,
+        design_fstt: None,
+    };
+    model.priors_from_u();
+    model
+}
+
+fn row(label: &str, t: Timing, baseline: Option<f64>) {
+    let ratio = baseline.map_or(String::new(), |b| {
+        format!("  ({:.1}× the fast one)", t.median / b)
+    });
+    println!("  {label:<44} {t}{ratio}");
+}
+
+fn bench(r_skull: usize, r_fstt: usize, target: f64, fast_runs: usize, naive_runs: usize) {
+    let model = random_model(r_skull, r_fstt, 5);
+    println!(
+        "Eq. 5 at {D_VERT} × {r_skull} × {r_fstt} (core {:.2} GB f32), {} rayon threads",
+        model.core.len() as f64 * 4e-9,
+        rayon::current_num_threads()
+    );
+    let w_skull: Vec<f64> = (0..r_skull).map(|k| model.u_skull[(3, k)]).collect();
+    let w_fstt: Vec<f64> = (0..r_fstt).map(|k| model.u_fstt[(5, k)]).collect();
+    let fast = median_seconds(fast_runs, || model.evaluate(&w_skull, &w_fstt));
+    row("evaluate (streaming, rayon)", fast, None);
+    let naive = median_seconds(naive_runs, || model.evaluate_naive(&w_skull, &w_fstt));
+    row(
+        "evaluate_naive (triple loop, 1 thread)",
+        naive,
+        Some(fast.median),
+    );
+    let cache = model.skull_cache(&w_skull);
+    let cached = median_seconds(fast_runs, || {
+        model.evaluate_with_skull_cache(&cache, &w_fstt)
+    });
+    row(
+        "evaluate_with_skull_cache (FSTT slider)",
+        cached,
+        Some(fast.median),
+    );
+    let build = median_seconds(fast_runs.min(5), || model.skull_cache(&w_skull));
+    row("skull_cache build", build, Some(fast.median));
+    let (x, reference) = (
+        model.evaluate(&w_skull, &w_fstt),
+        model.evaluate_naive(&w_skull, &w_fstt),
+    );
+    let worst = x
+        .iter()
+        .zip(&reference)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    println!(
+        "  fast vs naive: max |Δ| = {worst:.2e} mm; naive / fast = {:.1}×; target ≤ {}: {}",
+        naive.median / fast.median,
+        cranio_testkit::format_seconds(target),
+        if fast.median <= target {
+            "met"
+        } else {
+            "NOT met"
+        }
+    );
+}
+
+fn main() {
+    bench(7, 4, 5e-3, 21, 5);
+    bench(64, 32, 0.3, 7, 1);
+}

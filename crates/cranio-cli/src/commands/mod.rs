@@ -4,6 +4,7 @@ pub mod convert;
 pub mod extract;
 pub mod fstt;
 pub mod info;
+pub mod instance;
 pub mod offset;
 pub mod phantom;
 pub mod register;
