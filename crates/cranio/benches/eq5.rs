@@ -9,7 +9,7 @@
 
 use cranio::multilinear::MultilinearModel;
 use cranio::rng::Rng;
-use cranio_testkit::{median_seconds, Timing};
+use cranio_testkit::{format_seconds, median_seconds, Timing};
 use faer::Mat;
 use rayon::prelude::*;
 
@@ -54,6 +54,37 @@ fn random_model(r_skull: usize, r_fstt: usize, seed: u64) -> MultilinearModel {
     model
 }
 
+/// CPU seconds used so far by all threads of this process (Linux `/proc/self/task/*/schedstat`);
+/// `None` elsewhere. On a loaded machine wall time includes waiting for a core.
+fn process_cpu_seconds() -> Option<f64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total as f64 * 1e-9)
+}
+
+/// Median CPU time of `runs` runs of `f`, and the wall time it implies on `threads` idle cores.
+fn cpu_row<T>(label: &str, threads: usize, runs: usize, mut f: impl FnMut() -> T) {
+    let mut times: Vec<f64> = Vec::new();
+    for _ in 0..runs {
+        let (Some(before), out, Some(after)) = (process_cpu_seconds(), f(), process_cpu_seconds())
+        else {
+            return;
+        };
+        std::hint::black_box(out);
+        times.push(after - before);
+    }
+    times.sort_by(f64::total_cmp);
+    let cpu = times[runs / 2];
+    println!(
+        "  {label:<44} CPU median {} → {} on {threads} idle core(s)",
+        format_seconds(cpu),
+        format_seconds(cpu / threads as f64)
+    );
+}
+
 fn row(label: &str, t: Timing, baseline: Option<f64>) {
     let ratio = baseline.map_or(String::new(), |b| {
         format!("  ({:.1}× the fast one)", t.median / b)
@@ -72,6 +103,30 @@ fn bench(r_skull: usize, r_fstt: usize, target: f64, fast_runs: usize, naive_run
     let w_fstt: Vec<f64> = (0..r_fstt).map(|k| model.u_fstt[(5, k)]).collect();
     let fast = median_seconds(fast_runs, || model.evaluate(&w_skull, &w_fstt));
     row("evaluate (streaming, rayon)", fast, None);
+    // The floor of any Eq. 5 evaluation: reading the core once (16-lane parallel f32 sum, no conversion).
+    let floor = median_seconds(fast_runs, || {
+        model
+            .core
+            .par_chunks(1 << 16)
+            .map(|c| {
+                let mut lanes = [0.0f32; 16];
+                for x in c.chunks_exact(16) {
+                    lanes.iter_mut().zip(x).for_each(|(l, &v)| *l += v);
+                }
+                lanes.iter().sum::<f32>()
+            })
+            .sum::<f32>()
+    });
+    row(
+        "memory floor: parallel sum of the core",
+        floor,
+        Some(fast.median),
+    );
+    println!(
+        "  → {:.1} GB/s read by the floor, {:.1} GB/s by evaluate",
+        model.core.len() as f64 * 4e-9 / floor.median,
+        model.core.len() as f64 * 4e-9 / fast.median
+    );
     let naive = median_seconds(naive_runs, || model.evaluate_naive(&w_skull, &w_fstt));
     row(
         "evaluate_naive (triple loop, 1 thread)",
@@ -89,6 +144,14 @@ fn bench(r_skull: usize, r_fstt: usize, target: f64, fast_runs: usize, naive_run
     );
     let build = median_seconds(fast_runs.min(5), || model.skull_cache(&w_skull));
     row("skull_cache build", build, Some(fast.median));
+    let threads = rayon::current_num_threads();
+    println!("  CPU time (the machine is shared; wall times above include waiting):");
+    cpu_row("evaluate", threads, fast_runs, || {
+        model.evaluate(&w_skull, &w_fstt)
+    });
+    cpu_row("evaluate_naive", 1, naive_runs, || {
+        model.evaluate_naive(&w_skull, &w_fstt)
+    });
     let (x, reference) = (
         model.evaluate(&w_skull, &w_fstt),
         model.evaluate_naive(&w_skull, &w_fstt),
@@ -101,7 +164,7 @@ fn bench(r_skull: usize, r_fstt: usize, target: f64, fast_runs: usize, naive_run
     println!(
         "  fast vs naive: max |Δ| = {worst:.2e} mm; naive / fast = {:.1}×; target ≤ {}: {}",
         naive.median / fast.median,
-        cranio_testkit::format_seconds(target),
+        format_seconds(target),
         if fast.median <= target {
             "met"
         } else {

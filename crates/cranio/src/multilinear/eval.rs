@@ -1,15 +1,17 @@
 //! Eq. 5 and its partial contractions, fast.
 //!
 //! `X = X̄ + M ×_skull w_skull ×_fstt w_fstt` reads each core slab `M_v` (`r_skull·r_fstt` f32
-//! values) once and dots it with the outer product `W = w_skull ⊗ w_fstt` (f64, precomputed, stays
-//! in L1). That is both contractions in one pass: on the paper's full 281,088 × 64 × 32 model
+//! values) once and dots it with the outer product `W = w_skull ⊗ w_fstt` (precomputed, stays in
+//! L1). That is both contractions in one pass: on the paper's full 281,088 × 64 × 32 model
 //! the core is 2.3 GB and the evaluation is bound by memory bandwidth, so one streaming pass beats
 //! contracting one mode after the other (which writes and rereads an intermediate).
 //!
-//! Accuracy: products of f32 core values and f64 weights are accumulated in f64 (eight
-//! independent partial sums per slab, added pairwise), then `X̄ + Σ` is rounded once to f32. The
-//! f64 arithmetic costs nothing measurable next to the memory traffic and keeps the result within
-//! one f32 rounding of the exact sum of the stored core.
+//! Accuracy and speed: `W` is rounded to f32 and each slab is dotted with it in f32 with eight
+//! independent lanes (SIMD-friendly: no conversions in the inner loop), in blocks of
+//! [`F32_BLOCK`] values whose sums are added in f64; then `X̄ + Σ` is rounded once to f32. A lane
+//! sums at most `F32_BLOCK / 8` products, so the error stays within a few f32 roundings of the
+//! deviation (≪ 1 µm on mm-scale models), while the inner loop runs at twice the f64 width; on a
+//! 2-core machine the f64 version was compute-bound, this one is bound by reading the core.
 //!
 //! Parallel: rayon over fixed chunks of coordinates; every output value is computed by one
 //! thread in a fixed order, so results are bit-identical for any thread count.
@@ -22,6 +24,42 @@ use rayon::prelude::*;
 
 /// Output coordinates per parallel task.
 const COORDS_PER_TASK: usize = 2048;
+
+/// Products summed in f32 before a block sum is added in f64 (see the module doc).
+const F32_BLOCK: usize = 256;
+
+/// `Σ_i x_i y_i` in f32 with eight lanes, summed pairwise (`x`, `y` at most a few hundred long).
+#[inline]
+fn dot_f32(x: &[f32], y: &[f32]) -> f32 {
+    debug_assert_eq!(x.len(), y.len());
+    let mut lanes = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for i in 0..8 {
+            lanes[i] += a[i] * b[i];
+        }
+    }
+    for (i, (&a, &b)) in xr.iter().zip(yr).enumerate() {
+        lanes[i] += a * b;
+    }
+    let quads = [
+        lanes[0] + lanes[4],
+        lanes[1] + lanes[5],
+        lanes[2] + lanes[6],
+        lanes[3] + lanes[7],
+    ];
+    (quads[0] + quads[2]) + (quads[1] + quads[3])
+}
+
+/// `Σ_i x_i y_i`: f32 blocks of [`F32_BLOCK`] products, block sums added in f64.
+#[inline]
+fn blocked_dot(x: &[f32], y: &[f32]) -> f64 {
+    x.chunks(F32_BLOCK)
+        .zip(y.chunks(F32_BLOCK))
+        .map(|(a, b)| f64::from(dot_f32(a, b)))
+        .sum()
+}
 
 /// `Σ_i x_i y_i` with f64 accumulation in eight lanes, summed pairwise.
 #[inline]
@@ -64,9 +102,9 @@ impl MultilinearModel {
     #[track_caller]
     pub fn evaluate(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
         self.check_weights(w_skull, w_fstt);
-        let outer: Vec<f64> = w_skull
+        let outer: Vec<f32> = w_skull
             .iter()
-            .flat_map(|&s| w_fstt.iter().map(move |&f| s * f))
+            .flat_map(|&s| w_fstt.iter().map(move |&f| (s * f) as f32))
             .collect();
         let slab = self.r_skull * self.r_fstt;
         let mut out = vec![0.0f32; self.d_vert()];
@@ -80,7 +118,7 @@ impl MultilinearModel {
                     .zip(&self.mean[v0..])
                     .zip(core.chunks_exact(slab))
                 {
-                    *x = (*m as f64 + dot(slab, &outer)) as f32;
+                    *x = (*m as f64 + blocked_dot(slab, &outer)) as f32;
                 }
             });
         out
