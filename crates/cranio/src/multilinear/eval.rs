@@ -13,6 +13,10 @@
 //! deviation (≪ 1 µm on mm-scale models), while the inner loop runs at twice the f64 width; on a
 //! 2-core machine the f64 version was compute-bound, this one is bound by reading the core.
 //!
+//! The slab loop runs through `pulp::Arch::dispatch` ([`SlabDots`]): compiled for the best
+//! instruction set found at run time (AVX2 on x86-64) without `unsafe`; the lanes fix the order
+//! of the additions, so the result does not depend on the instruction set.
+//!
 //! Parallel: rayon over fixed chunks of coordinates; every output value is computed by one
 //! thread in a fixed order, so results are bit-identical for any thread count.
 //!
@@ -29,7 +33,7 @@ const COORDS_PER_TASK: usize = 2048;
 const F32_BLOCK: usize = 256;
 
 /// `Σ_i x_i y_i` in f32 with eight lanes, summed pairwise (`x`, `y` at most a few hundred long).
-#[inline]
+#[inline(always)]
 fn dot_f32(x: &[f32], y: &[f32]) -> f32 {
     debug_assert_eq!(x.len(), y.len());
     let mut lanes = [0.0f32; 8];
@@ -53,7 +57,7 @@ fn dot_f32(x: &[f32], y: &[f32]) -> f32 {
 }
 
 /// `Σ_i x_i y_i`: f32 blocks of [`F32_BLOCK`] products, block sums added in f64.
-#[inline]
+#[inline(always)]
 fn blocked_dot(x: &[f32], y: &[f32]) -> f64 {
     x.chunks(F32_BLOCK)
         .zip(y.chunks(F32_BLOCK))
@@ -85,6 +89,33 @@ fn dot(x: &[f32], y: &[f64]) -> f64 {
     (quads[0] + quads[2]) + (quads[1] + quads[3])
 }
 
+/// One task of [`MultilinearModel::evaluate`]: `out[i] = mean[i] + slab_i · outer`. Run through
+/// `pulp::Arch::dispatch`, so the (auto-vectorised) loop is compiled for the best instruction
+/// set the CPU has (AVX2 on x86-64 when present), chosen at run time, without `unsafe`.
+struct SlabDots<'a> {
+    out: &'a mut [f32],
+    mean: &'a [f32],
+    core: &'a [f32],
+    outer: &'a [f32],
+}
+
+impl pulp::WithSimd for SlabDots<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let slab = self.outer.len();
+        for ((x, &m), values) in self
+            .out
+            .iter_mut()
+            .zip(self.mean)
+            .zip(self.core.chunks_exact(slab))
+        {
+            *x = (m as f64 + blocked_dot(values, self.outer)) as f32;
+        }
+    }
+}
+
 /// `B(w_skull)` for fast re-evaluation at many `w_fstt` (see the module doc).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SkullCache {
@@ -107,19 +138,19 @@ impl MultilinearModel {
             .flat_map(|&s| w_fstt.iter().map(move |&f| (s * f) as f32))
             .collect();
         let slab = self.r_skull * self.r_fstt;
+        let arch = pulp::Arch::new();
         let mut out = vec![0.0f32; self.d_vert()];
         out.par_chunks_mut(COORDS_PER_TASK)
             .enumerate()
             .for_each(|(task, chunk)| {
                 let v0 = task * COORDS_PER_TASK;
-                let core = &self.core[v0 * slab..(v0 + chunk.len()) * slab];
-                for ((x, m), slab) in chunk
-                    .iter_mut()
-                    .zip(&self.mean[v0..])
-                    .zip(core.chunks_exact(slab))
-                {
-                    *x = (*m as f64 + blocked_dot(slab, &outer)) as f32;
-                }
+                let len = chunk.len();
+                arch.dispatch(SlabDots {
+                    out: chunk,
+                    mean: &self.mean[v0..v0 + len],
+                    core: &self.core[v0 * slab..(v0 + len) * slab],
+                    outer: &outer,
+                });
             });
         out
     }
