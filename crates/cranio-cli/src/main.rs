@@ -48,6 +48,8 @@ enum Command {
     Evaluate(commands::evaluate::EvaluateArgs),
     /// Distance from an estimate to a reference surface: RMS, mean, p95, max; coloured mesh + PNG.
     Compare(commands::compare::CompareArgs),
+    /// The model at given parameters (Eq. 5): skin and skull meshes and params.json.
+    Instance(commands::instance::InstanceArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
 }
@@ -86,6 +88,7 @@ fn main() -> std::process::ExitCode {
         Command::FaceFromSkull(args) => commands::reconstruct::run_face_from_skull(args),
         Command::Weight(args) => commands::reconstruct::run_weight(args),
         Command::Evaluate(args) => commands::evaluate::run(args),
+        Command::Instance(args) => commands::instance::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -8,6 +8,7 @@ pub mod evaluate;
 pub mod extract;
 pub mod fstt;
 pub mod info;
+pub mod instance;
 pub mod offset;
 pub mod phantom;
 pub mod reconstruct;
