@@ -21,6 +21,7 @@ use crate::mesh::TriMesh;
 use crate::model::CranioModel;
 use crate::procrustes::Similarity;
 use crate::registration::InitialAlignment;
+use glam::DVec3;
 use serde::Serialize;
 
 /// The three estimators compared.
@@ -91,20 +92,33 @@ pub struct TemplateLandmarks {
     pub skin: Option<Vec<Landmark>>,
 }
 
-/// Front-facing skin vertices outside hair, ears and eyes: the face region the skull → face
-/// estimates are measured on.
+/// Front-facing skin vertices outside hair, ears and eyes, with bone beneath (within
+/// [`crate::training::samples::NO_BONE_DISTANCE`] of the mean skull, which leaves the neck out):
+/// the face region the skull → face estimates are measured on.
 pub fn face_mask(model: &CranioModel) -> Vec<bool> {
-    let n = model.multilinear.n_skin;
+    let mlm = &model.multilinear;
+    let n = mlm.n_skin;
     let mut excluded = vec![false; n];
     for name in ["skin_hair", "skin_ears", "skin_eyes"] {
         for &v in model.masks.get(name).into_iter().flatten() {
             excluded[v as usize] = true;
         }
     }
-    let mean = &model.multilinear.mean[..3 * n];
-    let centre_z = mean.chunks_exact(3).map(|p| p[2] as f64).sum::<f64>() / n.max(1) as f64;
+    let points = |x: &[f32]| -> Vec<DVec3> {
+        x.chunks_exact(3)
+            .map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect()
+    };
+    let skin = points(&mlm.mean[..3 * n]);
+    let skull = TriMesh::new(points(&mlm.mean[3 * n..]), model.skull_faces.clone());
+    let to_skull = surface_distances(&skull, &skin);
+    let centre_z = skin.iter().map(|p| p.z).sum::<f64>() / n.max(1) as f64;
     (0..n)
-        .map(|v| !excluded[v] && f64::from(mean[3 * v + 2]) > centre_z)
+        .map(|v| {
+            !excluded[v]
+                && skin[v].z > centre_z
+                && to_skull[v] <= crate::training::samples::NO_BONE_DISTANCE
+        })
         .collect()
 }
 

@@ -91,11 +91,12 @@ impl ModelPart {
     }
 }
 
-/// Default regularisation weight `λ` of Eq. 8: 1, the paper's unweighted sum `E_fit + E_reg`
-/// (with `E_fit` a mean squared distance in mm² and `E_reg` a mean squared σ-distance per mode).
-/// Not yet validated on phantom subjects (DESIGN.md asks for that); the tests use `λ ≤ 1e-6` for
-/// noise-free scans.
-pub const DEFAULT_REGULARIZATION: f64 = 1.0;
+/// Default regularisation weight `λ` of Eq. 8 (`E_fit` a mean squared distance in mm², `E_reg` a
+/// mean squared σ-distance per mode; the paper's unweighted sum is λ = 1). Chosen by validation
+/// on 12 held-out phantom subjects, face → skull with the demo's model (skull RMS on
+/// `skull_eval`, MLM / LM): λ = 0.01: 1.130 / 1.118 mm, 0.1: 1.129 / 1.116, 1: 1.175 / 1.134,
+/// 10: 1.616 / 1.436 (`examples` run of 2026-12-15, see the issue note).
+pub const DEFAULT_REGULARIZATION: f64 = 0.1;
 
 /// Whether the fit refines the pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
