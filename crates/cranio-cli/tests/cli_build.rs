@@ -165,3 +165,173 @@ fn bad_datasets_give_one_line_errors() {
     );
     assert!(!dir.path().join("m.cranio").exists());
 }
+
+fn run_ok(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "cranio {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
+}
+
+#[test]
+fn reconstruction_commands_write_their_files_in_the_scan_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    coarse_dataset(&data);
+    let model = dir.path().join("model.cranio");
+    let out = build_command(&data, &model).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+    let (m, d) = (s(&model), data.clone());
+
+    // Skull from the pair's skin (landmark initialised), compared with the pair's own skull.
+    let est = dir.path().join("s2f");
+    let params = run_ok(&[
+        "skull-from-face",
+        "--model",
+        &m,
+        "--face",
+        &s(&d.join("pairs/p001/skin.ply")),
+        "--landmarks",
+        &s(&d.join("pairs/p001/skin.landmarks.json")),
+        "--model-landmarks",
+        &s(&d.join("template/skin.landmarks.json")),
+        "--out",
+        &s(&est),
+        "--json",
+    ]);
+    for key in [
+        "c_skull",
+        "c_fstt",
+        "w_skull",
+        "w_fstt",
+        "scan_from_model",
+        "energies",
+        "rms_mm",
+        "seconds",
+    ] {
+        assert!(!params[key].is_null(), "params.json has {key}");
+    }
+    assert!(
+        params["rms_mm"].as_f64().unwrap() < 2.0,
+        "{}",
+        params["rms_mm"]
+    );
+    assert!(est.join("skull.ply").exists() && est.join("skin.ply").exists());
+    assert!(est.join("params.json").exists());
+    let cmp = run_ok(&[
+        "compare",
+        "--reference",
+        &s(&d.join("pairs/p001/skull.ply")),
+        "--estimate",
+        &s(&est.join("skull.ply")),
+        "--mask",
+        &s(&d.join("template/masks/skull_eval.txt")),
+        "--out",
+        &s(&dir.path().join("cmp")),
+        "--json",
+    ]);
+    let rms = cmp["rms_mm"].as_f64().unwrap();
+    assert!(
+        rms < 4.0,
+        "skull from face: {rms} mm RMS on skull_eval (a training pair)"
+    );
+    assert!(dir.path().join("cmp/distance.png").exists());
+
+    // Face from skull with FSTT variants, by the file names of DESIGN.md.
+    let est = dir.path().join("f2s");
+    run_ok(&[
+        "face-from-skull",
+        "--model",
+        &m,
+        "--skull",
+        &s(&d.join("pairs/p002/skull.ply")),
+        "--landmarks",
+        &s(&d.join("pairs/p002/skull.landmarks.json")),
+        "--model-landmarks",
+        &s(&d.join("template/skull.landmarks.json")),
+        "--out",
+        &s(&est),
+        "--variants",
+        "3",
+        "--json",
+    ]);
+    for name in [
+        "skin.ply",
+        "skull.ply",
+        "params.json",
+        "skin_fstt_-2.00.ply",
+        "skin_fstt_+0.00.ply",
+        "skin_fstt_+2.00.ply",
+    ] {
+        assert!(est.join(name).exists(), "face-from-skull wrote {name}");
+    }
+    let thin = cranio::io::read_mesh(&est.join("skin_fstt_-2.00.ply")).unwrap();
+    let thick = cranio::io::read_mesh(&est.join("skin_fstt_+2.00.ply")).unwrap();
+    let moved = thin
+        .positions
+        .iter()
+        .zip(&thick.positions)
+        .map(|(a, b)| a.distance(*b))
+        .fold(0.0, f64::max);
+    assert!(moved > 0.1, "FSTT variants differ ({moved} mm)");
+
+    // Weight change on the user's own mesh keeps its topology.
+    let face = d.join("pairs/p003/skin.ply");
+    let moved_path = dir.path().join("thinner.ply");
+    let summary = run_ok(&[
+        "weight",
+        "--model",
+        &m,
+        "--face",
+        &s(&face),
+        "--fstt-sigma",
+        "-1",
+        "--landmarks",
+        &s(&d.join("pairs/p003/skin.landmarks.json")),
+        "--model-landmarks",
+        &s(&d.join("template/skin.landmarks.json")),
+        "--out",
+        &s(&moved_path),
+        "--json",
+    ]);
+    let original = cranio::io::read_mesh(&face).unwrap();
+    let moved = cranio::io::read_mesh(&moved_path).unwrap();
+    assert_eq!(
+        moved.faces, original.faces,
+        "the face keeps its own topology"
+    );
+    assert!(summary["displacement_max"].as_f64().unwrap() > 0.0);
+
+    // Bad input: a corrupt model is one line naming it, and nothing is written.
+    let bad = dir.path().join("bad.cranio");
+    std::fs::write(&bad, b"not a model").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args([
+            "skull-from-face",
+            "--model",
+            &s(&bad),
+            "--face",
+            &s(&face),
+            "--out",
+            &s(&dir.path().join("never")),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("bad.cranio"), "{stderr}");
+    assert!(!dir.path().join("never").exists());
+}

@@ -30,8 +30,12 @@ fn paper_size_data(seed: u64) -> DataTensor {
         .map(|_| (0..d_vert).map(|_| rng.normal() as f32).collect())
         .collect();
     let mean: Vec<f32> = (0..d_vert).map(|_| 100.0 * rng.normal() as f32).collect();
-    let cs: Vec<Vec<f32>> = (0..d_skull).map(|_| (0..modes).map(|_| rng.normal() as f32).collect()).collect();
-    let cf: Vec<Vec<f32>> = (0..d_fstt).map(|_| (0..modes).map(|_| rng.normal() as f32).collect()).collect();
+    let cs: Vec<Vec<f32>> = (0..d_skull)
+        .map(|_| (0..modes).map(|_| rng.normal() as f32).collect())
+        .collect();
+    let cf: Vec<Vec<f32>> = (0..d_fstt)
+        .map(|_| (0..modes).map(|_| rng.normal() as f32).collect())
+        .collect();
     let mut samples = vec![0.0f32; d_vert * d_skull * d_fstt];
     use rayon::prelude::*;
     samples
@@ -73,7 +77,8 @@ fn hosvd_benchmark() {
         format_seconds(started.elapsed().as_secs_f64())
     );
     let started = Instant::now();
-    let (_, report) = MultilinearModel::from_data_with_report(&data, &HosvdOptions::default()).unwrap();
+    let (_, report) =
+        MultilinearModel::from_data_with_report(&data, &HosvdOptions::default()).unwrap();
     let hosvd = started.elapsed().as_secs_f64();
     println!(
         "HOSVD via mode Gram matrices (2049 samples): {} (reproduction max {:.2e} mm)",
@@ -133,7 +138,14 @@ fn sample_benchmark() {
     let outer = pair.masks["skull_outer"].clone();
     let is_outer = template.flags(&["skull_outer"], template.skull.vertex_count());
     let started = Instant::now();
-    let initial = cranio::fstt::initial_radii(&template.skull, &template.skin, &is_outer, None, &Default::default()).unwrap();
+    let initial = cranio::fstt::initial_radii(
+        &template.skull,
+        &template.skin,
+        &is_outer,
+        None,
+        &Default::default(),
+    )
+    .unwrap();
     println!(
         "Bielefeld template: {} skull, {} skin vertices, {} outer; initial radii in {}",
         template.skull.vertex_count(),
@@ -141,11 +153,16 @@ fn sample_benchmark() {
         outer.len(),
         format_seconds(started.elapsed().as_secs_f64())
     );
-    let outer: Vec<u32> = outer.into_iter().filter(|&v| initial.radii[v as usize].is_finite()).collect();
+    let outer: Vec<u32> = outer
+        .into_iter()
+        .filter(|&v| initial.radii[v as usize].is_finite())
+        .collect();
     // PCA models of two "subjects" (the mean and a scaled copy): one mode each, enough to run
     // the sample code path at full size.
     let scaled = |x: &[f64], s: f64| x.iter().map(|v| v * s).collect::<Vec<_>>();
-    let pca = |x: Vec<f64>, s: f64| Pca::fit(&[x.clone(), scaled(&x, s)], &PcaOptions::default()).unwrap();
+    let pca = |x: Vec<f64>, s: f64| {
+        Pca::fit(&[x.clone(), scaled(&x, s)], &PcaOptions::default()).unwrap()
+    };
     let pca_skull = pca(flatten(&template.skull.positions), 1.02);
     let pca_head = pca(flatten(&template.skin.positions), 1.02);
     let radii: Vec<f64> = outer.iter().map(|&v| initial.radii[v as usize]).collect();
@@ -165,9 +182,15 @@ fn sample_benchmark() {
         let started = Instant::now();
         let skull = generator.skull(c);
         let radii = generator.radii(c, template.skull.vertex_count());
-        let (_, rms) = generator.head(&format!("bench{i}"), &skull, &radii).unwrap();
+        let (_, rms) = generator
+            .head(&format!("bench{i}"), &skull, &radii)
+            .unwrap();
         let seconds = started.elapsed().as_secs_f64();
-        println!("  sample c = {:+.0}: {} (head fit RMS to the offset {rms:.3} mm)", c[0], format_seconds(seconds));
+        println!(
+            "  sample c = {:+.0}: {} (head fit RMS to the offset {rms:.3} mm)",
+            c[0],
+            format_seconds(seconds)
+        );
         times.push(seconds);
     }
     times.sort_by(f64::total_cmp);

@@ -7,10 +7,10 @@
 use super::build::BuildProgress;
 use crate::report;
 use anyhow::{bail, Context, Result};
+use cranio::eval::distance_colors;
 use cranio::eval::reconstruction::{
     evaluate_subject, summarize, Estimate, Method, SubjectResult, TemplateLandmarks,
 };
-use cranio::eval::distance_colors;
 use cranio::io::dataset::Dataset;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
@@ -105,7 +105,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
     // 1. The phantom population.
     let data_dir = args.out.join("phantom");
-    eprintln!("[1/4] phantom: {subjects} subjects → {}", data_dir.display());
+    eprintln!(
+        "[1/4] phantom: {subjects} subjects → {}",
+        data_dir.display()
+    );
     let template = built_in_template(&TemplateOptions::default());
     let options = DatasetOptions {
         subjects,
@@ -114,8 +117,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         ..DatasetOptions::default()
     };
     let bar = indicatif::ProgressBar::new(subjects as u64);
-    write_dataset(&data_dir, &template, &options, |done| bar.set_position(done as u64))
-        .with_context(|| format!("{}", data_dir.display()))?;
+    write_dataset(&data_dir, &template, &options, |done| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("{}", data_dir.display()))?;
     bar.finish_and_clear();
     let dataset = Dataset::read(&data_dir)?;
     lap("phantom", &mut clock);
@@ -176,8 +181,18 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         let truth_skull = cranio::io::read_mesh(&truth.skull)?;
         let truth_skin = cranio::io::read_mesh(&truth.skin)?;
         for (estimates, truth_mesh, mask, stem) in [
-            (&first.face_to_skull, &truth_skull, eval_mask.as_deref(), "face_to_skull"),
-            (&first.skull_to_face, &truth_skin, Some(face_mask.as_slice()), "skull_to_face"),
+            (
+                &first.face_to_skull,
+                &truth_skull,
+                eval_mask.as_deref(),
+                "face_to_skull",
+            ),
+            (
+                &first.skull_to_face,
+                &truth_skin,
+                Some(face_mask.as_slice()),
+                "skull_to_face",
+            ),
         ] {
             for e in estimates {
                 let tag = match e.method {
@@ -185,7 +200,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
                     Method::Linear => "lm",
                     Method::Mean => "mean",
                 };
-                picture(e, truth_mesh, mask, &args.out.join(format!("{stem}_{tag}.png")))?;
+                picture(
+                    e,
+                    truth_mesh,
+                    mask,
+                    &args.out.join(format!("{stem}_{tag}.png")),
+                )?;
             }
         }
     }

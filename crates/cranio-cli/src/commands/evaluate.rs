@@ -98,7 +98,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         "seconds": started.elapsed().as_secs_f64(),
     });
     if let Some(path) = &args.report {
-        cranio::io::write_text_atomic(path, &format!("{}\n", serde_json::to_string_pretty(&value)?))?;
+        cranio::io::write_text_atomic(
+            path,
+            &format!("{}\n", serde_json::to_string_pretty(&value)?),
+        )?;
     }
     report::emit(args.json, &value, || {
         print!("{}", summary.table());

@@ -97,17 +97,12 @@ pub fn initial_alignment(
     })
 }
 
-/// Reads a model and a scan and fits one of the two models to the scan.
-pub fn fit_scan(
-    model: &CranioModel,
-    scan: &TriMesh,
-    scan_path: &Path,
+/// Fit options for a scan of `part`, with the CLI's `--regularization`.
+pub fn fit_options(
     part: ModelPart,
-    linear: bool,
     initial: InitialAlignment,
     regularization: Option<f64>,
-    quiet: bool,
-) -> Result<Fit> {
+) -> Result<FitOptions> {
     let mut options = FitOptions {
         part,
         initial,
@@ -119,6 +114,18 @@ pub fn fit_scan(
         }
         options.regularization = lambda;
     }
+    Ok(options)
+}
+
+/// Fits the multilinear (or, with `linear`, the linear) model to a scan, with a spinner.
+pub fn fit_scan(
+    model: &CranioModel,
+    scan: &TriMesh,
+    scan_path: &Path,
+    options: &FitOptions,
+    linear: bool,
+    quiet: bool,
+) -> Result<Fit> {
     let progress = if quiet {
         indicatif::ProgressBar::hidden()
     } else {
@@ -132,9 +139,9 @@ pub fn fit_scan(
         progress.tick();
     };
     let fit = if linear {
-        fit_linear(model, scan, &options, &mut on_state)
+        fit_linear(model, scan, options, &mut on_state)
     } else {
-        fit_multilinear(model, scan, &options, &mut on_state)
+        fit_multilinear(model, scan, options, &mut on_state)
     }
     .with_context(|| format!("{}: fit failed", scan_path.display()))?;
     progress.finish_and_clear();
@@ -191,16 +198,8 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.face)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let fit = fit_scan(
-        &model,
-        &scan,
-        &args.face,
-        ModelPart::Skin,
-        args.linear,
-        initial,
-        args.regularization,
-        args.json,
-    )?;
+    let options = fit_options(ModelPart::Skin, initial, args.regularization)?;
+    let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
     create_dir(&args.out)?;
     cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
     cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
@@ -263,16 +262,8 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.skull)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let fit = fit_scan(
-        &model,
-        &scan,
-        &args.skull,
-        ModelPart::Skull,
-        args.linear,
-        initial,
-        args.regularization,
-        args.json,
-    )?;
+    let options = fit_options(ModelPart::Skull, initial, args.regularization)?;
+    let fit = fit_scan(&model, &scan, &args.skull, &options, args.linear, args.json)?;
     let variants: Vec<(f64, TriMesh)> = variant_values(args.variants)
         .into_iter()
         .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
@@ -318,6 +309,12 @@ pub struct WeightArgs {
     /// Output mesh.
     #[arg(long)]
     pub out: PathBuf,
+    /// Landmarks on the face, matched by name to `--model-landmarks` (model skin).
+    #[arg(long, requires = "model_landmarks")]
+    pub landmarks: Option<PathBuf>,
+    /// Landmarks on the model's mean skin (template frame).
+    #[arg(long, requires = "landmarks")]
+    pub model_landmarks: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -331,16 +328,9 @@ pub fn run_weight(args: &WeightArgs) -> Result<()> {
     }
     let model = CranioModel::load(&args.model)?;
     let face = cranio::io::read_mesh(&args.face)?;
-    let fit = fit_scan(
-        &model,
-        &face,
-        &args.face,
-        ModelPart::Skin,
-        false,
-        InitialAlignment::Automatic,
-        None,
-        args.json,
-    )?;
+    let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
+    let options = fit_options(ModelPart::Skin, initial, None)?;
+    let fit = fit_scan(&model, &face, &args.face, &options, false, args.json)?;
     let (FitWeights::Multilinear { skull, fstt }, FitWeights::Multilinear { fstt: c_fstt, .. }) =
         (&fit.weights, &fit.coordinates)
     else {
@@ -349,7 +339,10 @@ pub fn run_weight(args: &WeightArgs) -> Result<()> {
     let mlm = &model.multilinear;
     let mut c_new = c_fstt.clone();
     if c_new.is_empty() {
-        bail!("{}: the model has no FSTT coordinates", args.model.display());
+        bail!(
+            "{}: the model has no FSTT coordinates",
+            args.model.display()
+        );
     }
     c_new[0] += args.fstt_sigma;
     let w_new = mlm.weights_fstt(&c_new)?;

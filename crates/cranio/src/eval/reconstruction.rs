@@ -131,7 +131,10 @@ fn flags(indices: Option<&Vec<u32>>, n: usize) -> Option<Vec<bool>> {
 }
 
 /// Landmark alignment when both sides have ≥ 3 names in common.
-fn initial(template: Option<&[Landmark]>, scan: Option<&std::path::Path>) -> Result<InitialAlignment, IoError> {
+fn initial(
+    template: Option<&[Landmark]>,
+    scan: Option<&std::path::Path>,
+) -> Result<InitialAlignment, IoError> {
     let (Some(template), Some(path)) = (template, scan) else {
         return Ok(InitialAlignment::Automatic);
     };
@@ -224,7 +227,10 @@ pub struct Case<'a> {
 ///
 /// # Errors
 /// [`EvaluationError`] naming the case, direction and method that failed.
-pub fn evaluate_case(model: &CranioModel, case: &Case<'_>) -> Result<SubjectResult, EvaluationError> {
+pub fn evaluate_case(
+    model: &CranioModel,
+    case: &Case<'_>,
+) -> Result<SubjectResult, EvaluationError> {
     let eval_mask = flags(model.masks.get("skull_eval"), model.multilinear.n_skull);
     let face = face_mask(model);
     let face_to_skull = estimates(
@@ -273,11 +279,23 @@ pub fn evaluate_subject(
         subject: subject.to_owned(),
         what: what.to_owned(),
     };
-    let truth = dataset.truth_of(subject).ok_or_else(|| missing("no truth entry"))?;
-    let head = dataset.head_of(subject).ok_or_else(|| missing("no head scan"))?;
-    let skull_scan = dataset.skull_of(subject).ok_or_else(|| missing("no skull scan"))?;
-    let head_pose = truth.head_pose.as_deref().ok_or_else(|| missing("no head_pose"))?;
-    let skull_pose = truth.skull_pose.as_deref().ok_or_else(|| missing("no skull_pose"))?;
+    let truth = dataset
+        .truth_of(subject)
+        .ok_or_else(|| missing("no truth entry"))?;
+    let head = dataset
+        .head_of(subject)
+        .ok_or_else(|| missing("no head scan"))?;
+    let skull_scan = dataset
+        .skull_of(subject)
+        .ok_or_else(|| missing("no skull scan"))?;
+    let head_pose = truth
+        .head_pose
+        .as_deref()
+        .ok_or_else(|| missing("no head_pose"))?;
+    let skull_pose = truth
+        .skull_pose
+        .as_deref()
+        .ok_or_else(|| missing("no skull_pose"))?;
     let face = read_mesh(&head.mesh)?;
     let skull = read_mesh(&skull_scan.mesh)?;
     let case = Case {
@@ -351,10 +369,7 @@ pub struct Summary {
     pub skull_to_face: DirectionSummary,
 }
 
-fn summarize_direction(
-    direction: &'static str,
-    results: &[&[Estimate]],
-) -> DirectionSummary {
+fn summarize_direction(direction: &'static str, results: &[&[Estimate]]) -> DirectionSummary {
     let rms = |m: Method| -> Vec<f64> {
         results
             .iter()

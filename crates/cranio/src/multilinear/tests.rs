@@ -251,14 +251,13 @@ fn without_a_design_sigma_steps_follow_the_non_constant_columns() {
     );
     let w = model.weights_fstt(&[1.5]).unwrap();
     let k = free[0];
-    for j in 0..model.r_fstt {
-        let expected = model.w_mean_fstt[j]
-            + if j == k {
-                1.5 * model.w_sd_fstt[k]
-            } else {
-                0.0
-            };
-        assert!((w[j] - expected).abs() < 1e-15);
+    for (j, (wj, mean)) in w.iter().zip(&model.w_mean_fstt).enumerate() {
+        let step = if j == k {
+            1.5 * model.w_sd_fstt[k]
+        } else {
+            0.0
+        };
+        assert!((wj - (mean + step)).abs() < 1e-15);
     }
     let c = model.coordinates_fstt(&w);
     assert!((c[0] - 1.5).abs() < 1e-12 && c[1..].iter().all(|x| x.abs() < 1e-12));
