@@ -88,6 +88,22 @@ fn mask_flags(model: &CranioModel, name: &str, n: usize) -> Option<Vec<bool>> {
     })
 }
 
+/// Whether `dir` already holds the phantom of this seed and size (a re-run reuses it, and with it
+/// the build's cached registrations and samples).
+fn same_phantom(dir: &Path, seed: u64, subjects: usize) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join("dataset.json")) else {
+        return false;
+    };
+    let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return false;
+    };
+    let generator = &json["generator"];
+    generator["name"] == "cranio phantom"
+        && generator["seed"] == seed
+        && generator["subjects"] == subjects
+        && Dataset::read(dir).is_ok()
+}
+
 pub fn run(args: &DemoArgs) -> Result<()> {
     let started = Instant::now();
     let subjects = args.subjects.unwrap_or(if args.quick { 16 } else { 40 });
@@ -109,19 +125,23 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         "[1/4] phantom: {subjects} subjects → {}",
         data_dir.display()
     );
-    let template = built_in_template(&TemplateOptions::default());
-    let options = DatasetOptions {
-        subjects,
-        seed: args.seed,
-        test_fraction: 0.5,
-        ..DatasetOptions::default()
-    };
-    let bar = indicatif::ProgressBar::new(subjects as u64);
-    write_dataset(&data_dir, &template, &options, |done| {
-        bar.set_position(done as u64)
-    })
-    .with_context(|| format!("{}", data_dir.display()))?;
-    bar.finish_and_clear();
+    if same_phantom(&data_dir, args.seed, subjects) {
+        eprintln!("      reusing the phantom already there (same seed and size)");
+    } else {
+        let template = built_in_template(&TemplateOptions::default());
+        let options = DatasetOptions {
+            subjects,
+            seed: args.seed,
+            test_fraction: 0.5,
+            ..DatasetOptions::default()
+        };
+        let bar = indicatif::ProgressBar::new(subjects as u64);
+        write_dataset(&data_dir, &template, &options, |done| {
+            bar.set_position(done as u64)
+        })
+        .with_context(|| format!("{}", data_dir.display()))?;
+        bar.finish_and_clear();
+    }
     let dataset = Dataset::read(&data_dir)?;
     lap("phantom", &mut clock);
 

@@ -160,7 +160,12 @@ fn fit_blocks(
     let rows = part.rows();
     let priors: Vec<BlockPrior> = (0..model.block_count())
         .map(|b| {
-            let (mean, spread) = model.prior(b);
+            let (mean, mut spread) = model.prior(b);
+            // A skull says nothing about the soft tissue: w_fstt stays at its prior mean (the
+            // mean FSTT, §6.1), so that the skin of a skull fit is the mean-FSTT face.
+            if options.part == ModelPart::Skull && model.step(b) == Step::FsttWeights {
+                spread.iter_mut().for_each(|s| *s = 0.0);
+            }
             BlockPrior::new(mean, spread, options.regularization, options.fixed_spread)
         })
         .collect();

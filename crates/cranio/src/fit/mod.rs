@@ -71,7 +71,8 @@ pub enum ModelPart {
     /// A face or head scan: correspondences on the model's skin (skull from face).
     #[default]
     Skin,
-    /// A skull (scan or CT surface): correspondences on the model's skull (face from skull).
+    /// A skull (scan or CT surface): correspondences on the model's skull (face from skull);
+    /// the MLM's `w_fstt` stays at its prior mean (the skin is the mean-FSTT face).
     Skull,
     /// Skin and skull together (e.g. a CT pair).
     Both,

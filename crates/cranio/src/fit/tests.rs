@@ -448,3 +448,30 @@ fn bad_input_is_an_error() {
         Err(FitError::NonFiniteScan(0))
     ));
 }
+
+/// A skull fit leaves `w_fstt` at its prior mean (the mean-FSTT face, §6.1) and still fits the
+/// skull: the skull part of the model barely depends on `w_fstt`.
+#[test]
+fn skull_fit_keeps_the_mean_fstt_and_fits_the_skull() {
+    let (model, skin, skull) = fixture(31);
+    let mlm = &model.multilinear;
+    let mut rng = Rng::new(32);
+    let w_s = draw(&mlm.w_mean_skull, &mlm.w_sd_skull, 1.0, &mut rng);
+    let truth = points(&mlm.evaluate(&w_s, &mlm.w_mean_fstt));
+    let n_skin = skin.vertex_count();
+    let scan = TriMesh::new(truth[n_skin..].to_vec(), skull.faces.clone());
+    let options = FitOptions {
+        part: ModelPart::Skull,
+        initial: InitialAlignment::Given(Similarity::identity()),
+        pose: PoseUpdate::Fixed,
+        regularization: 0.0,
+        max_iterations: 100,
+        relative_tolerance: 1e-12,
+        ..Default::default()
+    };
+    let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();
+    let (_, ff) = multilinear_weights(&fit);
+    assert_eq!(ff, mlm.w_mean_fstt, "w_fstt stays at the prior mean");
+    let error = max_distance(&fit.model_positions[n_skin..], &truth[n_skin..]);
+    assert!(error <= 1e-2, "skull max vertex error {error} mm");
+}
