@@ -6,7 +6,7 @@
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::fit::{fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart};
-use cranio::io::landmarks::{match_landmarks, read_landmarks};
+use cranio::io::landmarks::read_landmarks;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
 use cranio::registration::InitialAlignment;
@@ -82,18 +82,12 @@ pub fn initial_alignment(
     };
     let on_scan = read_landmarks(scan)?;
     let on_model = read_landmarks(model)?;
-    let (names, model_points, scan_points) = match_landmarks(&on_model, &on_scan);
-    if names.len() < 3 {
-        bail!(
-            "{}: only {} landmark name(s) match {}; at least 3 are needed",
+    InitialAlignment::from_landmarks(&on_model, &on_scan).with_context(|| {
+        format!(
+            "{}: fewer than 3 landmark names match {}",
             scan.display(),
-            names.len(),
             model.display()
-        );
-    }
-    Ok(InitialAlignment::Landmarks {
-        template: model_points,
-        target: scan_points,
+        )
     })
 }
 

@@ -15,7 +15,7 @@
 use super::{surface_distances, DistanceStats, PairedInterval};
 use crate::fit::{fit_linear, fit_multilinear, Fit, FitError, FitOptions, ModelPart};
 use crate::io::dataset::{read_similarity, Dataset};
-use crate::io::landmarks::{match_landmarks, read_landmarks, Landmark};
+use crate::io::landmarks::Landmark;
 use crate::io::{read_mesh, IoError};
 use crate::mesh::TriMesh;
 use crate::model::CranioModel;
@@ -127,25 +127,6 @@ fn flags(indices: Option<&Vec<u32>>, n: usize) -> Option<Vec<bool>> {
         let mut f = vec![false; n];
         list.iter().for_each(|&v| f[v as usize] = true);
         f
-    })
-}
-
-/// Landmark alignment when both sides have ≥ 3 names in common.
-fn initial(
-    template: Option<&[Landmark]>,
-    scan: Option<&std::path::Path>,
-) -> Result<InitialAlignment, IoError> {
-    let (Some(template), Some(path)) = (template, scan) else {
-        return Ok(InitialAlignment::Automatic);
-    };
-    let (names, t, s) = match_landmarks(template, &read_landmarks(path)?);
-    Ok(if names.len() >= 3 {
-        InitialAlignment::Landmarks {
-            template: t,
-            target: s,
-        }
-    } else {
-        InitialAlignment::Automatic
     })
 }
 
@@ -301,10 +282,16 @@ pub fn evaluate_subject(
     let case = Case {
         id: subject,
         face: &face,
-        face_initial: initial(landmarks.skin.as_deref(), head.landmarks.as_deref())?,
+        face_initial: InitialAlignment::from_landmark_file(
+            landmarks.skin.as_deref(),
+            head.landmarks.as_deref(),
+        )?,
         reference_from_face: read_similarity(head_pose)?.inverse(),
         skull: &skull,
-        skull_initial: initial(landmarks.skull.as_deref(), skull_scan.landmarks.as_deref())?,
+        skull_initial: InitialAlignment::from_landmark_file(
+            landmarks.skull.as_deref(),
+            skull_scan.landmarks.as_deref(),
+        )?,
         reference_from_skull: read_similarity(skull_pose)?.inverse(),
         reference_skull: &read_mesh(&truth.skull)?,
         reference_skin: &read_mesh(&truth.skin)?,
@@ -328,10 +315,16 @@ pub fn evaluate_pair(
     let case = Case {
         id: &pair.id,
         face: &skin,
-        face_initial: initial(landmarks.skin.as_deref(), pair.skin_landmarks.as_deref())?,
+        face_initial: InitialAlignment::from_landmark_file(
+            landmarks.skin.as_deref(),
+            pair.skin_landmarks.as_deref(),
+        )?,
         reference_from_face: Similarity::identity(),
         skull: &skull,
-        skull_initial: initial(landmarks.skull.as_deref(), pair.skull_landmarks.as_deref())?,
+        skull_initial: InitialAlignment::from_landmark_file(
+            landmarks.skull.as_deref(),
+            pair.skull_landmarks.as_deref(),
+        )?,
         reference_from_skull: Similarity::identity(),
         reference_skull: &skull,
         reference_skin: &skin,

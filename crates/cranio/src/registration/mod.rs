@@ -106,6 +106,35 @@ pub enum InitialAlignment {
     Given(Similarity),
 }
 
+impl InitialAlignment {
+    /// Landmark alignment from the landmarks `template` and `scan` share by name, when they share
+    /// at least 3; `None` otherwise (callers fall back to [`InitialAlignment::Automatic`] or
+    /// report the mismatch).
+    pub fn from_landmarks(
+        template: &[crate::io::landmarks::Landmark],
+        scan: &[crate::io::landmarks::Landmark],
+    ) -> Option<Self> {
+        let (names, template, target) = crate::io::landmarks::match_landmarks(template, scan);
+        (names.len() >= 3).then_some(InitialAlignment::Landmarks { template, target })
+    }
+
+    /// [`Self::from_landmarks`] with the scan's landmarks read from `scan` when both are given;
+    /// automatic otherwise.
+    ///
+    /// # Errors
+    /// The landmark file cannot be read.
+    pub fn from_landmark_file(
+        template: Option<&[crate::io::landmarks::Landmark]>,
+        scan: Option<&std::path::Path>,
+    ) -> Result<Self, crate::io::IoError> {
+        let (Some(template), Some(path)) = (template, scan) else {
+            return Ok(InitialAlignment::Automatic);
+        };
+        let on_scan = crate::io::landmarks::read_landmarks(path)?;
+        Ok(Self::from_landmarks(template, &on_scan).unwrap_or(InitialAlignment::Automatic))
+    }
+}
+
 /// Options of [`register`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct RegisterOptions {

@@ -258,15 +258,16 @@ pub fn build_model(
     })?;
 
     // 1. Registration and FSTT radii of the pairs (and skull scans).
+    let is_selected = |subject: &String| {
+        options
+            .subjects
+            .as_ref()
+            .is_none_or(|s| s.contains(subject))
+    };
     let pair_entries: Vec<_> = dataset
         .pairs
         .iter()
-        .filter(|p| {
-            options
-                .subjects
-                .as_ref()
-                .is_none_or(|s| s.contains(&p.subject))
-        })
+        .filter(|p| is_selected(&p.subject))
         .collect();
     if pair_entries.len() < 2 {
         return Err(TrainingError::Data(format!(
@@ -280,12 +281,7 @@ pub fn build_model(
         let entries: Vec<_> = dataset
             .skulls
             .iter()
-            .filter(|p| {
-                options
-                    .subjects
-                    .as_ref()
-                    .is_none_or(|s| s.contains(&p.subject))
-            })
+            .filter(|p| is_selected(&p.subject))
             .collect();
         pairs::register_skull_scans(&template, &entries, options, progress)?
     } else {

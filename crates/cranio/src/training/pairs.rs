@@ -5,7 +5,6 @@
 use super::{BuildEvent, BuildOptions, Template, TrainingError};
 use crate::fstt::{estimate_radii, FsttOptions};
 use crate::io::dataset::{PairEntry, ScanEntry};
-use crate::io::landmarks::{match_landmarks, read_landmarks, Landmark};
 use crate::io::{read_mesh, write_text_atomic, IoError, IoErrorKind};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
@@ -67,26 +66,6 @@ pub(crate) fn register_options(initial: InitialAlignment, is_fast: bool) -> Regi
         }
     }
     options
-}
-
-/// Landmark alignment when both sides have ≥ 3 matching names, else automatic.
-fn initial_alignment(
-    template: Option<&[Landmark]>,
-    scan: Option<&Path>,
-) -> Result<InitialAlignment, IoError> {
-    let (Some(template), Some(path)) = (template, scan) else {
-        return Ok(InitialAlignment::Automatic);
-    };
-    let on_scan = read_landmarks(path)?;
-    let (names, template_points, target_points) = match_landmarks(template, &on_scan);
-    Ok(if names.len() >= 3 {
-        InitialAlignment::Landmarks {
-            template: template_points,
-            target: target_points,
-        }
-    } else {
-        InitialAlignment::Automatic
-    })
 }
 
 fn fit(
@@ -177,7 +156,7 @@ fn register_pair(
 ) -> Result<RegisteredPair, TrainingError> {
     let skull_scan = read_mesh(&entry.skull)?;
     let skin_scan = read_mesh(&entry.skin)?;
-    let initial = initial_alignment(
+    let initial = InitialAlignment::from_landmark_file(
         template.skull_landmarks.as_deref(),
         entry.skull_landmarks.as_deref(),
     )?;
@@ -188,7 +167,7 @@ fn register_pair(
         None,
         &register_options(initial, is_fast),
     )?;
-    let skin_initial = match initial_alignment(
+    let skin_initial = match InitialAlignment::from_landmark_file(
         template.skin_landmarks.as_deref(),
         entry.skin_landmarks.as_deref(),
     )? {
@@ -305,7 +284,7 @@ pub fn register_skull_scans(
                 return Ok(skull);
             }
             let scan = read_mesh(&entry.mesh)?;
-            let initial = initial_alignment(
+            let initial = InitialAlignment::from_landmark_file(
                 template.skull_landmarks.as_deref(),
                 entry.landmarks.as_deref(),
             )?;

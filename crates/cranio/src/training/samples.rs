@@ -49,6 +49,7 @@ impl Design {
         self.skull.len() * self.fstt.len() + 1
     }
 
+    /// Never: the mean/mean sample is always part of the design.
     pub fn is_empty(&self) -> bool {
         false
     }
