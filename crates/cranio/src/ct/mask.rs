@@ -13,6 +13,11 @@
 //! [`Connectivity::Six`] where thin bridges should separate (head vs table); background regions
 //! (outside air, cavities) always use 6-connectivity, so air never leaks through a diagonal gap
 //! between two skin voxels.
+//!
+//! Connected components (labelling, the outside, cavities, hole filling) are found by union-find
+//! over maximal runs of voxels along x ([`Runs`], [`Labels`]): runs are listed per slab in
+//! parallel and joined with the overlapping runs of neighbouring rows, so the work per voxel is
+//! one sequential scan and the union-find touches runs, not voxels.
 
 use rayon::prelude::*;
 
@@ -127,30 +132,6 @@ impl Mask {
         [index % nx, (index / nx) % ny, index / (nx * ny)]
     }
 
-    fn offsets(&self, connectivity: Connectivity) -> Vec<isize> {
-        let (sx, sy) = (1isize, self.dims[0] as isize);
-        let sz = sy * self.dims[1] as isize;
-        let mut offsets = Vec::new();
-        for dz in -1..=1isize {
-            for dy in -1..=1isize {
-                for dx in -1..=1isize {
-                    let order = dx.abs() + dy.abs() + dz.abs();
-                    let wanted = match connectivity {
-                        Connectivity::Six => order == 1,
-                        Connectivity::TwentySix => order >= 1,
-                    };
-                    if wanted {
-                        offsets.push(dx * sx + dy * sy + dz * sz);
-                    }
-                }
-            }
-        }
-        // Floods use a stack (depth first): pushing ±x last makes them walk along rows, which
-        // keeps memory access local (a breadth-first wave over a whole volume thrashes caches).
-        offsets.sort_by_key(|o| std::cmp::Reverse(o.abs()));
-        offsets
-    }
-
     /// Sets every voxel for which `keep(work index)` is false to background.
     pub fn retain(&mut self, keep: impl Fn(usize) -> bool + Sync) {
         let chunk = 1 << 16;
@@ -190,135 +171,105 @@ impl Mask {
 
     /// Every foreground component, in order of their smallest voxel index (deterministic).
     pub fn components(&self, connectivity: Connectivity) -> Vec<Component> {
-        let offsets = self.offsets(connectivity);
-        let mut is_seen = vec![false; self.data.len()];
-        let mut queue = Vec::new();
-        let mut components = Vec::new();
-        for seed in 0..self.data.len() {
-            if self.data[seed] != FOREGROUND || is_seen[seed] {
-                continue;
-            }
-            let voxel_count = flood(
-                &self.data,
-                FOREGROUND,
-                seed,
-                &offsets,
-                &mut is_seen,
-                &mut queue,
-            );
-            components.push(Component { seed, voxel_count });
-        }
-        components
+        let labels = Labels::of(&self.data, self.dims, FOREGROUND, connectivity);
+        labels
+            .seeds
+            .iter()
+            .zip(&labels.sizes)
+            .map(|(&seed, &voxel_count)| Component { seed, voxel_count })
+            .collect()
     }
 
     /// Keeps only the largest foreground component (ties: the one found first). Returns the
-    /// components removed (count, voxels) or `None` for an empty mask. One labelling pass: each
-    /// voxel gets its component's number (`u32`), so no second flood is needed.
+    /// components removed (count, voxels) or `None` for an empty mask.
     pub fn keep_largest_component(&mut self, connectivity: Connectivity) -> Option<(usize, usize)> {
-        let offsets = self.offsets(connectivity);
-        let mut label = vec![0u32; self.data.len()];
-        let mut sizes: Vec<usize> = Vec::new();
-        let mut queue = Vec::new();
-        for seed in 0..self.data.len() {
-            if self.data[seed] != FOREGROUND || label[seed] != 0 {
-                continue;
-            }
-            sizes.push(0);
-            let id = sizes.len() as u32;
-            label[seed] = id;
-            queue.push(seed);
-            while let Some(index) = queue.pop() {
-                sizes[id as usize - 1] += 1;
-                for &o in &offsets {
-                    let next = (index as isize + o) as usize;
-                    if label[next] == 0 && self.data[next] == FOREGROUND {
-                        label[next] = id;
-                        queue.push(next);
-                    }
-                }
-            }
-        }
+        let labels = Labels::of(&self.data, self.dims, FOREGROUND, connectivity);
         let (largest, &largest_size) =
-            sizes
+            labels
+                .sizes
                 .iter()
                 .enumerate()
                 .reduce(|a, b| if b.1 > a.1 { b } else { a })?;
-        let keep = largest as u32 + 1;
-        self.retain(|i| label[i] == keep);
-        let total: usize = sizes.iter().sum();
-        Some((sizes.len() - 1, total - largest_size))
+        let component = &labels.component;
+        labels.runs.paint(
+            &mut self.data,
+            self.dims,
+            |r| component[r] != largest,
+            BACKGROUND,
+            false,
+        );
+        let total: usize = labels.sizes.iter().sum();
+        Some((labels.sizes.len() - 1, total - largest_size))
     }
 
     /// Foreground voxels of `self` 6-connected (through foreground of `self`) to a foreground
-    /// voxel of `seeds` that is also in `self`, as a bool per work voxel.
-    pub fn reachable_from(&self, seeds: &Mask) -> Vec<bool> {
+    /// voxel of `seeds` that is also in `self`: the 6-components of `self` that `seeds` touches.
+    pub fn reachable_from(&self, seeds: &Mask) -> Mask {
         assert_eq!(self.dims, seeds.dims, "masks on different grids");
-        let offsets = self.offsets(Connectivity::Six);
-        let mut is_reached = vec![false; self.data.len()];
-        let mut queue: Vec<usize> = (0..self.data.len())
-            .filter(|&w| self.contains(w) && seeds.contains(w))
+        let labels = Labels::of(&self.data, self.dims, FOREGROUND, Connectivity::Six);
+        let is_touched: Vec<bool> = labels
+            .runs
+            .spans
+            .par_iter()
+            .map(|&[start, end]| (start..end).any(|w| seeds.contains(w)))
             .collect();
-        for &w in &queue {
-            is_reached[w] = true;
+        let mut is_reached = vec![false; labels.sizes.len()];
+        for (r, _) in is_touched.iter().enumerate().filter(|(_, &t)| t) {
+            is_reached[labels.component[r]] = true;
         }
-        while let Some(index) = queue.pop() {
-            for &o in &offsets {
-                let next = (index as isize + o) as usize;
-                if !is_reached[next] && self.data[next] == FOREGROUND {
-                    is_reached[next] = true;
-                    queue.push(next);
-                }
-            }
-        }
-        is_reached
+        let mut reached = self.clone();
+        let component = &labels.component;
+        labels.runs.paint(
+            &mut reached.data,
+            self.dims,
+            |r| !is_reached[component[r]],
+            BACKGROUND,
+            false,
+        );
+        reached
     }
 
-    /// Background voxels 6-connected to the margin (the outside), as a bool per work voxel.
-    pub fn outside(&self) -> Vec<bool> {
-        let offsets = self.offsets(Connectivity::Six);
-        let mut is_outside = vec![false; self.data.len()];
-        let seed = self.dims[0] * self.dims[1] + self.dims[0] + 1; // (1, 1, 1): margin
-        flood(
-            &self.data,
-            BACKGROUND,
-            seed,
-            &offsets,
-            &mut is_outside,
-            &mut Vec::new(),
+    /// The background voxels 6-connected to the margin (the outside), restricted to the volume's
+    /// voxels, as a mask.
+    pub fn outside(&self) -> Mask {
+        let labels = Labels::of(&self.data, self.dims, BACKGROUND, Connectivity::Six);
+        let mut outside = Mask::from_fn(self.dims.map(|n| n - 2 * PAD), |_| false);
+        // The first background run is the margin's at (1, 1, 1): component 0.
+        let component = &labels.component;
+        labels.runs.paint(
+            &mut outside.data,
+            self.dims,
+            |r| component[r] == 0,
+            FOREGROUND,
+            true,
         );
-        is_outside
+        outside
     }
 
     /// Fills enclosed background regions (6-connected, not reaching the outside) of at most
     /// `max_voxels` voxels (`usize::MAX`: all). Returns (regions filled, voxels filled).
     pub fn fill_cavities(&mut self, max_voxels: usize) -> (usize, usize) {
-        let offsets = self.offsets(Connectivity::Six);
-        let mut is_seen = self.outside();
-        let mut queue = Vec::new();
-        let mut filled = (0, 0);
-        let mut region = Vec::new();
-        for seed in 0..self.data.len() {
-            if self.data[seed] != BACKGROUND || is_seen[seed] {
-                continue;
-            }
-            region.clear();
-            let count = flood_collect(
-                &self.data,
-                BACKGROUND,
-                seed,
-                &offsets,
-                &mut is_seen,
-                &mut queue,
-                &mut region,
-            );
-            if count <= max_voxels {
-                for &i in &region {
-                    self.data[i] = FOREGROUND;
-                }
-                filled.0 += 1;
-                filled.1 += count;
-            }
-        }
+        let labels = Labels::of(&self.data, self.dims, BACKGROUND, Connectivity::Six);
+        // Component 0 is the outside (the margin's run at (1, 1, 1) comes first).
+        let is_filled: Vec<bool> = labels
+            .sizes
+            .iter()
+            .enumerate()
+            .map(|(c, &size)| c > 0 && size <= max_voxels)
+            .collect();
+        let filled = is_filled
+            .iter()
+            .zip(&labels.sizes)
+            .filter(|(&f, _)| f)
+            .fold((0, 0), |(n, v), (_, &size)| (n + 1, v + size));
+        let component = &labels.component;
+        labels.runs.paint(
+            &mut self.data,
+            self.dims,
+            |r| is_filled[component[r]],
+            FOREGROUND,
+            false,
+        );
         filled
     }
 
@@ -338,39 +289,28 @@ impl Mask {
         };
         let (sa, sb, sn) = (stride(a), stride(b), stride(axis));
         let (na, nb) = (dims[a], dims[b]);
-        let slices: Vec<Vec<usize>> = (PAD..dims[axis] - PAD)
+        let holes: Vec<Vec<usize>> = (PAD..dims[axis] - PAD)
             .into_par_iter()
             .map(|s| {
-                let base = s * sn;
-                let at = |u: usize, v: usize| base + u * sa + v * sb;
-                let mut is_reached = vec![false; na * nb];
-                let mut stack = vec![(1usize, 1usize)];
-                is_reached[1 + na] = true;
-                while let Some((u, v)) = stack.pop() {
-                    for (du, dv) in [(1isize, 0isize), (-1, 0), (0, 1), (0, -1)] {
-                        let (nu, nv) = ((u as isize + du) as usize, (v as isize + dv) as usize);
-                        if nu == 0 || nv == 0 || nu >= na - 1 || nv >= nb - 1 {
-                            continue;
-                        }
-                        let local = nu + na * nv;
-                        if !is_reached[local] && self.data[at(nu, nv)] == BACKGROUND {
-                            is_reached[local] = true;
-                            stack.push((nu, nv));
-                        }
-                    }
-                }
-                let mut holes = Vec::new();
-                for v in PAD..nb - PAD {
-                    for u in PAD..na - PAD {
-                        if !is_reached[u + na * v] && self.data[at(u, v)] == BACKGROUND {
-                            holes.push(at(u, v));
-                        }
-                    }
-                }
-                holes
+                let at = |u: usize, v: usize| s * sn + u * sa + v * sb;
+                // The slice as a one-slab work grid: its outermost ring is wall, the next the
+                // (background) margin, so 6-connectivity there is 4-connectivity in the slice
+                // and component 0 (the margin's run at (1, 1)) is what reaches the margin.
+                let plane: Vec<u8> = (0..na * nb)
+                    .map(|p| self.data[at(p % na, p / na)])
+                    .collect();
+                let labels = Labels::of(&plane, [na, nb, 1], BACKGROUND, Connectivity::Six);
+                labels
+                    .runs
+                    .spans
+                    .iter()
+                    .zip(&labels.component)
+                    .filter(|(_, &c)| c != 0)
+                    .flat_map(|(&[start, end], _)| (start..end).map(|p| at(p % na, p / na)))
+                    .collect()
             })
             .collect();
-        for index in slices.into_iter().flatten() {
+        for index in holes.into_iter().flatten() {
             self.data[index] = FOREGROUND;
         }
     }
@@ -497,71 +437,223 @@ impl Mask {
 
     /// The smallest work-grid box `[min, max]` (inclusive) holding every foreground voxel.
     pub fn bounding_box(&self) -> Option<([usize; 3], [usize; 3])> {
-        let mut bounds: Option<([usize; 3], [usize; 3])> = None;
-        for (index, &v) in self.data.iter().enumerate() {
-            if v == FOREGROUND {
-                let c = self.coordinates(index);
-                bounds = Some(match bounds {
-                    None => (c, c),
-                    Some((lo, hi)) => (
-                        std::array::from_fn(|a| lo[a].min(c[a])),
-                        std::array::from_fn(|a| hi[a].max(c[a])),
-                    ),
-                });
-            }
-        }
-        bounds
+        let [nx, ny, _] = self.dims;
+        self.data
+            .par_chunks(nx * ny)
+            .enumerate()
+            .filter_map(|(k, slab)| {
+                let mut bounds: Option<([usize; 3], [usize; 3])> = None;
+                for (j, row) in slab.chunks(nx).enumerate() {
+                    let first = row.iter().position(|&v| v == FOREGROUND);
+                    let last = row.iter().rposition(|&v| v == FOREGROUND);
+                    if let (Some(i0), Some(i1)) = (first, last) {
+                        let (lo, hi) = bounds.get_or_insert(([i0, j, k], [i1, j, k]));
+                        lo[0] = lo[0].min(i0);
+                        hi[0] = hi[0].max(i1);
+                        hi[1] = j;
+                    }
+                }
+                bounds
+            })
+            .reduce_with(|(lo_a, hi_a), (lo_b, hi_b)| {
+                (
+                    std::array::from_fn(|a| lo_a[a].min(lo_b[a])),
+                    std::array::from_fn(|a| hi_a[a].max(hi_b[a])),
+                )
+            })
     }
 }
 
-/// BFS over voxels equal to `class` from `seed`, marking `is_seen`; returns the region's size.
-fn flood(
-    data: &[u8],
-    class: u8,
-    seed: usize,
-    offsets: &[isize],
-    is_seen: &mut [bool],
-    queue: &mut Vec<usize>,
-) -> usize {
-    let mut count = 0;
-    is_seen[seed] = true;
-    queue.push(seed);
-    while let Some(index) = queue.pop() {
-        count += 1;
-        for &o in offsets {
-            let next = (index as isize + o) as usize;
-            if !is_seen[next] && data[next] == class {
-                is_seen[next] = true;
-                queue.push(next);
-            }
-        }
-    }
-    count
+/// Maximal runs along x of the voxels of one class, row by row (row `j + ny·k`), in index order.
+struct Runs {
+    /// `[first, end)` work-grid indices of each run.
+    spans: Vec<[usize; 2]>,
+    /// Row `r`'s runs are `spans[row_start[r]..row_start[r + 1]]` (`#rows + 1` entries).
+    row_start: Vec<usize>,
 }
 
-/// [`flood`] that also records the region's voxels.
-fn flood_collect(
-    data: &[u8],
-    class: u8,
-    seed: usize,
-    offsets: &[isize],
-    is_seen: &mut [bool],
-    queue: &mut Vec<usize>,
-    region: &mut Vec<usize>,
-) -> usize {
-    is_seen[seed] = true;
-    queue.push(seed);
-    while let Some(index) = queue.pop() {
-        region.push(index);
-        for &o in offsets {
-            let next = (index as isize + o) as usize;
-            if !is_seen[next] && data[next] == class {
-                is_seen[next] = true;
-                queue.push(next);
+impl Runs {
+    /// The runs of `data[w] == class` on a grid of `dims` (x fastest), one slab per task.
+    fn of(data: &[u8], dims: [usize; 3], class: u8) -> Self {
+        let [nx, ny, _] = dims;
+        let per_slab: Vec<(Vec<[usize; 2]>, Vec<usize>)> = data
+            .par_chunks(nx * ny)
+            .enumerate()
+            .map(|(k, slab)| {
+                let mut spans = Vec::new();
+                let mut counts = Vec::with_capacity(ny);
+                for (j, row) in slab.chunks(nx).enumerate() {
+                    let before = spans.len();
+                    let base = nx * (j + ny * k);
+                    let mut i = 0;
+                    while let Some(start) = row[i..].iter().position(|&v| v == class) {
+                        let start = i + start;
+                        let end = row[start..]
+                            .iter()
+                            .position(|&v| v != class)
+                            .map_or(nx, |n| start + n);
+                        spans.push([base + start, base + end]);
+                        i = end;
+                    }
+                    counts.push(spans.len() - before);
+                }
+                (spans, counts)
+            })
+            .collect();
+        let total = per_slab.iter().map(|(s, _)| s.len()).sum();
+        let mut spans = Vec::with_capacity(total);
+        let mut row_start = Vec::with_capacity(data.len() / nx.max(1) + 1);
+        row_start.push(0);
+        for (slab_spans, counts) in per_slab {
+            for count in counts {
+                row_start.push(row_start[row_start.len() - 1] + count);
+            }
+            spans.extend(slab_spans);
+        }
+        Self { spans, row_start }
+    }
+
+    fn row(&self, r: usize) -> std::ops::Range<usize> {
+        self.row_start[r]..self.row_start[r + 1]
+    }
+
+    /// Sets the voxels of every run `r` with `select(r)` to `to`; with `is_volume_only`, only
+    /// the runs' voxels inside the volume (not the margin). One slab per task.
+    fn paint(
+        &self,
+        data: &mut [u8],
+        dims: [usize; 3],
+        select: impl Fn(usize) -> bool + Sync,
+        to: u8,
+        is_volume_only: bool,
+    ) {
+        let [nx, ny, nz] = dims;
+        let slab = nx * ny;
+        data.par_chunks_mut(slab)
+            .enumerate()
+            .for_each(|(k, values)| {
+                if is_volume_only && (k < PAD || k >= nz - PAD) {
+                    return;
+                }
+                for r in self.row_start[k * ny]..self.row_start[(k + 1) * ny] {
+                    if !select(r) {
+                        continue;
+                    }
+                    let [start, end] = self.spans[r].map(|w| w - k * slab);
+                    let (start, end) = if is_volume_only {
+                        let j = start / nx;
+                        if j < PAD || j >= ny - PAD {
+                            continue;
+                        }
+                        let row = j * nx;
+                        (start.max(row + PAD), end.min(row + nx - PAD))
+                    } else {
+                        (start, end)
+                    };
+                    if start < end {
+                        values[start..end].fill(to);
+                    }
+                }
+            });
+    }
+}
+
+/// Connected components of one voxel class by union-find over [`Runs`]: each run is joined with
+/// the overlapping runs of the previous row and slab (6-connectivity), or of the four rows
+/// before it whose voxels touch it at a face, edge or corner (26-connectivity).
+struct Labels {
+    runs: Runs,
+    /// The component of each run; components are numbered in order of their first voxel.
+    component: Vec<usize>,
+    /// Voxels per component.
+    sizes: Vec<usize>,
+    /// The smallest work-grid index of each component.
+    seeds: Vec<usize>,
+}
+
+impl Labels {
+    fn of(data: &[u8], dims: [usize; 3], class: u8, connectivity: Connectivity) -> Self {
+        let runs = Runs::of(data, dims, class);
+        let [nx, ny, nz] = dims;
+        let n = runs.spans.len();
+        let mut parent: Vec<usize> = (0..n).collect();
+        // Runs touch when their x ranges overlap (6) or overlap after growing by one (26).
+        let reach = match connectivity {
+            Connectivity::Six => 0,
+            Connectivity::TwentySix => 1,
+        };
+        for k in 0..nz {
+            for j in 0..ny {
+                let r = j + ny * k;
+                let previous = match connectivity {
+                    Connectivity::Six => {
+                        [(j > 0).then(|| r - 1), (k > 0).then(|| r - ny), None, None]
+                    }
+                    Connectivity::TwentySix => [
+                        (j > 0).then(|| r - 1),
+                        (k > 0 && j > 0).then(|| r - ny - 1),
+                        (k > 0).then(|| r - ny),
+                        (k > 0 && j + 1 < ny).then(|| r - ny + 1),
+                    ],
+                };
+                for q in previous.into_iter().flatten() {
+                    let (rows_a, rows_b) = (runs.row(r), runs.row(q));
+                    let (mut a, mut b) = (rows_a.start, rows_b.start);
+                    while a < rows_a.end && b < rows_b.end {
+                        let [a0, a1] = runs.spans[a].map(|w| w - r * nx);
+                        let [b0, b1] = runs.spans[b].map(|w| w - q * nx);
+                        if a0 < b1 + reach && b0 < a1 + reach {
+                            union(&mut parent, a, b);
+                        }
+                        if a1 < b1 {
+                            a += 1;
+                        } else {
+                            b += 1;
+                        }
+                    }
+                }
             }
         }
+        // A set's root is its smallest run (unions hang the larger root under the smaller), so
+        // one forward pass numbers the components by their first voxel.
+        let mut component = vec![0; n];
+        let (mut sizes, mut seeds) = (Vec::new(), Vec::new());
+        for r in 0..n {
+            let root = find(&mut parent, r);
+            let c = if root == r {
+                sizes.push(0);
+                seeds.push(runs.spans[r][0]);
+                sizes.len() - 1
+            } else {
+                component[root]
+            };
+            component[r] = c;
+            sizes[c] += runs.spans[r][1] - runs.spans[r][0];
+        }
+        Self {
+            runs,
+            component,
+            sizes,
+            seeds,
+        }
     }
-    region.len()
+}
+
+/// The root of `x`'s set (path halving).
+fn find(parent: &mut [usize], mut x: usize) -> usize {
+    while parent[x] != x {
+        parent[x] = parent[parent[x]];
+        x = parent[x];
+    }
+    x
+}
+
+/// Joins the sets of `a` and `b` under the smaller root.
+fn union(parent: &mut [usize], a: usize, b: usize) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        parent[ra.max(rb)] = ra.min(rb);
+    }
 }
 
 #[cfg(test)]

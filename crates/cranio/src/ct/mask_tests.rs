@@ -190,7 +190,9 @@ fn the_outside_reaches_around_a_solid_touching_the_volume_border() {
         })
         .count();
     let outside_volume_voxels = (0..mask.len())
-        .filter(|&w| outside[w] && mask.coordinates(w).iter().all(|&c| c >= PAD && c < PAD + n))
+        .filter(|&w| {
+            outside.contains(w) && mask.coordinates(w).iter().all(|&c| c >= PAD && c < PAD + n)
+        })
         .count();
     assert_eq!(outside_volume_voxels, background_volume_voxels);
     assert_eq!(background_volume_voxels, 4 * n * n);
@@ -245,5 +247,210 @@ fn morphology_matches_brute_force_city_block_balls() {
             Mask::from_fn(dims, |q| expected[q]),
             "erode {radius}"
         );
+    }
+}
+
+/// Plain breadth-first search over work-grid voxels equal to `class`, with explicit bounds
+/// checks: the voxels reached from `seeds`.
+fn bfs(mask: &Mask, class: u8, seeds: &[usize], connectivity: Connectivity) -> Vec<bool> {
+    let [nx, ny, nz] = mask.dims;
+    let mut is_reached = vec![false; mask.len()];
+    let mut queue = std::collections::VecDeque::new();
+    for &s in seeds {
+        if mask.data[s] == class && !is_reached[s] {
+            is_reached[s] = true;
+            queue.push_back(s);
+        }
+    }
+    while let Some(w) = queue.pop_front() {
+        let [i, j, k] = mask.coordinates(w).map(|c| c as i64);
+        for dz in -1i64..=1 {
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let order = dx.abs() + dy.abs() + dz.abs();
+                    let is_neighbour = match connectivity {
+                        Connectivity::Six => order == 1,
+                        Connectivity::TwentySix => order >= 1,
+                    };
+                    let (x, y, z) = (i + dx, j + dy, k + dz);
+                    if !is_neighbour
+                        || x < 0
+                        || y < 0
+                        || z < 0
+                        || x >= nx as i64
+                        || y >= ny as i64
+                        || z >= nz as i64
+                    {
+                        continue;
+                    }
+                    let next = x as usize + nx * (y as usize + ny * z as usize);
+                    if !is_reached[next] && mask.data[next] == class {
+                        is_reached[next] = true;
+                        queue.push_back(next);
+                    }
+                }
+            }
+        }
+    }
+    is_reached
+}
+
+/// Components of `class` by [`bfs`], in order of their smallest index: (seed, voxels).
+fn bfs_components(mask: &Mask, class: u8, connectivity: Connectivity) -> Vec<(usize, Vec<usize>)> {
+    let mut is_seen = vec![false; mask.len()];
+    let mut components = Vec::new();
+    for seed in 0..mask.len() {
+        if mask.data[seed] != class || is_seen[seed] {
+            continue;
+        }
+        let reached = bfs(mask, class, &[seed], connectivity);
+        let voxels: Vec<usize> = (0..mask.len()).filter(|&w| reached[w]).collect();
+        for &w in &voxels {
+            is_seen[w] = true;
+        }
+        components.push((seed, voxels));
+    }
+    components
+}
+
+fn is_volume_voxel(mask: &Mask, w: usize) -> bool {
+    let c = mask.coordinates(w);
+    (0..3).all(|a| c[a] >= PAD && c[a] < mask.dims[a] - PAD)
+}
+
+/// Random masks of several sizes and densities (fixed seeds): blobs from thresholded sums of
+/// random values, so that components, cavities and tunnels of all sizes occur.
+fn random_masks() -> Vec<Mask> {
+    let mut masks = Vec::new();
+    for (seed, dims, density) in [
+        (11u64, [7usize, 6, 5], 0.5),
+        (12, [12, 9, 8], 0.35),
+        (13, [10, 11, 9], 0.6),
+        (14, [16, 5, 7], 0.45),
+        (15, [1, 8, 9], 0.5),
+        (16, [9, 1, 6], 0.4),
+    ] {
+        let mut rng = Rng::new(seed);
+        let is_set: Vec<bool> = (0..dims.iter().product::<usize>())
+            .map(|_| rng.uniform() < density)
+            .collect();
+        masks.push(Mask::from_fn(dims, |q| is_set[q]));
+    }
+    masks
+}
+
+#[test]
+fn run_labelling_matches_breadth_first_search_on_random_masks() {
+    for mask in random_masks() {
+        for connectivity in [Connectivity::Six, Connectivity::TwentySix] {
+            let expected = bfs_components(&mask, FOREGROUND, connectivity);
+            let found: Vec<(usize, usize)> = mask
+                .components(connectivity)
+                .iter()
+                .map(|c| (c.seed, c.voxel_count))
+                .collect();
+            let wanted: Vec<(usize, usize)> = expected.iter().map(|(s, v)| (*s, v.len())).collect();
+            assert_eq!(found, wanted, "{:?} {connectivity:?}", mask.dims);
+            // Largest component: the first of the largest size.
+            let mut largest = mask.clone();
+            let removed = largest.keep_largest_component(connectivity);
+            let best = expected
+                .iter()
+                .reduce(|a, b| if b.1.len() > a.1.len() { b } else { a });
+            match best {
+                None => assert_eq!(removed, None),
+                Some((_, voxels)) => {
+                    let total: usize = expected.iter().map(|(_, v)| v.len()).sum();
+                    assert_eq!(
+                        removed,
+                        Some((expected.len() - 1, total - voxels.len())),
+                        "{:?}",
+                        mask.dims
+                    );
+                    let mut want = vec![false; mask.len()];
+                    for &w in voxels {
+                        want[w] = true;
+                    }
+                    assert!((0..mask.len()).all(|w| largest.contains(w) == want[w]));
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn outside_cavities_and_reach_match_breadth_first_search_on_random_masks() {
+    for mask in random_masks() {
+        let margin = mask.dims[0] * mask.dims[1] + mask.dims[0] + 1;
+        let outside = bfs(&mask, BACKGROUND, &[margin], Connectivity::Six);
+        let found = mask.outside();
+        for w in 0..mask.len() {
+            assert_eq!(
+                found.contains(w),
+                outside[w] && is_volume_voxel(&mask, w),
+                "{:?} outside at {w}",
+                mask.dims
+            );
+        }
+        // Cavities: every enclosed background region up to a size limit.
+        let cavities: Vec<(usize, Vec<usize>)> =
+            bfs_components(&mask, BACKGROUND, Connectivity::Six)
+                .into_iter()
+                .filter(|(seed, _)| !outside[*seed])
+                .collect();
+        for limit in [1, 3, usize::MAX] {
+            let mut filled = mask.clone();
+            let counts = filled.fill_cavities(limit);
+            let mut want = mask.clone();
+            let mut expected = (0, 0);
+            for (_, voxels) in cavities.iter().filter(|(_, v)| v.len() <= limit) {
+                expected = (expected.0 + 1, expected.1 + voxels.len());
+                for &w in voxels {
+                    want.data[w] = FOREGROUND;
+                }
+            }
+            assert_eq!(counts, expected, "{:?} limit {limit}", mask.dims);
+            assert_eq!(filled, want, "{:?} limit {limit}", mask.dims);
+        }
+        // Reach from a sparse set of seeds.
+        let mut rng = Rng::new(mask.len() as u64);
+        let is_seed: Vec<bool> = (0..mask.len()).map(|_| rng.uniform() < 0.05).collect();
+        let seeds = Mask::from_work_fn(mask.dims.map(|n| n - 2 * PAD), |w| is_seed[w]);
+        let seed_list: Vec<usize> = (0..mask.len()).filter(|&w| seeds.contains(w)).collect();
+        let reached = bfs(&mask, FOREGROUND, &seed_list, Connectivity::Six);
+        let found = mask.reachable_from(&seeds);
+        assert!((0..mask.len()).all(|w| found.contains(w) == reached[w]));
+    }
+}
+
+#[test]
+fn slice_holes_match_breadth_first_search_on_random_masks() {
+    for mask in random_masks() {
+        for axis in 0..3 {
+            let dims = mask.dims;
+            let mut want = mask.clone();
+            for s in PAD..dims[axis] - PAD {
+                // The slice as its own mask: voxels outside the slice become wall, so a 6-BFS
+                // from its margin is a 4-connected flood inside the slice.
+                let mut slice = mask.clone();
+                for w in 0..slice.len() {
+                    if slice.coordinates(w)[axis] != s {
+                        slice.data[w] = WALL;
+                    }
+                }
+                let mut c = [1, 1, 1];
+                c[axis] = s;
+                let start = c[0] + dims[0] * (c[1] + dims[1] * c[2]);
+                let reached = bfs(&slice, BACKGROUND, &[start], Connectivity::Six);
+                for w in 0..slice.len() {
+                    if slice.data[w] == BACKGROUND && !reached[w] {
+                        want.data[w] = FOREGROUND;
+                    }
+                }
+            }
+            let mut found = mask.clone();
+            found.fill_slice_holes(axis);
+            assert_eq!(found, want, "{dims:?} axis {axis}");
+        }
     }
 }

@@ -34,8 +34,7 @@ pub fn skin_mask(
     let probe = voxels(options.outside_probe_mm, volume);
     let mut closed = head.clone();
     closed.dilate(probe);
-    let outside_core = closed.outside();
-    let mut outside = Mask::from_work_fn(volume.dims, |w| outside_core[w]);
+    let mut outside = closed.outside();
     outside.dilate(probe);
     let before = head.count();
     head.set_where(|w| !outside.contains(w));
@@ -77,7 +76,7 @@ fn remove_attached_objects(head: &mut Mask, radius: usize) -> (usize, usize) {
     let mut leftover = head.clone();
     leftover.retain(|w| !core.contains(w));
     let attached = leftover.reachable_from(&objects);
-    head.retain(|w| !attached[w]);
+    head.retain(|w| !attached.contains(w));
     let (more, _) = head
         .keep_largest_component(Connectivity::Six)
         .unwrap_or((0, 0));

@@ -4,6 +4,7 @@
 use std::time::Instant;
 
 use glam::DVec3;
+use rayon::prelude::*;
 
 use super::mask::{Connectivity, Mask, PAD};
 use super::skin::thresholded;
@@ -30,16 +31,33 @@ pub struct Cut {
 pub fn automatic_cut_z(volume: &Volume, bone: &Mask) -> Option<f64> {
     let (axis, _) = volume.superior_axis();
     let n = volume.dims[axis];
-    let mut x_range = vec![(f64::INFINITY, f64::NEG_INFINITY); n];
     let affine = volume.world_from_voxel;
-    for w in 0..bone.len() {
-        if bone.contains(w) {
-            let c = bone.coordinates(w).map(|v| (v - PAD) as f64);
-            let x = affine.transform_point3(DVec3::from_array(c)).x;
-            let slice = &mut x_range[(c[axis]) as usize];
-            *slice = (slice.0.min(x), slice.1.max(x));
-        }
-    }
+    let empty = vec![(f64::INFINITY, f64::NEG_INFINITY); n];
+    let [wx, wy, _] = bone.dims;
+    // Per work-grid slab, then merged (min and max are exact, so the order does not matter).
+    let x_range = (0..bone.dims[2])
+        .into_par_iter()
+        .map(|k| {
+            let mut x_range = empty.clone();
+            for w in k * wx * wy..(k + 1) * wx * wy {
+                if bone.contains(w) {
+                    let c = bone.coordinates(w).map(|v| (v - PAD) as f64);
+                    let x = affine.transform_point3(DVec3::from_array(c)).x;
+                    let slice = &mut x_range[(c[axis]) as usize];
+                    *slice = (slice.0.min(x), slice.1.max(x));
+                }
+            }
+            x_range
+        })
+        .reduce(
+            || empty.clone(),
+            |a, b| {
+                a.iter()
+                    .zip(&b)
+                    .map(|(p, q)| (p.0.min(q.0), p.1.max(q.1)))
+                    .collect()
+            },
+        );
     let centre_z = |s: usize| {
         let mut c = volume.dims.map(|d| (d as f64 - 1.0) / 2.0);
         c[axis] = s as f64;
