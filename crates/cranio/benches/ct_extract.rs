@@ -13,7 +13,7 @@ use glam::DVec3;
 
 const DIMS: [usize; 3] = [512, 512, 300];
 const VOXEL_MM: [f64; 3] = [0.4, 0.4, 0.7];
-const RUNS: usize = 1;
+const RUNS: usize = 3;
 
 fn pool(threads: usize) -> rayon::ThreadPool {
     rayon::ThreadPoolBuilder::new()

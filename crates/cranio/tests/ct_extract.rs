@@ -3,7 +3,14 @@
 
 use cranio::ct::synthetic::{self, skin_distance, skull_distance, synthetic_head};
 use cranio::ct::{extract, ExtractError, ExtractOptions, Volume};
+use cranio::io::read_mesh;
+use cranio::io::volume::read_volume;
 use cranio::mesh::topology::{connected_components, edge_manifold_report, euler_characteristic};
+use cranio::phantom::{
+    built_in_template, write_dataset, CtOptions, DatasetOptions, TemplateOptions,
+};
+use cranio::procrustes::Similarity;
+use cranio::spatial::Bvh;
 use cranio::TriMesh;
 use glam::DVec3;
 
@@ -254,4 +261,87 @@ fn headsq_gives_one_skin_and_one_skull_component() {
     // The head fills most of the field of view: the skin's box spans most of the volume in x, y.
     let extent = result.skin.bounding_box().extent();
     assert!(extent.x > 150.0 && extent.y > 150.0, "{extent}");
+}
+
+/// RMS of the distances from `points` to the surface of `bvh`.
+fn rms_to(points: &[DVec3], bvh: &Bvh) -> f64 {
+    rms(points.iter().map(|&p| {
+        bvh.closest_point(p)
+            .map_or(f64::INFINITY, |hit| hit.distance)
+    }))
+}
+
+/// `cranio phantom --ct` end to end through the library: a one-subject dataset with a 2 mm CT
+/// (`ct/p001.nii.gz`), read back and extracted with the default pipeline; skin and skull are
+/// within one voxel (RMS, both directions, vertices to the other surface) of the truth.
+///
+/// Frames: the phantom synthesises the CT from the truth meshes posed by the pair's
+/// `scan_from_truth` (`truth/001/pose.json`), so the truth is compared after that pose. No
+/// restriction is needed: the phantom has no spine or table, its skin no airway (so the
+/// head-holder and airway steps remove nothing), and the whole truth skull and skin are compared.
+/// The phantom's frame is +y up (not RAS+ superior = +z), so the pipeline's axial steps run along
+/// the anterior axis: for this subject the automatic cut (z = −111.8) trims the rearmost ~7 mm of
+/// the occiput (truth z ≥ −119.5). Those truth vertices stay in the truth→extracted RMS, which
+/// is within the bound all the same.
+#[test]
+fn phantom_ct_skin_and_skull_are_within_a_voxel_of_the_truth() {
+    let voxel = 2.0;
+    let dir = tempfile::tempdir().unwrap();
+    let template = built_in_template(&TemplateOptions::coarse());
+    let options = DatasetOptions {
+        subjects: 1,
+        seed: 5,
+        ct: Some(CtOptions {
+            voxel,
+            ..CtOptions::default()
+        }),
+        ..DatasetOptions::default()
+    };
+    write_dataset(dir.path(), &template, &options, |_| {}).unwrap();
+    let read = |relative: &str| std::fs::read_to_string(dir.path().join(relative)).unwrap();
+    let dataset: serde_json::Value = serde_json::from_str(&read("dataset.json")).unwrap();
+    let (pair, truth) = (&dataset["pairs"][0], &dataset["truth"][0]);
+    let file = |v: &serde_json::Value| dir.path().join(v.as_str().unwrap());
+    let volume = read_volume(&file(&pair["ct"])).unwrap();
+    assert!(
+        (volume.voxel_size() - DVec3::splat(voxel))
+            .abs()
+            .max_element()
+            < 1e-4
+    );
+    let pose: Similarity = serde_json::from_str(&read(truth["pose"].as_str().unwrap())).unwrap();
+    let posed = |key: &str| {
+        read_mesh(&file(&truth[key]))
+            .unwrap()
+            .map_positions(|p| pose.apply(p))
+    };
+    let result = extract(&volume, &ExtractOptions::default()).unwrap();
+    assert_eq!(component_count(&result.skin), 1);
+    let z_range = |mesh: &TriMesh| {
+        let b = mesh.bounding_box();
+        (b.min.z, b.max.z)
+    };
+    println!(
+        "phantom: cut z {:?}, truth skull z {:?}, extracted skull z {:?}",
+        result.report.cut_z_mm,
+        z_range(&posed("skull")),
+        z_range(&result.skull)
+    );
+    for (name, mesh, truth) in [
+        ("skin", &result.skin, posed("skin")),
+        ("skull", &result.skull, posed("skull")),
+    ] {
+        let to_truth = rms_to(&mesh.positions, &Bvh::new(&truth));
+        let from_truth = rms_to(&truth.positions, &Bvh::new(mesh));
+        println!(
+            "phantom {name}: {} vertices, RMS to the truth {to_truth:.3} mm, truth to it \
+             {from_truth:.3} mm (voxel {voxel} mm)",
+            mesh.vertex_count()
+        );
+        assert!(to_truth < voxel, "{name}: RMS to the truth {to_truth} mm");
+        assert!(
+            from_truth < voxel,
+            "{name}: RMS from the truth {from_truth} mm"
+        );
+    }
 }

@@ -71,28 +71,22 @@ impl Mask {
         data.par_chunks_mut(nx * ny)
             .enumerate()
             .for_each(|(k, slab)| {
-                for j in 0..ny {
-                    for i in 0..nx {
-                        let is_wall = [i, j, k]
-                            .iter()
-                            .zip(dims)
-                            .any(|(&c, n)| c == 0 || c == n - 1);
-                        let is_volume = [i, j, k]
-                            .iter()
-                            .zip(dims)
-                            .all(|(&c, n)| c >= PAD && c < n - PAD);
-                        slab[i + nx * j] = if is_wall {
-                            WALL
-                        } else if is_volume {
-                            let q = (i - PAD)
-                                + volume_dims[0] * ((j - PAD) + volume_dims[1] * (k - PAD));
-                            if predicate(k * nx * ny + j * nx + i, q) {
-                                FOREGROUND
-                            } else {
-                                BACKGROUND
-                            }
-                        } else {
-                            BACKGROUND
+                let is_volume_slab = k >= PAD && k < nz - PAD;
+                for (j, row) in slab.chunks_mut(nx).enumerate() {
+                    if k == 0 || k == nz - 1 || j == 0 || j == ny - 1 {
+                        row.fill(WALL);
+                        continue;
+                    }
+                    row[0] = WALL;
+                    row[nx - 1] = WALL;
+                    if !is_volume_slab || j < PAD || j >= ny - PAD {
+                        continue;
+                    }
+                    let w = nx * (j + ny * k);
+                    let q = volume_dims[0] * ((j - PAD) + volume_dims[1] * (k - PAD));
+                    for (i, v) in row.iter_mut().enumerate().take(nx - PAD).skip(PAD) {
+                        if predicate(w + i, q + i - PAD) {
+                            *v = FOREGROUND;
                         }
                     }
                 }
@@ -317,122 +311,135 @@ impl Mask {
 
     /// Erosion by the diamond (6-neighbour, city-block) element of radius `steps`: foreground
     /// voxels within L1 distance `steps` of background (the margin counts as background) become
-    /// background. Equal to `steps` rounds of 6-neighbour erosion, in six sweeps.
+    /// background. `steps` rounds of 6-neighbour erosion on a bit-packed copy.
     pub fn erode(&mut self, steps: usize) {
         if steps == 0 {
             return;
         }
-        let distance = self.l1_distance(BACKGROUND, 1, steps);
-        let limit = steps.min(u16::MAX as usize - 1) as u16;
-        self.relabel(|w, v| v == FOREGROUND && distance[w] <= limit, BACKGROUND);
+        let kept = self.diamond_rounds(steps, false);
+        self.apply_bits(&kept, FOREGROUND, false, BACKGROUND);
     }
 
-    /// Dilation by the diamond element of radius `steps` (never into the margin). Equal to
-    /// `steps` rounds of 6-neighbour dilation, in six sweeps.
+    /// Dilation by the diamond element of radius `steps` (never into the margin): `steps` rounds
+    /// of 6-neighbour dilation on a bit-packed copy.
     pub fn dilate(&mut self, steps: usize) {
         if steps == 0 {
             return;
         }
-        let distance = self.l1_distance(FOREGROUND, PAD, steps);
-        let limit = steps.min(u16::MAX as usize - 1) as u16;
-        self.relabel(|w, v| v == BACKGROUND && distance[w] <= limit, FOREGROUND);
+        let grown = self.diamond_rounds(steps, true);
+        self.apply_bits(&grown, BACKGROUND, true, FOREGROUND);
     }
 
-    /// Sets volume voxels with `select(index, value)` to `to`.
-    fn relabel(&mut self, select: impl Fn(usize, u8) -> bool + Sync, to: u8) {
-        let dims = self.dims;
-        let slab = dims[0] * dims[1];
+    /// Words of 64 voxels per row of the bit-packed copies.
+    fn row_words(&self) -> usize {
+        self.dims[0].div_ceil(64)
+    }
+
+    /// The foreground as bits (bit `b` of a row's word `w` is voxel `x = 64·w + b`), one slab
+    /// per task.
+    fn foreground_bits(&self) -> Vec<u64> {
+        let [nx, ny, _] = self.dims;
+        let words = self.row_words();
+        let mut bits = vec![0u64; words * self.data.len() / nx];
+        bits.par_chunks_mut(words * ny)
+            .zip(self.data.par_chunks(nx * ny))
+            .for_each(|(plane, slab)| {
+                for (row_bits, row) in plane.chunks_mut(words).zip(slab.chunks(nx)) {
+                    for (word, voxels) in row_bits.iter_mut().zip(row.chunks(64)) {
+                        *word = voxels
+                            .iter()
+                            .enumerate()
+                            .fold(0, |acc, (b, &v)| acc | (u64::from(v == FOREGROUND) << b));
+                    }
+                }
+            });
+        bits
+    }
+
+    /// `steps` rounds of 6-neighbour dilation (`is_dilate`, restricted to the volume's voxels)
+    /// or erosion (everything outside the foreground counts as background) of the foreground
+    /// bits. Each round reads a slab and its two neighbours and writes the slab, in parallel.
+    fn diamond_rounds(&self, steps: usize, is_dilate: bool) -> Vec<u64> {
+        let [nx, ny, nz] = self.dims;
+        let words = self.row_words();
+        let plane = words * ny;
+        // The volume's x range [PAD, nx − PAD) as a row of bits.
+        let volume_row: Vec<u64> = (0..words)
+            .map(|w| {
+                (0..64).fold(0u64, |acc, b| {
+                    let x = 64 * w + b;
+                    acc | (u64::from(x >= PAD && x < nx - PAD) << b)
+                })
+            })
+            .collect();
+        let mut current = self.foreground_bits();
+        let mut next = vec![0u64; current.len()];
+        for _ in 0..steps {
+            next.par_chunks_mut(plane).enumerate().for_each(|(k, out)| {
+                if k < PAD || k >= nz - PAD {
+                    out.fill(0);
+                    return;
+                }
+                for j in 0..ny {
+                    let out_row = &mut out[j * words..(j + 1) * words];
+                    if j < PAD || j >= ny - PAD {
+                        out_row.fill(0);
+                        continue;
+                    }
+                    let row = |k: usize, j: usize| {
+                        let start = k * plane + j * words;
+                        &current[start..start + words]
+                    };
+                    let centre = row(k, j);
+                    let neighbours = [row(k, j - 1), row(k, j + 1), row(k - 1, j), row(k + 1, j)];
+                    for w in 0..words {
+                        let c = centre[w];
+                        // Voxel x − 1 and x + 1 moved onto x.
+                        let left = (c << 1) | if w > 0 { centre[w - 1] >> 63 } else { 0 };
+                        let right = (c >> 1)
+                            | if w + 1 < words {
+                                centre[w + 1] << 63
+                            } else {
+                                0
+                            };
+                        out_row[w] = if is_dilate {
+                            (neighbours
+                                .iter()
+                                .fold(c | left | right, |acc, n| acc | n[w]))
+                                & volume_row[w]
+                        } else {
+                            neighbours
+                                .iter()
+                                .fold(c & left & right, |acc, n| acc & n[w])
+                        };
+                    }
+                }
+            });
+            std::mem::swap(&mut current, &mut next);
+        }
+        current
+    }
+
+    /// Sets the volume voxels of class `from` whose bit equals `bit` to `to`.
+    fn apply_bits(&mut self, bits: &[u64], from: u8, bit: bool, to: u8) {
+        let [nx, ny, nz] = self.dims;
+        let words = self.row_words();
         self.data
-            .par_chunks_mut(slab)
+            .par_chunks_mut(nx * ny)
+            .zip(bits.par_chunks(words * ny))
             .enumerate()
-            .skip(PAD)
-            .take(dims[2] - 2 * PAD)
-            .for_each(|(k, values)| {
-                for j in PAD..dims[1] - PAD {
-                    for i in PAD..dims[0] - PAD {
-                        let local = i + dims[0] * j;
-                        if select(k * slab + local, values[local]) {
-                            values[local] = to;
+            .filter(|(k, _)| *k >= PAD && *k < nz - PAD)
+            .for_each(|(_, (slab, plane))| {
+                for j in PAD..ny - PAD {
+                    let row = &mut slab[j * nx..(j + 1) * nx];
+                    let row_bits = &plane[j * words..(j + 1) * words];
+                    for (x, v) in row.iter_mut().enumerate().take(nx - PAD).skip(PAD) {
+                        if *v == from && ((row_bits[x / 64] >> (x % 64)) & 1 == 1) == bit {
+                            *v = to;
                         }
                     }
                 }
             });
-    }
-
-    /// City-block (L1) distance, capped at `cap + 1`, from the voxels of class `source`, over the
-    /// box of voxels at least `inset` from the grid's faces (`PAD`: the volume; 1: the volume and
-    /// the background margin). Exact by separability: a forward and a backward sweep of
-    /// `d[i] = min(d[i], d[i∓1] + 1)` along x, then y, then z. Voxels outside the box keep the cap.
-    fn l1_distance(&self, source: u8, inset: usize, cap: usize) -> Vec<u16> {
-        let cap = (cap.min(u16::MAX as usize - 2) + 1) as u16;
-        let [nx, ny, nz] = self.dims;
-        let slab = nx * ny;
-        let inside = |c: usize, n: usize| c >= inset && c < n - inset;
-        let mut d: Vec<u16> = self
-            .data
-            .par_iter()
-            .enumerate()
-            .map(|(w, &v)| {
-                let (i, j, k) = (w % nx, (w / nx) % ny, w / slab);
-                if v == source && inside(i, nx) && inside(j, ny) && inside(k, nz) {
-                    0
-                } else {
-                    cap
-                }
-            })
-            .collect();
-        let (lo_x, hi_x) = (inset, nx - inset);
-        let (lo_y, hi_y) = (inset, ny - inset);
-        // x and y: lines inside each z-slab.
-        d.par_chunks_mut(slab)
-            .enumerate()
-            .filter(|(k, _)| inside(*k, nz))
-            .for_each(|(_, plane)| {
-                for j in lo_y..hi_y {
-                    let row = &mut plane[j * nx..(j + 1) * nx];
-                    for i in lo_x + 1..hi_x {
-                        row[i] = row[i].min(row[i - 1].saturating_add(1));
-                    }
-                    for i in (lo_x..hi_x - 1).rev() {
-                        row[i] = row[i].min(row[i + 1].saturating_add(1));
-                    }
-                }
-                for i in lo_x..hi_x {
-                    for j in lo_y + 1..hi_y {
-                        plane[i + j * nx] =
-                            plane[i + j * nx].min(plane[i + (j - 1) * nx].saturating_add(1));
-                    }
-                    for j in (lo_y..hi_y - 1).rev() {
-                        plane[i + j * nx] =
-                            plane[i + j * nx].min(plane[i + (j + 1) * nx].saturating_add(1));
-                    }
-                }
-            });
-        // z: slab against slab, each slab update split over rows.
-        let sweep = |d: &mut [u16], from: usize, to: usize| {
-            let (a, b) = if from < to {
-                let (head, tail) = d.split_at_mut(to * slab);
-                (&head[from * slab..(from + 1) * slab], &mut tail[..slab])
-            } else {
-                let (head, tail) = d.split_at_mut(from * slab);
-                (&tail[..slab], &mut head[to * slab..(to + 1) * slab])
-            };
-            b.par_chunks_mut(nx)
-                .zip(a.par_chunks(nx))
-                .for_each(|(target, previous)| {
-                    for (t, p) in target.iter_mut().zip(previous) {
-                        *t = (*t).min(p.saturating_add(1));
-                    }
-                });
-        };
-        for k in inset + 1..nz - inset {
-            sweep(&mut d, k - 1, k);
-        }
-        for k in (inset..nz - inset - 1).rev() {
-            sweep(&mut d, k + 1, k);
-        }
-        // Columns outside the x-y box started at the cap and z sweeps stay within a column.
-        d
     }
 
     /// The smallest work-grid box `[min, max]` (inclusive) holding every foreground voxel.

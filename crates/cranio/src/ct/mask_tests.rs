@@ -1,6 +1,36 @@
 use super::*;
 use crate::rng::Rng;
 
+/// The neighbours of grid index `q` on a grid of `dims` (x fastest), with explicit bounds checks.
+fn grid_neighbours(dims: [usize; 3], q: usize, connectivity: Connectivity) -> Vec<usize> {
+    let [nx, ny, nz] = dims;
+    let (i, j, k) = (
+        (q % nx) as i64,
+        ((q / nx) % ny) as i64,
+        (q / (nx * ny)) as i64,
+    );
+    let mut neighbours = Vec::new();
+    for dz in -1i64..=1 {
+        for dy in -1i64..=1 {
+            for dx in -1i64..=1 {
+                let order = dx.abs() + dy.abs() + dz.abs();
+                let is_neighbour = match connectivity {
+                    Connectivity::Six => order == 1,
+                    Connectivity::TwentySix => order >= 1,
+                };
+                let (x, y, z) = (i + dx, j + dy, k + dz);
+                let is_inside = (0..nx as i64).contains(&x)
+                    && (0..ny as i64).contains(&y)
+                    && (0..nz as i64).contains(&z);
+                if is_neighbour && is_inside {
+                    neighbours.push(x as usize + nx * (y as usize + ny * z as usize));
+                }
+            }
+        }
+    }
+    neighbours
+}
+
 /// Brute-force component sizes (sorted): repeated relaxation of labels to the minimum over
 /// neighbours until nothing changes, on volume coordinates with explicit bounds checks.
 fn brute_force_component_sizes(
@@ -8,44 +38,17 @@ fn brute_force_component_sizes(
     is_set: &[bool],
     connectivity: Connectivity,
 ) -> Vec<usize> {
-    let [nx, ny, nz] = dims;
     let mut label: Vec<usize> = (0..is_set.len()).collect();
     loop {
         let mut is_changed = false;
-        for k in 0..nz {
-            for j in 0..ny {
-                for i in 0..nx {
-                    let q = i + nx * (j + ny * k);
-                    if !is_set[q] {
-                        continue;
-                    }
-                    for dz in -1i64..=1 {
-                        for dy in -1i64..=1 {
-                            for dx in -1i64..=1 {
-                                let order = dx.abs() + dy.abs() + dz.abs();
-                                let is_neighbour = match connectivity {
-                                    Connectivity::Six => order == 1,
-                                    Connectivity::TwentySix => order >= 1,
-                                };
-                                let (x, y, z) = (i as i64 + dx, j as i64 + dy, k as i64 + dz);
-                                if !is_neighbour
-                                    || x < 0
-                                    || y < 0
-                                    || z < 0
-                                    || x >= nx as i64
-                                    || y >= ny as i64
-                                    || z >= nz as i64
-                                {
-                                    continue;
-                                }
-                                let r = x as usize + nx * (y as usize + ny * z as usize);
-                                if is_set[r] && label[r] < label[q] {
-                                    label[q] = label[r];
-                                    is_changed = true;
-                                }
-                            }
-                        }
-                    }
+        for q in 0..is_set.len() {
+            if !is_set[q] {
+                continue;
+            }
+            for r in grid_neighbours(dims, q, connectivity) {
+                if is_set[r] && label[r] < label[q] {
+                    label[q] = label[r];
+                    is_changed = true;
                 }
             }
         }
@@ -200,10 +203,16 @@ fn the_outside_reaches_around_a_solid_touching_the_volume_border() {
 
 #[test]
 fn morphology_matches_brute_force_city_block_balls() {
-    let dims = [9, 8, 7];
-    let mut rng = Rng::new(3);
+    check_morphology([9, 8, 7], 3, 0.2, &[1, 2, 3]);
+    // Work rows of 134 voxels span three words of the bit-packed copies.
+    check_morphology([130, 4, 3], 21, 0.08, &[1, 2, 5]);
+}
+
+/// Dilation and erosion of a random mask against brute-force city-block balls.
+fn check_morphology(dims: [usize; 3], seed: u64, density: f64, radii: &[usize]) {
+    let mut rng = Rng::new(seed);
     let is_set: Vec<bool> = (0..dims.iter().product::<usize>())
-        .map(|_| rng.uniform() < 0.2)
+        .map(|_| rng.uniform() < density)
         .collect();
     let coordinates = |q: usize| {
         [
@@ -213,7 +222,7 @@ fn morphology_matches_brute_force_city_block_balls() {
         ]
     };
     let l1 = |a: [usize; 3], b: [i64; 3]| (0..3).map(|i| (a[i] as i64 - b[i]).abs()).sum::<i64>();
-    for radius in [1usize, 2, 3] {
+    for &radius in radii {
         let r = radius as i64;
         let mut dilated = Mask::from_fn(dims, |q| is_set[q]);
         dilated.dilate(radius);
@@ -253,7 +262,6 @@ fn morphology_matches_brute_force_city_block_balls() {
 /// Plain breadth-first search over work-grid voxels equal to `class`, with explicit bounds
 /// checks: the voxels reached from `seeds`.
 fn bfs(mask: &Mask, class: u8, seeds: &[usize], connectivity: Connectivity) -> Vec<bool> {
-    let [nx, ny, nz] = mask.dims;
     let mut is_reached = vec![false; mask.len()];
     let mut queue = std::collections::VecDeque::new();
     for &s in seeds {
@@ -263,32 +271,10 @@ fn bfs(mask: &Mask, class: u8, seeds: &[usize], connectivity: Connectivity) -> V
         }
     }
     while let Some(w) = queue.pop_front() {
-        let [i, j, k] = mask.coordinates(w).map(|c| c as i64);
-        for dz in -1i64..=1 {
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let order = dx.abs() + dy.abs() + dz.abs();
-                    let is_neighbour = match connectivity {
-                        Connectivity::Six => order == 1,
-                        Connectivity::TwentySix => order >= 1,
-                    };
-                    let (x, y, z) = (i + dx, j + dy, k + dz);
-                    if !is_neighbour
-                        || x < 0
-                        || y < 0
-                        || z < 0
-                        || x >= nx as i64
-                        || y >= ny as i64
-                        || z >= nz as i64
-                    {
-                        continue;
-                    }
-                    let next = x as usize + nx * (y as usize + ny * z as usize);
-                    if !is_reached[next] && mask.data[next] == class {
-                        is_reached[next] = true;
-                        queue.push_back(next);
-                    }
-                }
+        for next in grid_neighbours(mask.dims, w, connectivity) {
+            if !is_reached[next] && mask.data[next] == class {
+                is_reached[next] = true;
+                queue.push_back(next);
             }
         }
     }
