@@ -370,10 +370,10 @@ fn outside_cavities_and_reach_match_breadth_first_search_on_random_masks() {
         let margin = mask.dims[0] * mask.dims[1] + mask.dims[0] + 1;
         let outside = bfs(&mask, BACKGROUND, &[margin], Connectivity::Six);
         let found = mask.outside();
-        for w in 0..mask.len() {
+        for (w, &is_outside) in outside.iter().enumerate() {
             assert_eq!(
                 found.contains(w),
-                outside[w] && is_volume_voxel(&mask, w),
+                is_outside && is_volume_voxel(&mask, w),
                 "{:?} outside at {w}",
                 mask.dims
             );
@@ -428,8 +428,8 @@ fn slice_holes_match_breadth_first_search_on_random_masks() {
                 c[axis] = s;
                 let start = c[0] + dims[0] * (c[1] + dims[1] * c[2]);
                 let reached = bfs(&slice, BACKGROUND, &[start], Connectivity::Six);
-                for w in 0..slice.len() {
-                    if slice.data[w] == BACKGROUND && !reached[w] {
+                for (w, &is_reached) in reached.iter().enumerate() {
+                    if slice.data[w] == BACKGROUND && !is_reached {
                         want.data[w] = FOREGROUND;
                     }
                 }
