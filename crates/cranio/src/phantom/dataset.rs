@@ -130,21 +130,37 @@ pub fn write_template(dir: &Path, template: &TemplatePair) -> Result<Value, Phan
         write_text_atomic(&dir.join(&relative), &lines(indices))?;
         masks.insert(name.clone(), json!(relative));
     }
-    write_text_atomic(
-        &dir.join("template/skull.landmarks.json"),
-        &landmarks_json(&template.skull_landmarks),
+    let skull_landmarks = write_landmarks(
+        dir,
+        "template/skull.landmarks.json",
+        &template.skull_landmarks,
     )?;
-    write_text_atomic(
-        &dir.join("template/skin.landmarks.json"),
-        &landmarks_json(&template.skin_landmarks),
+    let skin_landmarks = write_landmarks(
+        dir,
+        "template/skin.landmarks.json",
+        &template.skin_landmarks,
     )?;
     Ok(json!({
         "skull": "template/skull.ply",
         "skin": "template/skin.ply",
         "masks": masks,
-        "skull_landmarks": "template/skull.landmarks.json",
-        "skin_landmarks": "template/skin.landmarks.json",
+        "skull_landmarks": skull_landmarks,
+        "skin_landmarks": skin_landmarks,
     }))
+}
+
+/// Writes a landmark file unless there are none (a user template without landmarks: the
+/// dataset then says `null` and registration aligns automatically).
+fn write_landmarks(
+    dir: &Path,
+    relative: &str,
+    landmarks: &[Landmark],
+) -> Result<Option<String>, PhantomError> {
+    if landmarks.is_empty() {
+        return Ok(None);
+    }
+    write_text_atomic(&dir.join(relative), &landmarks_json(landmarks))?;
+    Ok(Some(relative.to_owned()))
 }
 
 /// The dataset entries and statistics of one written subject.
@@ -155,16 +171,18 @@ struct Written {
     has_calvaria_cut: bool,
 }
 
-/// Writes a scan (PLY with f32 coordinates, as scanners do) and its landmarks.
-fn write_scan(dir: &Path, mesh_path: &str, scan: &Scan) -> Result<String, PhantomError> {
+/// Writes a scan (PLY with f32 coordinates, as scanners do) and its landmarks (if any).
+fn write_scan(dir: &Path, mesh_path: &str, scan: &Scan) -> Result<Option<String>, PhantomError> {
     let single = WriteOptions {
         precision: Precision::F32,
         ..WriteOptions::default()
     };
     write_mesh_with(&dir.join(mesh_path), &scan.mesh, &single)?;
-    let landmarks = mesh_path.replace(".ply", ".landmarks.json");
-    write_text_atomic(&dir.join(&landmarks), &landmarks_json(&scan.landmarks))?;
-    Ok(landmarks)
+    write_landmarks(
+        dir,
+        &mesh_path.replace(".ply", ".landmarks.json"),
+        &scan.landmarks,
+    )
 }
 
 /// Regions for the spread report: name and template-frame point (built-in frame); each region is
