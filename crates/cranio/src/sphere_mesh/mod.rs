@@ -92,8 +92,8 @@ pub struct SphereMesh {
     primitives: Primitives,
     /// Skull face (wedges) or vertex (spheres) index of each primitive.
     sources: Vec<u32>,
-    /// Bounding sphere `(centre, radius)` of each primitive: a leaf-level lower bound.
-    bounding: Vec<(DVec3, f64)>,
+    /// A cheap lower bound of each primitive's distance ([`Bound`]).
+    bounding: Vec<Bound>,
     bvh: SphereBvh,
     bounds: Aabb,
 }
@@ -126,10 +126,15 @@ impl SphereMesh {
             .iter()
             .map(|w| {
                 let centre = (w.corners[0] + w.corners[1] + w.corners[2]) / 3.0;
-                let reach = (0..3)
-                    .map(|k| (w.corners[k] - centre).length() + w.radii[k])
+                let spread = (0..3)
+                    .map(|k| (w.corners[k] - centre).length())
                     .fold(0.0, f64::max);
-                (centre, reach)
+                Bound {
+                    centre,
+                    normal: w.skeleton_normal(),
+                    spread,
+                    radius: max3(w.radii),
+                }
             })
             .collect();
         let boxes: Vec<(Aabb, f64)> = wedges
@@ -167,7 +172,15 @@ impl SphereMesh {
             .iter()
             .map(|&(c, r)| (Aabb::from_points(&[c]), r))
             .collect();
-        let bounding = spheres.clone();
+        let bounding = spheres
+            .iter()
+            .map(|&(centre, radius)| Bound {
+                centre,
+                normal: DVec3::ZERO,
+                spread: 0.0,
+                radius,
+            })
+            .collect();
         Ok(Self::assemble(
             Primitives::Spheres(spheres),
             sources,
@@ -179,7 +192,7 @@ impl SphereMesh {
     fn assemble(
         primitives: Primitives,
         sources: Vec<u32>,
-        bounding: Vec<(DVec3, f64)>,
+        bounding: Vec<Bound>,
         boxes: &[(Aabb, f64)],
     ) -> Self {
         let bounds = boxes
@@ -240,8 +253,7 @@ impl SphereMesh {
 
     #[inline]
     fn pruned_distance(&self, k: u32, x: DVec3, best: f64) -> Option<f64> {
-        let (centre, reach) = self.bounding[k as usize];
-        if (x - centre).length() - reach >= best {
+        if self.bounding[k as usize].lower_bound(x) >= best {
             return None;
         }
         Some(self.primitive_closest(k, x).distance)
@@ -262,6 +274,35 @@ impl SphereMesh {
         {
             Some((d, _)) => d.max(-band),
             None => band,
+        }
+    }
+
+    /// [`Self::signed_distance_clamped`] starting from primitive `hint` (e.g. a neighbouring
+    /// query's answer, which makes the BVH search prune much more): `(value, primitive)`, the
+    /// value exact when in `(−band, band)`, else `≥ band` or `−band`; the primitive attaining it
+    /// when one is below `band`.
+    pub(crate) fn clamped_with_hint(
+        &self,
+        x: DVec3,
+        band: f64,
+        hint: Option<u32>,
+    ) -> (f64, Option<u32>) {
+        let (mut best, mut best_primitive) = (band, None);
+        if let Some(k) = hint {
+            let d = self.primitive_closest(k, x).distance;
+            if d < best {
+                (best, best_primitive) = (d, Some(k));
+            }
+            if best < -band {
+                return (-band, best_primitive);
+            }
+        }
+        match self
+            .bvh
+            .nearest(x, best, -band, |k, b| self.pruned_distance(k, x, b))
+        {
+            Some((d, k)) => (d.max(-band), Some(k)),
+            None => (best.max(-band), best_primitive),
         }
     }
 
@@ -292,6 +333,32 @@ impl SphereMesh {
             point: hit.center + hit.radius * normal,
             normal,
         })
+    }
+}
+
+/// A primitive's skeleton inside the disc of radius `spread` around `centre` in the plane through
+/// it with unit `normal` (zero when degenerate or a sphere: then the ball of radius `spread`), its
+/// radii ≤ `radius`.
+#[derive(Clone, Copy, Debug)]
+struct Bound {
+    centre: DVec3,
+    normal: DVec3,
+    spread: f64,
+    radius: f64,
+}
+
+impl Bound {
+    /// `≤` the primitive's signed distance at `x`: with `h` the height of `x` over the plane and
+    /// `ρ` its in-plane distance from the centre, every skeleton point is at least
+    /// `√(max(ρ − spread, 0)² + h²)` away from `x`.
+    #[inline]
+    fn lower_bound(&self, x: DVec3) -> f64 {
+        let v = x - self.centre;
+        let h = v.dot(self.normal);
+        let h2 = h * h;
+        let rho = (v.length_squared() - h2).max(0.0).sqrt();
+        let lateral = (rho - self.spread).max(0.0);
+        (lateral * lateral + h2).sqrt() - self.radius
     }
 }
 

@@ -1,11 +1,18 @@
 //! The offset surface of a [`SphereMesh`]: Eq. (1) on a regular grid, then marching cubes (§4.1).
 //!
 //! Pruning ([`Pruning::NarrowBand`], the default): marching cubes only needs exact values near
-//! the zero set and the sign elsewhere. The SDF is 1-Lipschitz, so the grid is visited in blocks
-//! of 4³ samples: one clamped query at the block centre with band `b + h` (`b` = band, `h` = the
-//! block's half diagonal) proves the whole block outside (value `b`) or inside (`−b`) when its
-//! answer is `±(b + h)`; other blocks evaluate each sample clamped to `±b`. Every clamped query
-//! skips wedges whose sphere-swept box bound is `≥ b` ([`SphereMesh::signed_distance_clamped`]).
+//! the zero set and the sign elsewhere. The SDF is 1-Lipschitz (a minimum of 1-Lipschitz
+//! functions), so a sign-change edge has both samples within one voxel of zero: a band
+//! `b ≥ 1` voxel gives the same surface as the exact evaluation (default 1.25 voxels, the
+//! margin absorbs rounding). The grid is visited as an octree of blocks (8³ samples, split in
+//! halves down to single samples): a block of centre `c` and half diagonal `h` is filled with
+//! `±b` when its parent's exact value `d_p` at `c_p` proves it (`|d_p| − ‖c − c_p‖ − h ≥ b`),
+//! else one clamped query at `c` with band `b + h` either proves it or gives an exact value `d`
+//! that certifies its children; single samples are evaluated clamped to `±b`. Each query starts
+//! from the parent's closest primitive (a tight initial best, so the BVH prunes most wedges),
+//! and every clamped query skips primitives whose bound is `≥` the band
+//! ([`SphereMesh::signed_distance_clamped`]; the per-wedge bound is the distance to the disc
+//! holding the skeleton minus the largest radius).
 //! [`Pruning::Exact`] evaluates the exact SDF at every sample through the BVH, and
 //! [`Pruning::None`] scans all wedges at every sample (the paper's 19.5 min baseline).
 //!
@@ -22,7 +29,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 use std::collections::VecDeque;
 
-const BLOCK: usize = 4;
+const BLOCK: usize = 8;
 
 /// How the grid samples are evaluated.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -53,7 +60,7 @@ impl Default for OffsetOptions {
     fn default() -> Self {
         Self {
             voxel: 2.0,
-            band_voxels: 2.0,
+            band_voxels: 1.25,
             pruning: Pruning::NarrowBand,
             is_outer_only: true,
         }
@@ -119,47 +126,121 @@ pub fn sample_grid(sphere_mesh: &SphereMesh, options: &OffsetOptions) -> (Grid, 
                     evaluated += slab.len();
                 }
                 Pruning::NarrowBand => {
+                    let mut octree = Octree {
+                        sphere_mesh,
+                        band,
+                        origin: position(0, 0, z0),
+                        voxel,
+                        row: dims[0],
+                        plane,
+                        slab,
+                        evaluated: 0,
+                    };
                     for y0 in (0..dims[1]).step_by(BLOCK) {
                         for x0 in (0..dims[0]).step_by(BLOCK) {
-                            let extent = [BLOCK.min(dims[0] - x0), BLOCK.min(dims[1] - y0), layers];
-                            let half = DVec3::new(
-                                (extent[0] - 1) as f64,
-                                (extent[1] - 1) as f64,
-                                (extent[2] - 1) as f64,
-                            ) * (0.5 * voxel);
-                            let centre = position(x0, y0, z0) + half;
-                            let reach = band + half.length();
-                            let d = sphere_mesh.signed_distance_clamped(centre, reach);
-                            let fill = if d >= reach {
-                                Some(band as f32)
-                            } else if d <= -reach {
-                                Some(-band as f32)
-                            } else {
-                                None
-                            };
-                            for dz in 0..extent[2] {
-                                for dy in 0..extent[1] {
-                                    let row = dz * plane + (y0 + dy) * dims[0] + x0;
-                                    for dx in 0..extent[0] {
-                                        slab[row + dx] = match fill {
-                                            Some(v) => v,
-                                            None => {
-                                                evaluated += 1;
-                                                let p = position(x0 + dx, y0 + dy, z0 + dz);
-                                                sphere_mesh.signed_distance_clamped(p, band) as f32
-                                            }
-                                        };
-                                    }
-                                }
-                            }
+                            let hi = [(x0 + BLOCK).min(dims[0]), (y0 + BLOCK).min(dims[1]), layers];
+                            octree.visit([x0, y0, 0], hi, None);
                         }
                     }
+                    evaluated += octree.evaluated;
                 }
             }
             evaluated
         })
         .sum();
     (Grid::new(origin, spacing, dims, values), evaluated)
+}
+
+/// The recursive block classification of one slab of [`BLOCK`] grid layers (see the module docs).
+struct Octree<'a, 's> {
+    sphere_mesh: &'a SphereMesh,
+    band: f64,
+    /// Position of the slab's sample `(0, 0, 0)`.
+    origin: DVec3,
+    voxel: f64,
+    row: usize,
+    plane: usize,
+    slab: &'s mut [f32],
+    evaluated: usize,
+}
+
+/// An exact SDF value `d` at `centre` with the primitive attaining it: by 1-Lipschitz continuity
+/// `|sdf(x) − d| ≤ ‖x − centre‖` everywhere.
+#[derive(Clone, Copy)]
+struct Certificate {
+    centre: DVec3,
+    value: f64,
+    primitive: u32,
+}
+
+impl Octree<'_, '_> {
+    fn fill(&mut self, lo: [usize; 3], hi: [usize; 3], value: f32) {
+        for z in lo[2]..hi[2] {
+            for y in lo[1]..hi[1] {
+                let row = z * self.plane + y * self.row;
+                self.slab[row + lo[0]..row + hi[0]].fill(value);
+            }
+        }
+    }
+
+    /// Samples `lo..hi` (slab coordinates, `hi` exclusive): filled with `±band` when a bound
+    /// proves them all outside the band, else split in up to 8 children; single samples are
+    /// evaluated, clamped to `±band`.
+    fn visit(&mut self, lo: [usize; 3], hi: [usize; 3], parent: Option<Certificate>) {
+        let band = self.band;
+        let first = self.origin + self.voxel * DVec3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64);
+        let half = DVec3::new(
+            (hi[0] - lo[0] - 1) as f64,
+            (hi[1] - lo[1] - 1) as f64,
+            (hi[2] - lo[2] - 1) as f64,
+        ) * (0.5 * self.voxel);
+        let centre = first + half;
+        let h = half.length();
+        // The parent's exact value bounds every sample here.
+        let mut hint = None;
+        if let Some(p) = parent {
+            let reach = (centre - p.centre).length() + h;
+            if p.value - reach >= band {
+                return self.fill(lo, hi, band as f32);
+            }
+            if p.value + reach <= -band {
+                return self.fill(lo, hi, -band as f32);
+            }
+            hint = Some(p.primitive);
+        }
+        let cutoff = band + h;
+        let (d, primitive) = self.sphere_mesh.clamped_with_hint(centre, cutoff, hint);
+        if h == 0.0 {
+            self.evaluated += 1;
+            self.slab[lo[2] * self.plane + lo[1] * self.row + lo[0]] = d.clamp(-band, band) as f32;
+            return;
+        }
+        let Some(primitive) = primitive.filter(|_| d.abs() < cutoff) else {
+            return self.fill(lo, hi, band.copysign(d) as f32);
+        };
+        let certificate = Certificate {
+            centre,
+            value: d,
+            primitive,
+        };
+        let mid: [usize; 3] = std::array::from_fn(|k| lo[k] + (hi[k] - lo[k]).div_ceil(2));
+        for child in 0..8 {
+            let mut a = lo;
+            let mut b = hi;
+            let mut is_empty = false;
+            for k in 0..3 {
+                if child >> k & 1 == 0 {
+                    b[k] = mid[k];
+                } else {
+                    a[k] = mid[k];
+                }
+                is_empty |= a[k] >= b[k];
+            }
+            if !is_empty {
+                self.visit(a, b, Some(certificate));
+            }
+        }
+    }
 }
 
 /// Sets every outside sample (value ≥ 0) that is not connected to the grid border through outside
