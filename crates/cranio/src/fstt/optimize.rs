@@ -16,6 +16,10 @@
 //! current `Δr`. After each solve radii are kept at or above the floor so that the energy of the
 //! fixed correspondence set never increases (clamp, or the longest feasible step towards the
 //! unconstrained minimiser, whichever is lower; both are ≤ the previous energy by convexity).
+//!
+//! Speed (same correspondences as an unbounded search): the sphere-mesh search is bounded by
+//! rule 1 ([`SphereMesh::closest_within`], warm-started from the previous round's primitive of
+//! each skin vertex), and rule 4's skin query is bounded by `‖p − s‖` (`p` is on the skin).
 
 use super::{outer_faces, FsttError};
 use crate::laplace::{laplacian_triplets, mixed_voronoi_areas};
@@ -341,6 +345,8 @@ pub fn optimize_radii(
     let mut r = initial_unknowns.clone();
     let mut target = system.apply_delta(&initial_unknowns);
     let mut states = Vec::new();
+    // Previous round's closest primitive per skin vertex: a warm start for the next search.
+    let mut hints = vec![None; skin.vertex_count()];
     for (stage, &lambda) in options.lambda_schedule.iter().enumerate() {
         if stage > 0 {
             target = system.apply_delta(&r);
@@ -348,7 +354,7 @@ pub fn optimize_radii(
         let mut previous = None;
         for iteration in 0..options.max_iterations {
             let full = system.full_radii(&r, skull.vertex_count());
-            let rows = context.correspondences(&full, &system.unknown_of, options)?;
+            let rows = context.correspondences(&mut hints, &full, &system.unknown_of, options)?;
             let energy_of = |system: &System, x: &[f64]| {
                 system.energy(
                     &rows,
@@ -484,9 +490,20 @@ impl<'a> Context<'a> {
         }
     }
 
+    /// Rule 4: the skin point closest to `s` is within `max` of the skin vertex `p`. The search is
+    /// bounded by `‖p − s‖` (`p` itself is on the skin), which gives the same closest point.
+    fn symmetric_ok(&self, p: DVec3, s: DVec3, max: f64) -> bool {
+        let reach = (p - s).length() * (1.0 + 1e-9) + 1e-9;
+        self.skin_bvh
+            .closest_point_within(s, reach)
+            .or_else(|| self.skin_bvh.closest_point(s))
+            .is_some_and(|q| (q.point - p).length() <= max)
+    }
+
     /// Pruned correspondences (rules 1–5 of §4.2) as linear rows, in skin-vertex order.
     fn correspondences(
         &self,
+        hints: &mut [Option<u32>],
         radii: &[f64],
         unknown_of: &[usize],
         options: &OptimizeOptions,
@@ -501,27 +518,29 @@ impl<'a> Context<'a> {
         let rules = options.pruning;
         let cos_normal = rules.max_normal_angle.to_radians().cos();
         let cos_skeleton = rules.max_skeleton_angle.to_radians().cos();
-        let candidates: Vec<Option<(u32, [f64; 3], f64)>> =
-            self.skin
-                .positions
-                .par_iter()
-                .zip(self.skin_normals.par_iter())
-                .map(|(&p, &n_p)| {
-                    let hit = sphere_mesh.closest(p)?;
-                    let face = hit.source as usize;
-                    let keep = (p - hit.point).length() <= rules.max_distance
-                        && (n_p == DVec3::ZERO || n_p.dot(hit.normal) >= cos_normal)
-                        && hit.normal.dot(self.face_normals[face]) >= cos_skeleton
-                        && self.skin_bvh.closest_point(hit.point).is_some_and(|q| {
-                            (q.point - p).length() <= rules.max_symmetric_distance
-                        });
-                    keep.then_some((
-                        hit.source,
-                        hit.hit.barycentric,
-                        (p - hit.hit.center).length(),
-                    ))
-                })
-                .collect();
+        let candidates: Vec<Option<(u32, [f64; 3], f64)>> = self
+            .skin
+            .positions
+            .par_iter()
+            .zip(self.skin_normals.par_iter())
+            .zip(hints.par_iter_mut())
+            .map(|((&p, &n_p), hint)| {
+                // Rule 1 inside the search: only hits within `max_distance` are found.
+                let hit = sphere_mesh.closest_within(p, rules.max_distance, *hint);
+                *hint = hit.map(|h| h.primitive);
+                let hit = hit?;
+                let face = hit.source as usize;
+                let keep = (p - hit.point).length() <= rules.max_distance
+                    && (n_p == DVec3::ZERO || n_p.dot(hit.normal) >= cos_normal)
+                    && hit.normal.dot(self.face_normals[face]) >= cos_skeleton
+                    && self.symmetric_ok(p, hit.point, rules.max_symmetric_distance);
+                keep.then_some((
+                    hit.source,
+                    hit.hit.barycentric,
+                    (p - hit.hit.center).length(),
+                ))
+            })
+            .collect();
         let mut count = vec![0u32; self.skull.faces.len()];
         for (f, _, _) in candidates.iter().flatten() {
             count[*f as usize] += 1;

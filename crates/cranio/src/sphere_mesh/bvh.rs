@@ -3,7 +3,10 @@
 //! Each primitive is given by the axis-aligned box of its skeleton and its largest radius; a node
 //! stores the union box and the largest radius below it, so `‖x − box‖ − max_radius` is a lower
 //! bound of the signed distance from `x` to everything in the node (every skeleton point is in the
-//! box, every radius ≤ max_radius). Queries are depth-first, nearer child first, pruned by that
+//! box, every radius ≤ max_radius). A node also stores the union of its primitives' boxes each
+//! grown by its own radius, which holds every primitive's volume: outside it, the distance to it
+//! is a (much tighter) lower bound, since a sphere-swept primitive's signed distance is the
+//! Euclidean distance to its volume there. Queries are depth-first, nearer child first, pruned by that
 //! bound against the best distance so far (and by a caller's cutoff). The same tree answers ray
 //! casts (slab test on the boxes) for primitives without radius.
 
@@ -17,6 +20,9 @@ struct Node {
     min: DVec3,
     max: DVec3,
     max_radius: f64,
+    /// Union of the primitives' skeleton boxes each grown by its own radius.
+    grown_min: DVec3,
+    grown_max: DVec3,
     /// Leaf: first slot in `order`; inner: index of the right child (the left one is next).
     first: u32,
     /// Leaf: primitive count (> 0); inner: 0.
@@ -27,7 +33,15 @@ impl Node {
     #[inline]
     fn lower_bound(&self, x: DVec3) -> f64 {
         let d = (self.min - x).max(x - self.max).max(DVec3::ZERO);
-        d.length() - self.max_radius
+        let bound = d.length() - self.max_radius;
+        let outside = (self.grown_min - x)
+            .max(x - self.grown_max)
+            .max(DVec3::ZERO);
+        if outside != DVec3::ZERO {
+            // Outside every primitive: the distance to the grown box bounds each one's distance.
+            return bound.max(outside.length());
+        }
+        bound
     }
 
     /// Entry parameter of the ray `o + t·d` (`inv = 1/d`) into the box, if it enters before `t_max`.
@@ -68,9 +82,11 @@ impl SphereBvh {
         let mut bounds = Aabb::EMPTY;
         let mut centres = Aabb::EMPTY;
         let mut max_radius = 0.0f64;
+        let mut grown = Aabb::EMPTY;
         for &p in slots.iter() {
             let (b, r) = primitives[p as usize];
             bounds = bounds.union(b);
+            grown = grown.union(b.expanded(r));
             centres = centres.including(b.center());
             max_radius = max_radius.max(r);
         }
@@ -79,6 +95,8 @@ impl SphereBvh {
             min: bounds.min,
             max: bounds.max,
             max_radius,
+            grown_min: grown.min,
+            grown_max: grown.max,
             first: offset as u32,
             count: slots.len() as u32,
         });

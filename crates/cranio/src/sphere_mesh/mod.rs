@@ -76,6 +76,8 @@ enum Primitives {
 /// The closest point of a sphere-mesh to a query.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SphereMeshHit {
+    /// Index of the primitive in this sphere-mesh (a hint for [`SphereMesh::closest_within`]).
+    pub primitive: u32,
     /// Primitive index: for wedges the skull face index, for spheres the skull vertex index.
     pub source: u32,
     /// Minimiser on that primitive (for spheres: barycentric `[1, 0, 0]`).
@@ -321,18 +323,54 @@ impl SphereMesh {
             .nearest(x, f64::INFINITY, f64::NEG_INFINITY, |k, best| {
                 self.pruned_distance(k, x, best)
             })?;
+        Some(self.hit(k, x))
+    }
+
+    /// [`Self::closest`] when the closest sphere-mesh point is at most `max_distance` from `x`
+    /// (`|Eq. (1)| ≤ max_distance`), else `None`; the same hit as [`Self::closest`] (same
+    /// traversal order, only primitives provably farther than `max_distance` are skipped), much
+    /// cheaper for queries far outside or deep inside. `hint` (a primitive index, e.g. the
+    /// previous answer for the same query) is evaluated first, which tightens the search; on an
+    /// exact tie the hint wins.
+    pub fn closest_within(
+        &self,
+        x: DVec3,
+        max_distance: f64,
+        hint: Option<u32>,
+    ) -> Option<SphereMeshHit> {
+        let mut best = (max_distance.next_up(), None);
+        if let Some(k) = hint.filter(|&k| (k as usize) < self.len()) {
+            let d = self.primitive_closest(k, x).distance;
+            if d < -max_distance {
+                return None;
+            }
+            if d < best.0 {
+                best = (d, Some(k));
+            }
+        }
+        let (d, k) = match self.bvh.nearest(x, best.0, -max_distance, |k, b| {
+            self.pruned_distance(k, x, b)
+        }) {
+            Some(found) => found,
+            None => (best.0, best.1?),
+        };
+        (d.abs() <= max_distance).then(|| self.hit(k, x))
+    }
+
+    fn hit(&self, k: u32, x: DVec3) -> SphereMeshHit {
         let hit = self.primitive_closest(k, x);
         let fallback = match &self.primitives {
             Primitives::Wedges(w) => w[k as usize].skeleton_normal(),
             Primitives::Spheres(_) => DVec3::Z,
         };
         let normal = hit.normal(x, fallback);
-        Some(SphereMeshHit {
+        SphereMeshHit {
+            primitive: k,
             source: self.sources[k as usize],
             hit,
             point: hit.center + hit.radius * normal,
             normal,
-        })
+        }
     }
 }
 
