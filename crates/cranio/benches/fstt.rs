@@ -3,11 +3,12 @@
 //! 2 mm for the initial and the optimised radii and the union of spheres, and the RMS distance
 //! from the mean skin's face region to each offset.
 //!
-//! `cargo bench -p cranio --bench fstt`. RMS: distance from offset vertices to the skin surface,
+//! `cargo bench -p cranio --bench fstt`. RMS (offset → skin): distance from offset vertices to the skin surface,
 //! on the face region, outer sheet only (offset normal pointing away from the skull centroid; the
 //! open outer region's offset also has an inner sheet inside the bone). Face region: anterior of the skin's
 //! bounding-box centre (`z > centre.z`, the frame is +y up, +z anterior) and below its top 20 %
-//! (`y < min.y + 0.8·extent.y`, no scalp). Timings: outer region, initial radii, Eq. 2
+//! (`y < min.y + 0.8·extent.y`, no scalp). RMS (skin → offset): from the face region's skin
+//! vertices with bone within 20 mm to the offset. Timings: outer region, initial radii, Eq. 2
 //! optimisation (target ≤ 2 s; paper ≈ 30 s), beside the initial radii as the baseline.
 
 use cranio::fstt::{initial_radii, optimize_radii, outer_region, OptimizeOptions};
@@ -29,6 +30,32 @@ fn face_rms(skin: &TriMesh, offset: &TriMesh, skull_centre: cranio::DVec3) -> (f
             p.z > centre.z && p.y < bounds.min.y + 0.8 * extent.y && n.dot(**p - skull_centre) > 0.0
         })
         .map(|(p, _)| bvh.closest_point(*p).map_or(f64::NAN, |h| h.distance))
+        .collect();
+    let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
+    (rms, d.len() as f64)
+}
+
+/// The other direction: RMS distance from the skin's face vertices with bone within 20 mm (no
+/// nose tip, lips or cheeks over the open mouth) to the offset, and the count. Unlike the offset
+/// → skin figure it is not dominated by the offset's inner sheets (inside the nasal cavity, the
+/// orbits), which face outward too.
+fn face_rms_from_skin(skin: &TriMesh, offset: &TriMesh, skull: &TriMesh) -> (f64, f64) {
+    let bounds = skin.bounding_box();
+    let (centre, extent) = (bounds.center(), bounds.extent());
+    let (offset_bvh, skull_bvh) = (Bvh::new(offset), Bvh::new(skull));
+    let d: Vec<f64> = skin
+        .positions
+        .iter()
+        .filter(|p| {
+            p.z > centre.z
+                && p.y < bounds.min.y + 0.8 * extent.y
+                && skull_bvh.closest_point_within(**p, 20.0).is_some()
+        })
+        .map(|p| {
+            offset_bvh
+                .closest_point(*p)
+                .map_or(f64::NAN, |h| h.distance)
+        })
         .collect();
     let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
     (rms, d.len() as f64)
@@ -113,6 +140,9 @@ fn main() {
     for (label, sm) in &cases {
         let offset = offset_surface(sm, &offset_options).mesh;
         let (rms, n) = face_rms(&skin, &offset, skull.centroid());
-        println!("  RMS face skin → offset at 2 mm, {label:<36} {rms:.3} mm ({n} offset vertices)");
+        let (back, m) = face_rms_from_skin(&skin, &offset, &skull);
+        println!(
+            "  RMS face, offset at 2 mm, {label:<34} offset → skin {rms:.3} mm ({n} v), skin → offset {back:.3} mm ({m} v)"
+        );
     }
 }

@@ -338,7 +338,9 @@ impl SphereMesh {
         max_distance: f64,
         hint: Option<u32>,
     ) -> Option<SphereMeshHit> {
-        let mut best = (max_distance.next_up(), None);
+        // Just above `max_distance`, so that a hit at exactly `max_distance` is found.
+        let cutoff = max_distance + max_distance.abs() * f64::EPSILON + f64::MIN_POSITIVE;
+        let mut best = (cutoff, None);
         if let Some(k) = hint.filter(|&k| (k as usize) < self.len()) {
             let d = self.primitive_closest(k, x).distance;
             if d < -max_distance {

@@ -138,6 +138,18 @@ fn pruned_clamped_and_closest_queries_match_linear_scan() {
             }
             let hit = sm.closest(x).unwrap();
             assert_eq!(hit.hit.distance, exact);
+            let hint = rng.below(sm.len()) as u32;
+            assert_eq!(sm.clamped_with_hint(x, band, Some(hint)).0, clamped);
+            for max in [1.0, 8.0] {
+                let within = sm.closest_within(x, max, None);
+                let hinted = sm.closest_within(x, max, Some(hint));
+                if exact.abs() <= max {
+                    assert_eq!(within, Some(hit));
+                    assert_eq!(hinted.map(|h| h.hit.distance), Some(exact));
+                } else {
+                    assert!(within.is_none() && hinted.is_none(), "{exact} beyond {max}");
+                }
+            }
             if exact > 1e-6 {
                 // s lies on the zero set: it is at distance ≈ 0 of the whole sphere-mesh.
                 assert!(sm.signed_distance(hit.point).abs() < 1e-9 * 50.0);
