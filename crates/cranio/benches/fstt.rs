@@ -91,7 +91,7 @@ fn main() {
     let region = initial.radii.iter().filter(|r| r.is_finite()).count();
     println!("  initial radii (min distance + fill), {region} radii   {initial_time}   (baseline)");
     let options = OptimizeOptions::default();
-    let optimize_time = median_seconds(1, || {
+    let optimize_time = median_seconds(3, || {
         optimize_radii(&skull, &skin, &initial.radii, &options).unwrap()
     });
     let optimized = optimize_radii(&skull, &skin, &initial.radii, &options).unwrap();

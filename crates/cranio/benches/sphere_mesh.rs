@@ -8,6 +8,8 @@
 //! on a subset).
 
 use cranio::fstt::outer_region;
+use cranio::marching_cubes::marching_cubes;
+use cranio::sphere_mesh::offset::{fill_cavities, largest_component, sample_grid};
 use cranio::sphere_mesh::{offset_surface, OffsetOptions, Pruning, SphereMesh};
 use cranio::{shapes, DVec3, TriMesh};
 use cranio_testkit::{median_seconds, shared_data};
@@ -54,6 +56,32 @@ fn main() {
         pruned.dims,
         pruned.evaluated_samples,
         pruned.mesh.vertex_count()
+    );
+    let mut per_stage = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+    for _ in 0..5 {
+        let t = std::time::Instant::now();
+        let (mut grid, _) = sample_grid(&sm, &pruned_options);
+        per_stage[0].push(t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        fill_cavities(&mut grid);
+        per_stage[1].push(t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        let surface = marching_cubes(&grid, 0.0);
+        per_stage[2].push(t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        let _ = largest_component(&surface);
+        per_stage[3].push(t.elapsed().as_secs_f64());
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2] * 1e3
+    };
+    println!(
+        "    stages (median of 5): grid {:.0} ms, cavity fill {:.0} ms, marching cubes {:.0} ms, largest component {:.0} ms",
+        median(&mut per_stage[0]),
+        median(&mut per_stage[1]),
+        median(&mut per_stage[2]),
+        median(&mut per_stage[3])
     );
     let exact_options = OffsetOptions {
         pruning: Pruning::Exact,
