@@ -163,82 +163,129 @@ pub fn find_correspondences(
     scan_samples: &[u32],
     options: &CorrespondenceOptions,
 ) -> Correspondences {
+    let mut result = Correspondences {
+        forward: forward_pairs(
+            template,
+            target,
+            target_from_template,
+            template_samples,
+            options,
+        ),
+        backward: backward_pairs(
+            template,
+            target,
+            target_from_template,
+            scan_samples,
+            options,
+        ),
+    };
+    prune_by_distance(&mut result, options);
+    result
+}
+
+/// The template → scan pairs of [`find_correspondences`] before the distance pruning. Reads the
+/// template's positions, vertex normals and mask only (not its BVH).
+pub(super) fn forward_pairs(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    template_samples: &[u32],
+    options: &CorrespondenceOptions,
+) -> Vec<ForwardPair> {
+    if options.directions == Directions::TargetToTemplate {
+        return Vec::new();
+    }
     let template_from_target = target_from_template.inverse();
     let rotation_back = template_from_target.rotation;
     let min_cos = options.max_normal_angle_degrees.to_radians().cos();
-    let mut result = Correspondences::default();
-
-    if options.directions != Directions::TargetToTemplate {
-        let vertices: Vec<u32> = template_samples
-            .iter()
-            .copied()
-            .filter(|&v| !template.is_excluded[v as usize])
-            .collect();
-        let queries: Vec<DVec3> = vertices
-            .iter()
-            .map(|&v| target_from_template.apply(template.mesh.positions[v as usize]))
-            .collect();
-        let hits = target.closest_points(&queries);
-        for (&v, hit) in vertices.iter().zip(hits) {
-            let Some(hit) = hit else { continue };
-            if hit.is_on_boundary {
-                continue;
-            }
-            let normal = rotation_back * hit.normal;
-            if normal != DVec3::ZERO && normal.dot(template.vertex_normals[v as usize]) < min_cos {
-                continue;
-            }
-            let y = template_from_target.apply(hit.point);
-            let distance = y.distance(template.mesh.positions[v as usize]);
-            result.forward.push(ForwardPair {
-                vertex: v,
-                target: y,
-                distance,
-            });
+    let vertices: Vec<u32> = template_samples
+        .iter()
+        .copied()
+        .filter(|&v| !template.is_excluded[v as usize])
+        .collect();
+    let queries: Vec<DVec3> = vertices
+        .iter()
+        .map(|&v| target_from_template.apply(template.mesh.positions[v as usize]))
+        .collect();
+    let hits = target.closest_points(&queries);
+    let mut forward = Vec::with_capacity(vertices.len());
+    for (&v, hit) in vertices.iter().zip(hits) {
+        let Some(hit) = hit else { continue };
+        if hit.is_on_boundary {
+            continue;
         }
-    }
-
-    if options.directions != Directions::TemplateToTarget {
-        let mean_area = {
-            let total: f64 = scan_samples
-                .iter()
-                .map(|&i| target.vertex_areas[i as usize])
-                .sum();
-            (total / scan_samples.len().max(1) as f64).max(f64::MIN_POSITIVE)
-        };
-        let queries: Vec<DVec3> = scan_samples
-            .iter()
-            .map(|&i| template_from_target.apply(target.mesh.positions[i as usize]))
-            .collect();
-        let hits = template.bvh.closest_points(&queries, None);
-        for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {
-            let Some(hit) = hit else { continue };
-            let face = template.mesh.faces[hit.triangle as usize];
-            if face.iter().any(|&v| template.is_excluded[v as usize]) {
-                continue;
-            }
-            let normal = rotation_back * target.vertex_normals[i as usize];
-            if normal != DVec3::ZERO
-                && normal.dot(template.face_normals[hit.triangle as usize]) < min_cos
-            {
-                continue;
-            }
-            result.backward.push(BackwardPair {
-                triangle: hit.triangle,
-                barycentric: hit.barycentric,
-                template: hit.point,
-                target: *y,
-                distance: hit.distance,
-                weight: (target.vertex_areas[i as usize] / mean_area).min(4.0),
-            });
+        let normal = rotation_back * hit.normal;
+        if normal != DVec3::ZERO && normal.dot(template.vertex_normals[v as usize]) < min_cos {
+            continue;
         }
+        let y = template_from_target.apply(hit.point);
+        let distance = y.distance(template.mesh.positions[v as usize]);
+        forward.push(ForwardPair {
+            vertex: v,
+            target: y,
+            distance,
+        });
     }
+    forward
+}
 
-    let mut forward_distances: Vec<f64> = result.forward.iter().map(|p| p.distance).collect();
+/// The scan → template pairs of [`find_correspondences`] before the distance pruning.
+pub(super) fn backward_pairs(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    scan_samples: &[u32],
+    options: &CorrespondenceOptions,
+) -> Vec<BackwardPair> {
+    if options.directions == Directions::TemplateToTarget {
+        return Vec::new();
+    }
+    let template_from_target = target_from_template.inverse();
+    let rotation_back = template_from_target.rotation;
+    let min_cos = options.max_normal_angle_degrees.to_radians().cos();
+    let mean_area = {
+        let total: f64 = scan_samples
+            .iter()
+            .map(|&i| target.vertex_areas[i as usize])
+            .sum();
+        (total / scan_samples.len().max(1) as f64).max(f64::MIN_POSITIVE)
+    };
+    let queries: Vec<DVec3> = scan_samples
+        .iter()
+        .map(|&i| template_from_target.apply(target.mesh.positions[i as usize]))
+        .collect();
+    let hits = template.bvh.closest_points(&queries, None);
+    let mut backward = Vec::with_capacity(queries.len());
+    for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {
+        let Some(hit) = hit else { continue };
+        let face = template.mesh.faces[hit.triangle as usize];
+        if face.iter().any(|&v| template.is_excluded[v as usize]) {
+            continue;
+        }
+        let normal = rotation_back * target.vertex_normals[i as usize];
+        if normal != DVec3::ZERO
+            && normal.dot(template.face_normals[hit.triangle as usize]) < min_cos
+        {
+            continue;
+        }
+        backward.push(BackwardPair {
+            triangle: hit.triangle,
+            barycentric: hit.barycentric,
+            template: hit.point,
+            target: *y,
+            distance: hit.distance,
+            weight: (target.vertex_areas[i as usize] / mean_area).min(4.0),
+        });
+    }
+    backward
+}
+
+/// Drops the pairs beyond each direction's distance bound (see [`CorrespondenceOptions`]).
+pub(super) fn prune_by_distance(pairs: &mut Correspondences, options: &CorrespondenceOptions) {
+    let mut forward_distances: Vec<f64> = pairs.forward.iter().map(|p| p.distance).collect();
     let bound = distance_bound(&mut forward_distances, options);
-    result.forward.retain(|p| p.distance <= bound);
-    let mut backward_distances: Vec<f64> = result.backward.iter().map(|p| p.distance).collect();
+    pairs.forward.retain(|p| p.distance <= bound);
+    let mut backward_distances: Vec<f64> = pairs.backward.iter().map(|p| p.distance).collect();
     let bound = distance_bound(&mut backward_distances, options);
-    result.backward.retain(|p| p.distance <= bound);
-    result
+    pairs.backward.retain(|p| p.distance <= bound);
 }

@@ -16,21 +16,32 @@
 //!   weighted mean offset, `W_i = min(1, Σ weights)`.
 //! - Pattern and factorisations: the diagonal coefficients `c_i` are fixed for a whole stiffness
 //!   step (`c_i = max(W_i, ε)` from the step's first correspondences), so the normal matrix
-//!   `diag(c) + k·AᵀA` is factored once per step (the symbolic analysis once in total, by
-//!   [`crate::solve::PreparedLeastSquares`]). Within a step, later iterations only change the
+//!   `diag(c) + k·AᵀA` is factored numerically once per step; `G = AᵀA`, the pattern and its
+//!   symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed once per
+//!   registration ([`NonrigidSolver`]), a refactorisation only rescales `G` and adds `c` to the
+//!   diagonal. Within a step, later iterations only change the
 //!   targets: `T_i = X_i + min(1, W_i / c_i) · δ_i` (a vertex without correspondences is held where
 //!   it is and moved by the bending term only — a proximal step whose fixed point is the minimiser
 //!   of the pruned energy).
 //!
-//! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each).
+//! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each; a step
+//! may end early by [`NonrigidOptions::step_tolerance`]). Per iteration the template's BVH (for
+//! the scan → template queries) is rebuilt in parallel with the template → scan queries, which
+//! need only its positions and normals. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
-use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
+use super::correspondence::{
+    backward_pairs, forward_pairs, prune_by_distance, target_samples, CorrespondenceOptions,
+    Correspondences,
+};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
 use crate::laplace::{laplacian_triplets, mixed_voronoi_areas};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
-use crate::solve::{BlockId, DiagonalId, LeastSquares, PreparedLeastSquares};
+use crate::solve::{sparse_from_triplets, SolveError, SparseCholesky};
+use crate::spatial::Bvh;
+use faer::sparse::linalg::matmul::sparse_sparse_matmul;
+use faer::sparse::SparseColMat;
 use faer::Mat;
 use glam::DVec3;
 
@@ -43,6 +54,9 @@ pub struct NonrigidOptions {
     pub iterations_per_step: usize,
     /// Fit coefficient of vertices without correspondences in a step (`ε`).
     pub min_confidence: f64,
+    /// A step ends before `iterations_per_step` once an iteration's solve lowers the energy of
+    /// its pairs by at most this fraction (0: always run every iteration).
+    pub step_tolerance: f64,
     pub correspondences: CorrespondenceOptions,
 }
 
@@ -52,6 +66,7 @@ impl Default for NonrigidOptions {
             stiffness: vec![20.0, 5.0, 1.0, 0.2],
             iterations_per_step: 3,
             min_confidence: 0.05,
+            step_tolerance: 0.0,
             // No trimming: the trimmed pairs would be the regions not yet reached, which then
             // never get pulled; outliers are dropped by the median rule instead.
             correspondences: CorrespondenceOptions {
@@ -63,13 +78,27 @@ impl Default for NonrigidOptions {
     }
 }
 
-/// The prepared bending + fit system of one template (see the module docs).
+/// The prepared bending + fit system of one template (see the module docs): the normal matrix
+/// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
+/// triangle plus the full diagonal), its symbolic Cholesky analysis done once, and a numeric
+/// refactorisation only when `k` or `c` change ([`NonrigidSolver::set_weights`]).
 #[derive(Clone, Debug)]
 pub struct NonrigidSolver {
     rest: Vec<DVec3>,
-    system: PreparedLeastSquares,
-    bending: BlockId,
-    fit: DiagonalId,
+    /// `A` (`#V×#V`).
+    bending: SparseColMat<usize, f64>,
+    /// `G` on the pattern of `normal`.
+    gram: Vec<f64>,
+    /// `diag(c) + k·G`, upper triangle (every diagonal entry present).
+    normal: SparseColMat<usize, f64>,
+    /// Slot of diagonal entry `i` in `normal`'s values.
+    diagonal_slots: Vec<usize>,
+    /// `G·X₀` (`#V×3`).
+    bending_rhs: Mat<f64>,
+    cholesky: SparseCholesky,
+    stiffness: f64,
+    coefficients: Vec<f64>,
+    is_stale: bool,
     /// Number of numeric factorisations done so far.
     pub factorizations: usize,
 }
@@ -84,12 +113,26 @@ fn from_mat(m: &Mat<f64>) -> Vec<DVec3> {
         .collect()
 }
 
+/// `A·X` for `A` (CSC) and `X` `#V` points.
+fn sparse_times_points(a: &SparseColMat<usize, f64>, x: &[DVec3]) -> Vec<DVec3> {
+    let mut out = vec![DVec3::ZERO; a.nrows()];
+    for (j, &xj) in x.iter().enumerate() {
+        let rows = a.symbolic().row_idx_of_col_raw(j);
+        for (&i, &v) in rows.iter().zip(a.val_of_col(j)) {
+            out[i] += v * xj;
+        }
+    }
+    out
+}
+
 impl NonrigidSolver {
-    /// Assembles `ē·M^{-½}L` of `template` (its positions are `X₀`) and analyses the pattern.
+    /// Assembles `ē·M^{-½}L` of `template` (its positions are `X₀`) and `G`, and analyses the
+    /// pattern (stiffness 1 and coefficients 1 until [`NonrigidSolver::set_weights`]).
     ///
     /// # Errors
-    /// [`RegistrationError::Solve`] if the system cannot be factored.
+    /// [`RegistrationError::Solve`] if the pattern cannot be analysed.
     pub fn new(template: &TriMesh) -> Result<Self, RegistrationError> {
+        const WHAT: &str = "nonrigid normal equations";
         let n = template.vertex_count();
         let areas = mixed_voronoi_areas(template);
         let mean_area = areas.iter().sum::<f64>() / n.max(1) as f64;
@@ -100,25 +143,69 @@ impl NonrigidSolver {
             .into_iter()
             .map(|(i, j, v)| (i, j, v * row_scale[i]))
             .collect();
-        let rest = template.positions.clone();
-        // B = A·X₀ (`#V×3`), so that the block measures the bending of the displacement.
-        let mut rhs = Mat::<f64>::zeros(n, 3);
-        for &(i, j, v) in &triplets {
-            for k in 0..3 {
-                rhs[(i, k)] += v * rest[j][k];
+        let bending = sparse_from_triplets(n, n, &triplets);
+        if bending.val().iter().any(|v| !v.is_finite()) {
+            return Err(SolveError::NonFinite {
+                what: WHAT,
+                location: "bending matrix",
+            }
+            .into());
+        }
+        let faer_error = |e: faer::sparse::FaerError| SolveError::Faer {
+            what: WHAT,
+            cause: format!("{e:?}"),
+        };
+        let transposed = bending
+            .as_ref()
+            .transpose()
+            .to_col_major()
+            .map_err(faer_error)?;
+        let gram = sparse_sparse_matmul(
+            transposed.as_ref(),
+            bending.as_ref(),
+            1.0,
+            faer::get_global_parallelism(),
+        )
+        .map_err(faer_error)?;
+        // Upper triangle of G plus the full diagonal (an isolated vertex has an empty column).
+        let mut upper: Vec<(usize, usize, f64)> = Vec::with_capacity(gram.val().len() / 2 + n);
+        for j in 0..n {
+            let rows = gram.symbolic().row_idx_of_col_raw(j);
+            for (&i, &v) in rows.iter().zip(gram.val_of_col(j)) {
+                if i < j {
+                    upper.push((i, j, v));
+                }
+            }
+            upper.push((j, j, 0.0));
+            let diagonal = rows.iter().position(|&i| i == j);
+            if let Some(p) = diagonal {
+                upper.push((j, j, gram.val_of_col(j)[p]));
             }
         }
-        let a = crate::solve::sparse_from_triplets(n, n, &triplets);
-        let mut problem = LeastSquares::new(n, 3);
-        let bending = problem.add_block(1.0, a, rhs);
-        let fit = problem.add_diagonal(1.0, vec![1.0; n], Some(to_mat(&rest)));
-        let system = problem.prepare()?;
+        let normal = sparse_from_triplets(n, n, &upper);
+        drop(upper);
+        let col_ptr = normal.symbolic().col_ptr();
+        // Rows are sorted per column and the diagonal is the last entry of the upper triangle.
+        let diagonal_slots: Vec<usize> = (0..n).map(|j| col_ptr[j + 1] - 1).collect();
+        let rest = template.positions.clone();
+        let bending_rhs = to_mat(&{
+            let ax0 = sparse_times_points(&bending, &rest);
+            // Aᵀ(A X₀) = G X₀.
+            sparse_times_points(&transposed, &ax0)
+        });
+        let cholesky = SparseCholesky::analyze(normal.symbolic(), Default::default(), WHAT)?;
         Ok(Self {
             rest,
-            system,
             bending,
-            fit,
-            factorizations: 1,
+            gram: normal.val().to_vec(),
+            normal,
+            diagonal_slots,
+            bending_rhs,
+            cholesky,
+            stiffness: 1.0,
+            coefficients: vec![1.0; n],
+            is_stale: true,
+            factorizations: 0,
         })
     }
 
@@ -127,36 +214,105 @@ impl NonrigidSolver {
         &self.rest
     }
 
-    /// Sets stiffness `k` and coefficients `c` (`#V`), and refactors numerically.
+    /// Sets stiffness `k` and coefficients `c` (`#V`), and refactors numerically (the symbolic
+    /// analysis is reused).
     ///
     /// # Errors
     /// [`RegistrationError::Solve`] on a failed factorisation.
+    ///
+    /// # Panics
+    /// If `coefficients` is not `#V` long, or a weight is negative or not finite.
+    #[track_caller]
     pub fn set_weights(
         &mut self,
         stiffness: f64,
         coefficients: &[f64],
     ) -> Result<(), RegistrationError> {
-        self.system.set_block_weight(self.bending, stiffness);
-        self.system.set_diagonal(self.fit, 1.0, coefficients);
-        self.system.refactor()?;
+        assert_eq!(
+            coefficients.len(),
+            self.rest.len(),
+            "one coefficient per vertex"
+        );
+        assert!(
+            stiffness.is_finite()
+                && stiffness >= 0.0
+                && coefficients.iter().all(|c| c.is_finite() && *c >= 0.0),
+            "stiffness and coefficients must be finite and ≥ 0"
+        );
+        self.stiffness = stiffness;
+        self.coefficients.copy_from_slice(coefficients);
+        self.refactor()
+    }
+
+    fn refactor(&mut self) -> Result<(), RegistrationError> {
+        let k = self.stiffness;
+        let values = self.normal.val_mut();
+        for (v, g) in values.iter_mut().zip(&self.gram) {
+            *v = k * g;
+        }
+        for (&s, &c) in self.diagonal_slots.iter().zip(&self.coefficients) {
+            values[s] += c;
+        }
+        self.is_stale = true;
         self.factorizations += 1;
+        self.cholesky.factor(self.normal.as_ref())?;
+        self.is_stale = false;
         Ok(())
+    }
+
+    /// The energy `Σ c_i ‖X_i − T_i‖² + k ‖A (X − X₀)‖²` at `x`.
+    fn energy(&self, x: &[DVec3], targets: &[DVec3]) -> f64 {
+        let displacement: Vec<DVec3> = x.iter().zip(&self.rest).map(|(a, b)| *a - *b).collect();
+        let bending: f64 = sparse_times_points(&self.bending, &displacement)
+            .iter()
+            .map(|v| v.length_squared())
+            .sum();
+        let fit: f64 = x
+            .iter()
+            .zip(targets)
+            .zip(&self.coefficients)
+            .map(|((a, t), c)| c * a.distance_squared(*t))
+            .sum();
+        fit + self.stiffness * bending
     }
 
     /// Minimises the energy for targets `T` (`#V`); returns `(X, energy at current, energy at X)`.
     ///
     /// # Errors
     /// [`RegistrationError::Solve`].
+    ///
+    /// # Panics
+    /// If `current` or `targets` is not `#V` long.
+    #[track_caller]
     pub fn solve(
         &mut self,
         current: &[DVec3],
         targets: &[DVec3],
     ) -> Result<(Vec<DVec3>, f64, f64), RegistrationError> {
-        self.system.set_diagonal_target(self.fit, to_mat(targets));
-        let energy_start = self.system.problem().energy(to_mat(current).as_ref());
-        let x = self.system.solve()?;
-        let energy = self.system.problem().energy(x.as_ref());
-        Ok((from_mat(&x), energy_start, energy))
+        let n = self.rest.len();
+        assert!(
+            current.len() == n && targets.len() == n,
+            "#V points expected"
+        );
+        if self.is_stale {
+            self.refactor()?;
+        }
+        let k = self.stiffness;
+        let mut rhs = Mat::from_fn(n, 3, |i, j| {
+            k * self.bending_rhs[(i, j)] + self.coefficients[i] * targets[i][j]
+        });
+        if !(0..3).all(|j| (0..n).all(|i| rhs[(i, j)].is_finite())) {
+            return Err(SolveError::NonFinite {
+                what: "nonrigid normal equations",
+                location: "right-hand side",
+            }
+            .into());
+        }
+        self.cholesky.solve_in_place(rhs.as_mut());
+        let x = from_mat(&rhs);
+        let energy_start = self.energy(current, targets);
+        let energy = self.energy(&x, targets);
+        Ok((x, energy_start, energy))
     }
 }
 
@@ -224,15 +380,37 @@ pub fn nonrigid_deform(
     let mut iteration = 0;
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let mut coefficients: Option<Vec<f64>> = None;
-        for _ in 0..options.iterations_per_step {
-            let pairs = find_correspondences(
-                &surface,
-                target,
-                target_from_template,
-                &template_samples,
-                &scan_samples,
-                &options.correspondences,
-            );
+        for inner in 0..options.iterations_per_step {
+            let correspondences = &options.correspondences;
+            let forward = || {
+                forward_pairs(
+                    &surface,
+                    target,
+                    target_from_template,
+                    &template_samples,
+                    correspondences,
+                )
+            };
+            // After a solve only positions and normals are updated; the BVH (needed by the scan
+            // → template queries alone) is rebuilt while the template → scan queries run.
+            let forward = if iteration > 0 {
+                let (bvh, forward) = rayon::join(|| Bvh::new(&surface.mesh), forward);
+                surface.bvh = bvh;
+                forward
+            } else {
+                forward()
+            };
+            let mut pairs = Correspondences {
+                forward,
+                backward: backward_pairs(
+                    &surface,
+                    target,
+                    target_from_template,
+                    &scan_samples,
+                    correspondences,
+                ),
+            };
+            prune_by_distance(&mut pairs, correspondences);
             if pairs.len() < 3 {
                 return Err(RegistrationError::NoCorrespondences {
                     stage: Stage::Nonrigid { step, stiffness },
@@ -251,12 +429,12 @@ pub fn nonrigid_deform(
                     coefficients.insert(c)
                 }
             };
-            let current = surface.mesh.positions.clone();
+            let current = &surface.mesh.positions;
             let targets: Vec<DVec3> = (0..n)
                 .map(|i| current[i] + (confidence[i] / c[i]).min(1.0) * offsets[i])
                 .collect();
-            let (positions, energy_start, energy) = solver.solve(&current, &targets)?;
-            surface.set_positions(positions);
+            let (positions, energy_start, energy) = solver.solve(current, &targets)?;
+            surface.set_positions_without_bvh(positions);
             rms = pairs_rms(&surface, &pairs);
             on_state(&FitState {
                 stage: Stage::Nonrigid { step, stiffness },
@@ -268,6 +446,11 @@ pub fn nonrigid_deform(
                 target_from_template: *target_from_template,
             });
             iteration += 1;
+            // Later iterations of a step only refresh the pairs: once a solve barely lowers the
+            // energy of its pairs, they have settled and the next stiffness follows.
+            if inner > 0 && energy_start - energy <= options.step_tolerance * energy_start {
+                break;
+            }
         }
     }
     Ok(NonrigidResult {

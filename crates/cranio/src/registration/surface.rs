@@ -173,4 +173,14 @@ impl TemplateSurface {
         self.vertex_normals = self.mesh.vertex_normals();
         self.face_normals = self.mesh.face_normals();
     }
+
+    /// Moves the vertices to `positions` and updates the normals but not the BVH: the caller
+    /// rebuilds it before the next query on it.
+    #[track_caller]
+    pub(super) fn set_positions_without_bvh(&mut self, positions: Vec<DVec3>) {
+        assert_eq!(positions.len(), self.mesh.vertex_count());
+        self.mesh.positions = positions;
+        self.vertex_normals = self.mesh.vertex_normals();
+        self.face_normals = self.mesh.face_normals();
+    }
 }
