@@ -34,6 +34,10 @@ pub struct CorrespondenceOptions {
     pub median_factor: f64,
     /// Distance below which no pair is dropped by `median_factor` (mm).
     pub min_distance: f64,
+    /// `min_distance` of the template → scan pairs when given (a target whose parts the
+    /// template cannot reach at once, such as an FSTT offset beside masked regions: its template
+    /// vertices must still be pulled, while scan points there must not pull the template).
+    pub forward_min_distance: Option<f64>,
     /// Keep only this fraction (0, 1] of the closest pairs per direction.
     pub keep_fraction: f64,
     /// Pairs whose normals differ by more than this angle (degrees) are dropped.
@@ -49,6 +53,7 @@ impl Default for CorrespondenceOptions {
             max_distance: f64::INFINITY,
             median_factor: 4.0,
             min_distance: 1.0,
+            forward_min_distance: None,
             keep_fraction: 0.95,
             max_normal_angle_degrees: 60.0,
             max_samples: DEFAULT_MAX_SAMPLES,
@@ -283,7 +288,11 @@ pub(super) fn backward_pairs(
 /// Drops the pairs beyond each direction's distance bound (see [`CorrespondenceOptions`]).
 pub(super) fn prune_by_distance(pairs: &mut Correspondences, options: &CorrespondenceOptions) {
     let mut forward_distances: Vec<f64> = pairs.forward.iter().map(|p| p.distance).collect();
-    let bound = distance_bound(&mut forward_distances, options);
+    let forward_options = CorrespondenceOptions {
+        min_distance: options.forward_min_distance.unwrap_or(options.min_distance),
+        ..*options
+    };
+    let bound = distance_bound(&mut forward_distances, &forward_options);
     pairs.forward.retain(|p| p.distance <= bound);
     let mut backward_distances: Vec<f64> = pairs.backward.iter().map(|p| p.distance).collect();
     let bound = distance_bound(&mut backward_distances, options);

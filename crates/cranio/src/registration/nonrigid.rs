@@ -78,6 +78,27 @@ impl Default for NonrigidOptions {
     }
 }
 
+impl NonrigidOptions {
+    /// Options for fitting a head template to an FSTT offset surface (§4.3) with the regions the
+    /// offset cannot represent masked out: template → scan pairs up to 10 mm are kept (vertices
+    /// beside the masks start far from the offset and would otherwise never be pulled; scan →
+    /// template pairs keep the default 1 mm floor, so offset points in cavities do not pull the
+    /// template), and a fifth, softer step (`k = 0.05`) lets the fit follow the smooth offset.
+    /// On a phantom subject (true radii; nose, lips, eyes, ears masked) this lowers the RMS to the
+    /// offset from 1.08 mm to 0.45 mm, at 0.73 mm (was 0.69 mm) to the true skin.
+    pub fn offset_fit() -> Self {
+        let default = Self::default();
+        Self {
+            stiffness: vec![20.0, 5.0, 1.0, 0.2, 0.05],
+            correspondences: CorrespondenceOptions {
+                forward_min_distance: Some(10.0),
+                ..default.correspondences
+            },
+            ..default
+        }
+    }
+}
+
 /// The prepared bending + fit system of one template (see the module docs): the normal matrix
 /// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
 /// triangle plus the full diagonal), its symbolic Cholesky analysis done once, and a numeric
