@@ -175,6 +175,7 @@ pub fn find_correspondences(
             target_from_template,
             template_samples,
             options,
+            None,
         ),
         backward: backward_pairs(
             template,
@@ -189,13 +190,16 @@ pub fn find_correspondences(
 }
 
 /// The template → scan pairs of [`find_correspondences`] before the distance pruning. Reads the
-/// template's positions, vertex normals and mask only (not its BVH).
+/// template's positions, vertex normals and mask only (not its BVH). `hints`: the closest scan
+/// points (scan frame) of the previous call with the same samples, mask and similarity (empty at
+/// first), which bound the searches ([`TargetSurface::closest_points_near`]); updated in place.
 pub(super) fn forward_pairs(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
     template_samples: &[u32],
     options: &CorrespondenceOptions,
+    hints: Option<&mut Vec<Option<DVec3>>>,
 ) -> Vec<ForwardPair> {
     if options.directions == Directions::TargetToTemplate {
         return Vec::new();
@@ -212,7 +216,18 @@ pub(super) fn forward_pairs(
         .iter()
         .map(|&v| target_from_template.apply(template.mesh.positions[v as usize]))
         .collect();
-    let hits = target.closest_points(&queries);
+    let hits = match hints {
+        Some(hints) => {
+            let hits = if hints.len() == queries.len() {
+                target.closest_points_near(&queries, hints)
+            } else {
+                target.closest_points(&queries)
+            };
+            *hints = hits.iter().map(|h| h.map(|h| h.point)).collect();
+            hits
+        }
+        None => target.closest_points(&queries),
+    };
     let mut forward = Vec::with_capacity(vertices.len());
     for (&v, hit) in vertices.iter().zip(hits) {
         let Some(hit) = hit else { continue };

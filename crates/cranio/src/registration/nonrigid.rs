@@ -399,17 +399,20 @@ pub fn nonrigid_deform(
     let scan_samples = target_samples(target, options.correspondences.max_samples);
     let mut rms = f64::NAN;
     let mut iteration = 0;
+    // The previous closest scan points bound the template → scan searches.
+    let mut hints = Vec::new();
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let mut coefficients: Option<Vec<f64>> = None;
         for inner in 0..options.iterations_per_step {
             let correspondences = &options.correspondences;
-            let forward = || {
+            let mut forward = || {
                 forward_pairs(
                     &surface,
                     target,
                     target_from_template,
                     &template_samples,
                     correspondences,
+                    Some(&mut hints),
                 )
             };
             // After a solve only positions and normals are updated; the BVH (needed by the scan

@@ -3,8 +3,9 @@
 
 use crate::mesh::topology::Edges;
 use crate::mesh::TriMesh;
-use crate::spatial::{Bvh, KdTree};
+use crate::spatial::{Bvh, ClosestHit, KdTree};
 use glam::DVec3;
+use rayon::prelude::*;
 
 /// Up to this many evenly strided points are used per correspondence direction by default.
 pub const DEFAULT_MAX_SAMPLES: usize = 100_000;
@@ -105,26 +106,68 @@ impl TargetSurface {
         if let Some(bvh) = &self.bvh {
             bvh.closest_points(points, None)
                 .into_iter()
-                .map(|hit| {
-                    hit.map(|h| TargetHit {
-                        point: h.point,
-                        normal: self.face_normals[h.triangle as usize],
-                        is_on_boundary: self.is_boundary_face[h.triangle as usize],
-                    })
-                })
+                .map(|hit| hit.map(|h| self.mesh_hit(&h)))
                 .collect()
         } else {
             let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
             tree.nearest_batch(points)
                 .into_iter()
-                .map(|hit| {
-                    hit.map(|(i, _)| TargetHit {
-                        point: self.mesh.positions[i as usize],
-                        normal: DVec3::ZERO,
-                        is_on_boundary: false,
-                    })
-                })
+                .map(|hit| hit.map(|(i, _)| self.cloud_hit(i)))
                 .collect()
+        }
+    }
+
+    /// [`TargetSurface::closest_points`] given, per query, a point known to lie on the scan (e.g.
+    /// the query's previous closest point): the search is bounded by the distance to it, which
+    /// gives the same closest point faster when the queries moved little. `None`: unbounded.
+    ///
+    /// # Panics
+    /// If `on_scan` is not as long as `points`.
+    #[track_caller]
+    pub fn closest_points_near(
+        &self,
+        points: &[DVec3],
+        on_scan: &[Option<DVec3>],
+    ) -> Vec<Option<TargetHit>> {
+        assert_eq!(points.len(), on_scan.len(), "one hint per query");
+        points
+            .par_iter()
+            .zip(on_scan)
+            .with_min_len(256)
+            .map(|(&p, hint)| {
+                // Inflated so that rounding cannot lose the known point; a miss falls back to
+                // the unbounded query.
+                let bound =
+                    hint.map(|q| p.distance(q) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element());
+                if let Some(bvh) = &self.bvh {
+                    bound
+                        .and_then(|r| bvh.closest_point_within(p, r))
+                        .or_else(|| bvh.closest_point(p))
+                        .map(|h| self.mesh_hit(&h))
+                } else {
+                    let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
+                    bound
+                        .and_then(|r| tree.nearest_within(p, r))
+                        .or_else(|| tree.nearest(p))
+                        .map(|(i, _)| self.cloud_hit(i))
+                }
+            })
+            .collect()
+    }
+
+    fn mesh_hit(&self, h: &ClosestHit) -> TargetHit {
+        TargetHit {
+            point: h.point,
+            normal: self.face_normals[h.triangle as usize],
+            is_on_boundary: self.is_boundary_face[h.triangle as usize],
+        }
+    }
+
+    fn cloud_hit(&self, i: u32) -> TargetHit {
+        TargetHit {
+            point: self.mesh.positions[i as usize],
+            normal: DVec3::ZERO,
+            is_on_boundary: false,
         }
     }
 }
