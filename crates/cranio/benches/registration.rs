@@ -1,10 +1,14 @@
 //! Registration benchmark: the Bielefeld mean skull (69k v) → the Yahoo skull and the mean skin
 //! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
-//! RMS and the nonrigid time beside the similarity-ICP time of the same run (baseline).
+//! RMS and the nonrigid time beside the similarity-ICP time of the same run (baseline), and the
+//! nonrigid stages: assembly + symbolic analysis, one numeric factorisation, one solve, one
+//! correspondence search.
 
+use cranio::registration::correspondence::{find_correspondences, target_samples};
+use cranio::registration::surface::strided_indices;
 use cranio::registration::{
-    nonrigid_deform, register, InitialAlignment, NonrigidOptions, RegisterOptions, TargetSurface,
-    TemplateSurface,
+    nonrigid_deform, register, InitialAlignment, NonrigidOptions, NonrigidSolver, RegisterOptions,
+    TargetSurface, TemplateSurface,
 };
 use cranio_testkit::{median_seconds, shared_data};
 
@@ -44,6 +48,7 @@ fn case(name: &str, template: &str, target: &str) {
         .unwrap();
         last = Some(r.factorizations);
     });
+    let stages = stage_timings(&surface, &target_surface, &pose);
     let full = register(
         &template,
         &target,
@@ -60,7 +65,7 @@ fn case(name: &str, template: &str, target: &str) {
         "{name}: {} template v, {} scan v; scale {:.5}\n  automatic alignment + similarity ICP: {:.2} s \
          (baseline); similarity RMS scan→template {:.3} mm, template→scan {:.3} mm\n  \
          nonrigid: {timing} ({} factorisations); after nonrigid RMS scan→registered {:.3} mm, \
-         registered→scan {:.3} mm (template-frame mm)",
+         registered→scan {:.3} mm (template-frame mm)\n  {stages}",
         template.vertex_count(),
         target.vertex_count(),
         pose.scale,
@@ -71,6 +76,46 @@ fn case(name: &str, template: &str, target: &str) {
         full.distances.target_to_registered_rms,
         full.distances.registered_to_target_rms,
     );
+}
+
+/// Median times of the nonrigid stages (see the module docs).
+fn stage_timings(
+    surface: &TemplateSurface,
+    target: &TargetSurface,
+    pose: &cranio::procrustes::Similarity,
+) -> String {
+    let mut solver = None;
+    let assembly = median_seconds(3, || {
+        solver = Some(NonrigidSolver::new(&surface.mesh).unwrap());
+    });
+    let mut solver = solver.unwrap();
+    let n = surface.mesh.vertex_count();
+    let coefficients = vec![1.0; n];
+    let factor = median_seconds(3, || solver.set_weights(1.0, &coefficients).unwrap());
+    let rest = solver.rest().to_vec();
+    let solve = median_seconds(3, || {
+        solver.solve(&rest, &rest).unwrap();
+    });
+    let options = NonrigidOptions::default().correspondences;
+    let template_samples = strided_indices(n, options.max_samples);
+    let scan_samples = target_samples(target, options.max_samples);
+    let search = median_seconds(3, || {
+        find_correspondences(
+            surface,
+            target,
+            pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+        );
+    });
+    let bvh = median_seconds(3, || {
+        cranio::spatial::Bvh::new(&surface.mesh);
+    });
+    format!(
+        "stages: assembly + analysis {assembly}; factorisation {factor}; solve {solve}; \
+         correspondences {search}; template BVH {bvh}"
+    )
 }
 
 fn main() {
