@@ -3,8 +3,7 @@
 //!
 //! MLM (Eq. 5): block 0 = `w_skull` with `J = A(w_fstt) = M ×_fstt w_fstt`, block 1 = `w_fstt` with
 //! `J = B(w_skull) = M ×_skull w_skull`; the contractions run over the part's rows of the core
-//! only (contiguous: skin rows first; `MultilinearModel::contract_*_rows`, f32 SIMD lanes,
-//! deterministic).
+//! only (contiguous: skin rows first), in parallel, one row per task chunk (deterministic).
 //! LM (Eq. 9): one block, `J = U`, `w̄ = 0`, `σ² =` eigenvalues.
 
 use crate::linear::LinearModel;
@@ -28,70 +27,7 @@ pub(crate) trait BlockModel: Sync {
     /// The step name of block `b`.
     fn step(&self, block: usize) -> super::Step;
     /// The part of `X(w + δ) − X(w)` that is not linear in `δ`, on `rows` (`None`: linear).
-    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<SecondOrder>;
-}
-
-/// The bilinear term of a step `δ`, with the block-0 Jacobian along it.
-pub(crate) struct SecondOrder {
-    /// `X(w + δ) − X(w) − Σ_b J_b δ_b` (`t²` times this at `w + tδ`).
-    pub term: Vec<f64>,
-    /// `J_0(δ)`: `J_0` is linear in the other blocks' weights, so `J_0(w + tδ) = J_0(w) + t ·
-    /// this` (the next iteration's first block Jacobian without another pass over the core).
-    pub jacobian0_step: Vec<f64>,
-}
-
-/// Each block's Jacobian at the other blocks' weights it was computed for: a block whose
-/// Jacobian does not depend on the changed weights (the LM's `U`; `A(w_fstt)` after a `w_skull`
-/// step) is not recomputed (a pass over the core's part rows each).
-pub(crate) struct JacobianCache {
-    entries: Vec<Option<CachedJacobian>>,
-}
-
-/// The other blocks' weights and the Jacobian computed at them.
-type CachedJacobian = (Vec<Vec<f64>>, Vec<f64>);
-
-impl JacobianCache {
-    pub fn new(blocks: usize) -> Self {
-        Self {
-            entries: (0..blocks).map(|_| None).collect(),
-        }
-    }
-
-    fn key(block: usize, weights: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        weights
-            .iter()
-            .enumerate()
-            .filter(|&(b, _)| b != block)
-            .map(|(_, w)| w.clone())
-            .collect()
-    }
-
-    /// Computes `J_block` at `weights` unless it is cached.
-    pub fn ensure(
-        &mut self,
-        model: &dyn BlockModel,
-        block: usize,
-        weights: &[Vec<f64>],
-        rows: Range<usize>,
-    ) {
-        let key = Self::key(block, weights);
-        if self.entries[block].as_ref().is_some_and(|(k, _)| *k == key) {
-            return;
-        }
-        self.entries[block] = Some((key, model.jacobian(block, weights, rows)));
-    }
-
-    /// `J_block` (after [`JacobianCache::ensure`]).
-    pub fn get(&self, block: usize) -> &[f64] {
-        self.entries[block]
-            .as_ref()
-            .map_or(&[], |(_, j)| j.as_slice())
-    }
-
-    /// Stores `J_block` known to hold at `weights`.
-    pub fn insert(&mut self, block: usize, weights: &[Vec<f64>], jacobian: Vec<f64>) {
-        self.entries[block] = Some((Self::key(block, weights), jacobian));
-    }
+    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>>;
 }
 
 /// `X̄ + J w` (`J`: `n × r` row-major).
@@ -116,10 +52,13 @@ impl BlockModel for MultilinearModel {
     }
 
     fn jacobian(&self, block: usize, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<f64> {
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let slab = rs * rf;
+        let core = &self.core[rows.start * slab..rows.end * slab];
         if block == 0 {
-            self.contract_fstt_rows(rows, &weights[1])
+            contract_fstt_rows(core, rs, rf, &weights[1])
         } else {
-            self.contract_skull_rows(rows, &weights[0])
+            contract_skull_rows(core, rs, rf, &weights[0])
         }
     }
 
@@ -131,14 +70,14 @@ impl BlockModel for MultilinearModel {
         }
     }
 
-    /// `M ×_skull δ_skull ×_fstt δ_fstt = A(δ_fstt) δ_skull`.
-    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<SecondOrder> {
+    /// `M ×_skull δ_skull ×_fstt δ_fstt`.
+    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>> {
         let zeros = vec![0.0; rows.len()];
-        let jacobian0_step = self.jacobian(0, delta, rows);
-        Some(SecondOrder {
-            term: affine_rows(&zeros, &jacobian0_step, &delta[0]),
-            jacobian0_step,
-        })
+        Some(affine_rows(
+            &zeros,
+            &self.jacobian(1, delta, rows),
+            &delta[1],
+        ))
     }
 
     fn step(&self, block: usize) -> super::Step {
@@ -148,6 +87,56 @@ impl BlockModel for MultilinearModel {
             super::Step::FsttWeights
         }
     }
+}
+
+/// `A = core ×_fstt w_fstt` on the given core rows (`n · r_s · r_f` values): `n × r_s`.
+fn contract_fstt_rows(core: &[f32], rs: usize, rf: usize, w_fstt: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; core.len() / rf.max(1)];
+    if rf == 0 {
+        return out;
+    }
+    out.par_chunks_mut(ROW_CHUNK * rs)
+        .zip(core.par_chunks(ROW_CHUNK * rs * rf))
+        .for_each(|(out, core)| {
+            for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
+                *o = dot(row, w_fstt);
+            }
+        });
+    out
+}
+
+/// `Σ a_k b_k` with four independent accumulators (vectorisable).
+fn dot(a: &[f32], b: &[f64]) -> f64 {
+    let mut sums = [0.0f64; 4];
+    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    for (a, b) in a4.zip(b4) {
+        for k in 0..4 {
+            sums[k] += a[k] as f64 * b[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(&a, &b)| a as f64 * b).sum();
+    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
+}
+
+/// `B = core ×_skull w_skull` on the given core rows: `n × r_f`.
+fn contract_skull_rows(core: &[f32], rs: usize, rf: usize, w_skull: &[f64]) -> Vec<f64> {
+    let slab = rs * rf;
+    if slab == 0 {
+        // A rank-0 model (rejected by the fit's model check): nothing to contract.
+        return Vec::new();
+    }
+    let mut out = vec![0.0; core.len() / rs];
+    out.par_chunks_mut(ROW_CHUNK * rf)
+        .zip(core.par_chunks(ROW_CHUNK * slab))
+        .for_each(|(out, core)| {
+            for (o, slab) in out.chunks_exact_mut(rf).zip(core.chunks_exact(rs * rf)) {
+                for (row, &w) in slab.chunks_exact(rf).zip(w_skull) {
+                    o.iter_mut().zip(row).for_each(|(o, &c)| *o += w * c as f64);
+                }
+            }
+        });
+    out
 }
 
 impl BlockModel for LinearModel {
@@ -186,7 +175,7 @@ impl BlockModel for LinearModel {
         super::Step::Weights
     }
 
-    fn second_order(&self, _delta: &[Vec<f64>], _rows: Range<usize>) -> Option<SecondOrder> {
+    fn second_order(&self, _delta: &[Vec<f64>], _rows: Range<usize>) -> Option<Vec<f64>> {
         None
     }
 }

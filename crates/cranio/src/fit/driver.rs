@@ -1,9 +1,8 @@
 //! The block-coordinate loop of §5.3 shared by the MLM and the LM (see the module docs of
 //! [`crate::fit`]), and the two public entry points.
 
-use super::blocks::{affine_rows, BlockModel, JacobianCache};
+use super::blocks::{affine_rows, BlockModel};
 use super::joint::{joint_step, JointInput};
-use super::quadratic::Quadratic;
 use super::sample::uniform_subsample;
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
@@ -112,34 +111,20 @@ pub(crate) fn to_points(x: &[f64]) -> Vec<DVec3> {
         .collect()
 }
 
-/// The kept pairs in part-local corners (forward pairs: a vertex; backward: a surface point),
-/// with the model's unit normal at each model point (vertex normals, interpolated) and `μ`.
-fn pairs_of(found: &Correspondences, surface: &TemplateSurface, tangential: f64) -> Pairs {
-    let mut pairs = Pairs {
-        tangential,
-        ..Default::default()
-    };
+/// The kept pairs in part-local corners (forward pairs: a vertex; backward: a surface point).
+fn pairs_of(found: &Correspondences, surface: &TemplateSurface) -> Pairs {
+    let mut pairs = Pairs::default();
     for p in &found.forward {
         pairs.corners.push(([p.vertex; 3], [1.0, 0.0, 0.0]));
         pairs.targets.push(p.target);
         pairs.weights.push(1.0);
-        pairs
-            .normals
-            .push(surface.vertex_normals[p.vertex as usize]);
     }
     for p in &found.backward {
-        let face = surface.mesh.faces[p.triangle as usize];
-        let interpolated = (0..3).fold(DVec3::ZERO, |acc, c| {
-            acc + p.barycentric[c] * surface.vertex_normals[face[c] as usize]
-        });
-        pairs.corners.push((face, p.barycentric));
+        pairs
+            .corners
+            .push((surface.mesh.faces[p.triangle as usize], p.barycentric));
         pairs.targets.push(p.target);
         pairs.weights.push(p.weight);
-        pairs.normals.push(
-            interpolated
-                .try_normalize()
-                .unwrap_or(surface.face_normals[p.triangle as usize]),
-        );
     }
     pairs
 }
@@ -188,9 +173,11 @@ fn fit_blocks(
         |w: &[Vec<f64>]| -> f64 { priors.iter().zip(w).map(|(p, w)| p.energy(w)).sum() };
     let mut weights = initial_weights;
     let mean = model.mean(rows.clone());
-    let mut jacobians = JacobianCache::new(model.block_count());
-    jacobians.ensure(model, 0, &weights, rows.clone());
-    let mut x = affine_rows(&mean, jacobians.get(0), &weights[0]);
+    let mut x = affine_rows(
+        &mean,
+        &model.jacobian(0, &weights, rows.clone()),
+        &weights[0],
+    );
     let mut surface = TemplateSurface::new(
         TriMesh::new(to_points(&x), part.faces.clone()),
         Some(&part.is_excluded),
@@ -235,40 +222,13 @@ fn fit_blocks(
                 count: found.len(),
             });
         }
-        let mut pairs = pairs_of(&found, &surface, options.tangential_weight.clamp(1e-6, 1.0));
-        let quadratic = Quadratic::new(&pairs, part.vertex_count);
+        let mut pairs = pairs_of(&found, &surface);
         let mut steps = vec![StepEnergy {
             step: Step::Correspondences,
             energy: pairs.fit_energy(&x) + regularization(&weights),
         }];
 
-        if options.pose == PoseUpdate::Similarity && options.tangential_weight < 1.0 {
-            let energy = steps.last().map_or(f64::INFINITY, |s| s.energy);
-            let update = joint_step(&JointInput {
-                model,
-                rows: rows.clone(),
-                pairs: &pairs,
-                quadratic: &quadratic,
-                x: &x,
-                jacobians: &[],
-                priors: &priors,
-                weights: &weights,
-                has_pose: true,
-                has_weights: false,
-                energy,
-            })?;
-            if let Some(update) = &update {
-                pairs
-                    .targets
-                    .iter_mut()
-                    .for_each(|y| *y = update.gamma.apply(*y));
-                similarity = similarity.compose(&update.gamma.inverse());
-            }
-            steps.push(StepEnergy {
-                step: Step::Similarity,
-                energy: update.map_or(energy, |u| u.energy),
-            });
-        } else if options.pose == PoseUpdate::Similarity {
+        if options.pose == PoseUpdate::Similarity {
             let model_points = pairs.model_points(&x);
             let gamma =
                 procrustes::fit_similarity(&pairs.targets, &model_points, Some(&pairs.weights))
@@ -281,42 +241,39 @@ fn fit_blocks(
             });
         }
 
+        let mut last_jacobian = Vec::new();
         for (block, prior) in priors.iter().enumerate() {
-            jacobians.ensure(model, block, &weights, rows.clone());
-            let jacobian = jacobians.get(block);
-            weights[block] = solve_block(&pairs, &quadratic, &x, jacobian, prior, &weights[block])?;
-            x = affine_rows(&mean, jacobian, &weights[block]);
+            let jacobian = model.jacobian(block, &weights, rows.clone());
+            weights[block] = solve_block(&pairs, &mean, &jacobian, prior, &weights[block])?;
+            x = affine_rows(&mean, &jacobian, &weights[block]);
             steps.push(StepEnergy {
                 step: model.step(block),
                 energy: pairs.fit_energy(&x) + regularization(&weights),
             });
+            last_jacobian = jacobian;
         }
         if options.joint == JointStep::GaussNewton {
-            for block in 0..priors.len() {
-                jacobians.ensure(model, block, &weights, rows.clone());
-            }
-            let current: Vec<&[f64]> = (0..priors.len()).map(|b| jacobians.get(b)).collect();
+            let last = priors.len() - 1;
+            let mut jacobians: Vec<Vec<f64>> = (0..last)
+                .map(|b| model.jacobian(b, &weights, rows.clone()))
+                .collect();
+            jacobians.push(std::mem::take(&mut last_jacobian));
             let energy = steps.last().map_or(f64::INFINITY, |s| s.energy);
             let update = joint_step(&JointInput {
                 model,
                 rows: rows.clone(),
                 pairs: &pairs,
-                quadratic: &quadratic,
                 x: &x,
-                jacobians: &current,
+                jacobians: &jacobians,
                 priors: &priors,
                 weights: &weights,
                 has_pose: options.pose == PoseUpdate::Similarity,
-                has_weights: true,
                 energy,
             })?;
             let energy = match update {
                 Some(update) => {
                     weights = update.weights;
                     x = update.x;
-                    if let Some(jacobian0) = update.jacobian0 {
-                        jacobians.insert(0, &weights, jacobian0);
-                    }
                     pairs
                         .targets
                         .iter_mut()
@@ -331,8 +288,9 @@ fn fit_blocks(
                 energy,
             });
         }
-        let energy = pairs.fit_energy(&x) + regularization(&weights);
-        rms = pairs.rms_distance(&x);
+        let fit = pairs.fit_energy(&x);
+        let energy = fit + regularization(&weights);
+        rms = fit.sqrt();
         energies.push(energy);
         on_state(&FitState {
             iteration,
@@ -414,12 +372,12 @@ pub fn fit_multilinear(
     let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
     let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
     let result = fit_blocks(mlm, &part, initial, scan, options, on_state)?;
-    // Eq. 5 on every row in one streaming pass (f32, `multilinear::eval`).
-    let x: Vec<f64> = mlm
-        .evaluate(&result.weights[0], &result.weights[1])
-        .into_iter()
-        .map(f64::from)
-        .collect();
+    let all = 0..mlm.d_vert();
+    let x = affine_rows(
+        &mlm.mean(all.clone()),
+        &mlm.jacobian(0, &result.weights, all),
+        &result.weights[0],
+    );
     let (model_positions, skin, skull) = meshes(model, mlm.n_skin, &x, &result.scan_from_model);
     let mut weights = result.weights.into_iter();
     let (w_skull, w_fstt) = (
@@ -478,7 +436,8 @@ pub fn fit_linear(
         on_state,
     )?;
     let w = result.weights.into_iter().next().unwrap_or_default();
-    let x: Vec<f64> = lm.evaluate(&w).into_iter().map(f64::from).collect();
+    let all = 0..d;
+    let x = affine_rows(&lm.mean(all.clone()), &lm.jacobian(0, &[], all), &w);
     let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);
     let c = w
         .iter()

@@ -10,12 +10,10 @@
 //! `X(w + tδ) = X + t Σ_b J_b δ_b + t² M ×_s δ_s ×_f δ_f` (exact, bilinear). The step is taken only
 //! if it lowers `E`, so `E` still never increases.
 
-use super::blocks::{affine_rows, BlockModel, SecondOrder};
-use super::quadratic::{chunked_gram, Quadratic};
-use super::weights::{minimum_norm_solve, BlockPrior, Pairs};
+use super::blocks::{affine_rows, BlockModel};
+use super::weights::{minimum_norm_solve, normal_equations, BlockPrior, Pairs};
 use super::FitError;
 use crate::procrustes::Similarity;
-use faer::Mat;
 use glam::{DMat3, DVec3};
 use std::ops::Range;
 
@@ -30,8 +28,6 @@ pub(crate) struct JointUpdate {
     /// The target update `Γ` (identity for a fixed pose).
     pub gamma: Similarity,
     pub energy: f64,
-    /// `J_0` at the new weights when the model provides it ([`super::blocks::SecondOrder`]).
-    pub jacobian0: Option<Vec<f64>>,
 }
 
 /// The inputs of [`joint_step`], all at the current parameters.
@@ -39,17 +35,13 @@ pub(crate) struct JointInput<'a> {
     pub model: &'a dyn BlockModel,
     pub rows: Range<usize>,
     pub pairs: &'a Pairs,
-    /// The quadratic form of `pairs` (`quadratic.rs`).
-    pub quadratic: &'a Quadratic,
     /// Part coordinates `X` (`3 n_part`).
     pub x: &'a [f64],
     /// `J_b` on the part rows (row-major, `r_b` columns) for every block.
-    pub jacobians: &'a [&'a [f64]],
+    pub jacobians: &'a [Vec<f64>],
     pub priors: &'a [BlockPrior],
     pub weights: &'a [Vec<f64>],
     pub has_pose: bool,
-    /// Whether the weight blocks take part (`false`: a pose-only step; `jacobians` may be empty).
-    pub has_weights: bool,
     /// `E` at the current parameters.
     pub energy: f64,
 }
@@ -80,102 +72,6 @@ fn similarity_step(center: DVec3, pose: &[f64], t: f64) -> Similarity {
     }
 }
 
-/// Row `k` of the pose columns `K_i` of a pair with target offset `u = y − c`.
-fn pose_row(u: DVec3, k: usize, row: &mut [f64]) {
-    row[k] = -1.0;
-    row[3..6].copy_from_slice(&cross_matrix_row(u, k));
-    row[6] = -u[k];
-}
-
-/// The Gauss–Newton system `(Jᵀ M J, Jᵀ M r)` in `[free weights…, pose]` (`n_weights + 7` or
-/// `n_weights` unknowns; no prior yet): the weight rows through the quadratic form of the pairs
-/// (`quadratic.rs`), the pose block and its right-hand side summed over the pairs.
-fn normal_system(
-    input: &JointInput,
-    free: &[Vec<usize>],
-    offsets: &[usize],
-    n_weights: usize,
-    center: DVec3,
-) -> (Mat<f64>, Vec<f64>) {
-    let pairs = input.pairs;
-    let n_pose = if input.has_pose { 7 } else { 0 };
-    let n = n_weights + n_pose;
-    let mut system = Mat::<f64>::zeros(n, n);
-    let mut rhs = vec![0.0; n];
-    let points = pairs.model_points(input.x);
-    if n_weights > 0 {
-        let q = input.quadratic;
-        let mut j = vec![0.0; 3 * q.len() * n_weights];
-        for (b, jacobian) in input.jacobians.iter().enumerate() {
-            let r = input.priors[b].mean.len();
-            let part = q.gather(jacobian, r, &free[b]);
-            let width = free[b].len();
-            for (row, source) in j
-                .chunks_exact_mut(n_weights)
-                .zip(part.chunks_exact(width.max(1)))
-            {
-                row[offsets[b]..offsets[b] + width].copy_from_slice(&source[..width]);
-            }
-        }
-        let hj = q.apply(&j, n_weights);
-        let coupling = if input.has_pose {
-            q.scatter_pairs(pairs, 7, &|i, k, row| {
-                pose_row(pairs.targets[i] - center, k, row)
-            })
-        } else {
-            Vec::new()
-        };
-        let h = q.residual(pairs, input.x);
-        let width = n_weights + n_pose + 1;
-        let mut z = vec![0.0; 3 * q.len() * width];
-        for (row, z) in z.chunks_exact_mut(width).enumerate() {
-            z[..n_weights].copy_from_slice(&hj[row * n_weights..(row + 1) * n_weights]);
-            if n_pose > 0 {
-                z[n_weights..n_weights + 7].copy_from_slice(&coupling[row * 7..(row + 1) * 7]);
-            }
-            z[width - 1] = h[row];
-        }
-        let gram = chunked_gram(&j, n_weights, &z, width);
-        for a in 0..n_weights {
-            for c in 0..n_weights + n_pose {
-                system[(a, c)] = gram[(a, c)];
-                system[(c, a)] = gram[(a, c)];
-            }
-            rhs[a] = gram[(a, width - 1)];
-        }
-    }
-    if n_pose > 0 {
-        let total = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
-        for (i, point) in points.iter().enumerate() {
-            let y = pairs.targets[i];
-            let residual = y - *point;
-            let mut k_rows = [[0.0; 7]; 3];
-            for (k, row) in k_rows.iter_mut().enumerate() {
-                pose_row(y - center, k, row);
-            }
-            let scale = pairs.weights[i] / total;
-            // Rows R_i K_i and R_i r_i (R_iᵀ R_i = M_i).
-            let metric = pairs
-                .metric_rows(i)
-                .unwrap_or([DVec3::X, DVec3::Y, DVec3::Z]);
-            for m in metric {
-                let mut row = [0.0; 7];
-                for (c, value) in row.iter_mut().enumerate() {
-                    *value = m.x * k_rows[0][c] + m.y * k_rows[1][c] + m.z * k_rows[2][c];
-                }
-                let r = m.dot(residual);
-                for a in 0..7 {
-                    rhs[n_weights + a] += scale * row[a] * r;
-                    for c in 0..7 {
-                        system[(n_weights + a, n_weights + c)] += scale * row[a] * row[c];
-                    }
-                }
-            }
-        }
-    }
-    (system, rhs)
-}
-
 /// The joint step (module docs); `None` when no backtracking factor lowers `E`.
 ///
 /// # Errors
@@ -185,11 +81,7 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
     let free: Vec<Vec<usize>> = input
         .priors
         .iter()
-        .map(|p| {
-            (0..p.mean.len())
-                .filter(|&k| input.has_weights && p.is_free[k])
-                .collect()
-        })
+        .map(|p| (0..p.mean.len()).filter(|&k| p.is_free[k]).collect())
         .collect();
     let offsets: Vec<usize> = free
         .iter()
@@ -213,8 +105,34 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         .fold(DVec3::ZERO, |acc, (y, w)| acc + *w * *y)
         / total;
     let ranks: Vec<usize> = input.priors.iter().map(|p| p.mean.len()).collect();
-    let (mut system, rhs) = normal_system(input, &free, &offsets, n_weights, center);
-    let mut b = rhs;
+    let (mut system, rhs) = normal_equations(pairs, n, &|pair, k, row| {
+        let (v, beta) = &pairs.corners[pair];
+        let mut x = 0.0;
+        for c in 0..3 {
+            if beta[c] == 0.0 {
+                continue;
+            }
+            let source = 3 * v[c] as usize + k;
+            x += beta[c] * input.x[source];
+            for (b, jacobian) in input.jacobians.iter().enumerate() {
+                let j = &jacobian[source * ranks[b]..(source + 1) * ranks[b]];
+                let out = &mut row[offsets[b]..offsets[b] + free[b].len()];
+                for (o, &column) in out.iter_mut().zip(&free[b]) {
+                    *o += beta[c] * j[column];
+                }
+            }
+        }
+        let y = pairs.targets[pair];
+        if input.has_pose {
+            let u = y - center;
+            let pose = &mut row[n_weights..];
+            pose[k] = -1.0;
+            pose[3..6].copy_from_slice(&cross_matrix_row(u, k));
+            pose[6] = -u[k];
+        }
+        y[k] - x
+    });
+    let mut b: Vec<f64> = (0..n).map(|a| rhs[(a, 0)]).collect();
     for (block, prior) in input.priors.iter().enumerate() {
         for (a, &column) in free[block].iter().enumerate() {
             let d = prior.weight / (prior.spread[column] * prior.spread[column]);
@@ -241,11 +159,7 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         let term = affine_rows(&zeros, jacobian, d);
         first.iter_mut().zip(&term).for_each(|(f, t)| *f += t);
     }
-    let second = if n_weights > 0 {
-        input.model.second_order(&deltas, input.rows.clone())
-    } else {
-        None
-    };
+    let second = input.model.second_order(&deltas, input.rows.clone());
     let pose = &delta[n_weights..];
     for t in STEPS {
         let weights: Vec<Vec<f64>> = input
@@ -259,7 +173,7 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
                 .x
                 .iter()
                 .zip(&first)
-                .zip(&second.term)
+                .zip(second)
                 .map(|((x, f), s)| x + t * f + t * t * s)
                 .collect(),
             None => input.x.iter().zip(&first).map(|(x, f)| x + t * f).collect(),
@@ -279,21 +193,11 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
                 .map(|(p, w)| p.energy(w))
                 .sum::<f64>();
         if energy < input.energy {
-            let jacobian0 = match (&second, input.jacobians.first()) {
-                (Some(SecondOrder { jacobian0_step, .. }), Some(j0)) => Some(
-                    j0.iter()
-                        .zip(jacobian0_step)
-                        .map(|(j, s)| j + t * s)
-                        .collect(),
-                ),
-                _ => None,
-            };
             return Ok(Some(JointUpdate {
                 weights,
                 x,
                 gamma,
                 energy,
-                jacobian0,
             }));
         }
     }

@@ -37,8 +37,7 @@
 //! `relative_tolerance`.
 //!
 //! Files: `driver.rs` (the loop, entry points), `blocks.rs` (the models as linear-per-block
-//! Jacobians), `weights.rs` (pairs, energy, block solve), `quadratic.rs` (the pairs' energy as a
-//! quadratic form in the vertex positions: normal equations in `O(#vertices)`), `joint.rs`,
+//! Jacobians), `weights.rs` (pairs, energy, normal equations, block solve), `joint.rs`,
 //! `sample.rs`, `transfer.rs`, `synthetic.rs`.
 //!
 //! Units: every distance and energy is in the model frame (mm); a scan in metres gets the same
@@ -47,7 +46,6 @@
 mod blocks;
 mod driver;
 mod joint;
-mod quadratic;
 mod sample;
 pub mod synthetic;
 mod transfer;
@@ -101,9 +99,6 @@ impl ModelPart {
 /// 10: 1.616 / 1.436 (`examples` run of 2026-12-15, see the issue note).
 pub const DEFAULT_REGULARIZATION: f64 = 0.1;
 
-/// Default `μ` of [`FitOptions::tangential_weight`].
-pub const DEFAULT_TANGENTIAL_WEIGHT: f64 = 0.1;
-
 /// Whether the fit refines the pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PoseUpdate {
@@ -140,14 +135,6 @@ pub struct FitOptions {
     pub automatic: AutoAlignOptions,
     /// `λ` of Eq. 8 (0: no prior).
     pub regularization: f64,
-    /// `μ ∈ (0, 1]`: weight of the tangential part of each pair's distance in `E_fit`
-    /// (`weights.rs`). `1` is the paper's point-to-point Eq. 6, whose ICP loop crawls (each new
-    /// set of closest-point pairs moves the fit only a fraction of the way: 20 iterations left
-    /// 0.22 mm on a noise-free Bielefeld-size benchmark); the default `0.1` (point-to-plane with
-    /// a little point-to-point) converges in a few iterations. With `μ < 1` the similarity
-    /// step is a Gauss–Newton step in the pose with backtracking instead of Umeyama (exact only
-    /// for `μ = 1`), taken only if it lowers `E`.
-    pub tangential_weight: f64,
     pub max_iterations: usize,
     /// Stop when `E` after an iteration changes by less than this fraction.
     pub relative_tolerance: f64,
@@ -172,7 +159,6 @@ impl Default for FitOptions {
             joint: JointStep::GaussNewton,
             automatic: AutoAlignOptions::default(),
             regularization: DEFAULT_REGULARIZATION,
-            tangential_weight: DEFAULT_TANGENTIAL_WEIGHT,
             max_iterations: 20,
             relative_tolerance: 1e-4,
             max_scan_points: 100_000,
@@ -220,7 +206,7 @@ pub struct FitState {
     pub steps: Vec<StepEnergy>,
     /// `E` after the last step.
     pub energy: f64,
-    /// Weighted RMS distance of the pairs after the last step (mm, model frame).
+    /// `sqrt(E_fit)` after the last step (mm, model frame).
     pub rms: f64,
     pub scan_from_model: Similarity,
     /// The weight blocks after the iteration (`[w_skull, w_fstt]` or `[w]`).
@@ -244,7 +230,7 @@ pub struct Fit {
     pub scan_from_model: Similarity,
     /// `E` after each iteration.
     pub energies: Vec<f64>,
-    /// Weighted RMS pair distance of the last iteration (mm, model frame).
+    /// `sqrt(E_fit)` of the last iteration (mm, model frame).
     pub rms_mm: f64,
     pub iterations: usize,
     pub seconds: f64,

@@ -1,28 +1,26 @@
 //! The energy of Eq. 6–8 for fixed pairs and the exact minimiser over one linear weight block.
 //!
 //! With pairs `(x_i, y_i)`, `x_i = Σ_c β_ic X_{v_ic}` (barycentric), weights `ω_i` (`W = Σ ω_i`),
-//! the fit term is `E_fit = Σ ω_i d_iᵀ M_i d_i / W`, `d_i = x_i − y_i`, with the metric
-//! `M_i = n_i n_iᵀ + μ (I − n_i n_iᵀ)` of the model's unit normal `n_i` at `x_i` (frozen for the
-//! iteration) and `μ` = [`Pairs::tangential`]: `μ = 1` is the paper's point-to-point Eq. 6;
-//! `μ < 1` discounts the tangential part of `d_i`, along which closest-point pairs carry no
-//! information (point-to-plane ICP; see [`crate::fit::FitOptions::tangential_weight`]). Each pair
-//! contributes the three rows `R_i (P_i w + x̄_i − y_i)`, `R_i = [n_i; √μ t_i; √μ s_i]`
-//! (`R_iᵀ R_i = M_i`, `t_i`, `s_i` spanning the tangent plane). For a block `X = X̄ + J w`, with
-//! `P_i = Σ_c β_ic J_{v_ic}` (`3 × r`), the block step solves
+//! and a block `X = X̄ + J w`, the pair Jacobian is `P_i = Σ_c β_ic J_{v_ic}` (`3 × r`) and the
+//! block step solves
 //!
-//! `(Σ ω_i P_iᵀ M_i P_i / W + D) w = Σ ω_i P_iᵀ M_i (y_i − x̄_i) / W + D w̄`, `D = diag(λ / (r σ_k²))`
+//! `(Σ ω_i P_iᵀ P_i / W + D) w = Σ ω_i P_iᵀ (y_i − x̄_i) / W + D w̄`, `D = diag(λ / (r σ_k²))`
 //!
-//! over the free columns (`σ_k > fixed_spread · max σ`), the fixed ones held at `w̄_k`, through
-//! the quadratic form of the pairs in the vertex positions (`quadratic.rs`, bit-identical for
-//! any thread count).
+//! over the free columns (`σ_k > fixed_spread · max σ`), the fixed ones held at `w̄_k`. The Gram
+//! matrix is summed over fixed chunks of pairs (faer matmul per chunk, chunks added in order):
+//! bit-identical for any thread count.
 
-use super::quadratic::{chunked_gram, Quadratic};
 use super::FitError;
-use faer::Mat;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
 use glam::DVec3;
+use rayon::prelude::*;
 
 /// Eigenvalues of the block system at most this fraction of the largest are null directions.
 const NULL_EIGENVALUE: f64 = 1e-10;
+
+/// Pairs per chunk of the Gram sums.
+const PAIR_CHUNK: usize = 1024;
 
 /// The kept pairs of one iteration in part-local vertex indices (model frame).
 #[derive(Clone, Debug, Default)]
@@ -33,16 +31,6 @@ pub(crate) struct Pairs {
     pub targets: Vec<DVec3>,
     /// `ω_i`.
     pub weights: Vec<f64>,
-    /// Unit model normals `n_i` at `x_i` (empty: point-to-point).
-    pub normals: Vec<DVec3>,
-    /// `μ ∈ (0, 1]`, the weight of the tangential part of `d_i` (module docs).
-    pub tangential: f64,
-}
-
-/// An orthonormal basis `[n, t, s]` completing the unit vector `n`.
-fn frame(n: DVec3) -> [DVec3; 3] {
-    let t = n.any_orthonormal_vector();
-    [n, t, n.cross(t)]
 }
 
 impl Pairs {
@@ -63,49 +51,8 @@ impl Pairs {
             .collect()
     }
 
-    /// Whether the metric is the identity (point-to-point).
-    fn is_point_to_point(&self) -> bool {
-        self.normals.is_empty() || self.tangential >= 1.0
-    }
-
-    /// The rows `R_i` of pair `i` (module docs); `None` for point-to-point.
-    pub fn metric_rows(&self, i: usize) -> Option<[DVec3; 3]> {
-        if self.is_point_to_point() {
-            return None;
-        }
-        let [n, t, s] = frame(self.normals[i]);
-        let root = self.tangential.max(0.0).sqrt();
-        Some([n, root * t, root * s])
-    }
-
-    /// `d_iᵀ M_i d_i`.
-    fn squared_norm(&self, i: usize, d: DVec3) -> f64 {
-        if self.is_point_to_point() {
-            return d.length_squared();
-        }
-        let normal = d.dot(self.normals[i]);
-        normal * normal + self.tangential * (d.length_squared() - normal * normal)
-    }
-
-    /// `E_fit = Σ ω_i d_iᵀ M_i d_i / Σ ω_i` for part coordinates `x` (module docs).
+    /// `E_fit = Σ ω_i ‖x_i − y_i‖² / Σ ω_i` for part coordinates `x`.
     pub fn fit_energy(&self, x: &[f64]) -> f64 {
-        let points = self.model_points(x);
-        let mut sum = 0.0;
-        let mut total = 0.0;
-        for (i, ((p, y), w)) in points
-            .iter()
-            .zip(&self.targets)
-            .zip(&self.weights)
-            .enumerate()
-        {
-            sum += w * self.squared_norm(i, *p - *y);
-            total += w;
-        }
-        sum / total.max(f64::MIN_POSITIVE)
-    }
-
-    /// The weighted root mean square pair distance `sqrt(Σ ω_i ‖d_i‖² / Σ ω_i)` (mm).
-    pub fn rms_distance(&self, x: &[f64]) -> f64 {
         let points = self.model_points(x);
         let mut sum = 0.0;
         let mut total = 0.0;
@@ -113,7 +60,7 @@ impl Pairs {
             sum += w * p.distance_squared(*y);
             total += w;
         }
-        (sum / total.max(f64::MIN_POSITIVE)).sqrt()
+        sum / total.max(f64::MIN_POSITIVE)
     }
 }
 
@@ -156,6 +103,82 @@ impl BlockPrior {
     }
 }
 
+/// The weighted normal equations `(Σ ω_i P_iᵀ P_i / W, Σ ω_i P_iᵀ r_i / W)` of a linear least
+/// squares over the pairs, `n` unknowns. `fill(pair, k, row)` writes row `k ∈ 0..3` of `P_i`
+/// (`n` values, zeroed) and returns `r_i[k]`. Summed over fixed chunks of pairs (faer matmul per
+/// chunk, chunks added in order): bit-identical for any thread count.
+pub(crate) fn normal_equations(
+    pairs: &Pairs,
+    n: usize,
+    fill: &(dyn Fn(usize, usize, &mut [f64]) -> f64 + Sync),
+) -> (Mat<f64>, Mat<f64>) {
+    let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let chunks: Vec<(Mat<f64>, Mat<f64>)> = (0..pairs.len())
+        .into_par_iter()
+        .step_by(PAIR_CHUNK)
+        .map(|start| {
+            let end = (start + PAIR_CHUNK).min(pairs.len());
+            let rows = 3 * (end - start);
+            let mut p = vec![0.0; rows * n];
+            let mut residual = vec![0.0; rows];
+            for (i, pair) in (start..end).enumerate() {
+                let scale = (pairs.weights[pair] / total).sqrt();
+                for k in 0..3 {
+                    let row = &mut p[(3 * i + k) * n..(3 * i + k + 1) * n];
+                    let r = fill(pair, k, row);
+                    row.iter_mut().for_each(|o| *o *= scale);
+                    residual[3 * i + k] = scale * r;
+                }
+            }
+            let p = MatRef::from_row_major_slice(&p, rows, n);
+            let residual = MatRef::from_column_major_slice(&residual, rows, 1);
+            let mut gram = Mat::<f64>::zeros(n, n);
+            let mut rhs = Mat::<f64>::zeros(n, 1);
+            matmul(&mut gram, Accum::Replace, p.transpose(), p, 1.0, Par::Seq);
+            matmul(
+                &mut rhs,
+                Accum::Replace,
+                p.transpose(),
+                residual,
+                1.0,
+                Par::Seq,
+            );
+            (gram, rhs)
+        })
+        .collect();
+    let mut gram = Mat::<f64>::zeros(n, n);
+    let mut rhs = Mat::<f64>::zeros(n, 1);
+    for (g, h) in &chunks {
+        gram += g;
+        rhs += h;
+    }
+    (gram, rhs)
+}
+
+/// Adds `Σ_c β_c J_{3 v_c + k}` (`J`: row-major with `r` columns) to `row` and returns
+/// `Σ_c β_c x_{3 v_c + k}`.
+pub(crate) fn interpolate_row(
+    corners: &([u32; 3], [f64; 3]),
+    k: usize,
+    x: &[f64],
+    jacobian: &[f64],
+    r: usize,
+    row: &mut [f64],
+) -> f64 {
+    let (v, b) = corners;
+    let mut value = 0.0;
+    for c in 0..3 {
+        if b[c] == 0.0 {
+            continue;
+        }
+        let source = 3 * v[c] as usize + k;
+        value += b[c] * x[source];
+        let j = &jacobian[source * r..(source + 1) * r];
+        row.iter_mut().zip(j).for_each(|(o, &a)| *o += b[c] * a);
+    }
+    value
+}
+
 /// The minimum-norm solution of the symmetric positive semi-definite `system δ = rhs` by its
 /// eigen-decomposition (eigenvalues ≤ `NULL_EIGENVALUE` · max are null directions). Without a
 /// prior the bilinear model has exactly null directions (`(α w_s, w_f / α)`, and `A(w̄_fstt)`
@@ -192,46 +215,51 @@ pub(crate) fn minimum_norm_solve(system: &Mat<f64>, rhs: &[f64]) -> Result<Vec<f
 }
 
 /// The exact minimiser of `E` over one block (module docs) closest to `current` (the block's
-/// weights before the step, at part coordinates `x`; it differs only along null directions of
-/// the system). `jacobian`: `J` on the part (`3n × r`, row-major); the normal equations are
-/// formed through `quadratic` (`quadratic.rs`): `(Jᵀ H J + D) δ = Jᵀ h − D (w − w̄)`.
+/// weights before the step; it differs only along null directions of the system).
+/// `mean`: `X̄` on the part (`3 n`), `jacobian`: `J` (`3n × r`, row-major).
 ///
 /// # Errors
 /// [`FitError::Singular`] when the system is zero (no pairs and no prior) or the eigen-solve
 /// fails.
 pub(crate) fn solve_block(
     pairs: &Pairs,
-    quadratic: &Quadratic,
-    x: &[f64],
+    mean: &[f64],
     jacobian: &[f64],
     prior: &BlockPrior,
     current: &[f64],
 ) -> Result<Vec<f64>, FitError> {
     let r = prior.mean.len();
+    let (gram, rhs) = normal_equations(pairs, r, &|pair, k, row| {
+        let x_bar = interpolate_row(&pairs.corners[pair], k, mean, jacobian, r, row);
+        pairs.targets[pair][k] - x_bar
+    });
     let free: Vec<usize> = (0..r).filter(|&k| prior.is_free[k]).collect();
-    let mut w = current.to_vec();
+    let mut w = prior.mean.clone();
     if free.is_empty() {
         return Ok(w);
     }
     let n = free.len();
-    let j = quadratic.gather(jacobian, r, &free);
-    let hj = quadratic.apply(&j, n);
-    let h = quadratic.residual(pairs, x);
-    let mut z = vec![0.0; hj.len() + h.len()];
-    for ((z, hj), h) in z.chunks_exact_mut(n + 1).zip(hj.chunks_exact(n)).zip(&h) {
-        z[..n].copy_from_slice(hj);
-        z[n] = *h;
-    }
-    let gram = chunked_gram(&j, n, &z, n + 1);
     let mut system = Mat::<f64>::zeros(n, n);
     let mut b = vec![0.0; n];
     for (a, &ka) in free.iter().enumerate() {
+        let mut value = rhs[(ka, 0)];
+        for k in 0..r {
+            if !prior.is_free[k] {
+                value -= gram[(ka, k)] * prior.mean[k];
+            }
+        }
         let d = prior.weight / (prior.spread[ka] * prior.spread[ka]);
-        b[a] = gram[(a, n)] - d * (current[ka] - prior.mean[ka]);
-        for c in 0..n {
-            system[(a, c)] = gram[(a, c)];
+        b[a] = value + d * prior.mean[ka];
+        for (c, &kc) in free.iter().enumerate() {
+            system[(a, c)] = gram[(ka, kc)];
         }
         system[(a, a)] += d;
+    }
+    // Relative to the current weights: `system δ = b − system w_current`.
+    for (a, value) in b.iter_mut().enumerate() {
+        for (c, &kc) in free.iter().enumerate() {
+            *value -= system[(a, c)] * current[kc];
+        }
     }
     let delta = minimum_norm_solve(&system, &b)?;
     for (&k, d) in free.iter().zip(&delta) {

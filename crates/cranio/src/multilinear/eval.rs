@@ -25,26 +25,12 @@
 
 use super::MultilinearModel;
 use rayon::prelude::*;
-use std::ops::Range;
 
 /// Output coordinates per parallel task.
 const COORDS_PER_TASK: usize = 2048;
 
 /// Products summed in f32 before a block sum is added in f64 (see the module doc).
 const F32_BLOCK: usize = 256;
-
-/// A weight (or weight product) as an f32 lane factor, flushed to zero below `1e-30`:
-/// subnormal f32 operands make every multiply a slow micro-code assist on x86 (a fit's
-/// minimum-norm solve can leave weights of order 1e-40, and one contraction then took 1.2 s
-/// instead of 0.2 s), while such weights change no coordinate by even 1e-25 mm.
-#[inline]
-fn lane_weight(w: f64) -> f32 {
-    if w.abs() < 1e-30 {
-        0.0
-    } else {
-        w as f32
-    }
-}
 
 /// `Σ_i x_i y_i` in f32 with eight lanes, summed pairwise (`x`, `y` at most a few hundred long).
 #[inline(always)]
@@ -130,61 +116,6 @@ impl pulp::WithSimd for SlabDots<'_> {
     }
 }
 
-/// One task of [`MultilinearModel::contract_fstt_rows`]: `out[j] = core_row_j · w` (f32 lanes,
-/// f64 result; rows of `w.len()` values), dispatched like [`SlabDots`].
-struct RowDots<'a> {
-    out: &'a mut [f64],
-    core: &'a [f32],
-    w: &'a [f32],
-}
-
-impl pulp::WithSimd for RowDots<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        for (o, row) in self
-            .out
-            .iter_mut()
-            .zip(self.core.chunks_exact(self.w.len()))
-        {
-            *o = blocked_dot(row, self.w);
-        }
-    }
-}
-
-/// One task of [`MultilinearModel::contract_skull_rows`]: per slab (`w.len()` rows of `rf`),
-/// `out = Σ_s w_s · slab_s` in f32 lanes (at most `r_skull` products per sum), stored as f64.
-struct SlabCombinations<'a> {
-    out: &'a mut [f64],
-    core: &'a [f32],
-    w: &'a [f32],
-    rf: usize,
-}
-
-impl pulp::WithSimd for SlabCombinations<'_> {
-    type Output = ();
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
-        let rf = self.rf;
-        let mut acc = vec![0.0f32; rf];
-        for (out, slab) in self
-            .out
-            .chunks_exact_mut(rf)
-            .zip(self.core.chunks_exact(self.w.len() * rf))
-        {
-            acc.iter_mut().for_each(|a| *a = 0.0);
-            for (row, &w) in slab.chunks_exact(rf).zip(self.w) {
-                acc.iter_mut().zip(row).for_each(|(a, &c)| *a += w * c);
-            }
-            out.iter_mut()
-                .zip(&acc)
-                .for_each(|(o, &a)| *o = f64::from(a));
-        }
-    }
-}
-
 /// `B(w_skull)` for fast re-evaluation at many `w_fstt` (see the module doc).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SkullCache {
@@ -204,7 +135,7 @@ impl MultilinearModel {
         self.check_weights(w_skull, w_fstt);
         let outer: Vec<f32> = w_skull
             .iter()
-            .flat_map(|&s| w_fstt.iter().map(move |&f| lane_weight(s * f)))
+            .flat_map(|&s| w_fstt.iter().map(move |&f| (s * f) as f32))
             .collect();
         let slab = self.r_skull * self.r_fstt;
         let arch = pulp::Arch::new();
@@ -250,31 +181,20 @@ impl MultilinearModel {
     /// If `w_fstt` is not `r_fstt` long.
     #[track_caller]
     pub fn contract_fstt(&self, w_fstt: &[f64]) -> Vec<f32> {
-        let all = self.contract_fstt_rows(0..self.d_vert(), w_fstt);
-        all.into_iter().map(|a| a as f32).collect()
-    }
-
-    /// [`Self::contract_fstt`] on the coordinate `rows` only (f64 output, `rows.len() ×
-    /// r_skull`): the fit's Jacobian of the skull block on the fitted part.
-    ///
-    /// # Panics
-    /// If `w_fstt` is not `r_fstt` long or `rows` exceeds `d_vert`.
-    #[track_caller]
-    pub fn contract_fstt_rows(&self, rows: Range<usize>, w_fstt: &[f64]) -> Vec<f64> {
         assert_eq!(
             w_fstt.len(),
             self.r_fstt,
             "one FSTT weight per retained mode"
         );
-        assert!(rows.end <= self.d_vert(), "rows within d_vert");
         let (rs, rf) = (self.r_skull, self.r_fstt);
-        let w: Vec<f32> = w_fstt.iter().map(|&w| lane_weight(w)).collect();
-        let core = &self.core[rows.start * rs * rf..rows.end * rs * rf];
-        let mut out = vec![0.0f64; rows.len() * rs];
-        let arch = pulp::Arch::new();
-        out.par_chunks_mut((COORDS_PER_TASK * rs).max(1))
-            .zip(core.par_chunks((COORDS_PER_TASK * rs * rf).max(1)))
-            .for_each(|(out, core)| arch.dispatch(RowDots { out, core, w: &w }));
+        let mut out = vec![0.0f32; self.d_vert() * rs];
+        out.par_chunks_mut(COORDS_PER_TASK * rs)
+            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
+            .for_each(|(out, core)| {
+                for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
+                    *o = dot(row, w_fstt) as f32;
+                }
+            });
         out
     }
 
@@ -285,37 +205,29 @@ impl MultilinearModel {
     /// If `w_skull` is not `r_skull` long.
     #[track_caller]
     pub fn contract_skull(&self, w_skull: &[f64]) -> Vec<f32> {
-        let all = self.contract_skull_rows(0..self.d_vert(), w_skull);
-        all.into_iter().map(|b| b as f32).collect()
-    }
-
-    /// [`Self::contract_skull`] on the coordinate `rows` only (f64 output, `rows.len() ×
-    /// r_fstt`).
-    ///
-    /// # Panics
-    /// If `w_skull` is not `r_skull` long or `rows` exceeds `d_vert`.
-    #[track_caller]
-    pub fn contract_skull_rows(&self, rows: Range<usize>, w_skull: &[f64]) -> Vec<f64> {
         assert_eq!(
             w_skull.len(),
             self.r_skull,
             "one skull weight per retained mode"
         );
-        assert!(rows.end <= self.d_vert(), "rows within d_vert");
         let (rs, rf) = (self.r_skull, self.r_fstt);
-        let w: Vec<f32> = w_skull.iter().map(|&w| lane_weight(w)).collect();
-        let core = &self.core[rows.start * rs * rf..rows.end * rs * rf];
-        let mut out = vec![0.0f64; rows.len() * rf];
-        let arch = pulp::Arch::new();
-        out.par_chunks_mut((COORDS_PER_TASK * rf).max(1))
-            .zip(core.par_chunks((COORDS_PER_TASK * rs * rf).max(1)))
+        let mut out = vec![0.0f32; self.d_vert() * rf];
+        out.par_chunks_mut(COORDS_PER_TASK * rf)
+            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
             .for_each(|(out, core)| {
-                arch.dispatch(SlabCombinations {
-                    out,
-                    core,
-                    w: &w,
-                    rf,
-                })
+                let mut acc = vec![0.0f64; rf];
+                for (row_out, slab) in out.chunks_exact_mut(rf).zip(core.chunks_exact(rs * rf)) {
+                    acc.iter_mut().for_each(|a| *a = 0.0);
+                    for (row, &w) in slab.chunks_exact(rf).zip(w_skull) {
+                        acc.iter_mut()
+                            .zip(row)
+                            .for_each(|(a, &c)| *a += w * c as f64);
+                    }
+                    row_out
+                        .iter_mut()
+                        .zip(&acc)
+                        .for_each(|(o, &a)| *o = a as f32);
+                }
             });
         out
     }
