@@ -290,7 +290,30 @@ fn the_bielefeld_mean_pair_works_as_a_template() {
     let skin = crate::io::read_mesh(&skin).unwrap();
     let pair = TemplatePair::from_meshes(skull, skin, Default::default(), Vec::new(), Vec::new());
     let outer = pair.masks["skull_outer"].len();
-    assert!(outer > pair.skull.vertex_count() / 12, "outer {outer}");
+    assert!(outer > pair.skull.vertex_count() / 5, "outer {outer}");
+    // The FSTT region must cover the face: the sphere-mesh offset of the template skull with its
+    // own thickness (distance to the skin) reaches the front skin with bone beneath.
+    let mut thickness = vec![f64::NAN; pair.skull.vertex_count()];
+    let near: Vec<f64> = crate::eval::surface_distances(&pair.skin, &pair.skull.positions);
+    for &v in &pair.masks["skull_outer"] {
+        thickness[v as usize] = near[v as usize].max(crate::sphere_mesh::RADIUS_FLOOR);
+    }
+    let sphere_mesh =
+        crate::sphere_mesh::SphereMesh::new(&pair.skull, &thickness, &Default::default()).unwrap();
+    let offset = crate::sphere_mesh::offset_surface(&sphere_mesh, &Default::default());
+    let centre_z = pair.skin.bounding_box().center().z;
+    let to_bone = crate::eval::surface_distances(&pair.skull, &pair.skin.positions);
+    let face: Vec<glam::DVec3> = (0..pair.skin.vertex_count())
+        .filter(|&v| pair.skin.positions[v].z > centre_z && to_bone[v] < 25.0)
+        .map(|v| pair.skin.positions[v])
+        .collect();
+    let mut gaps = crate::eval::surface_distances(&offset.mesh, &face);
+    gaps.sort_by(f64::total_cmp);
+    // Measured: median 1.0 mm, p75 6.1 mm (the cheeks over concave bone stay dented until Eq. 2
+    // grows the radii); the former mutual-nearest mask gave 11.6 mm and 39 mm.
+    let (median, p75) = (gaps[gaps.len() / 2], gaps[gaps.len() * 3 / 4]);
+    eprintln!("face skin → template offset: median {median:.2} mm, p75 {p75:.2} mm");
+    assert!(median < 2.0 && p75 < 10.0, "median {median}, p75 {p75}");
     let subject = generate_subject(&pair, &PopulationOptions::default(), 2, 0);
     let mut radii: Vec<f64> = subject
         .radii

@@ -1,9 +1,12 @@
 //! A user's template pair (e.g. the Bielefeld mean skull and skin): masks derived from geometry
 //! where the pair brings none, and the mandible found by a documented rule.
 //!
-//! - `skull_outer`: skull vertex `v` whose nearest skin point `c` lies on its outer side
-//!   (`n_v · (c − v) > 0.5·|c − v|`) and sees `v` back: the skull point nearest to `c` is within
-//!   2 mm of `v` (a mutual-nearest test that drops the inner table, orbit backs and teeth roots).
+//! - `skull_outer`: [`crate::fstt::outer_region`] — the ray from the vertex along its normal
+//!   reaches the skin before any other bone (drops the inner table, orbit backs and teeth roots).
+//!   An earlier mutual-nearest rule (the skin point nearest to `v` must see `v` back within 2 mm)
+//!   kept only 14 % of the Bielefeld mean skull and missed the cheeks, maxilla and mandible, where
+//!   thick tissue over a concave bone maps many vertices to one skin point; the ray rule keeps 27 %
+//!   and covers the face.
 //! - `skull_eval`: `skull_outer` in the front half (`z >` the skull's bounding-box centre) below
 //!   the top fifth of the skull.
 //! - Mandible: if the skull has two or more components, the component with the lowest centroid
@@ -13,9 +16,7 @@
 
 use super::{Landmark, Mandible, TemplatePair};
 use crate::mesh::{topology::connected_components, TriMesh};
-use crate::spatial::Bvh;
 use glam::DVec3;
-use rayon::prelude::*;
 use std::collections::BTreeMap;
 
 impl TemplatePair {
@@ -30,9 +31,12 @@ impl TemplatePair {
     ) -> TemplatePair {
         let mut derived = BTreeMap::new();
         if !masks.contains_key("skull_outer") {
+            let is_outer = crate::fstt::outer_region(&skull, &skin, &Default::default());
             derived.insert(
                 "skull_outer".to_string(),
-                outer_by_mutual_nearest(&skull, &skin),
+                (0..skull.vertex_count() as u32)
+                    .filter(|&v| is_outer[v as usize])
+                    .collect(),
             );
         }
         let outer = masks
@@ -64,28 +68,6 @@ impl TemplatePair {
             mandible,
         }
     }
-}
-
-fn outer_by_mutual_nearest(skull: &TriMesh, skin: &TriMesh) -> Vec<u32> {
-    let skin_bvh = Bvh::new(skin);
-    let skull_bvh = Bvh::new(skull);
-    let normals = skull.vertex_normals();
-    (0..skull.vertex_count() as u32)
-        .into_par_iter()
-        .filter(|&v| {
-            let p = skull.positions[v as usize];
-            let Some(hit) = skin_bvh.closest_point(p) else {
-                return false;
-            };
-            let to_skin = hit.point - p;
-            if normals[v as usize].dot(to_skin) <= 0.5 * to_skin.length() {
-                return false;
-            }
-            skull_bvh
-                .closest_point(hit.point)
-                .is_some_and(|back| back.point.distance(p) < 2.0)
-        })
-        .collect()
 }
 
 fn mandible_by_components(skull: &TriMesh) -> Option<Mandible> {
