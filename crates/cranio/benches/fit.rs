@@ -4,10 +4,11 @@
 //! the figures are timings, not accuracies) fitted to a ≈ 100k-point skin scan (a model instance,
 //! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The LM fit (96 modes,
 //! the paper's `d = d_skull + d_fstt`) of the same scan is timed beside it (paper: MLM 28–30 s,
-//! LM 8–10 s). Medians over a few runs.
+//! LM 8–10 s), and the MLM with the block steps before the joint step (the earlier default) as
+//! the baseline. Medians over a few runs.
 
 use cranio::fit::synthetic::random_core_model;
-use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights};
+use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights, JointStep};
 use cranio::procrustes::Similarity;
 use cranio::registration::InitialAlignment;
 use cranio::rng::Rng;
@@ -97,6 +98,17 @@ fn main() {
             std::hint::black_box(skull.len());
         }
     });
+    // Baseline in the same run: the block steps, then the joint step (the default before the
+    // joint step alone).
+    let blocks_options = FitOptions {
+        joint: JointStep::GaussNewton,
+        ..options.clone()
+    };
+    let mut blocks_summary = (0, 0.0);
+    let blocks_timing = median_seconds(3, || {
+        let fit = fit_multilinear(&model, &scan, &blocks_options, &mut |_| {}).unwrap();
+        blocks_summary = (fit.iterations, fit.rms_mm);
+    });
     let mut lm_summary = (0, 0.0);
     let lm_timing = median_seconds(3, || {
         let fit = fit_linear(&model, &scan, &options, &mut |_| {}).unwrap();
@@ -113,7 +125,8 @@ fn main() {
         "fit: MLM 64 × 32 on the Bielefeld mean skin ({} v) + skull ({} v), d_vert {}; RANDOM \
          core (timing only; built in {build_seconds:.2} s); scan {} points (metres, random pose)\n  \
          MLM fit: {mlm_timing} ({} iterations, pair RMS {:.3} mm, scale ratio {:.4}); one \
-         iteration incl. setup: {one_iteration}\n  LM fit (96 modes): {lm_timing} ({} iterations, \
+         iteration incl. setup: {one_iteration}\n  baseline, block steps + joint step: \
+         {blocks_timing} ({} iterations, pair RMS {:.3} mm)\n  LM fit (96 modes): {lm_timing} ({} iterations, \
          pair RMS {:.3} mm)   [paper: MLM 28–30 s, LM 8–10 s]",
         skin.vertex_count(),
         skull.vertex_count(),
@@ -122,6 +135,8 @@ fn main() {
         summary.0,
         summary.1,
         summary.2,
+        blocks_summary.0,
+        blocks_summary.1,
         lm_summary.0,
         lm_summary.1,
     );

@@ -3,7 +3,12 @@
 //!
 //! MLM (Eq. 5): block 0 = `w_skull` with `J = A(w_fstt) = M ×_fstt w_fstt`, block 1 = `w_fstt` with
 //! `J = B(w_skull) = M ×_skull w_skull`; the contractions run over the part's rows of the core
-//! only (contiguous: skin rows first), in parallel, one row per task chunk (deterministic).
+//! only (contiguous: skin rows first), both in one pass over the core
+//! ([`MultilinearModel::contract_both_rows`]: the fit is bound by reading the core). Along a
+//! step `δ` the model is exact to second order, `X(w + tδ) = X + t Σ_b J_b δ_b + t² M ×_s δ_s ×_f δ_f`,
+//! and the Jacobians move linearly, `A(w_f + tδ_f) = A + t M ×_f δ_f` (likewise `B`): one more
+//! pass ([`StepTerms`]) gives both, so a fit that only takes joint steps reads the core once per
+//! iteration.
 //! LM (Eq. 9): one block, `J = U`, `w̄ = 0`, `σ² =` eigenvalues.
 
 use crate::linear::LinearModel;
@@ -26,8 +31,20 @@ pub(crate) trait BlockModel: Sync {
     fn prior(&self, block: usize) -> (Vec<f64>, Vec<f64>);
     /// The step name of block `b`.
     fn step(&self, block: usize) -> super::Step;
-    /// The part of `X(w + δ) − X(w)` that is not linear in `δ`, on `rows` (`None`: linear).
-    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>>;
+    /// Every block's `J_b` at `weights` on `rows`.
+    fn jacobians(&self, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<Vec<f64>> {
+        (0..self.block_count())
+            .map(|b| self.jacobian(b, weights, rows.clone()))
+            .collect()
+    }
+    /// The non-linear terms along a step `δ` on `rows` (`None`: the model is linear).
+    fn step_terms(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<StepTerms>;
+}
+
+/// `X(w + tδ) = X(w) + t Σ_b J_b δ_b + t² second` and `J_b(w + tδ) = J_b(w) + t jacobian_changes[b]`.
+pub(crate) struct StepTerms {
+    pub second: Vec<f64>,
+    pub jacobian_changes: Vec<Vec<f64>>,
 }
 
 /// `X̄ + J w` (`J`: `n × r` row-major).
@@ -52,14 +69,17 @@ impl BlockModel for MultilinearModel {
     }
 
     fn jacobian(&self, block: usize, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<f64> {
-        let (rs, rf) = (self.r_skull, self.r_fstt);
-        let slab = rs * rf;
-        let core = &self.core[rows.start * slab..rows.end * slab];
+        let (a, b) = self.contract_both_rows(rows, &weights[1], &weights[0]);
         if block == 0 {
-            contract_fstt_rows(core, rs, rf, &weights[1])
+            a
         } else {
-            contract_skull_rows(core, rs, rf, &weights[0])
+            b
         }
+    }
+
+    fn jacobians(&self, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<Vec<f64>> {
+        let (a, b) = self.contract_both_rows(rows, &weights[1], &weights[0]);
+        vec![a, b]
     }
 
     fn prior(&self, block: usize) -> (Vec<f64>, Vec<f64>) {
@@ -70,14 +90,17 @@ impl BlockModel for MultilinearModel {
         }
     }
 
-    /// `M ×_skull δ_skull ×_fstt δ_fstt`.
-    fn second_order(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<Vec<f64>> {
-        let zeros = vec![0.0; rows.len()];
-        Some(affine_rows(
-            &zeros,
-            &self.jacobian(1, delta, rows),
-            &delta[1],
-        ))
+    /// `second = M ×_skull δ_skull ×_fstt δ_fstt`, `ΔA = M ×_fstt δ_fstt`, `ΔB = M ×_skull δ_skull`.
+    fn step_terms(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<StepTerms> {
+        let (change_a, change_b) = self.contract_both_rows(rows, &delta[1], &delta[0]);
+        let second = change_b
+            .par_chunks_exact(self.r_fstt.max(1))
+            .map(|row| row.iter().zip(&delta[1]).map(|(c, d)| c * d).sum())
+            .collect();
+        Some(StepTerms {
+            second,
+            jacobian_changes: vec![change_a, change_b],
+        })
     }
 
     fn step(&self, block: usize) -> super::Step {
@@ -87,56 +110,6 @@ impl BlockModel for MultilinearModel {
             super::Step::FsttWeights
         }
     }
-}
-
-/// `A = core ×_fstt w_fstt` on the given core rows (`n · r_s · r_f` values): `n × r_s`.
-fn contract_fstt_rows(core: &[f32], rs: usize, rf: usize, w_fstt: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; core.len() / rf.max(1)];
-    if rf == 0 {
-        return out;
-    }
-    out.par_chunks_mut(ROW_CHUNK * rs)
-        .zip(core.par_chunks(ROW_CHUNK * rs * rf))
-        .for_each(|(out, core)| {
-            for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
-                *o = dot(row, w_fstt);
-            }
-        });
-    out
-}
-
-/// `Σ a_k b_k` with four independent accumulators (vectorisable).
-fn dot(a: &[f32], b: &[f64]) -> f64 {
-    let mut sums = [0.0f64; 4];
-    let (a4, b4) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (a4.remainder(), b4.remainder());
-    for (a, b) in a4.zip(b4) {
-        for k in 0..4 {
-            sums[k] += a[k] as f64 * b[k];
-        }
-    }
-    let tail: f64 = ra.iter().zip(rb).map(|(&a, &b)| a as f64 * b).sum();
-    (sums[0] + sums[1]) + (sums[2] + sums[3]) + tail
-}
-
-/// `B = core ×_skull w_skull` on the given core rows: `n × r_f`.
-fn contract_skull_rows(core: &[f32], rs: usize, rf: usize, w_skull: &[f64]) -> Vec<f64> {
-    let slab = rs * rf;
-    if slab == 0 {
-        // A rank-0 model (rejected by the fit's model check): nothing to contract.
-        return Vec::new();
-    }
-    let mut out = vec![0.0; core.len() / rs];
-    out.par_chunks_mut(ROW_CHUNK * rf)
-        .zip(core.par_chunks(ROW_CHUNK * slab))
-        .for_each(|(out, core)| {
-            for (o, slab) in out.chunks_exact_mut(rf).zip(core.chunks_exact(rs * rf)) {
-                for (row, &w) in slab.chunks_exact(rf).zip(w_skull) {
-                    o.iter_mut().zip(row).for_each(|(o, &c)| *o += w * c as f64);
-                }
-            }
-        });
-    out
 }
 
 impl BlockModel for LinearModel {
@@ -175,7 +148,7 @@ impl BlockModel for LinearModel {
         super::Step::Weights
     }
 
-    fn second_order(&self, _delta: &[Vec<f64>], _rows: Range<usize>) -> Option<Vec<f64>> {
+    fn step_terms(&self, _delta: &[Vec<f64>], _rows: Range<usize>) -> Option<StepTerms> {
         None
     }
 }
@@ -211,6 +184,48 @@ mod tests {
                     "block {block} row {i}"
                 );
             }
+        }
+        // Along a step: X(w + tδ) = X + t Σ J_b δ_b + t² second, J_b(w + tδ) = J_b + t ΔJ_b.
+        let delta = vec![
+            (0..mlm.r_skull).map(|_| rng.normal()).collect::<Vec<_>>(),
+            (0..mlm.r_fstt).map(|_| rng.normal()).collect::<Vec<_>>(),
+        ];
+        let t = 0.37;
+        let moved: Vec<Vec<f64>> = w
+            .iter()
+            .zip(&delta)
+            .map(|(w, d)| w.iter().zip(d).map(|(w, d)| w + t * d).collect())
+            .collect();
+        let jacobians = mlm.jacobians(&w, rows.clone());
+        let terms = mlm.step_terms(&delta, rows.clone()).unwrap();
+        let at_moved = mlm.jacobians(&moved, rows.clone());
+        for b in 0..2 {
+            for ((j, c), m) in jacobians[b]
+                .iter()
+                .zip(&terms.jacobian_changes[b])
+                .zip(&at_moved[b])
+            {
+                assert!(
+                    (j + t * c - m).abs() < 1e-4,
+                    "block {b}: {j} + t {c} vs {m}"
+                );
+            }
+        }
+        let x = affine_rows(&mean, &jacobians[0], &w[0]);
+        let full_moved = mlm.evaluate(&moved[0], &moved[1]);
+        let zeros = vec![0.0; rows.len()];
+        let first: Vec<f64> = (0..2)
+            .map(|b| affine_rows(&zeros, &jacobians[b], &delta[b]))
+            .fold(zeros.clone(), |acc, v| {
+                acc.iter().zip(&v).map(|(a, b)| a + b).collect()
+            });
+        for (i, row) in rows.clone().enumerate() {
+            let predicted = x[i] + t * first[i] + t * t * terms.second[i];
+            assert!(
+                (predicted - full_moved[row] as f64).abs() < 1e-4,
+                "row {row}: {predicted} vs {}",
+                full_moved[row]
+            );
         }
         let linear = model.linear.as_ref().unwrap();
         let w: Vec<f64> = (0..linear.modes()).map(|_| rng.normal()).collect();

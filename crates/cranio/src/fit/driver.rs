@@ -3,6 +3,7 @@
 
 use super::blocks::{affine_rows, BlockModel};
 use super::joint::{joint_step, JointInput};
+use super::quadratic::VertexQuadratic;
 use super::sample::uniform_subsample;
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
@@ -16,6 +17,7 @@ use crate::registration::correspondence::{find_correspondences, Correspondences,
 use crate::registration::surface::{strided_indices, TargetSurface, TemplateSurface};
 use crate::registration::{automatic_alignment, landmark_alignment, InitialAlignment};
 use glam::DVec3;
+use rayon::prelude::*;
 use std::ops::Range;
 
 /// The fitted part of the model: its vertex range in `X`, faces (part-local) and pruning mask.
@@ -147,6 +149,49 @@ fn check_scan(scan: &TriMesh) -> Result<(), FitError> {
     Ok(())
 }
 
+/// What the weight-block steps of one iteration read.
+struct BlockContext<'a> {
+    model: &'a dyn BlockModel,
+    priors: &'a [BlockPrior],
+    rows: Range<usize>,
+    quadratic: &'a VertexQuadratic,
+    pairs: &'a Pairs,
+    mean: &'a [f64],
+}
+
+/// The §5.3 block steps for fixed pairs: each weight block by its exact Tikhonov solve;
+/// updates `weights`, `x` and appends to `steps`.
+fn block_steps(
+    context: &BlockContext<'_>,
+    weights: &mut [Vec<f64>],
+    x: &mut Vec<f64>,
+    steps: &mut Vec<StepEnergy>,
+) -> Result<(), FitError> {
+    for (block, prior) in context.priors.iter().enumerate() {
+        let jacobian = context.model.jacobian(block, weights, context.rows.clone());
+        weights[block] = solve_block(
+            context.quadratic,
+            context.pairs,
+            context.mean,
+            &jacobian,
+            prior,
+            &weights[block],
+        )?;
+        *x = affine_rows(context.mean, &jacobian, &weights[block]);
+        let regularization: f64 = context
+            .priors
+            .iter()
+            .zip(weights.iter())
+            .map(|(p, w)| p.energy(w))
+            .sum();
+        steps.push(StepEnergy {
+            step: context.model.step(block),
+            energy: context.pairs.fit_energy(x) + regularization,
+        });
+    }
+    Ok(())
+}
+
 /// Block-coordinate descent (similarity, then each block) alternated with new pairs.
 fn fit_blocks(
     model: &dyn BlockModel,
@@ -201,6 +246,8 @@ fn fit_blocks(
     let template_samples = strided_indices(part.vertex_count, correspondence_options.max_samples);
     let scan_samples = uniform_subsample(&scan.positions, options.max_scan_points);
 
+    // The blocks' Jacobians at the current weights, when known (joint steps carry them along).
+    let mut jacobians: Option<Vec<Vec<f64>>> = None;
     let mut energies = Vec::new();
     let mut rms = f64::NAN;
     let mut previous = f64::INFINITY;
@@ -241,36 +288,40 @@ fn fit_blocks(
             });
         }
 
-        let mut last_jacobian = Vec::new();
-        for (block, prior) in priors.iter().enumerate() {
-            let jacobian = model.jacobian(block, &weights, rows.clone());
-            weights[block] = solve_block(&pairs, &mean, &jacobian, prior, &weights[block])?;
-            x = affine_rows(&mean, &jacobian, &weights[block]);
-            steps.push(StepEnergy {
-                step: model.step(block),
-                energy: pairs.fit_energy(&x) + regularization(&weights),
-            });
-            last_jacobian = jacobian;
+        let quadratic = VertexQuadratic::new(&pairs, part.vertex_count);
+        let context = BlockContext {
+            model,
+            priors: &priors,
+            rows: rows.clone(),
+            quadratic: &quadratic,
+            pairs: &pairs,
+            mean: &mean,
+        };
+        let mut blocks_done = false;
+        if options.joint != JointStep::Only {
+            block_steps(&context, &mut weights, &mut x, &mut steps)?;
+            jacobians = None;
+            blocks_done = true;
         }
-        if options.joint == JointStep::GaussNewton {
-            let last = priors.len() - 1;
-            let mut jacobians: Vec<Vec<f64>> = (0..last)
-                .map(|b| model.jacobian(b, &weights, rows.clone()))
-                .collect();
-            jacobians.push(std::mem::take(&mut last_jacobian));
+        if options.joint != JointStep::Off {
+            let mut current = match jacobians.take() {
+                Some(j) => j,
+                None => model.jacobians(&weights, rows.clone()),
+            };
             let energy = steps.last().map_or(f64::INFINITY, |s| s.energy);
             let update = joint_step(&JointInput {
                 model,
                 rows: rows.clone(),
                 pairs: &pairs,
+                quadratic: &quadratic,
                 x: &x,
-                jacobians: &jacobians,
+                jacobians: &current,
                 priors: &priors,
                 weights: &weights,
                 has_pose: options.pose == PoseUpdate::Similarity,
                 energy,
             })?;
-            let energy = match update {
+            match update {
                 Some(update) => {
                     weights = update.weights;
                     x = update.x;
@@ -279,14 +330,32 @@ fn fit_blocks(
                         .iter_mut()
                         .for_each(|y| *y = update.gamma.apply(*y));
                     similarity = similarity.compose(&update.gamma.inverse());
-                    update.energy
+                    if let Some(terms) = update.terms {
+                        for (j, change) in current.iter_mut().zip(&terms.jacobian_changes) {
+                            j.par_iter_mut()
+                                .zip(change.par_iter())
+                                .for_each(|(j, c)| *j += update.t * c);
+                        }
+                    }
+                    jacobians = Some(current);
+                    steps.push(StepEnergy {
+                        step: Step::Joint,
+                        energy: update.energy,
+                    });
                 }
-                None => energy,
-            };
-            steps.push(StepEnergy {
-                step: Step::Joint,
-                energy,
-            });
+                None if !blocks_done => {
+                    // Far from the optimum (e.g. no prior, the bilinear model at its mean) the
+                    // Gauss–Newton step may not lower E at any length; the block steps always do.
+                    block_steps(&context, &mut weights, &mut x, &mut steps)?;
+                }
+                None => {
+                    jacobians = Some(current);
+                    steps.push(StepEnergy {
+                        step: Step::Joint,
+                        energy,
+                    });
+                }
+            }
         }
         let fit = pairs.fit_energy(&x);
         let energy = fit + regularization(&weights);
@@ -372,12 +441,12 @@ pub fn fit_multilinear(
     let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
     let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
     let result = fit_blocks(mlm, &part, initial, scan, options, on_state)?;
-    let all = 0..mlm.d_vert();
-    let x = affine_rows(
-        &mlm.mean(all.clone()),
-        &mlm.jacobian(0, &result.weights, all),
-        &result.weights[0],
-    );
+    // All rows (skin and skull) by the fast Eq. 5 (f32 output, ≪ 1 µm).
+    let x: Vec<f64> = mlm
+        .evaluate(&result.weights[0], &result.weights[1])
+        .iter()
+        .map(|&v| f64::from(v))
+        .collect();
     let (model_positions, skin, skull) = meshes(model, mlm.n_skin, &x, &result.scan_from_model);
     let mut weights = result.weights.into_iter();
     let (w_skull, w_fstt) = (
@@ -436,8 +505,7 @@ pub fn fit_linear(
         on_state,
     )?;
     let w = result.weights.into_iter().next().unwrap_or_default();
-    let all = 0..d;
-    let x = affine_rows(&lm.mean(all.clone()), &lm.jacobian(0, &[], all), &w);
+    let x: Vec<f64> = lm.evaluate(&w).iter().map(|&v| f64::from(v)).collect();
     let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);
     let c = w
         .iter()

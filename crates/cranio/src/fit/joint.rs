@@ -6,19 +6,20 @@
 //! parameters at once — the free columns of every weight block and, unless the pose is fixed, the
 //! similarity `Γ(y) = c + e^{δs} R(δω) (y − c) + δt` about the pairs' target centroid `c` — solves
 //! the regularised linear least squares (minimum-norm: null directions such as `(α w_s, w_f / α)`
-//! stay put), and backtracks `t ∈ {1, ½, ¼, ⅛}` on the exact energy: Eq. 5 along the step is
+//! stay put), and backtracks `t ∈ {1, ½, …, 1/64}` on the exact energy: Eq. 5 along the step is
 //! `X(w + tδ) = X + t Σ_b J_b δ_b + t² M ×_s δ_s ×_f δ_f` (exact, bilinear). The step is taken only
 //! if it lowers `E`, so `E` still never increases.
 
-use super::blocks::{affine_rows, BlockModel};
-use super::weights::{minimum_norm_solve, normal_equations, BlockPrior, Pairs};
+use super::blocks::{affine_rows, BlockModel, StepTerms};
+use super::quadratic::{BlockColumns, VertexQuadratic};
+use super::weights::{minimum_norm_solve, BlockPrior, Pairs};
 use super::FitError;
 use crate::procrustes::Similarity;
 use glam::{DMat3, DVec3};
 use std::ops::Range;
 
 /// Backtracking factors of the step.
-const STEPS: [f64; 4] = [1.0, 0.5, 0.25, 0.125];
+const STEPS: [f64; 7] = [1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625];
 
 /// An accepted joint step.
 pub(crate) struct JointUpdate {
@@ -28,6 +29,10 @@ pub(crate) struct JointUpdate {
     /// The target update `Γ` (identity for a fixed pose).
     pub gamma: Similarity,
     pub energy: f64,
+    /// The accepted step length and the terms along the step (`J_b` at the new weights is
+    /// `J_b + t · terms.jacobian_changes[b]`); `None` for a linear model.
+    pub t: f64,
+    pub terms: Option<StepTerms>,
 }
 
 /// The inputs of [`joint_step`], all at the current parameters.
@@ -35,6 +40,8 @@ pub(crate) struct JointInput<'a> {
     pub model: &'a dyn BlockModel,
     pub rows: Range<usize>,
     pub pairs: &'a Pairs,
+    /// `Q` of `pairs`.
+    pub quadratic: &'a VertexQuadratic,
     /// Part coordinates `X` (`3 n_part`).
     pub x: &'a [f64],
     /// `J_b` on the part rows (row-major, `r_b` columns) for every block.
@@ -44,14 +51,6 @@ pub(crate) struct JointInput<'a> {
     pub has_pose: bool,
     /// `E` at the current parameters.
     pub energy: f64,
-}
-
-fn cross_matrix_row(u: DVec3, k: usize) -> [f64; 3] {
-    match k {
-        0 => [0.0, -u.z, u.y],
-        1 => [u.z, 0.0, -u.x],
-        _ => [-u.y, u.x, 0.0],
-    }
 }
 
 /// `Γ_t` of the module docs.
@@ -105,34 +104,22 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         .fold(DVec3::ZERO, |acc, (y, w)| acc + *w * *y)
         / total;
     let ranks: Vec<usize> = input.priors.iter().map(|p| p.mean.len()).collect();
-    let (mut system, rhs) = normal_equations(pairs, n, &|pair, k, row| {
-        let (v, beta) = &pairs.corners[pair];
-        let mut x = 0.0;
-        for c in 0..3 {
-            if beta[c] == 0.0 {
-                continue;
-            }
-            let source = 3 * v[c] as usize + k;
-            x += beta[c] * input.x[source];
-            for (b, jacobian) in input.jacobians.iter().enumerate() {
-                let j = &jacobian[source * ranks[b]..(source + 1) * ranks[b]];
-                let out = &mut row[offsets[b]..offsets[b] + free[b].len()];
-                for (o, &column) in out.iter_mut().zip(&free[b]) {
-                    *o += beta[c] * j[column];
-                }
-            }
-        }
-        let y = pairs.targets[pair];
-        if input.has_pose {
-            let u = y - center;
-            let pose = &mut row[n_weights..];
-            pose[k] = -1.0;
-            pose[3..6].copy_from_slice(&cross_matrix_row(u, k));
-            pose[6] = -u[k];
-        }
-        y[k] - x
-    });
-    let mut b: Vec<f64> = (0..n).map(|a| rhs[(a, 0)]).collect();
+    let blocks: Vec<BlockColumns<'_>> = input
+        .jacobians
+        .iter()
+        .zip(&ranks)
+        .zip(&free)
+        .map(|((jacobian, &rank), columns)| BlockColumns {
+            jacobian,
+            rank,
+            columns,
+        })
+        .collect();
+    let (mut system, rhs) =
+        input
+            .quadratic
+            .normal_equations(pairs, input.x, &blocks, input.has_pose.then_some(center));
+    let mut b = rhs;
     for (block, prior) in input.priors.iter().enumerate() {
         for (a, &column) in free[block].iter().enumerate() {
             let d = prior.weight / (prior.spread[column] * prior.spread[column]);
@@ -159,7 +146,8 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         let term = affine_rows(&zeros, jacobian, d);
         first.iter_mut().zip(&term).for_each(|(f, t)| *f += t);
     }
-    let second = input.model.second_order(&deltas, input.rows.clone());
+    let terms = input.model.step_terms(&deltas, input.rows.clone());
+    let second = terms.as_ref().map(|t| &t.second);
     let pose = &delta[n_weights..];
     for t in STEPS {
         let weights: Vec<Vec<f64>> = input
@@ -168,12 +156,12 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
             .zip(&deltas)
             .map(|(w, d)| w.iter().zip(d).map(|(w, d)| w + t * d).collect())
             .collect();
-        let x: Vec<f64> = match &second {
+        let x: Vec<f64> = match second {
             Some(second) => input
                 .x
                 .iter()
                 .zip(&first)
-                .zip(second)
+                .zip(second.iter())
                 .map(|((x, f), s)| x + t * f + t * t * s)
                 .collect(),
             None => input.x.iter().zip(&first).map(|(x, f)| x + t * f).collect(),
@@ -198,6 +186,8 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
                 x,
                 gamma,
                 energy,
+                t,
+                terms,
             }));
         }
     }

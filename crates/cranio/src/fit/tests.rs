@@ -230,42 +230,70 @@ fn each_block_step_does_not_increase_the_energy() {
         rotation: DMat3::from_rotation_y(0.05),
         translation: DVec3::new(2.0, -1.0, 1.5),
     };
-    let mut states = Vec::new();
-    let options = FitOptions {
-        initial: InitialAlignment::Given(start),
-        max_iterations: 8,
-        relative_tolerance: 0.0,
-        ..Default::default()
-    };
-    let fit = fit_multilinear(&model, &scan, &options, &mut |s| states.push(s.clone())).unwrap();
-    assert_eq!(states.len(), fit.iterations);
-    assert!(states.len() >= 3);
-    for state in &states {
-        let kinds: Vec<Step> = state.steps.iter().map(|s| s.step).collect();
-        assert_eq!(
-            kinds,
-            [
+    let mut finals = Vec::new();
+    for (joint, expected) in [
+        (
+            JointStep::GaussNewton,
+            vec![
                 Step::Correspondences,
                 Step::Similarity,
                 Step::SkullWeights,
                 Step::FsttWeights,
-                Step::Joint
-            ]
-        );
-        for pair in state.steps.windows(2) {
-            let tolerance = 1e-9 * pair[0].energy.max(1.0);
-            assert!(
-                pair[1].energy <= pair[0].energy + tolerance,
-                "iteration {}: {:?} raised E {} → {}",
-                state.iteration,
-                pair[1].step,
-                pair[0].energy,
-                pair[1].energy
-            );
+                Step::Joint,
+            ],
+        ),
+        (
+            JointStep::Off,
+            vec![
+                Step::Correspondences,
+                Step::Similarity,
+                Step::SkullWeights,
+                Step::FsttWeights,
+            ],
+        ),
+        (
+            JointStep::Only,
+            vec![Step::Correspondences, Step::Similarity, Step::Joint],
+        ),
+    ] {
+        let mut states = Vec::new();
+        let options = FitOptions {
+            initial: InitialAlignment::Given(start),
+            max_iterations: 8,
+            relative_tolerance: 0.0,
+            joint,
+            ..Default::default()
+        };
+        let fit =
+            fit_multilinear(&model, &scan, &options, &mut |s| states.push(s.clone())).unwrap();
+        assert_eq!(states.len(), fit.iterations);
+        assert!(states.len() >= 3);
+        for state in &states {
+            let kinds: Vec<Step> = state.steps.iter().map(|s| s.step).collect();
+            assert_eq!(kinds, expected, "{joint:?}");
+            for pair in state.steps.windows(2) {
+                let tolerance = 1e-9 * pair[0].energy.max(1.0);
+                assert!(
+                    pair[1].energy <= pair[0].energy + tolerance,
+                    "{joint:?} iteration {}: {:?} raised E {} → {}",
+                    state.iteration,
+                    pair[1].step,
+                    pair[0].energy,
+                    pair[1].energy
+                );
+            }
+            assert_eq!(state.energy, state.steps.last().unwrap().energy);
         }
-        assert_eq!(state.energy, state.steps.last().unwrap().energy);
+        assert!(fit.energies.last().unwrap() < &states[0].steps[0].energy);
+        finals.push(*fit.energies.last().unwrap());
     }
-    assert!(fit.energies.last().unwrap() < &states[0].steps[0].energy);
+    // The joint step alone reaches what the block steps plus the joint step reach.
+    assert!(
+        finals[2] <= finals[0] * (1.0 + 1e-3),
+        "final E: blocks + joint {}, joint only {}",
+        finals[0],
+        finals[2]
+    );
 }
 
 /// Masks: excluded vertices take no part in the pairs — a fit to a scan that is wrong only on a

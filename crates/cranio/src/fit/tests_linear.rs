@@ -74,6 +74,7 @@ fn linear_skin_fit_decreases_the_energy_and_is_unit_free() {
         regularization: 1e-6,
         max_iterations: 60,
         relative_tolerance: 1e-10,
+        joint: JointStep::GaussNewton,
         ..Default::default()
     };
     let mut states = Vec::new();

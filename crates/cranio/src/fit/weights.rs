@@ -7,20 +7,15 @@
 //! `(Σ ω_i P_iᵀ P_i / W + D) w = Σ ω_i P_iᵀ (y_i − x̄_i) / W + D w̄`, `D = diag(λ / (r σ_k²))`
 //!
 //! over the free columns (`σ_k > fixed_spread · max σ`), the fixed ones held at `w̄_k`. The Gram
-//! matrix is summed over fixed chunks of pairs (faer matmul per chunk, chunks added in order):
-//! bit-identical for any thread count.
+//! matrix and right-hand side are summed over the model's vertices (`quadratic.rs`).
 
+use super::quadratic::{BlockColumns, VertexQuadratic};
 use super::FitError;
-use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatRef, Par};
+use faer::Mat;
 use glam::DVec3;
-use rayon::prelude::*;
 
 /// Eigenvalues of the block system at most this fraction of the largest are null directions.
 const NULL_EIGENVALUE: f64 = 1e-10;
-
-/// Pairs per chunk of the Gram sums.
-const PAIR_CHUNK: usize = 1024;
 
 /// The kept pairs of one iteration in part-local vertex indices (model frame).
 #[derive(Clone, Debug, Default)]
@@ -103,82 +98,6 @@ impl BlockPrior {
     }
 }
 
-/// The weighted normal equations `(Σ ω_i P_iᵀ P_i / W, Σ ω_i P_iᵀ r_i / W)` of a linear least
-/// squares over the pairs, `n` unknowns. `fill(pair, k, row)` writes row `k ∈ 0..3` of `P_i`
-/// (`n` values, zeroed) and returns `r_i[k]`. Summed over fixed chunks of pairs (faer matmul per
-/// chunk, chunks added in order): bit-identical for any thread count.
-pub(crate) fn normal_equations(
-    pairs: &Pairs,
-    n: usize,
-    fill: &(dyn Fn(usize, usize, &mut [f64]) -> f64 + Sync),
-) -> (Mat<f64>, Mat<f64>) {
-    let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
-    let chunks: Vec<(Mat<f64>, Mat<f64>)> = (0..pairs.len())
-        .into_par_iter()
-        .step_by(PAIR_CHUNK)
-        .map(|start| {
-            let end = (start + PAIR_CHUNK).min(pairs.len());
-            let rows = 3 * (end - start);
-            let mut p = vec![0.0; rows * n];
-            let mut residual = vec![0.0; rows];
-            for (i, pair) in (start..end).enumerate() {
-                let scale = (pairs.weights[pair] / total).sqrt();
-                for k in 0..3 {
-                    let row = &mut p[(3 * i + k) * n..(3 * i + k + 1) * n];
-                    let r = fill(pair, k, row);
-                    row.iter_mut().for_each(|o| *o *= scale);
-                    residual[3 * i + k] = scale * r;
-                }
-            }
-            let p = MatRef::from_row_major_slice(&p, rows, n);
-            let residual = MatRef::from_column_major_slice(&residual, rows, 1);
-            let mut gram = Mat::<f64>::zeros(n, n);
-            let mut rhs = Mat::<f64>::zeros(n, 1);
-            matmul(&mut gram, Accum::Replace, p.transpose(), p, 1.0, Par::Seq);
-            matmul(
-                &mut rhs,
-                Accum::Replace,
-                p.transpose(),
-                residual,
-                1.0,
-                Par::Seq,
-            );
-            (gram, rhs)
-        })
-        .collect();
-    let mut gram = Mat::<f64>::zeros(n, n);
-    let mut rhs = Mat::<f64>::zeros(n, 1);
-    for (g, h) in &chunks {
-        gram += g;
-        rhs += h;
-    }
-    (gram, rhs)
-}
-
-/// Adds `Σ_c β_c J_{3 v_c + k}` (`J`: row-major with `r` columns) to `row` and returns
-/// `Σ_c β_c x_{3 v_c + k}`.
-pub(crate) fn interpolate_row(
-    corners: &([u32; 3], [f64; 3]),
-    k: usize,
-    x: &[f64],
-    jacobian: &[f64],
-    r: usize,
-    row: &mut [f64],
-) -> f64 {
-    let (v, b) = corners;
-    let mut value = 0.0;
-    for c in 0..3 {
-        if b[c] == 0.0 {
-            continue;
-        }
-        let source = 3 * v[c] as usize + k;
-        value += b[c] * x[source];
-        let j = &jacobian[source * r..(source + 1) * r];
-        row.iter_mut().zip(j).for_each(|(o, &a)| *o += b[c] * a);
-    }
-    value
-}
-
 /// The minimum-norm solution of the symmetric positive semi-definite `system δ = rhs` by its
 /// eigen-decomposition (eigenvalues ≤ `NULL_EIGENVALUE` · max are null directions). Without a
 /// prior the bilinear model has exactly null directions (`(α w_s, w_f / α)`, and `A(w̄_fstt)`
@@ -222,6 +141,7 @@ pub(crate) fn minimum_norm_solve(system: &Mat<f64>, rhs: &[f64]) -> Result<Vec<f
 /// [`FitError::Singular`] when the system is zero (no pairs and no prior) or the eigen-solve
 /// fails.
 pub(crate) fn solve_block(
+    quadratic: &VertexQuadratic,
     pairs: &Pairs,
     mean: &[f64],
     jacobian: &[f64],
@@ -229,10 +149,13 @@ pub(crate) fn solve_block(
     current: &[f64],
 ) -> Result<Vec<f64>, FitError> {
     let r = prior.mean.len();
-    let (gram, rhs) = normal_equations(pairs, r, &|pair, k, row| {
-        let x_bar = interpolate_row(&pairs.corners[pair], k, mean, jacobian, r, row);
-        pairs.targets[pair][k] - x_bar
-    });
+    let all: Vec<usize> = (0..r).collect();
+    let block = BlockColumns {
+        jacobian,
+        rank: r,
+        columns: &all,
+    };
+    let (gram, rhs) = quadratic.normal_equations(pairs, mean, &[block], None);
     let free: Vec<usize> = (0..r).filter(|&k| prior.is_free[k]).collect();
     let mut w = prior.mean.clone();
     if free.is_empty() {
@@ -242,7 +165,7 @@ pub(crate) fn solve_block(
     let mut system = Mat::<f64>::zeros(n, n);
     let mut b = vec![0.0; n];
     for (a, &ka) in free.iter().enumerate() {
-        let mut value = rhs[(ka, 0)];
+        let mut value = rhs[ka];
         for k in 0..r {
             if !prior.is_free[k] {
                 value -= gram[(ka, k)] * prior.mean[k];

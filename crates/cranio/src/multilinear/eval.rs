@@ -116,6 +116,40 @@ impl pulp::WithSimd for SlabDots<'_> {
     }
 }
 
+/// One task of [`MultilinearModel::contract_both_rows`]: per core row, `a = slab · u` (one dot
+/// per skull mode) and `b = vᵀ slab` (an axpy per skull mode), both from one read of the slab,
+/// accumulated in f64.
+struct SlabBoth<'a> {
+    a: &'a mut [f64],
+    b: &'a mut [f64],
+    core: &'a [f32],
+    u: &'a [f64],
+    v: &'a [f64],
+}
+
+impl pulp::WithSimd for SlabBoth<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let (rs, rf) = (self.v.len(), self.u.len());
+        for ((a, b), slab) in self
+            .a
+            .chunks_exact_mut(rs)
+            .zip(self.b.chunks_exact_mut(rf))
+            .zip(self.core.chunks_exact(rs * rf))
+        {
+            b.iter_mut().for_each(|x| *x = 0.0);
+            for ((a, row), &v) in a.iter_mut().zip(slab.chunks_exact(rf)).zip(self.v) {
+                *a = dot(row, self.u);
+                b.iter_mut()
+                    .zip(row)
+                    .for_each(|(x, &m)| *x += v * f64::from(m));
+            }
+        }
+    }
+}
+
 /// `B(w_skull)` for fast re-evaluation at many `w_fstt` (see the module doc).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SkullCache {
@@ -230,6 +264,46 @@ impl MultilinearModel {
                 }
             });
         out
+    }
+
+    /// Both partial contractions on the core rows `rows` in one pass (what fitting uses: the
+    /// core is read once for both): `A = M ×_fstt u` (`rows.len() × r_skull`) and
+    /// `B = M ×_skull v` (`rows.len() × r_fstt`), row-major, summed in f64 (the fit's
+    /// near-null directions need more than f32 sums; the pass is bound by reading the core).
+    ///
+    /// # Panics
+    /// If `u` is not `r_fstt` or `v` not `r_skull` long, or `rows` exceeds `d_vert`.
+    #[track_caller]
+    pub fn contract_both_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        u_fstt: &[f64],
+        v_skull: &[f64],
+    ) -> (Vec<f64>, Vec<f64>) {
+        self.check_weights(v_skull, u_fstt);
+        assert!(rows.end <= self.d_vert(), "rows within the model");
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let n = rows.len();
+        let (mut a, mut b) = (vec![0.0; n * rs], vec![0.0; n * rf]);
+        if rs == 0 || rf == 0 {
+            return (a, b);
+        }
+        let core = &self.core[rows.start * rs * rf..rows.end * rs * rf];
+        let arch = pulp::Arch::new();
+        const ROWS_PER_TASK: usize = 256;
+        a.par_chunks_mut(ROWS_PER_TASK * rs)
+            .zip(b.par_chunks_mut(ROWS_PER_TASK * rf))
+            .zip(core.par_chunks(ROWS_PER_TASK * rs * rf))
+            .for_each(|((a, b), core)| {
+                arch.dispatch(SlabBoth {
+                    a,
+                    b,
+                    core,
+                    u: u_fstt,
+                    v: v_skull,
+                });
+            });
+        (a, b)
     }
 
     /// Precomputes `B(w_skull)` for [`Self::evaluate_with_skull_cache`].

@@ -1,0 +1,367 @@
+//! The normal equations of the fit (§5.3) summed over the model's vertices instead of the pairs.
+//!
+//! For fixed pairs `x_i = Σ_c β_ic X_{v_ic}` with normalised weights `ω̃_i = ω_i / Σ ω` and a
+//! linear parametrisation `X = X₀ + J δ` (`J`: `3 n × m`, the weight blocks of one step), each pair
+//! row is `P_ik = Σ_c β_ic J_{3 v_ic + k}` and the least-squares system is
+//! `Σ_i ω̃_i Σ_k P_ikᵀ P_ik δ = Σ_i ω̃_i Σ_k P_ikᵀ r_ik` (`r_i = y_i − x_i(X₀)`). Grouping by vertex,
+//!
+//! `Σ_i ω̃_i P_ikᵀ P_ik = Σ_{v, v'} Q_{v v'} J_{3v+k}ᵀ J_{3v'+k}`, `Q = Σ_i ω̃_i β_i β_iᵀ`,
+//! `Σ_i ω̃_i P_ikᵀ r_ik = Σ_v J_{3v+k}ᵀ ρ_{vk}`, `ρ_v = Σ_{i ∋ v} ω̃_i β_iv r_i`,
+//!
+//! where `Q` is a sparse vertex matrix (its pattern is the template's triangles). The Gram is
+//! then one product over the touched vertices' rows, `3 n m²`, instead of one over the pairs',
+//! `3 #pairs m²` — 4–5× less for ≈ 100k scan points on a 24.5k-vertex skin, and independent of
+//! the number of pairs. Columns that act per pair rather than per vertex (the similarity of the
+//! joint step moves the targets: `D_ik = ∂(−Γ(y_i))_k / ∂pose`) couple through per-vertex sums
+//! `E_{vk} = Σ_{i ∋ v} ω̃_i β_iv D_ik` and their own `Σ_i ω̃_i D_ikᵀ D_ik`.
+//!
+//! Entry point: [`VertexQuadratic::new`] (per set of pairs) and
+//! [`VertexQuadratic::normal_equations`]. The products run over fixed chunks of vertices, summed
+//! in order: bit-identical for any thread count.
+
+use super::weights::Pairs;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, MatRef, Par};
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// Touched vertices per chunk of the Gram products.
+const VERTEX_CHUNK: usize = 1024;
+
+/// The columns of one weight block in a system: its Jacobian on the part rows (`3 n × rank`,
+/// row-major) and which of its columns are unknowns.
+pub(crate) struct BlockColumns<'a> {
+    pub jacobian: &'a [f64],
+    pub rank: usize,
+    pub columns: &'a [usize],
+}
+
+/// `Q` of the module docs over the vertices the pairs touch.
+pub(crate) struct VertexQuadratic {
+    /// Touched part-local vertices, ascending; row `a` of `Q` is vertex `vertices[a]`.
+    vertices: Vec<u32>,
+    /// Part vertex → row of `Q` (`u32::MAX`: untouched).
+    row_of: Vec<u32>,
+    /// CSR rows of `Q` (columns are rows of `Q` too).
+    offsets: Vec<usize>,
+    columns: Vec<u32>,
+    values: Vec<f64>,
+    /// `Σ ω`.
+    total: f64,
+}
+
+/// Row `k` of `D_i` (the similarity columns `[δt, δω, δs]` of the joint step about `center`).
+pub(crate) fn pose_row(y: DVec3, center: DVec3, k: usize) -> [f64; 7] {
+    let u = y - center;
+    let cross = match k {
+        0 => [0.0, -u.z, u.y],
+        1 => [u.z, 0.0, -u.x],
+        _ => [-u.y, u.x, 0.0],
+    };
+    let mut row = [0.0; 7];
+    row[k] = -1.0;
+    row[3..6].copy_from_slice(&cross);
+    row[6] = -u[k];
+    row
+}
+
+impl VertexQuadratic {
+    /// `Q` for `pairs` on a part of `n_vertices` vertices.
+    pub fn new(pairs: &Pairs, n_vertices: usize) -> Self {
+        let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+        let mut row_of = vec![u32::MAX; n_vertices];
+        for (v, b) in &pairs.corners {
+            for c in 0..3 {
+                if b[c] != 0.0 {
+                    row_of[v[c] as usize] = 0;
+                }
+            }
+        }
+        let vertices: Vec<u32> = (0..n_vertices as u32)
+            .filter(|&v| row_of[v as usize] == 0)
+            .collect();
+        for (a, &v) in vertices.iter().enumerate() {
+            row_of[v as usize] = a as u32;
+        }
+        // Rows as short lists (a vertex meets a few triangles' corners).
+        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); vertices.len()];
+        for ((v, b), &w) in pairs.corners.iter().zip(&pairs.weights) {
+            let w = w / total;
+            for c in 0..3 {
+                if b[c] == 0.0 {
+                    continue;
+                }
+                let row = &mut rows[row_of[v[c] as usize] as usize];
+                for d in 0..3 {
+                    if b[d] == 0.0 {
+                        continue;
+                    }
+                    let column = row_of[v[d] as usize];
+                    let value = w * b[c] * b[d];
+                    match row.iter_mut().find(|(j, _)| *j == column) {
+                        Some(entry) => entry.1 += value,
+                        None => row.push((column, value)),
+                    }
+                }
+            }
+        }
+        let mut offsets = Vec::with_capacity(rows.len() + 1);
+        offsets.push(0);
+        let (mut columns, mut values) = (Vec::new(), Vec::new());
+        for row in &rows {
+            for &(j, value) in row {
+                columns.push(j);
+                values.push(value);
+            }
+            offsets.push(columns.len());
+        }
+        Self {
+            vertices,
+            row_of,
+            offsets,
+            columns,
+            values,
+            total,
+        }
+    }
+
+    /// The system and right-hand side of `min Σ_i ω̃_i Σ_k (P_ik δ_w + D_ik δ_pose − r_ik)²` with
+    /// `r_i = y_i − x_i(x0)`: unknowns are the `columns` of each block in order, then the seven
+    /// similarity parameters when `pose` is the centre `c` of the joint step (module docs).
+    pub fn normal_equations(
+        &self,
+        pairs: &Pairs,
+        x0: &[f64],
+        blocks: &[BlockColumns<'_>],
+        pose: Option<DVec3>,
+    ) -> (Mat<f64>, Vec<f64>) {
+        let n_w: usize = blocks.iter().map(|b| b.columns.len()).sum();
+        let n_pose = if pose.is_some() { 7 } else { 0 };
+        let n = n_w + n_pose;
+        let m = self.vertices.len();
+        // Per-vertex sums: ρ (3 per vertex) and E (3 × 7 per vertex), and the pose-only terms.
+        let mut rho = vec![0.0; 3 * m];
+        let mut coupling = vec![0.0; 3 * m * n_pose];
+        let mut pose_gram = [[0.0f64; 7]; 7];
+        let mut pose_rhs = [0.0f64; 7];
+        let points = pairs.model_points(x0);
+        for (((v, b), &w), (y, x)) in pairs
+            .corners
+            .iter()
+            .zip(&pairs.weights)
+            .zip(pairs.targets.iter().zip(&points))
+        {
+            let w = w / self.total;
+            let r = *y - *x;
+            let rows: Option<[[f64; 7]; 3]> =
+                pose.map(|center| [0, 1, 2].map(|k| pose_row(*y, center, k)));
+            for c in 0..3 {
+                if b[c] == 0.0 {
+                    continue;
+                }
+                let a = self.row_of[v[c] as usize] as usize;
+                let wb = w * b[c];
+                for k in 0..3 {
+                    rho[3 * a + k] += wb * r[k];
+                    if let Some(rows) = &rows {
+                        let e = &mut coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7];
+                        e.iter_mut().zip(&rows[k]).for_each(|(e, d)| *e += wb * d);
+                    }
+                }
+            }
+            if let Some(rows) = &rows {
+                for k in 0..3 {
+                    for p in 0..7 {
+                        pose_rhs[p] += w * rows[k][p] * r[k];
+                        for q in 0..7 {
+                            pose_gram[p][q] += w * rows[k][p] * rows[k][q];
+                        }
+                    }
+                }
+            }
+        }
+        // Per chunk of vertices: J_c (3·chunk × n_w) and K_c = [(Q J)_c | E_c | ρ_c], then
+        // J_cᵀ K_c, added in chunk order.
+        let width = n_w + n_pose + 1;
+        let gather = |a: usize, k: usize, out: &mut [f64]| {
+            let row = 3 * self.vertices[a] as usize + k;
+            let mut at = 0;
+            for block in blocks {
+                let source = &block.jacobian[row * block.rank..(row + 1) * block.rank];
+                for &column in block.columns {
+                    out[at] = source[column];
+                    at += 1;
+                }
+            }
+        };
+        let chunks: Vec<Mat<f64>> = (0..m)
+            .into_par_iter()
+            .step_by(VERTEX_CHUNK)
+            .map(|start| {
+                let end = (start + VERTEX_CHUNK).min(m);
+                let count = 3 * (end - start);
+                let mut j = vec![0.0; count * n_w];
+                for a in start..end {
+                    for k in 0..3 {
+                        let i = 3 * (a - start) + k;
+                        gather(a, k, &mut j[i * n_w..(i + 1) * n_w]);
+                    }
+                }
+                let mut kq = vec![0.0; count * width];
+                let mut neighbour = vec![0.0; n_w];
+                for a in start..end {
+                    for e in self.offsets[a]..self.offsets[a + 1] {
+                        let (b, q) = (self.columns[e] as usize, self.values[e]);
+                        for k in 0..3 {
+                            gather(b, k, &mut neighbour);
+                            let i = 3 * (a - start) + k;
+                            kq[i * width..i * width + n_w]
+                                .iter_mut()
+                                .zip(&neighbour)
+                                .for_each(|(o, &x)| *o += q * x);
+                        }
+                    }
+                    for k in 0..3 {
+                        let i = 3 * (a - start) + k;
+                        let row = &mut kq[i * width..(i + 1) * width];
+                        if n_pose > 0 {
+                            row[n_w..n_w + 7]
+                                .copy_from_slice(&coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7]);
+                        }
+                        row[width - 1] = rho[3 * a + k];
+                    }
+                }
+                let j = MatRef::from_row_major_slice(&j, count, n_w);
+                let kq = MatRef::from_row_major_slice(&kq, count, width);
+                let mut out = Mat::<f64>::zeros(n_w, width);
+                matmul(&mut out, Accum::Replace, j.transpose(), kq, 1.0, Par::Seq);
+                out
+            })
+            .collect();
+        let mut products = Mat::<f64>::zeros(n_w, width);
+        for chunk in &chunks {
+            products += chunk;
+        }
+        let mut system = Mat::<f64>::zeros(n, n);
+        let mut rhs = vec![0.0; n];
+        for a in 0..n_w {
+            for b in 0..n_w + n_pose {
+                system[(a, b)] = products[(a, b)];
+                if b >= n_w {
+                    system[(b, a)] = products[(a, b)];
+                }
+            }
+            rhs[a] = products[(a, width - 1)];
+        }
+        for p in 0..n_pose {
+            for q in 0..n_pose {
+                system[(n_w + p, n_w + q)] = pose_gram[p][q];
+            }
+            rhs[n_w + p] = pose_rhs[p];
+        }
+        (system, rhs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// The vertex-summed system equals the direct per-pair sum, with and without the pose
+    /// columns, for random pairs (vertices and barycentric points, some corners unused).
+    #[test]
+    #[allow(clippy::needless_range_loop)] // the reference sum reads best with indices
+    fn vertex_sums_equal_the_pair_sums() {
+        let mut rng = Rng::new(11);
+        let n_vertices = 40;
+        let mut pairs = Pairs::default();
+        for i in 0..300 {
+            let v = [0, 1, 2].map(|_| (rng.uniform() * n_vertices as f64) as u32 % 30);
+            let b = if i % 3 == 0 {
+                [1.0, 0.0, 0.0]
+            } else {
+                let (s, t) = (rng.uniform(), rng.uniform());
+                let (s, t) = if s + t > 1.0 {
+                    (1.0 - s, 1.0 - t)
+                } else {
+                    (s, t)
+                };
+                [1.0 - s - t, s, t]
+            };
+            pairs.corners.push((v, b));
+            pairs.targets.push(DVec3::new(
+                rng.normal() * 10.0,
+                rng.normal() * 10.0,
+                rng.normal() * 10.0,
+            ));
+            pairs.weights.push(0.2 + rng.uniform());
+        }
+        let x0: Vec<f64> = (0..3 * n_vertices).map(|_| rng.normal() * 10.0).collect();
+        let (r0, r1) = (5, 3);
+        let j0: Vec<f64> = (0..3 * n_vertices * r0).map(|_| rng.normal()).collect();
+        let j1: Vec<f64> = (0..3 * n_vertices * r1).map(|_| rng.normal()).collect();
+        let (c0, c1) = (vec![0, 2, 3, 4], vec![0, 1, 2]);
+        let blocks = [
+            BlockColumns {
+                jacobian: &j0,
+                rank: r0,
+                columns: &c0,
+            },
+            BlockColumns {
+                jacobian: &j1,
+                rank: r1,
+                columns: &c1,
+            },
+        ];
+        let quadratic = VertexQuadratic::new(&pairs, n_vertices);
+        let center = DVec3::new(1.0, -2.0, 0.5);
+        for pose in [None, Some(center)] {
+            let (system, rhs) = quadratic.normal_equations(&pairs, &x0, &blocks, pose);
+            let n = rhs.len();
+            let mut expected = vec![vec![0.0; n]; n];
+            let mut expected_rhs = vec![0.0; n];
+            let total: f64 = pairs.weights.iter().sum();
+            let points = pairs.model_points(&x0);
+            for i in 0..pairs.len() {
+                let (v, b) = pairs.corners[i];
+                let w = pairs.weights[i] / total;
+                for k in 0..3 {
+                    let mut row = vec![0.0; n];
+                    let mut at = 0;
+                    for block in &blocks {
+                        for &column in block.columns {
+                            row[at] = (0..3)
+                                .map(|c| {
+                                    b[c] * block.jacobian
+                                        [(3 * v[c] as usize + k) * block.rank + column]
+                                })
+                                .sum();
+                            at += 1;
+                        }
+                    }
+                    if let Some(center) = pose {
+                        row[at..].copy_from_slice(&pose_row(pairs.targets[i], center, k));
+                    }
+                    let r = pairs.targets[i][k] - points[i][k];
+                    for a in 0..n {
+                        expected_rhs[a] += w * row[a] * r;
+                        for c in 0..n {
+                            expected[a][c] += w * row[a] * row[c];
+                        }
+                    }
+                }
+            }
+            for a in 0..n {
+                assert!((rhs[a] - expected_rhs[a]).abs() < 1e-9, "rhs {a}");
+                for c in 0..n {
+                    assert!(
+                        (system[(a, c)] - expected[a][c]).abs() < 1e-9,
+                        "system ({a}, {c}) pose {}",
+                        pose.is_some()
+                    );
+                }
+            }
+        }
+    }
+}
