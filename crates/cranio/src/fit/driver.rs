@@ -134,6 +134,8 @@ fn pairs_of(found: &Correspondences, surface: &TemplateSurface) -> Pairs {
 /// What the loop returns.
 struct LoopResult {
     weights: Vec<Vec<f64>>,
+    /// The part's coordinates at `weights`.
+    x: Vec<f64>,
     scan_from_model: Similarity,
     energies: Vec<f64>,
     rms: f64,
@@ -218,11 +220,8 @@ fn fit_blocks(
         |w: &[Vec<f64>]| -> f64 { priors.iter().zip(w).map(|(p, w)| p.energy(w)).sum() };
     let mut weights = initial_weights;
     let mean = model.mean(rows.clone());
-    let mut x = affine_rows(
-        &mean,
-        &model.jacobian(0, &weights, rows.clone()),
-        &weights[0],
-    );
+    let initial_jacobians = model.jacobians(&weights, rows.clone());
+    let mut x = affine_rows(&mean, &initial_jacobians[0], &weights[0]);
     let mut surface = TemplateSurface::new(
         TriMesh::new(to_points(&x), part.faces.clone()),
         Some(&part.is_excluded),
@@ -247,7 +246,7 @@ fn fit_blocks(
     let scan_samples = uniform_subsample(&scan.positions, options.max_scan_points);
 
     // The blocks' Jacobians at the current weights, when known (joint steps carry them along).
-    let mut jacobians: Option<Vec<Vec<f64>>> = None;
+    let mut jacobians: Option<Vec<Vec<f64>>> = Some(initial_jacobians);
     let mut energies = Vec::new();
     let mut rms = f64::NAN;
     let mut previous = f64::INFINITY;
@@ -377,6 +376,7 @@ fn fit_blocks(
     }
     Ok(LoopResult {
         weights,
+        x,
         scan_from_model: similarity,
         energies,
         rms,
@@ -441,12 +441,17 @@ pub fn fit_multilinear(
     let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
     let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
     let result = fit_blocks(mlm, &part, initial, scan, options, on_state)?;
-    // All rows (skin and skull) by the fast Eq. 5 (f32 output, ≪ 1 µm).
-    let x: Vec<f64> = mlm
-        .evaluate(&result.weights[0], &result.weights[1])
-        .iter()
-        .map(|&v| f64::from(v))
-        .collect();
+    // The fitted part's rows from the loop, the others by the fast Eq. 5 (f32, ≪ 1 µm).
+    let rows = part.rows();
+    let rest = |range: Range<usize>| -> Vec<f64> {
+        mlm.evaluate_rows(range, &result.weights[0], &result.weights[1])
+            .iter()
+            .map(|&v| f64::from(v))
+            .collect()
+    };
+    let mut x = rest(0..rows.start);
+    x.extend_from_slice(&result.x);
+    x.extend(rest(rows.end..mlm.d_vert()));
     let (model_positions, skin, skull) = meshes(model, mlm.n_skin, &x, &result.scan_from_model);
     let mut weights = result.weights.into_iter();
     let (w_skull, w_fstt) = (

@@ -2,6 +2,7 @@
 //! boundary loops, edge-manifoldness.
 
 use super::TriMesh;
+use rayon::prelude::*;
 use std::collections::HashMap;
 
 /// The undirected edges of a mesh with the faces incident to each.
@@ -16,30 +17,28 @@ pub struct Edges {
 
 impl Edges {
     pub fn new(mesh: &TriMesh) -> Self {
-        let mut index: HashMap<(u32, u32), u32> = HashMap::with_capacity(mesh.faces.len() * 3 / 2);
+        // Half-edges as (packed low/high vertex key, face), sorted in parallel: equal keys are
+        // one edge, and its faces come out in ascending order.
+        let mut half: Vec<(u64, u32)> = mesh
+            .faces
+            .par_iter()
+            .enumerate()
+            .flat_map_iter(|(f, face)| {
+                (0..3).map(move |k| {
+                    let (a, b) = (face[k], face[(k + 1) % 3]);
+                    ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), f as u32)
+                })
+            })
+            .collect();
+        half.par_sort_unstable();
         let mut vertices = Vec::new();
         let mut faces_of: Vec<Vec<u32>> = Vec::new();
-        for (f, face) in mesh.faces.iter().enumerate() {
-            for k in 0..3 {
-                let (a, b) = (face[k], face[(k + 1) % 3]);
-                let key = (a.min(b), a.max(b));
-                let e = *index.entry(key).or_insert_with(|| {
-                    vertices.push([key.0, key.1]);
-                    faces_of.push(Vec::with_capacity(2));
-                    (vertices.len() - 1) as u32
-                });
-                faces_of[e as usize].push(f as u32);
-            }
+        for chunk in half.chunk_by(|x, y| x.0 == y.0) {
+            let key = chunk[0].0;
+            vertices.push([(key >> 32) as u32, key as u32]);
+            faces_of.push(chunk.iter().map(|h| h.1).collect());
         }
-        let mut order: Vec<usize> = (0..vertices.len()).collect();
-        order.sort_unstable_by_key(|&e| vertices[e]);
-        Self {
-            vertices: order.iter().map(|&e| vertices[e]).collect(),
-            faces_of: order
-                .iter()
-                .map(|&e| std::mem::take(&mut faces_of[e]))
-                .collect(),
-        }
+        Self { vertices, faces_of }
     }
 
     pub fn len(&self) -> usize {

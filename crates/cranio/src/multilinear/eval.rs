@@ -166,18 +166,33 @@ impl MultilinearModel {
     /// If the weight vectors are not `r_skull` / `r_fstt` long.
     #[track_caller]
     pub fn evaluate(&self, w_skull: &[f64], w_fstt: &[f64]) -> Vec<f32> {
+        self.evaluate_rows(0..self.d_vert(), w_skull, w_fstt)
+    }
+
+    /// Eq. 5 on the coordinates `rows` only (e.g. the skull after a fit has the skin).
+    ///
+    /// # Panics
+    /// If the weight vectors are not `r_skull` / `r_fstt` long or `rows` exceeds `d_vert`.
+    #[track_caller]
+    pub fn evaluate_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        w_skull: &[f64],
+        w_fstt: &[f64],
+    ) -> Vec<f32> {
         self.check_weights(w_skull, w_fstt);
+        assert!(rows.end <= self.d_vert(), "rows within the model");
         let outer: Vec<f32> = w_skull
             .iter()
             .flat_map(|&s| w_fstt.iter().map(move |&f| (s * f) as f32))
             .collect();
         let slab = self.r_skull * self.r_fstt;
         let arch = pulp::Arch::new();
-        let mut out = vec![0.0f32; self.d_vert()];
+        let mut out = vec![0.0f32; rows.len()];
         out.par_chunks_mut(COORDS_PER_TASK)
             .enumerate()
             .for_each(|(task, chunk)| {
-                let v0 = task * COORDS_PER_TASK;
+                let v0 = rows.start + task * COORDS_PER_TASK;
                 let len = chunk.len();
                 arch.dispatch(SlabDots {
                     out: chunk,
