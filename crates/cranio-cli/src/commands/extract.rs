@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use cranio::ct::{extract_with_progress, ExtractOptions, Stage};
+use cranio::ct::{extract_with_progress, Cut, CutPlane, ExtractOptions, Side, Stage, WorldAxis};
 use serde_json::json;
 
 use crate::report;
@@ -27,9 +27,23 @@ pub struct ExtractArgs {
     /// Keep only world z in [Z0, Z1] mm, written `Z0:Z1` (e.g. `--crop=-80:120`).
     #[arg(long, value_name = "Z0:Z1", allow_hyphen_values = true)]
     pub crop: Option<String>,
-    /// Remove bone below this world z (mm) instead of the automatic cut plane.
-    #[arg(long, value_name = "MM", allow_negative_numbers = true)]
+    /// Remove bone below this world z (mm) instead of the automatic cut (same as
+    /// `--cut-below z=MM`).
+    #[arg(long, value_name = "MM", allow_negative_numbers = true, conflicts_with_all = ["cut_below", "cut_above"])]
     pub cut_z: Option<f64>,
+    /// Remove bone whose world coordinate along AXIS (x, y or z) is below MM, instead of the
+    /// automatic cut (e.g. `--cut-below z=-60`).
+    #[arg(
+        long,
+        value_name = "AXIS=MM",
+        allow_hyphen_values = true,
+        conflicts_with = "cut_above"
+    )]
+    pub cut_below: Option<String>,
+    /// Remove bone whose world coordinate along AXIS is above MM (e.g. `--cut-above z=120` for a
+    /// volume stored upside down).
+    #[arg(long, value_name = "AXIS=MM", allow_hyphen_values = true)]
+    pub cut_above: Option<String>,
     /// Skull: only the outer surface (fill the intracranial cavity too).
     #[arg(long)]
     pub outer_only: bool,
@@ -60,6 +74,80 @@ fn parse_crop(text: &str) -> Result<(f64, f64)> {
     Ok((z0, z1))
 }
 
+/// Parses `AXIS=MM` (axis x, y or z; MM finite) into the plane removing `removed` of it.
+fn parse_cut_plane(flag: &str, text: &str, removed: Side) -> Result<CutPlane> {
+    let Some((axis, mm)) = text.split_once('=') else {
+        bail!("{flag} {text:?}: expected AXIS=MM (e.g. z=-60)");
+    };
+    let axis = match axis.trim().to_ascii_lowercase().as_str() {
+        "x" => WorldAxis::X,
+        "y" => WorldAxis::Y,
+        "z" => WorldAxis::Z,
+        other => bail!("{flag} {text:?}: axis {other:?} is not x, y or z"),
+    };
+    let position_mm = mm
+        .trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .with_context(|| format!("{flag} {text:?}: {mm:?} is not a number"))?;
+    Ok(CutPlane {
+        axis,
+        position_mm,
+        removed,
+    })
+}
+
+/// The cut the arguments ask for (`None`: automatic).
+fn cut_plane(args: &ExtractArgs) -> Result<Option<CutPlane>> {
+    if let Some(z) = args.cut_z {
+        return Ok(Some(CutPlane::below_z(z)));
+    }
+    if let Some(text) = &args.cut_below {
+        return parse_cut_plane("--cut-below", text, Side::Below).map(Some);
+    }
+    if let Some(text) = &args.cut_above {
+        return parse_cut_plane("--cut-above", text, Side::Above).map(Some);
+    }
+    Ok(None)
+}
+
+/// One line describing the cut used.
+fn describe_cut(cut: &Cut) -> String {
+    let Some(plane) = cut.plane else {
+        return if cut.is_automatic {
+            "no cut (no spine found leaving the field of view)".to_string()
+        } else {
+            "no cut".to_string()
+        };
+    };
+    let side = match plane.removed {
+        Side::Below => "below",
+        Side::Above => "above",
+    };
+    let mut text = format!(
+        "cut {side} {} = {:.1} mm",
+        plane.axis.name(),
+        plane.position_mm
+    );
+    if let Some(spine) = cut.spine {
+        let sign = if spine.inferior_index_sign > 0 {
+            '+'
+        } else {
+            '−'
+        };
+        text += &format!(
+            " (automatic: spine towards {sign}voxel axis {}, {} the header; column above the plane: \
+             {} voxels in {} slices)",
+            spine.voxel_axis,
+            if spine.is_header_inferior { "as in" } else { "against" },
+            cut.column_voxels_removed,
+            cut.column_slices
+        );
+    }
+    text
+}
+
 fn stage_message(stage: Stage) -> &'static str {
     match stage {
         Stage::SkinMask => "skin: threshold, outside air, table",
@@ -75,7 +163,7 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
         skin_threshold: args.skin_hu,
         bone_threshold: args.bone_hu,
         crop_z,
-        cut_z: args.cut_z,
+        cut: cut_plane(args)?,
         is_outer_only: args.outer_only,
         smoothing_iterations: args.smooth,
         ..ExtractOptions::default()
@@ -128,11 +216,7 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
             "{ct_name}: {}×{}×{} voxels of {:.3}×{:.3}×{:.3} mm",
             r.dims[0], r.dims[1], r.dims[2], size[0], size[1], size[2]
         );
-        let cut = match (r.cut_z_mm, r.is_cut_automatic) {
-            (Some(z), true) => format!("cut below z = {z:.1} mm (automatic)"),
-            (Some(z), false) => format!("cut below z = {z:.1} mm"),
-            (None, _) => "no cut".to_string(),
-        };
+        let cut = describe_cut(&r.cut);
         for (name, tissue, path) in [
             ("skin", &r.skin, &skin_path),
             ("skull", &r.skull, &skull_path),
@@ -157,7 +241,9 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_crop;
+    use super::{parse_crop, parse_cut_plane};
+    use cranio::ct::{Side, WorldAxis};
+    use cranio::DVec3;
 
     #[test]
     fn crop_ranges_parse_with_negative_numbers_and_reject_garbage() {
@@ -166,6 +252,26 @@ mod tests {
         for bad in ["80", "a:3", "3:3", "1:inf"] {
             let message = format!("{:#}", parse_crop(bad).unwrap_err());
             assert!(message.starts_with("--crop"), "{message}");
+        }
+    }
+
+    #[test]
+    fn cut_planes_parse_and_remove_the_named_side() {
+        let plane = parse_cut_plane("--cut-above", "z=120.5", Side::Above).unwrap();
+        assert_eq!(plane.axis, WorldAxis::Z);
+        assert_eq!(plane.position_mm, 120.5);
+        assert!(plane.removes(DVec3::new(0.0, 0.0, 121.0)));
+        assert!(!plane.removes(DVec3::new(0.0, 0.0, 120.0)));
+        let plane = parse_cut_plane("--cut-below", " Y = -60 ", Side::Below).unwrap();
+        assert_eq!(plane.axis, WorldAxis::Y);
+        assert!(plane.removes(DVec3::new(0.0, -61.0, 500.0)));
+        assert!(!plane.removes(DVec3::new(0.0, -59.0, -500.0)));
+        for bad in ["z", "w=3", "z=abc", "z=nan", "=4"] {
+            let message = format!(
+                "{:#}",
+                parse_cut_plane("--cut-below", bad, Side::Below).unwrap_err()
+            );
+            assert!(message.starts_with("--cut-below"), "{message}");
         }
     }
 }

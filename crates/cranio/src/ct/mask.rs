@@ -163,6 +163,15 @@ impl Mask {
             });
     }
 
+    /// Sets the given work-grid voxels to background (foreground ones only; margin walls stay).
+    pub fn clear(&mut self, indices: impl IntoIterator<Item = usize>) {
+        for w in indices {
+            if self.data[w] == FOREGROUND {
+                self.data[w] = BACKGROUND;
+            }
+        }
+    }
+
     /// Every foreground component, in order of their smallest voxel index (deterministic).
     pub fn components(&self, connectivity: Connectivity) -> Vec<Component> {
         let labels = Labels::of(&self.data, self.dims, FOREGROUND, connectivity);

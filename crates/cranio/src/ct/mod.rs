@@ -15,14 +15,16 @@
 //!   morphological opening separates the head holder / table, of which the largest component is
 //!   kept; surface; largest mesh component;
 //! - skull ([`skull`]): threshold (default 300 HU); largest bone component (26-connected); cut
-//!   below a plane (automatic from the skull's extent, see [`skull::automatic_cut_z`], or
-//!   given); fill enclosed cavities up to a size (diploë, sinus interiors) or all of them
-//!   (outer surface only); surface; drop small mesh components.
+//!   off the spine ([`cut`]: automatic — the spine's axis and end read from the bone mask, not
+//!   the header, a plane below the skull and the vertebral column above it — or a given
+//!   axis-aligned plane); fill enclosed cavities up to a size (diploë, sinus interiors) or all
+//!   of them (outer surface only); surface; drop small mesh components.
 //!
 //! Frames: marching cubes runs in voxel index space; vertices are mapped to world RAS+ mm by the
 //! volume's affine, and triangles are flipped when that affine has a negative determinant, so
 //! normals always point out of the tissue (positive signed volume).
 
+pub mod cut;
 pub mod mask;
 pub mod skin;
 pub mod skull;
@@ -35,6 +37,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::mesh::TriMesh;
+pub use cut::{Cut, CutPlane, Side, SpineEnd, WorldAxis};
 pub use volume::Volume;
 
 /// Options of [`extract`]. Thresholds are in the volume's units (HU for calibrated CT).
@@ -51,8 +54,9 @@ pub struct ExtractOptions {
     pub outside_probe_mm: f64,
     /// Skin: radius in mm of the opening that separates head holder and table (default 2 mm).
     pub opening_mm: f64,
-    /// Skull: remove bone below this world z (mm); `None` = automatic ([`skull::automatic_cut_z`]).
-    pub cut_z: Option<f64>,
+    /// Skull: remove bone on one side of this world plane; `None` = automatic
+    /// ([`cut::automatic_cut`], which also removes the spine column above its plane).
+    pub cut: Option<CutPlane>,
     /// Skull: fill every enclosed cavity, leaving only the outer surface (default false: outer
     /// and inner table).
     pub is_outer_only: bool,
@@ -74,7 +78,7 @@ impl Default for ExtractOptions {
             crop_z: None,
             outside_probe_mm: 3.0,
             opening_mm: 2.0,
-            cut_z: None,
+            cut: None,
             is_outer_only: false,
             max_cavity_ml: 50.0,
             min_component_fraction: 0.05,
@@ -130,9 +134,9 @@ pub struct ExtractReport {
     /// Voxel edge lengths in mm.
     pub voxel_size_mm: [f64; 3],
     pub crop_z_mm: Option<[f64; 2]>,
-    /// The skull cut plane used (world z, mm) and whether it was automatic.
-    pub cut_z_mm: Option<f64>,
-    pub is_cut_automatic: bool,
+    /// The skull cut used: plane (world axis, position, removed side), automatic or given, and
+    /// for automatic cuts the spine end found and the column removed above the plane.
+    pub cut: Cut,
     pub skin: TissueReport,
     pub skull: TissueReport,
     pub seconds_total: f64,
@@ -193,8 +197,7 @@ pub fn extract_with_progress(
         dims: volume.dims,
         voxel_size_mm: size.to_array(),
         crop_z_mm: crop.map(|(a, b)| [a, b]),
-        cut_z_mm: cut.z,
-        is_cut_automatic: cut.is_automatic,
+        cut,
         skin: skin_report,
         skull: skull_report,
         seconds_total: start.elapsed().as_secs_f64(),
@@ -226,8 +229,11 @@ fn validate(options: &ExtractOptions) -> Result<(), ExtractError> {
             return invalid(format!("crop z range {z0}:{z1} is empty or not finite"));
         }
     }
-    if options.cut_z.is_some_and(|z| !z.is_finite()) {
-        return invalid("cut z must be finite".into());
+    if options
+        .cut
+        .is_some_and(|plane| !plane.position_mm.is_finite())
+    {
+        return invalid("the cut plane's position must be finite".into());
     }
     Ok(())
 }

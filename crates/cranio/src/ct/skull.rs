@@ -1,92 +1,23 @@
-//! The skull: threshold, largest bone component, cut plane below the skull, cavity filling,
-//! surface. See [`skull_mask`] and [`automatic_cut_z`].
+//! The skull: threshold, largest bone component, the cut that removes the spine (a plane and
+//! the column above it, [`super::cut`]), cavity filling, surface. See [`skull_mask`].
 
 use std::time::Instant;
 
 use glam::DVec3;
-use rayon::prelude::*;
 
+use super::cut::{self, Cut};
 use super::mask::{Connectivity, Mask, PAD};
 use super::skin::thresholded;
 use super::surface::{self, SurfaceOptions};
 use super::{ExtractError, ExtractOptions, Stage, TissueReport, Volume};
 use crate::mesh::TriMesh;
 
-/// Left-right width of a slice, relative to the widest, below which the automatic cut falls.
-pub const CUT_WIDTH_FRACTION: f64 = 0.4;
-
-/// The cut plane used for the skull.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Cut {
-    /// World z (mm) below which bone was removed; `None`: nothing was cut.
-    pub z: Option<f64>,
-    pub is_automatic: bool,
-}
-
-/// The automatic cut plane for a bone mask: scanning the axial slices (⟂ the voxel axis closest
-/// to world z) from the widest one downwards (towards −z), the first slice whose left-right
-/// (world x) extent of bone is below [`CUT_WIDTH_FRACTION`] of the widest starts the part to
-/// remove — the spine is much narrower than the skull and the mandible. Returns the world z
-/// halfway between that slice and the one above it, or `None` when no slice is that narrow.
-pub fn automatic_cut_z(volume: &Volume, bone: &Mask) -> Option<f64> {
-    let (axis, _) = volume.superior_axis();
-    let n = volume.dims[axis];
-    let affine = volume.world_from_voxel;
-    let empty = vec![(f64::INFINITY, f64::NEG_INFINITY); n];
-    let [wx, wy, _] = bone.dims;
-    // Per work-grid slab, then merged (min and max are exact, so the order does not matter).
-    let x_range = (0..bone.dims[2])
-        .into_par_iter()
-        .map(|k| {
-            let mut x_range = empty.clone();
-            for w in k * wx * wy..(k + 1) * wx * wy {
-                if bone.contains(w) {
-                    let c = bone.coordinates(w).map(|v| (v - PAD) as f64);
-                    let x = affine.transform_point3(DVec3::from_array(c)).x;
-                    let slice = &mut x_range[(c[axis]) as usize];
-                    *slice = (slice.0.min(x), slice.1.max(x));
-                }
-            }
-            x_range
-        })
-        .reduce(
-            || empty.clone(),
-            |a, b| {
-                a.iter()
-                    .zip(&b)
-                    .map(|(p, q)| (p.0.min(q.0), p.1.max(q.1)))
-                    .collect()
-            },
-        );
-    let centre_z = |s: usize| {
-        let mut c = volume.dims.map(|d| (d as f64 - 1.0) / 2.0);
-        c[axis] = s as f64;
-        affine.transform_point3(DVec3::from_array(c)).z
-    };
-    // Slices ordered from superior to inferior.
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| centre_z(b).total_cmp(&centre_z(a)));
-    let width = |s: usize| (x_range[s].1 - x_range[s].0).max(0.0);
-    let widest = order
-        .iter()
-        .copied()
-        .reduce(|a, b| if width(b) > width(a) { b } else { a })?;
-    let max_width = width(widest);
-    if max_width <= 0.0 {
-        return None;
-    }
-    let from = order.iter().position(|&s| s == widest)?;
-    order[from..]
-        .windows(2)
-        .find(|pair| width(pair[1]) < CUT_WIDTH_FRACTION * max_width)
-        .map(|pair| 0.5 * (centre_z(pair[0]) + centre_z(pair[1])))
-}
-
 /// The skull mask of `volume` on the work grid, the cut used, and the report's mask fields.
 ///
 /// 1. `value ≥ bone_threshold` inside the crop; largest 26-connected component;
-/// 2. bone below the cut plane (`cut_z`, else [`automatic_cut_z`]) removed; largest component
-///    again (the cut detaches vertebrae and the hyoid);
+/// 2. bone on the removed side of the cut plane (`options.cut`, else [`cut::automatic_cut`],
+///    which also removes the spine column above its plane) removed; largest component again
+///    (the cut detaches vertebrae and the hyoid);
 /// 3. enclosed background regions filled: up to `max_cavity_ml` (diploë, sinus interiors), or
 ///    all of them with `is_outer_only`.
 pub fn skull_mask(
@@ -104,26 +35,34 @@ pub fn skull_mask(
         }
     };
     note_removed(bone.keep_largest_component(Connectivity::TwentySix));
-    let cut = match options.cut_z {
-        Some(z) => Cut {
-            z: Some(z),
-            is_automatic: false,
-        },
-        None => Cut {
-            z: automatic_cut_z(volume, &bone),
-            is_automatic: true,
-        },
+    let plane = match options.cut {
+        Some(plane) => Some((plane, None)),
+        None => cut::automatic_cut(volume, &bone, crop).map(|(plane, end)| (plane, Some(end))),
     };
-    if let Some(cut_z) = cut.z {
+    let mut cut = Cut {
+        is_automatic: options.cut.is_none(),
+        ..Cut::default()
+    };
+    if let Some((plane, end)) = plane {
+        cut.plane = Some(plane);
+        cut.spine = end;
+        // The bone beyond the plane and the cranium's centre, both before the cut (step 5).
+        let column_seed = end.map(|e| {
+            let below = cut::slice_cells(volume, &bone, e.voxel_axis, e.first_removed_slice);
+            let widest = cut::slice_cells(volume, &bone, e.voxel_axis, e.widest_slice);
+            (below, cut::box_centre(&widest))
+        });
         let before = bone.count();
         let affine = volume.world_from_voxel;
-        bone.retain(|w| {
-            let c = bone_coordinates(volume.dims, w);
-            affine.transform_point3(c).z >= cut_z
-        });
-        let below = before - bone.count();
+        bone.retain(|w| !plane.removes(affine.transform_point3(bone_coordinates(volume.dims, w))));
+        cut.plane_voxels_removed = before - bone.count();
+        if let (Some(end), Some((below, centre))) = (end, column_seed) {
+            let (voxels, slices) = cut::remove_column(volume, &mut bone, &end, &below, centre);
+            cut.column_voxels_removed = voxels;
+            cut.column_slices = slices;
+        }
         note_removed(bone.keep_largest_component(Connectivity::TwentySix));
-        report.component_voxels_removed += below;
+        report.component_voxels_removed += cut.plane_voxels_removed + cut.column_voxels_removed;
     }
     let voxel_mm3 = volume.world_from_voxel.matrix3.determinant().abs();
     let max_voxels = if options.is_outer_only {
