@@ -2,7 +2,7 @@
 //! headsq volume.
 
 use cranio::ct::synthetic::{self, skin_distance, skull_distance, synthetic_head};
-use cranio::ct::{extract, ExtractError, ExtractOptions, Volume};
+use cranio::ct::{extract, CutPlane, ExtractError, ExtractOptions, Side, Volume, WorldAxis};
 use cranio::io::read_mesh;
 use cranio::io::volume::read_volume;
 use cranio::mesh::topology::{connected_components, edge_manifold_report, euler_characteristic};
@@ -12,7 +12,7 @@ use cranio::phantom::{
 use cranio::procrustes::Similarity;
 use cranio::spatial::Bvh;
 use cranio::TriMesh;
-use glam::DVec3;
+use glam::{DAffine3, DMat3, DVec3};
 
 const VOXEL: f64 = 3.0;
 
@@ -72,9 +72,15 @@ fn synthetic_skin_and_skull_are_within_a_voxel_of_the_truth() {
     assert!(min_y > -86.0, "skin reaches y = {min_y}: table kept");
     assert!(report.skin.components_removed >= 1, "{report:?}");
 
-    // Skull: spine cut automatically just below the widest-to-narrow transition.
-    assert!(report.is_cut_automatic);
-    let cut = report.cut_z_mm.expect("an automatic cut");
+    // Skull: spine cut automatically just below the widest-to-narrow transition, the header's
+    // inferior end (−z) found as the spine's.
+    assert!(report.cut.is_automatic);
+    let plane = report.cut.plane.expect("an automatic cut");
+    assert_eq!((plane.axis, plane.removed), (WorldAxis::Z, Side::Below));
+    let spine = report.cut.spine.expect("the spine end");
+    assert!(spine.is_header_inferior, "{spine:?}");
+    assert_eq!((spine.voxel_axis, spine.inferior_index_sign), (2, -1));
+    let cut = plane.position_mm;
     assert!((-68.0..-55.0).contains(&cut), "cut at {cut}");
     let min_z = skull
         .positions
@@ -132,11 +138,13 @@ fn a_left_handed_affine_still_gives_outward_normals() {
 fn outer_only_fills_the_intracranial_cavity() {
     let volume = head([1.0, 1.0, 1.0]);
     let below_skull = ExtractOptions {
-        cut_z: Some(-90.0),
+        cut: Some(CutPlane::below_z(-90.0)),
         ..ExtractOptions::default()
     };
     let both = extract(&volume, &below_skull).unwrap();
-    assert!(!both.report.is_cut_automatic);
+    assert!(!both.report.cut.is_automatic);
+    assert_eq!(both.report.cut.spine, None);
+    assert_eq!(both.report.cut.column_voxels_removed, 0);
     let radius = |p: &DVec3| p.length();
     let near = |mesh: &TriMesh, r: f64| {
         mesh.positions
@@ -229,8 +237,27 @@ fn extraction_is_deterministic() {
     assert_eq!(a.skull.positions, b.skull.positions);
 }
 
+/// Skull vertices inside headsq's cervical-spine box: voxels i ∈ [26, 37] (central), j ∈ [36, 52]
+/// (behind the pharynx), k ≥ 60 (below the skull base; the header's +k is inferior), in the
+/// header's world mm (3.2 × 3.2 × 1.5 mm voxels, origin 0).
+fn headsq_spine_vertices(skull: &TriMesh) -> usize {
+    skull
+        .positions
+        .iter()
+        .filter(|p| (26.0 * 3.2..=37.0 * 3.2).contains(&p.x))
+        .filter(|p| (36.0 * 3.2..=52.0 * 3.2).contains(&p.y))
+        .filter(|p| p.z >= 60.0 * 1.5)
+        .count()
+}
+
+/// headsq (VTK's raw units, skin 500, bone 1150): its sform is diagonal (+k "superior") but the
+/// neck is at +k and the face at −j. The automatic cut reads the spine's end from the bone (voxel
+/// axis 2 towards +k, against the header), cuts above a world-z plane below the chin's upper part
+/// and removes the vertebral column above the plane, keeping the mandible: one skull component,
+/// no vertex in the spine's box (the plane alone keeps > 500 there), the mandible's front
+/// beside the column intact.
 #[test]
-fn headsq_gives_one_skin_and_one_skull_component() {
+fn headsq_gives_one_skin_and_one_skull_component_without_the_spine() {
     let Some(path) = cranio_testkit::shared_data("vtk-headsq/headsq.nii.gz") else {
         return;
     };
@@ -261,6 +288,191 @@ fn headsq_gives_one_skin_and_one_skull_component() {
     // The head fills most of the field of view: the skin's box spans most of the volume in x, y.
     let extent = result.skin.bounding_box().extent();
     assert!(extent.x > 150.0 && extent.y > 150.0, "{extent}");
+
+    let cut = &result.report.cut;
+    assert!(cut.is_automatic);
+    let spine = cut.spine.expect("a spine end");
+    assert_eq!(
+        (spine.voxel_axis, spine.inferior_index_sign),
+        (2, 1),
+        "{spine:?}"
+    );
+    assert!(!spine.is_header_inferior);
+    let plane = cut.plane.expect("a plane");
+    assert_eq!((plane.axis, plane.removed), (WorldAxis::Z, Side::Above));
+    // Volume z ∈ [0, 138] mm; the chin and the spine leave it at the bottom (+z).
+    assert!((100.0..135.0).contains(&plane.position_mm), "{plane:?}");
+    let skull_box = result.skull.bounding_box();
+    assert!(
+        skull_box.max.z < plane.position_mm + 1.5,
+        "skull reaches z = {}",
+        skull_box.max.z
+    );
+    assert!(
+        skull_box.extent().z < 130.0,
+        "skull extent along the superior axis {}",
+        skull_box.extent().z
+    );
+    assert!(cut.column_voxels_removed > 1000, "{cut:?}");
+    assert_eq!(headsq_spine_vertices(&result.skull), 0);
+
+    // The same plane without the column: the vertebrae beside the mandible stay.
+    let plane_only = extract(
+        &volume,
+        &ExtractOptions {
+            cut: Some(plane),
+            ..options.clone()
+        },
+    )
+    .unwrap();
+    assert!(!plane_only.report.cut.is_automatic);
+    let kept = headsq_spine_vertices(&plane_only.skull);
+    assert!(kept > 500, "plane only: {kept} spine vertices");
+    // The mandible's front (low, y < 100 mm) is untouched by the column's removal.
+    let front = |mesh: &TriMesh| {
+        mesh.positions
+            .iter()
+            .filter(|p| p.z > 105.0 && p.y < 100.0)
+            .count()
+    };
+    let (front_auto, front_plane) = (front(&result.skull), front(&plane_only.skull));
+    println!(
+        "headsq: spine vertices {kept} → 0; mandible front {front_plane} → {front_auto} vertices"
+    );
+    assert!(front_plane > 500);
+    assert!(
+        front_auto * 100 >= front_plane * 95,
+        "{front_auto} vs {front_plane}"
+    );
+}
+
+/// The 48 signed permutation matrices (rows: anatomical axes as ± world axes).
+fn signed_permutations() -> Vec<DMat3> {
+    let permutations = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
+    let mut matrices = Vec::new();
+    for perm in permutations {
+        for signs in 0..8 {
+            let row = |a: usize| {
+                let mut r = DVec3::ZERO;
+                r[perm[a]] = if signs & (1 << a) != 0 { -1.0 } else { 1.0 };
+                r
+            };
+            matrices.push(DMat3::from_cols(row(0), row(1), row(2)).transpose());
+        }
+    }
+    matrices
+}
+
+/// The synthetic head (skull shell with a spine column leaving the volume's bottom) with a lying
+/// header: the anatomy at `anatomy_from_world · p`, on a permuted, flipped voxel lattice
+/// (`voxel_axes`: world directions of the voxel axes). 4 mm voxels, 52³.
+fn lying_head(anatomy_from_world: DMat3, voxel_axes: DMat3) -> Volume {
+    let n = 52;
+    let linear = voxel_axes * 4.0;
+    let centre = DVec3::splat((n as f64 - 1.0) / 2.0);
+    let affine = DAffine3::from_mat3_translation(linear, -(linear * centre));
+    Volume::from_fn([n; 3], affine, |p| {
+        synthetic::head_value(anatomy_from_world * p, 4.0)
+    })
+}
+
+/// Every orientation of the anatomy against the header (48 signed permutations, on a permuted,
+/// flipped voxel lattice): the automatic cut finds the spine's voxel axis and end, and no skull
+/// vertex lies below the skull shell (the spine reaches 40 mm below it, to the volume's edge),
+/// while the shell's top is kept.
+#[test]
+fn the_spine_is_cut_in_every_orientation_of_the_header() {
+    // Voxel i → world −z, j → +x, k → −y.
+    let voxel_axes = DMat3::from_cols(DVec3::NEG_Z, DVec3::X, DVec3::NEG_Y);
+    let mut vertex_counts = Vec::new();
+    for anatomy_from_world in signed_permutations() {
+        let volume = lying_head(anatomy_from_world, voxel_axes);
+        let result = extract(&volume, &ExtractOptions::default()).unwrap();
+        let cut = &result.report.cut;
+        let spine = cut
+            .spine
+            .unwrap_or_else(|| panic!("{anatomy_from_world}: no spine found"));
+        // The anatomy's inferior direction in voxel space.
+        let inferior_world = anatomy_from_world.transpose() * DVec3::NEG_Z;
+        let inferior_voxel = voxel_axes.transpose() * inferior_world;
+        let axis = (0..3).find(|&a| inferior_voxel[a].abs() > 0.5).unwrap();
+        assert_eq!(
+            (spine.voxel_axis, f64::from(spine.inferior_index_sign)),
+            (axis, inferior_voxel[axis]),
+            "{anatomy_from_world}"
+        );
+        assert_eq!(
+            spine.is_header_inferior,
+            inferior_world == DVec3::NEG_Z,
+            "{anatomy_from_world}"
+        );
+        let anatomical_z: Vec<f64> = result
+            .skull
+            .positions
+            .iter()
+            .map(|&p| (anatomy_from_world * p).z)
+            .collect();
+        let (min_z, max_z) = anatomical_z
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &z| {
+                (lo.min(z), hi.max(z))
+            });
+        assert!(
+            min_z > -synthetic::SKULL_OUTER_RADIUS - 4.0,
+            "{anatomy_from_world}: skull down to {min_z} (spine kept), cut {cut:?}"
+        );
+        assert!(
+            max_z > synthetic::SKULL_OUTER_RADIUS - 4.0,
+            "{anatomy_from_world}: top {max_z}"
+        );
+        vertex_counts.push(result.skull.vertex_count());
+    }
+    let (lo, hi) = (
+        *vertex_counts.iter().min().unwrap(),
+        *vertex_counts.iter().max().unwrap(),
+    );
+    println!("skull vertices over 48 orientations: {lo}–{hi}");
+    assert!(hi * 100 <= lo * 102, "{vertex_counts:?}");
+}
+
+/// A given plane removes the named side, also against the header: on the head stored upside down
+/// (anatomy = (x, −y, −z)), `Above z = 60` removes the spine, `Below z = −60` keeps it.
+#[test]
+fn an_explicit_cut_plane_removes_the_named_side() {
+    let upside_down = DMat3::from_diagonal(DVec3::new(1.0, -1.0, -1.0));
+    let volume = lying_head(upside_down, DMat3::IDENTITY);
+    let above = CutPlane {
+        axis: WorldAxis::Z,
+        position_mm: 60.0,
+        removed: Side::Above,
+    };
+    let cut_above = |plane: CutPlane| {
+        extract(
+            &volume,
+            &ExtractOptions {
+                cut: Some(plane),
+                ..ExtractOptions::default()
+            },
+        )
+        .unwrap()
+    };
+    let result = cut_above(above);
+    assert!(!result.report.cut.is_automatic);
+    assert_eq!(result.report.cut.plane, Some(above));
+    assert_eq!(result.report.cut.spine, None);
+    assert!(result.report.cut.plane_voxels_removed > 0);
+    let max_z = result.skull.bounding_box().max.z;
+    assert!(max_z < 60.0 + 4.0, "skull up to {max_z}");
+    let kept = cut_above(CutPlane::below_z(-60.0));
+    let max_z = kept.skull.bounding_box().max.z;
+    assert!(max_z > 95.0, "the spine (to z = 102) should stay: {max_z}");
 }
 
 /// RMS of the distances from `points` to the surface of `bvh`.
@@ -279,10 +491,10 @@ fn rms_to(points: &[DVec3], bvh: &Bvh) -> f64 {
 /// `scan_from_truth` (`truth/001/pose.json`), so the truth is compared after that pose. No
 /// restriction is needed: the phantom has no spine or table, its skin no airway (so the
 /// head-holder and airway steps remove nothing), and the whole truth skull and skin are compared.
-/// The phantom's frame is +y up (not RAS+ superior = +z), so the pipeline's axial steps run along
-/// the anterior axis: for this subject the automatic cut (z = −111.8) trims the rearmost ~7 mm of
-/// the occiput (truth z ≥ −119.5). Those truth vertices stay in the truth→extracted RMS, which
-/// is within the bound all the same.
+/// The phantom's frame is +y up (not RAS+ superior = +z), so the skin's axial steps run along
+/// the anterior axis; the phantom has no spine, no bone leaves its field of view, and the
+/// automatic cut finds nothing to cut (before the cut read the spine from the bone it trimmed
+/// the rearmost ~7 mm of the occiput).
 #[test]
 fn phantom_ct_skin_and_skull_are_within_a_voxel_of_the_truth() {
     let voxel = 2.0;
@@ -321,9 +533,10 @@ fn phantom_ct_skin_and_skull_are_within_a_voxel_of_the_truth() {
         let b = mesh.bounding_box();
         (b.min.z, b.max.z)
     };
+    assert_eq!(result.report.cut.plane, None, "{:?}", result.report.cut);
     println!(
-        "phantom: cut z {:?}, truth skull z {:?}, extracted skull z {:?}",
-        result.report.cut_z_mm,
+        "phantom: cut {:?}, truth skull z {:?}, extracted skull z {:?}",
+        result.report.cut,
         z_range(&posed("skull")),
         z_range(&result.skull)
     );

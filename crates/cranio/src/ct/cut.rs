@@ -289,7 +289,7 @@ fn candidate(
     let from = order.iter().position(|&s| s == widest)?;
     let pair = order[from..]
         .windows(2)
-        .find(|pair| narrow(pair[1]) && widths[pair[1]].is_some())?;
+        .find(|pair| narrow(pair[1]))?;
     let last = *order.iter().rev().find(|&&s| widths[s].is_some())?;
     let edge = if sign > 0 { allowed.1 } else { allowed.0 };
     if last.abs_diff(edge) > 1 {
