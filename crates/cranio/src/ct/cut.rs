@@ -185,9 +185,9 @@ fn profiles(dims: [usize; 3], bone: &Mask) -> Profiles {
             for j in 0..dims[1] {
                 let row = PAD + work[0] * ((j + PAD) + work[1] * (k + PAD));
                 let mut span: Option<(usize, usize)> = None;
-                for i in 0..dims[0] {
+                for (i, range) in acc[0].iter_mut().enumerate() {
                     if bone.contains(row + i) {
-                        widen(&mut acc[0][i], [j, j], [k, k]);
+                        widen(range, [j, j], [k, k]);
                         span = Some(span.map_or((i, i), |(first, _)| (first, i)));
                     }
                 }
