@@ -1,8 +1,10 @@
 //! The skull's cut plane (§3: "removing unwanted parts such as … the spine … in case of the
 //! skull"), found from the bone mask itself, whatever the volume's orientation.
 //!
-//! Entry points: [`automatic_cut`] (bone mask → [`Cut`]) and [`CutPlane`] (an axis-aligned world
-//! plane, automatic or given by the user).
+//! Entry points: [`automatic_cut`] (bone mask → [`CutPlane`] and the [`SpineEnd`] found),
+//! [`CutPlane`] (an axis-aligned world plane, automatic or given by the user) and [`Cut`] (what
+//! was done, in the extraction report). The skull pipeline applies them
+//! ([`super::skull::skull_mask`]).
 //!
 //! The rule. A header's frame is not trustworthy (the VTK `headsq` volume's sform says +k is
 //! superior and +j anterior; its anatomy has the neck at +k and the face at −j), so the
@@ -22,16 +24,17 @@
 //!    qualifies — well-oriented volumes keep the plain rule — else the qualifying end with the
 //!    longest narrow tail; none: no cut.
 //! 4. *Plane.* Halfway between the last kept and the first removed slice, along the world axis
-//!    closest to the voxel axis, removing the spine's side ([`CutPlane`]).
+//!    closest to the voxel axis, removing the spine's side ([`CutPlane`]). Other bone beyond it
+//!    goes too (on headsq the chin's lowest 16 mm, which the field of view cuts as well).
 //! 5. *Column above the plane.* The upper cervical vertebrae sit beside the mandible, above any
 //!    plane that keeps the chin. From the plane upwards, slice by slice, each in-plane
 //!    8-connected bone component that overlaps the previous slice's spine, grown by
 //!    [`COLUMN_MARGIN_MM`] (the first: of the bone just beyond the plane, the component nearest
 //!    to the middle of the widest slice — the spine leads to the foramen magnum, the chin and
-//!    hyoid lie in front) and is itself narrow (its smaller
-//!    extent below [`CUT_WIDTH_FRACTION`] of the widest slice) is spine and removed; the tracking stops at
-//!    the first slice with none (the column has merged into the skull base or ended). The
-//!    mandible is beside the column, never on it, so it stays.
+//!    hyoid lie in front) and is itself narrow (its smaller extent below [`CUT_WIDTH_FRACTION`]
+//!    of the widest slice) is spine and removed; the tracking stops at the first slice with none
+//!    (the column has merged into the skull base or ended). The mandible is beside the column,
+//!    never on it, so it stays.
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -287,9 +290,7 @@ fn candidate(
     }
     let narrow = |s: usize| widths[s].is_some_and(|v| v < CUT_WIDTH_FRACTION * max_width);
     let from = order.iter().position(|&s| s == widest)?;
-    let pair = order[from..]
-        .windows(2)
-        .find(|pair| narrow(pair[1]))?;
+    let pair = order[from..].windows(2).find(|pair| narrow(pair[1]))?;
     let last = *order.iter().rev().find(|&&s| widths[s].is_some())?;
     let edge = if sign > 0 { allowed.1 } else { allowed.0 };
     if last.abs_diff(edge) > 1 {
