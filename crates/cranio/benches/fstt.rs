@@ -1,65 +1,23 @@
 //! FSTT radii on the Bielefeld mean pair (`shared/data/bielefeld-mean/{skull,skin}.off`), §4.2 and
-//! the paper's Fig. 1 story: radii from the mean skull to the mean skin, the sphere-mesh offset at
-//! 2 mm for the initial and the optimised radii and the union of spheres, and the RMS distance
-//! from the mean skin's face region to each offset.
+//! the paper's Fig. 1 story: radii from the mean skull to the mean skin, the offset at 2 mm for
+//! the union of spheres with [GBA*18]'s min-distance radii (Fig. 1a), the sphere-mesh with initial
+//! radii (Fig. 1b; [GBA*18]'s min distance and ours, front-only, see [`cranio::fstt::initial`]) and
+//! with the radii optimised by Eq. 2 (Fig. 1c), and the RMS distance between the mean skin's face
+//! region and each offset.
 //!
-//! `cargo bench -p cranio --bench fstt`. RMS (offset → skin): distance from offset vertices to the skin surface,
-//! on the face region, outer sheet only (offset normal pointing away from the skull centroid; the
-//! open outer region's offset also has an inner sheet inside the bone). Face region: anterior of the skin's
-//! bounding-box centre (`z > centre.z`, the frame is +y up, +z anterior) and below its top 20 %
-//! (`y < min.y + 0.8·extent.y`, no scalp). RMS (skin → offset): from the face region's skin
-//! vertices with bone within 20 mm to the offset. Timings: outer region, initial radii, Eq. 2
-//! optimisation (target ≤ 2 s; paper ≈ 30 s), beside the initial radii as the baseline.
+//! `cargo bench -p cranio --bench fstt`. Face region: [`cranio::fstt::face_region`] (front-facing
+//! skin with bone within 25 mm and along the inward normal, without nose, lips, eyes and ears).
+//! RMS skin → offset: each face-region skin vertex to the offset surface (the primary figure).
+//! RMS offset → skin: [`cranio::fstt::outer_sheet_rms`], the offset's outer sheet facing the face
+//! region. Timings (median of 3): outer region, initial radii (the baseline), Eq. 2 optimisation
+//! (target ≤ 2 s; paper ≈ 30 s).
 
-use cranio::fstt::{initial_radii, optimize_radii, outer_region, OptimizeOptions};
-use cranio::spatial::Bvh;
-use cranio::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh};
-use cranio::TriMesh;
+use cranio::fstt::{
+    face_region, face_rms, initial_radii, optimize_radii, outer_region, outer_sheet_rms,
+    InitialOptions, OptimizeOptions,
+};
+use cranio::sphere_mesh::{offset_surface, SphereMesh};
 use cranio_testkit::{median_seconds, shared_data};
-
-fn face_rms(skin: &TriMesh, offset: &TriMesh, skull_centre: cranio::DVec3) -> (f64, f64) {
-    let bounds = skin.bounding_box();
-    let (centre, extent) = (bounds.center(), bounds.extent());
-    let bvh = Bvh::new(skin);
-    let normals = offset.vertex_normals();
-    let d: Vec<f64> = offset
-        .positions
-        .iter()
-        .zip(&normals)
-        .filter(|(p, n)| {
-            p.z > centre.z && p.y < bounds.min.y + 0.8 * extent.y && n.dot(**p - skull_centre) > 0.0
-        })
-        .map(|(p, _)| bvh.closest_point(*p).map_or(f64::NAN, |h| h.distance))
-        .collect();
-    let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
-    (rms, d.len() as f64)
-}
-
-/// The other direction: RMS distance from the skin's face vertices with bone within 20 mm (no
-/// nose tip, lips or cheeks over the open mouth) to the offset, and the count. Unlike the offset
-/// → skin figure it is not dominated by the offset's inner sheets (inside the nasal cavity, the
-/// orbits), which face outward too.
-fn face_rms_from_skin(skin: &TriMesh, offset: &TriMesh, skull: &TriMesh) -> (f64, f64) {
-    let bounds = skin.bounding_box();
-    let (centre, extent) = (bounds.center(), bounds.extent());
-    let (offset_bvh, skull_bvh) = (Bvh::new(offset), Bvh::new(skull));
-    let d: Vec<f64> = skin
-        .positions
-        .iter()
-        .filter(|p| {
-            p.z > centre.z
-                && p.y < bounds.min.y + 0.8 * extent.y
-                && skull_bvh.closest_point_within(**p, 20.0).is_some()
-        })
-        .map(|p| {
-            offset_bvh
-                .closest_point(*p)
-                .map_or(f64::NAN, |h| h.distance)
-        })
-        .collect();
-    let rms = (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt();
-    (rms, d.len() as f64)
-}
 
 fn main() {
     let (Some(skull_path), Some(skin_path)) = (
@@ -84,12 +42,23 @@ fn main() {
         skull.vertex_count(),
         outer_time
     );
+    let paper = InitialOptions {
+        is_front_only: false,
+        ..Default::default()
+    };
+    let paper_time = median_seconds(3, || {
+        initial_radii(&skull, &skin, &is_outer, None, &paper).unwrap()
+    });
+    let min_distance = initial_radii(&skull, &skin, &is_outer, None, &paper).unwrap();
     let initial_time = median_seconds(3, || {
         initial_radii(&skull, &skin, &is_outer, None, &Default::default()).unwrap()
     });
     let initial = initial_radii(&skull, &skin, &is_outer, None, &Default::default()).unwrap();
     let region = initial.radii.iter().filter(|r| r.is_finite()).count();
-    println!("  initial radii (min distance + fill), {region} radii   {initial_time}   (baseline)");
+    println!(
+        "  initial radii, min distance [GBA*18] + fill, {region} radii   {paper_time}   (baseline)"
+    );
+    println!("  initial radii, front-only min distance + fill   {initial_time}");
     let options = OptimizeOptions::default();
     let optimize_time = median_seconds(3, || {
         optimize_radii(&skull, &skin, &initial.radii, &options).unwrap()
@@ -105,44 +74,52 @@ fn main() {
             s.stage, s.lambda, s.iteration, s.correspondences, s.energy_before, s.energy, s.fit_rms
         );
     }
-    let change: Vec<f64> = initial
-        .radii
-        .iter()
-        .zip(&optimized.radii)
-        .filter(|(a, _)| a.is_finite())
-        .map(|(a, b)| b - a)
-        .collect();
+    let optimized_paper = optimize_radii(&skull, &skin, &min_distance.radii, &options).unwrap();
+    let mean = |radii: &[f64]| radii.iter().filter(|r| r.is_finite()).sum::<f64>() / region as f64;
     println!(
-        "  radii: initial mean {:.2} mm, optimised − initial: mean {:+.3}, max {:+.3} mm",
-        initial.radii.iter().filter(|r| r.is_finite()).sum::<f64>() / region as f64,
-        change.iter().sum::<f64>() / change.len() as f64,
-        change.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        "  mean radius: min distance {:.2}, front-only {:.2}, optimised {:.2} mm",
+        mean(&min_distance.radii),
+        mean(&initial.radii),
+        mean(&optimized.radii)
     );
-    let offset_options = OffsetOptions::default();
+    let face = face_region(&skin, &skull, &Default::default());
+    println!(
+        "  face region: {} of {} skin vertices",
+        face.iter().filter(|&&b| b).count(),
+        skin.vertex_count()
+    );
+    let wedges = |radii: &[f64]| SphereMesh::new(&skull, radii, &Default::default()).unwrap();
+    let spheres =
+        |radii: &[f64]| SphereMesh::union_of_spheres(&skull, radii, &Default::default()).unwrap();
     let cases = [
         (
-            "sphere-mesh, initial radii",
-            SphereMesh::new(&skull, &initial.radii, &Default::default()).unwrap(),
+            "union of spheres, min distance [GBA*18]",
+            spheres(&min_distance.radii),
+        ),
+        ("sphere-mesh, min distance", wedges(&min_distance.radii)),
+        (
+            "sphere-mesh, min distance, Eq. 2",
+            wedges(&optimized_paper.radii),
+        ),
+        ("sphere-mesh, front-only initial", wedges(&initial.radii)),
+        (
+            "sphere-mesh, front-only, Eq. 2 (default)",
+            wedges(&optimized.radii),
         ),
         (
-            "sphere-mesh, optimised radii",
-            SphereMesh::new(&skull, &optimized.radii, &Default::default()).unwrap(),
-        ),
-        (
-            "union of spheres, optimised radii",
-            SphereMesh::union_of_spheres(&skull, &optimized.radii, &Default::default()).unwrap(),
-        ),
-        (
-            "union of spheres, initial radii",
-            SphereMesh::union_of_spheres(&skull, &initial.radii, &Default::default()).unwrap(),
+            "union of spheres, front-only, Eq. 2",
+            spheres(&optimized.radii),
         ),
     ];
+    println!("  Fig. 1, offset at 2 mm: RMS on the face region (mm)");
+    println!(
+        "    {:<42} {:>20} {:>22}",
+        "", "skin → offset", "offset → skin (outer)"
+    );
     for (label, sm) in &cases {
-        let offset = offset_surface(sm, &offset_options).mesh;
-        let (rms, n) = face_rms(&skin, &offset, skull.centroid());
-        let (back, m) = face_rms_from_skin(&skin, &offset, &skull);
-        println!(
-            "  RMS face, offset at 2 mm, {label:<34} offset → skin {rms:.3} mm ({n} v), skin → offset {back:.3} mm ({m} v)"
-        );
+        let offset = offset_surface(sm, &Default::default()).mesh;
+        let (back, m) = face_rms(&skin, &face, &offset);
+        let (forth, n) = outer_sheet_rms(&offset, &skin, &face);
+        println!("    {label:<42} {back:>8.3} ({m:>5} v) {forth:>10.3} ({n:>5} v)");
     }
 }

@@ -11,12 +11,14 @@
 //! [`estimate_radii`] runs all three. Every radius is kept ≥ the floor
 //! ([`crate::sphere_mesh::RADIUS_FLOOR`], 0.5 mm).
 
+pub mod face;
 pub mod initial;
 pub mod optimize;
 pub mod outer;
 #[cfg(test)]
 mod tests;
 
+pub use face::{face_region, face_rms, outer_sheet_rms, FaceRegionOptions};
 pub use initial::{initial_radii, InitialOptions, InitialRadii};
 pub use optimize::{optimize_radii, FitState, OptimizeOptions, OptimizedRadii, PruningRules};
 pub use outer::{outer_region, OuterRegionOptions};

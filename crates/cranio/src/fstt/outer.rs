@@ -31,13 +31,13 @@ impl Default for OuterRegionOptions {
 }
 
 /// Triangles of `mesh` in a ray-castable hierarchy.
-struct RayMesh<'a> {
+pub(crate) struct RayMesh<'a> {
     mesh: &'a TriMesh,
     bvh: SphereBvh,
 }
 
 impl<'a> RayMesh<'a> {
-    fn new(mesh: &'a TriMesh) -> Self {
+    pub(crate) fn new(mesh: &'a TriMesh) -> Self {
         let boxes: Vec<(Aabb, f64)> = (0..mesh.faces.len())
             .map(|f| (Aabb::from_points(&mesh.triangle(f)), 0.0))
             .collect();
@@ -47,7 +47,7 @@ impl<'a> RayMesh<'a> {
         }
     }
 
-    fn first_hit(&self, origin: DVec3, direction: DVec3, t_max: f64) -> Option<f64> {
+    pub(crate) fn first_hit(&self, origin: DVec3, direction: DVec3, t_max: f64) -> Option<f64> {
         self.bvh
             .ray_first(origin, direction, t_max, |f| {
                 ray_triangle(origin, direction, self.mesh.triangle(f as usize))
