@@ -5,7 +5,7 @@
 //! [`cranio::phantom::Subject::radii`]). Initial radii (min distance + harmonic fill) and
 //! optimised radii (Eq. 2) are compared with the truth: mean and max absolute error, printed.
 
-use cranio::fstt::{estimate_radii, FsttOptions, FsttRadii};
+use cranio::fstt::{estimate_radii, FsttOptions, FsttRadii, InitialOptions};
 use cranio::phantom::{self, LandmarkVertices, ObservationOptions, Population, TemplatePair};
 use cranio::TriMesh;
 
@@ -63,8 +63,16 @@ fn case(template: &TemplatePair, population: &Population, index: usize, is_cut: 
     }
     let raw = is_cut.then_some(&raw_skull);
     let run = |is_initial_only: bool| {
+        // The truth is the unrestricted minimum distance, so the initial radii are measured the
+        // same way ([GBA*18]) rather than over the skin in front of the bone (the default, which
+        // differs where the nearest skin point lies behind the bone's tangent plane: up to 8 mm at
+        // a few vertices facing nostrils and lips).
         let options = FsttOptions {
             is_initial_only,
+            initial: InitialOptions {
+                is_front_only: false,
+                ..Default::default()
+            },
             ..Default::default()
         };
         estimate_radii(&subject.skull, &skin, raw, Some(&is_outer), &options).unwrap()
