@@ -3,12 +3,14 @@
 //! One thickness radius per outer-skull vertex (`#V` radii, `NaN` off the region). Steps:
 //! 1. [`outer_region`]: which template vertices carry a radius (rays to the skin, see [`outer`]),
 //!    or a `skull_outer` mask; the FSTT region is the faces with three outer corners;
-//! 2. [`initial_radii`]: min distance to the skin, undefined where the registered skull is farther
+//! 2. [`initial_radii`]: min distance to the skin in front of the bone (a documented deviation,
+//!    see [`initial`]), undefined where the registered skull is farther
 //!    than 2 mm from the raw extracted skull, harmonic fill there;
 //! 3. [`optimize_radii`]: Eq. (2), alternating pruned sphere-mesh correspondences and a sparse
 //!    solve under the λ schedule 1 → 0.1, one [`FitState`] per round.
 //!
-//! [`estimate_radii`] runs all three. Every radius is kept ≥ the floor
+//! [`estimate_radii`] runs all three. [`face_region`] marks the skin an offset can represent
+//! (evaluation of the Fig. 1 story, [`face`]). Every radius is kept ≥ the floor
 //! ([`crate::sphere_mesh::RADIUS_FLOOR`], 0.5 mm).
 
 pub mod face;
