@@ -2,13 +2,15 @@
 //! (the real mean skin, 24,574 v, and skull, 69,122 v, of `bielefeld-mean/` as `X̄` and template
 //! faces; the core is random noise in the Eq. 5 layout — the authors' tensor is not shipped — so
 //! the figures are timings, not accuracies) fitted to a ≈ 100k-point skin scan (a model instance,
-//! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The LM fit (96 modes,
-//! the paper's `d = d_skull + d_fstt`) of the same scan is timed beside it (paper: MLM 28–30 s,
-//! LM 8–10 s), and the MLM with the block steps before the joint step (the earlier default) as
-//! the baseline. Medians over a few runs.
+//! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The default fit
+//! (coarse stage, point-to-plane iterations, one final point-to-point iteration) is timed beside
+//! the previous default in the same run (point-to-point iterations at full resolution, as
+//! §5.3), with the Eq. 6 energy each ends at, and the LM fit (96 modes, the paper's
+//! `d = d_skull + d_fstt`) of the same scan (paper: MLM 28–30 s, LM 8–10 s). Medians over a few
+//! runs.
 
 use cranio::fit::synthetic::random_core_model;
-use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights, JointStep};
+use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights};
 use cranio::procrustes::Similarity;
 use cranio::registration::InitialAlignment;
 use cranio::rng::Rng;
@@ -86,36 +88,42 @@ fn main() {
         ..Default::default()
     };
 
-    let mut summary = (0, 0.0, 0.0);
-    let mlm_timing = median_seconds(3, || {
-        let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();
-        summary = (
-            fit.iterations,
-            fit.rms_mm,
-            fit.scan_from_model.scale / pose.scale,
-        );
-        if let FitWeights::Multilinear { skull, .. } = &fit.weights {
-            std::hint::black_box(skull.len());
-        }
-    });
-    // Baseline in the same run: the block steps, then the joint step (the default before the
-    // joint step alone).
-    let blocks_options = FitOptions {
-        joint: JointStep::GaussNewton,
+    // (iterations, coarse iterations, pair RMS, Eq. 6 energy, scale ratio) of the last run.
+    let run = |options: &FitOptions, linear: bool| {
+        let mut summary = (0, 0, 0.0, 0.0, 0.0);
+        let timing = median_seconds(3, || {
+            let fit = if linear {
+                fit_linear(&model, &scan, options, &mut |_| {})
+            } else {
+                fit_multilinear(&model, &scan, options, &mut |_| {})
+            }
+            .unwrap();
+            if let FitWeights::Multilinear { skull, .. } = &fit.weights {
+                std::hint::black_box(skull.len());
+            }
+            summary = (
+                fit.iterations,
+                fit.coarse_iterations,
+                fit.rms_mm,
+                *fit.energies.last().unwrap(),
+                fit.scan_from_model.scale / pose.scale,
+            );
+        });
+        (timing, summary)
+    };
+    let (mlm_timing, fitted) = run(&options, false);
+    // Baseline in the same run: the previous default, point-to-point pairs at full resolution
+    // throughout (§5.3 as written, with the joint step).
+    let previous = FitOptions {
+        coarse: None,
+        point_to_plane: None,
         ..options.clone()
     };
-    let mut blocks_summary = (0, 0.0);
-    let blocks_timing = median_seconds(3, || {
-        let fit = fit_multilinear(&model, &scan, &blocks_options, &mut |_| {}).unwrap();
-        blocks_summary = (fit.iterations, fit.rms_mm);
-    });
-    let mut lm_summary = (0, 0.0);
-    let lm_timing = median_seconds(3, || {
-        let fit = fit_linear(&model, &scan, &options, &mut |_| {}).unwrap();
-        lm_summary = (fit.iterations, fit.rms_mm);
-    });
+    let (previous_timing, old) = run(&previous, false);
+    let (lm_timing, lm) = run(&options, true);
     let single_iteration = FitOptions {
         max_iterations: 1,
+        coarse: None,
         ..options.clone()
     };
     let one_iteration = median_seconds(3, || {
@@ -124,20 +132,28 @@ fn main() {
     println!(
         "fit: MLM 64 × 32 on the Bielefeld mean skin ({} v) + skull ({} v), d_vert {}; RANDOM \
          core (timing only; built in {build_seconds:.2} s); scan {} points (metres, random pose)\n  \
-         MLM fit: {mlm_timing} ({} iterations, pair RMS {:.3} mm, scale ratio {:.4}); one \
-         iteration incl. setup: {one_iteration}\n  baseline, block steps + joint step: \
-         {blocks_timing} ({} iterations, pair RMS {:.3} mm)\n  LM fit (96 modes): {lm_timing} ({} iterations, \
-         pair RMS {:.3} mm)   [paper: MLM 28–30 s, LM 8–10 s]",
+         MLM fit (default): {mlm_timing} ({} coarse + {} full iterations, Eq. 6 E {:.5}, pair \
+         RMS {:.3} mm, scale ratio {:.4})\n  baseline, previous default (point to point, full \
+         resolution): {previous_timing} ({} iterations, E {:.5}, pair RMS {:.3} mm); ratio \
+         {:.2}×\n  one full-resolution iteration incl. setup: {one_iteration}\n  LM fit (96 \
+         modes, default): {lm_timing} ({} coarse + {} full iterations, E {:.5}, pair RMS {:.3} \
+         mm)   [paper: MLM 28–30 s, LM 8–10 s]",
         skin.vertex_count(),
         skull.vertex_count(),
-        mlm.d_vert(),
+        model.multilinear.d_vert(),
         scan.vertex_count(),
-        summary.0,
-        summary.1,
-        summary.2,
-        blocks_summary.0,
-        blocks_summary.1,
-        lm_summary.0,
-        lm_summary.1,
+        fitted.1,
+        fitted.0,
+        fitted.3,
+        fitted.2,
+        fitted.4,
+        old.0,
+        old.3,
+        old.2,
+        previous_timing.median / mlm_timing.median,
+        lm.1,
+        lm.0,
+        lm.3,
+        lm.2,
     );
 }

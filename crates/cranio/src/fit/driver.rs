@@ -10,6 +10,7 @@ use super::{
     Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, Step,
     StepEnergy,
 };
+use crate::mesh::cluster::cluster_vertices;
 use crate::mesh::TriMesh;
 use crate::model::CranioModel;
 use crate::procrustes::{self, Similarity};
@@ -113,13 +114,19 @@ pub(crate) fn to_points(x: &[f64]) -> Vec<DVec3> {
         .collect()
 }
 
-/// The kept pairs in part-local corners (forward pairs: a vertex; backward: a surface point).
-fn pairs_of(found: &Correspondences, surface: &TemplateSurface) -> Pairs {
+/// The kept pairs in part-local corners (forward pairs: a vertex; backward: a surface point),
+/// point to plane about the model's normals (vertex or face) with tangential weight `plane`.
+fn pairs_of(found: &Correspondences, surface: &TemplateSurface, plane: Option<f64>) -> Pairs {
     let mut pairs = Pairs::default();
     for p in &found.forward {
         pairs.corners.push(([p.vertex; 3], [1.0, 0.0, 0.0]));
         pairs.targets.push(p.target);
         pairs.weights.push(1.0);
+        if plane.is_some() {
+            pairs
+                .normals
+                .push(surface.vertex_normals[p.vertex as usize]);
+        }
     }
     for p in &found.backward {
         pairs
@@ -127,7 +134,13 @@ fn pairs_of(found: &Correspondences, surface: &TemplateSurface) -> Pairs {
             .push((surface.mesh.faces[p.triangle as usize], p.barycentric));
         pairs.targets.push(p.target);
         pairs.weights.push(p.weight);
+        if plane.is_some() {
+            pairs
+                .normals
+                .push(surface.face_normals[p.triangle as usize]);
+        }
     }
+    pairs.tangential = plane.unwrap_or(1.0);
     pairs
 }
 
@@ -199,11 +212,12 @@ fn fit_blocks(
     model: &dyn BlockModel,
     part: &PartGeometry,
     initial_weights: Vec<Vec<f64>>,
-    scan: &TriMesh,
+    target: &TargetSurface,
     options: &FitOptions,
+    is_coarse: bool,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<LoopResult, FitError> {
-    check_scan(scan)?;
+    let scan = &target.mesh;
     let rows = part.rows();
     let priors: Vec<BlockPrior> = (0..model.block_count())
         .map(|b| {
@@ -226,10 +240,9 @@ fn fit_blocks(
         TriMesh::new(to_points(&x), part.faces.clone()),
         Some(&part.is_excluded),
     );
-    let target = TargetSurface::new(scan.clone());
     let mut similarity = match &options.initial {
         InitialAlignment::Automatic => {
-            automatic_alignment(&surface, &target, &options.automatic, &mut |_| {})
+            automatic_alignment(&surface, target, &options.automatic, &mut |_| {})
                 .map_err(|e| FitError::Alignment(e.to_string()))?
                 .target_from_template
         }
@@ -250,13 +263,23 @@ fn fit_blocks(
     let mut energies = Vec::new();
     let mut rms = f64::NAN;
     let mut previous = f64::INFINITY;
+    // Point-to-plane pairs until converged, then point to point (module docs); the pose
+    // update of point-to-plane pairs is the joint step's.
+    let mut plane = options
+        .point_to_plane
+        .filter(|_| options.joint != JointStep::Off);
+    let mut is_final = false;
     for iteration in 0..options.max_iterations {
+        if !is_coarse && iteration + 1 == options.max_iterations {
+            // The last iteration is point to point even if point to plane has not converged.
+            plane = None;
+        }
         if iteration > 0 {
             surface.set_positions(to_points(&x));
         }
         let found = find_correspondences(
             &surface,
-            &target,
+            target,
             &similarity,
             &template_samples,
             &scan_samples,
@@ -268,13 +291,13 @@ fn fit_blocks(
                 count: found.len(),
             });
         }
-        let mut pairs = pairs_of(&found, &surface);
+        let mut pairs = pairs_of(&found, &surface, plane);
         let mut steps = vec![StepEnergy {
             step: Step::Correspondences,
             energy: pairs.fit_energy(&x) + regularization(&weights),
         }];
 
-        if options.pose == PoseUpdate::Similarity {
+        if options.pose == PoseUpdate::Similarity && plane.is_none() {
             let model_points = pairs.model_points(&x);
             let gamma =
                 procrustes::fit_similarity(&pairs.targets, &model_points, Some(&pairs.weights))
@@ -362,6 +385,8 @@ fn fit_blocks(
         energies.push(energy);
         on_state(&FitState {
             iteration,
+            is_coarse,
+            is_point_to_plane: plane.is_some(),
             correspondences: pairs.len(),
             steps,
             energy,
@@ -369,8 +394,16 @@ fn fit_blocks(
             scan_from_model: similarity,
             weights: weights.clone(),
         });
-        if (previous - energy).abs() <= options.relative_tolerance * energy.max(f64::MIN_POSITIVE) {
+        if is_final {
             break;
+        }
+        if (previous - energy).abs() <= options.relative_tolerance * energy.max(f64::MIN_POSITIVE) {
+            if plane.is_none() || is_coarse {
+                break;
+            }
+            // Converged point to plane: one point-to-point iteration ends the fit (module docs).
+            plane = None;
+            is_final = true;
         }
         previous = energy;
     }
@@ -380,6 +413,95 @@ fn fit_blocks(
         scan_from_model: similarity,
         energies,
         rms,
+    })
+}
+
+/// What [`fit_stages`] returns: the full-resolution loop's result and the coarse iterations.
+struct StagesResult {
+    full: LoopResult,
+    coarse_iterations: usize,
+}
+
+/// The coarse stage ([`super::CoarseStage`]) when it applies, then the full-resolution loop
+/// from its pose and weights. `select` restricts the model to a list of model vertices.
+fn fit_stages(
+    model: &dyn BlockModel,
+    select: &dyn Fn(&[usize]) -> Box<dyn BlockModel>,
+    part: &PartGeometry,
+    initial_weights: Vec<Vec<f64>>,
+    scan: &TriMesh,
+    options: &FitOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<StagesResult, FitError> {
+    check_scan(scan)?;
+    let target = TargetSurface::new(scan.clone());
+    let coarse = options
+        .coarse
+        .filter(|c| c.vertices > 0 && part.vertex_count >= c.min_part_vertices.max(2 * c.vertices));
+    let Some(stage) = coarse else {
+        let full = fit_blocks(
+            model,
+            part,
+            initial_weights,
+            &target,
+            options,
+            false,
+            on_state,
+        )?;
+        return Ok(StagesResult {
+            full,
+            coarse_iterations: 0,
+        });
+    };
+    let mean = TriMesh::new(to_points(&model.mean(part.rows())), part.faces.clone());
+    let clustered = cluster_vertices(&mean, stage.vertices);
+    let global: Vec<usize> = clustered
+        .vertices
+        .iter()
+        .map(|&v| part.first_vertex + v as usize)
+        .collect();
+    let coarse_model = select(&global);
+    let coarse_part = PartGeometry {
+        first_vertex: 0,
+        vertex_count: clustered.vertices.len(),
+        faces: clustered.faces,
+        is_excluded: clustered
+            .vertices
+            .iter()
+            .map(|&v| part.is_excluded[v as usize])
+            .collect(),
+    };
+    let coarse_options = FitOptions {
+        max_iterations: stage.max_iterations,
+        relative_tolerance: stage.relative_tolerance,
+        max_scan_points: stage.scan_points.min(options.max_scan_points),
+        ..options.clone()
+    };
+    let coarse_result = fit_blocks(
+        coarse_model.as_ref(),
+        &coarse_part,
+        initial_weights,
+        &target,
+        &coarse_options,
+        true,
+        on_state,
+    )?;
+    let full_options = FitOptions {
+        initial: InitialAlignment::Given(coarse_result.scan_from_model),
+        ..options.clone()
+    };
+    let full = fit_blocks(
+        model,
+        part,
+        coarse_result.weights,
+        &target,
+        &full_options,
+        false,
+        on_state,
+    )?;
+    Ok(StagesResult {
+        full,
+        coarse_iterations: coarse_result.energies.len(),
     })
 }
 
@@ -440,7 +562,11 @@ pub fn fit_multilinear(
     let mlm = &model.multilinear;
     let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
     let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
-    let result = fit_blocks(mlm, &part, initial, scan, options, on_state)?;
+    let select = |v: &[usize]| -> Box<dyn BlockModel> { Box::new(mlm.select_vertices(v)) };
+    let StagesResult {
+        full: result,
+        coarse_iterations,
+    } = fit_stages(mlm, &select, &part, initial, scan, options, on_state)?;
     // The fitted part's rows from the loop, the others by the fast Eq. 5 (f32, ≪ 1 µm).
     let rows = part.rows();
     let rest = |range: Range<usize>| -> Vec<f64> {
@@ -469,6 +595,7 @@ pub fn fit_multilinear(
         },
         scan_from_model: result.scan_from_model,
         iterations: result.energies.len(),
+        coarse_iterations,
         energies: result.energies,
         rms_mm: result.rms,
         seconds: started.elapsed().as_secs_f64(),
@@ -501,8 +628,13 @@ pub fn fit_linear(
         )));
     }
     let part = part_geometry(model, lm.n_skin, lm.n_skull, options)?;
-    let result = fit_blocks(
+    let select = |v: &[usize]| -> Box<dyn BlockModel> { Box::new(lm.select_vertices(v)) };
+    let StagesResult {
+        full: result,
+        coarse_iterations,
+    } = fit_stages(
         lm,
+        &select,
         &part,
         vec![vec![0.0; lm.modes()]],
         scan,
@@ -522,6 +654,7 @@ pub fn fit_linear(
         weights: FitWeights::Linear(w),
         scan_from_model: result.scan_from_model,
         iterations: result.energies.len(),
+        coarse_iterations,
         energies: result.energies,
         rms_mm: result.rms,
         seconds: started.elapsed().as_secs_f64(),

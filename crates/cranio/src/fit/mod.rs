@@ -40,6 +40,21 @@
 //! vertices, not the pairs (`quadratic.rs`). Iterations stop when `E` changes by less than
 //! `relative_tolerance`.
 //!
+//! Two deviations from §5.3 make the fit converge in a few iterations (closest-point fitting
+//! with point-to-point pairs converges linearly and slowly: on the 64 × 32 Bielefeld-size
+//! benchmark, 20 point-to-point iterations end at 3× the converged energy):
+//! - **Point-to-plane iterations first** ([`FitOptions::point_to_plane`]): each pair's residual
+//!   counts as `rᵀ P r`, `P = μ I + (1 − μ) n nᵀ` with the model's normal `n` at the pair (vertex
+//!   or face normal) and `μ = 0.1`, so that sliding along the surface is nearly free and each
+//!   iteration is close to a Gauss–Newton step on the squared distances to the surfaces; the
+//!   pose is then the joint step's (no Umeyama step). At a converged closest-point state the
+//!   residuals lie along the normals, so both kinds of pairs have the same stationary points;
+//!   once the point-to-plane energy has converged (or at the last iteration) one point-to-point
+//!   iteration ends the fit, and `E`, `rms` and the result are those of Eq. 6.
+//! - **A coarse stage** ([`CoarseStage`], on by default for parts of 20k vertices or more): the same
+//!   loop first on the model restricted to a vertex-clustered subset of the part's vertices,
+//!   against fewer scan points, so the iterations that move far cost a fraction of a full one.
+//!
 //! Files: `driver.rs` (the loop, entry points), `blocks.rs` (the models as linear-per-block
 //! Jacobians, exact along a step), `weights.rs` (pairs, energy, block solve), `quadratic.rs`
 //! (normal equations over vertices), `joint.rs`,
@@ -105,6 +120,9 @@ impl ModelPart {
 /// 10: 1.616 / 1.436 (`examples` run of 2026-12-15, see the issue note).
 pub const DEFAULT_REGULARIZATION: f64 = 0.1;
 
+/// Default tangential weight `μ` of the point-to-plane iterations ([`FitOptions::point_to_plane`]).
+pub const DEFAULT_TANGENTIAL_WEIGHT: f64 = 0.1;
+
 /// Whether the fit refines the pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PoseUpdate {
@@ -160,6 +178,44 @@ pub struct FitOptions {
     pub masks: Option<Vec<String>>,
     /// Columns with spread `σ_k ≤ fixed_spread · max σ` are fixed at `w̄_k`.
     pub fixed_spread: f64,
+    /// The coarse stage before the full-resolution iterations (`None`: off).
+    pub coarse: Option<CoarseStage>,
+    /// Point-to-plane iterations first, with this tangential weight `μ` (module docs; `None`:
+    /// point to point throughout, as §5.3). Needs the joint step (not [`JointStep::Off`]).
+    pub point_to_plane: Option<f64>,
+}
+
+/// The coarse stage of a fit — a deviation from §5.3, which iterates at full resolution
+/// throughout. The same loop runs first on the model restricted to about `vertices` of the
+/// part's vertices (vertex clustering of the mean shape, [`crate::mesh::cluster`]; Eq. 5 at
+/// those vertices is exact, only the surface between them is coarser) against `scan_points` scan
+/// points, for at most `max_iterations`; the full-resolution loop then starts from its pose and
+/// weights and minimises the same energy as without it, so only the start moves. A coarse
+/// iteration reads `vertices / #V` of the core and of the correspondences, so the slow, linearly
+/// converging first iterations of closest-point fitting cost little. It applies when the part has
+/// at least `min_part_vertices` vertices: on smaller models the full loop alone is faster (the
+/// demo's 8.8k-vertex skin and 18k-vertex skull: its 120 fits took 110 s with the stage, 74 s
+/// without, at the same accuracy).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CoarseStage {
+    pub vertices: usize,
+    pub min_part_vertices: usize,
+    pub scan_points: usize,
+    pub max_iterations: usize,
+    /// The coarse stage stops when `E` changes by less than this fraction.
+    pub relative_tolerance: f64,
+}
+
+impl Default for CoarseStage {
+    fn default() -> Self {
+        Self {
+            vertices: 3000,
+            min_part_vertices: 20_000,
+            scan_points: 12_000,
+            max_iterations: 30,
+            relative_tolerance: 1e-3,
+        }
+    }
 }
 
 impl Default for FitOptions {
@@ -180,6 +236,8 @@ impl Default for FitOptions {
             },
             masks: None,
             fixed_spread: 1e-9,
+            coarse: Some(CoarseStage::default()),
+            point_to_plane: Some(DEFAULT_TANGENTIAL_WEIGHT),
         }
     }
 }
@@ -211,7 +269,12 @@ pub struct StepEnergy {
 /// One iteration of a fit (STYLE.md rule 8).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FitState {
+    /// Counted from 0 in each stage.
     pub iteration: usize,
+    /// Whether the iteration's pairs were point to plane ([`FitOptions::point_to_plane`]).
+    pub is_point_to_plane: bool,
+    /// Whether the iteration is one of the coarse stage ([`CoarseStage`]).
+    pub is_coarse: bool,
     /// Kept correspondences of the iteration.
     pub correspondences: usize,
     /// `E` for this iteration's fixed pairs: before the updates, then after each step.
@@ -244,7 +307,10 @@ pub struct Fit {
     pub energies: Vec<f64>,
     /// `sqrt(E_fit)` of the last iteration (mm, model frame).
     pub rms_mm: f64,
+    /// Full-resolution iterations (`energies.len()`).
     pub iterations: usize,
+    /// Iterations of the coarse stage before them (0 when it did not apply).
+    pub coarse_iterations: usize,
     pub seconds: f64,
     /// `X(w)` in the model frame (`#V_skin + #V_skull` positions, skin first).
     pub model_positions: Vec<glam::DVec3>,

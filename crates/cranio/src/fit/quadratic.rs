@@ -42,10 +42,12 @@ pub(crate) struct VertexQuadratic {
     vertices: Vec<u32>,
     /// Part vertex → row of `Q` (`u32::MAX`: untouched).
     row_of: Vec<u32>,
-    /// CSR rows of `Q` (columns are rows of `Q` too).
+    /// CSR rows of `Q` (columns are rows of `Q` too); each value a row-major 3 × 3 block
+    /// (`q I` for point-to-point pairs, `is_isotropic`, stored as its `q` in entry 0).
     offsets: Vec<usize>,
     columns: Vec<u32>,
-    values: Vec<f64>,
+    values: Vec<[f64; 9]>,
+    is_isotropic: bool,
     /// `Σ ω`.
     total: f64,
 }
@@ -84,9 +86,16 @@ impl VertexQuadratic {
             row_of[v as usize] = a as u32;
         }
         // Rows as short lists (a vertex meets a few triangles' corners).
-        let mut rows: Vec<Vec<(u32, f64)>> = vec![Vec::new(); vertices.len()];
-        for ((v, b), &w) in pairs.corners.iter().zip(&pairs.weights) {
+        let is_isotropic = !pairs.is_point_to_plane();
+        let mut rows: Vec<Vec<(u32, [f64; 9])>> = vec![Vec::new(); vertices.len()];
+        for (i, ((v, b), &w)) in pairs.corners.iter().zip(&pairs.weights).enumerate() {
             let w = w / total;
+            let metric = if is_isotropic {
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            } else {
+                let columns = [DVec3::X, DVec3::Y, DVec3::Z].map(|e| pairs.apply_metric(i, e));
+                std::array::from_fn(|e| columns[e % 3][e / 3])
+            };
             for c in 0..3 {
                 if b[c] == 0.0 {
                     continue;
@@ -97,11 +106,19 @@ impl VertexQuadratic {
                         continue;
                     }
                     let column = row_of[v[d] as usize];
-                    let value = w * b[c] * b[d];
-                    match row.iter_mut().find(|(j, _)| *j == column) {
-                        Some(entry) => entry.1 += value,
-                        None => row.push((column, value)),
-                    }
+                    let scale = w * b[c] * b[d];
+                    let at = match row.iter().position(|(j, _)| *j == column) {
+                        Some(at) => at,
+                        None => {
+                            row.push((column, [0.0; 9]));
+                            row.len() - 1
+                        }
+                    };
+                    let entry = &mut row[at].1;
+                    entry
+                        .iter_mut()
+                        .zip(&metric)
+                        .for_each(|(e, m)| *e += scale * m);
                 }
             }
         }
@@ -121,6 +138,7 @@ impl VertexQuadratic {
             offsets,
             columns,
             values,
+            is_isotropic,
             total,
         }
     }
@@ -145,16 +163,27 @@ impl VertexQuadratic {
         let mut pose_gram = [[0.0f64; 7]; 7];
         let mut pose_rhs = [0.0f64; 7];
         let points = pairs.model_points(x0);
-        for (((v, b), &w), (y, x)) in pairs
+        for (i, (((v, b), &w), (y, x))) in pairs
             .corners
             .iter()
             .zip(&pairs.weights)
             .zip(pairs.targets.iter().zip(&points))
+            .enumerate()
         {
             let w = w / self.total;
-            let r = *y - *x;
+            // `P r` and `P D` (rows k of the 3 × 7 `D_i`).
+            let pr = pairs.apply_metric(i, *y - *x);
             let rows: Option<[[f64; 7]; 3]> =
                 pose.map(|center| [0, 1, 2].map(|k| pose_row(*y, center, k)));
+            let metric_rows = rows.map(|rows| {
+                let mut out = [[0.0; 7]; 3];
+                for p in 0..7 {
+                    let column = DVec3::new(rows[0][p], rows[1][p], rows[2][p]);
+                    let mapped = pairs.apply_metric(i, column);
+                    (0..3).for_each(|k| out[k][p] = mapped[k]);
+                }
+                out
+            });
             for c in 0..3 {
                 if b[c] == 0.0 {
                     continue;
@@ -162,19 +191,19 @@ impl VertexQuadratic {
                 let a = self.row_of[v[c] as usize] as usize;
                 let wb = w * b[c];
                 for k in 0..3 {
-                    rho[3 * a + k] += wb * r[k];
-                    if let Some(rows) = &rows {
+                    rho[3 * a + k] += wb * pr[k];
+                    if let Some(rows) = &metric_rows {
                         let e = &mut coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7];
                         e.iter_mut().zip(&rows[k]).for_each(|(e, d)| *e += wb * d);
                     }
                 }
             }
-            if let Some(rows) = &rows {
+            if let (Some(rows), Some(metric_rows)) = (&rows, &metric_rows) {
                 for k in 0..3 {
                     for p in 0..7 {
-                        pose_rhs[p] += w * rows[k][p] * r[k];
+                        pose_rhs[p] += w * rows[k][p] * pr[k];
                         for q in 0..7 {
-                            pose_gram[p][q] += w * rows[k][p] * rows[k][q];
+                            pose_gram[p][q] += w * rows[k][p] * metric_rows[k][q];
                         }
                     }
                 }
@@ -208,17 +237,36 @@ impl VertexQuadratic {
                     }
                 }
                 let mut kq = vec![0.0; count * width];
-                let mut neighbour = vec![0.0; n_w];
+                let mut neighbour = vec![0.0; 3 * n_w];
                 for a in start..end {
                     for e in self.offsets[a]..self.offsets[a + 1] {
-                        let (b, q) = (self.columns[e] as usize, self.values[e]);
+                        let (b, q) = (self.columns[e] as usize, &self.values[e]);
+                        if self.is_isotropic {
+                            for k in 0..3 {
+                                gather(b, k, &mut neighbour[..n_w]);
+                                let i = 3 * (a - start) + k;
+                                kq[i * width..i * width + n_w]
+                                    .iter_mut()
+                                    .zip(&neighbour[..n_w])
+                                    .for_each(|(o, &x)| *o += q[0] * x);
+                            }
+                            continue;
+                        }
+                        for l in 0..3 {
+                            gather(b, l, &mut neighbour[l * n_w..(l + 1) * n_w]);
+                        }
                         for k in 0..3 {
-                            gather(b, k, &mut neighbour);
                             let i = 3 * (a - start) + k;
-                            kq[i * width..i * width + n_w]
-                                .iter_mut()
-                                .zip(&neighbour)
-                                .for_each(|(o, &x)| *o += q * x);
+                            let out = &mut kq[i * width..i * width + n_w];
+                            for l in 0..3 {
+                                let value = q[3 * k + l];
+                                if value == 0.0 {
+                                    continue;
+                                }
+                                out.iter_mut()
+                                    .zip(&neighbour[l * n_w..(l + 1) * n_w])
+                                    .for_each(|(o, &x)| *o += value * x);
+                            }
                         }
                     }
                     for k in 0..3 {
@@ -314,10 +362,20 @@ mod tests {
                 columns: &c1,
             },
         ];
-        let quadratic = VertexQuadratic::new(&pairs, n_vertices);
         let center = DVec3::new(1.0, -2.0, 0.5);
-        for pose in [None, Some(center)] {
-            let (system, rhs) = quadratic.normal_equations(&pairs, &x0, &blocks, pose);
+        let mut planes = pairs.clone();
+        planes.normals = (0..pairs.len())
+            .map(|_| rng.normal_vec3().normalize())
+            .collect();
+        planes.tangential = 0.1;
+        for (pairs, pose) in [
+            (&pairs, None),
+            (&pairs, Some(center)),
+            (&planes, None),
+            (&planes, Some(center)),
+        ] {
+            let quadratic = VertexQuadratic::new(pairs, n_vertices);
+            let (system, rhs) = quadratic.normal_equations(pairs, &x0, &blocks, pose);
             let n = rhs.len();
             let mut expected = vec![vec![0.0; n]; n];
             let mut expected_rhs = vec![0.0; n];
@@ -326,8 +384,9 @@ mod tests {
             for i in 0..pairs.len() {
                 let (v, b) = pairs.corners[i];
                 let w = pairs.weights[i] / total;
-                for k in 0..3 {
-                    let mut row = vec![0.0; n];
+                // The pair's 3 × n rows `R` and residual `r`; it adds `w Rᵀ P R` and `w Rᵀ P r`.
+                let mut rows = vec![vec![0.0; n]; 3];
+                for (k, row) in rows.iter_mut().enumerate() {
                     let mut at = 0;
                     for block in &blocks {
                         for &column in block.columns {
@@ -343,12 +402,15 @@ mod tests {
                     if let Some(center) = pose {
                         row[at..].copy_from_slice(&pose_row(pairs.targets[i], center, k));
                     }
-                    let r = pairs.targets[i][k] - points[i][k];
-                    for a in 0..n {
-                        expected_rhs[a] += w * row[a] * r;
-                        for c in 0..n {
-                            expected[a][c] += w * row[a] * row[c];
-                        }
+                }
+                let r = pairs.targets[i] - points[i];
+                for a in 0..n {
+                    let column = DVec3::new(rows[0][a], rows[1][a], rows[2][a]);
+                    let p_column = pairs.apply_metric(i, column);
+                    expected_rhs[a] += w * p_column.dot(r);
+                    for c in 0..n {
+                        let other = DVec3::new(rows[0][c], rows[1][c], rows[2][c]);
+                        expected[a][c] += w * p_column.dot(other);
                     }
                 }
             }
@@ -357,8 +419,9 @@ mod tests {
                 for c in 0..n {
                     assert!(
                         (system[(a, c)] - expected[a][c]).abs() < 1e-9,
-                        "system ({a}, {c}) pose {}",
-                        pose.is_some()
+                        "system ({a}, {c}) pose {} planes {}",
+                        pose.is_some(),
+                        pairs.is_point_to_plane()
                     );
                 }
             }

@@ -36,6 +36,30 @@ pub(crate) fn fixture(seed: u64) -> (CranioModel, TriMesh, TriMesh) {
     (model, skin, skull)
 }
 
+/// The MLM at a prior draw (seed `seed`): all its positions (model frame), and a noise-free
+/// skin-only scan of it (the template's faces) at a random pose of about `scale`, with the pose.
+fn skin_instance_scan(
+    model: &CranioModel,
+    skin: &TriMesh,
+    seed: u64,
+    scale: f64,
+) -> (Vec<DVec3>, TriMesh, Similarity) {
+    let mlm = &model.multilinear;
+    let mut rng = Rng::new(seed);
+    let w_s = draw(&mlm.w_mean_skull, &mlm.w_sd_skull, 1.0, &mut rng);
+    let w_f = draw(&mlm.w_mean_fstt, &mlm.w_sd_fstt, 1.0, &mut rng);
+    let truth = points(&mlm.evaluate(&w_s, &w_f));
+    let pose = random_pose(&mut rng, scale);
+    let scan = TriMesh::new(
+        truth[..skin.vertex_count()]
+            .iter()
+            .map(|&p| pose.apply(p))
+            .collect(),
+        skin.faces.clone(),
+    );
+    (truth, scan, pose)
+}
+
 /// Prior draw `w̄ + scale σ ⊙ z` (fixed columns stay at `w̄`).
 pub(crate) fn draw(mean: &[f64], spread: &[f64], scale: f64, rng: &mut Rng) -> Vec<f64> {
     mean.iter()
@@ -152,16 +176,8 @@ fn known_pose_full_instance_is_fitted_back_exactly() {
 fn skin_scan_at_random_pose_estimates_the_skull() {
     let (model, skin, _) = fixture(21);
     let mlm = &model.multilinear;
-    let mut rng = Rng::new(22);
-    let w_s = draw(&mlm.w_mean_skull, &mlm.w_sd_skull, 1.0, &mut rng);
-    let w_f = draw(&mlm.w_mean_fstt, &mlm.w_sd_fstt, 1.0, &mut rng);
-    let truth = points(&mlm.evaluate(&w_s, &w_f));
+    let (truth, scan, pose) = skin_instance_scan(&model, &skin, 22, 1.3);
     let n_skin = skin.vertex_count();
-    let pose = random_pose(&mut rng, 1.3);
-    let scan = TriMesh::new(
-        truth[..n_skin].iter().map(|&p| pose.apply(p)).collect(),
-        skin.faces.clone(),
-    );
     let mean = points(&mlm.mean);
     let options = FitOptions {
         initial: landmarks(&mean[..n_skin], &scan),
@@ -262,6 +278,7 @@ fn each_block_step_does_not_increase_the_energy() {
             max_iterations: 8,
             relative_tolerance: 0.0,
             joint,
+            point_to_plane: None,
             ..Default::default()
         };
         let fit =
@@ -294,6 +311,94 @@ fn each_block_step_does_not_increase_the_energy() {
         finals[0],
         finals[2]
     );
+
+    // Point-to-plane pairs (the default): no Umeyama step, the joint step lowers their energy;
+    // once converged, one point-to-point iteration (with its similarity step) ends the fit, at
+    // no higher a point-to-point energy than the point-to-point iterations alone reach.
+    let mut states = Vec::new();
+    let options = FitOptions {
+        initial: InitialAlignment::Given(start),
+        max_iterations: 60,
+        relative_tolerance: 1e-3,
+        ..Default::default()
+    };
+    let fit = fit_multilinear(&model, &scan, &options, &mut |s| states.push(s.clone())).unwrap();
+    let last = states.last().unwrap();
+    let energies: Vec<f64> = states.iter().map(|s| s.energy).collect();
+    assert!(!last.is_point_to_plane, "no convergence: {energies:?}");
+    assert!(states[..states.len() - 1]
+        .iter()
+        .all(|s| s.is_point_to_plane));
+    for state in &states {
+        let kinds: Vec<Step> = state.steps.iter().map(|s| s.step).collect();
+        let expected = if state.is_point_to_plane {
+            vec![Step::Correspondences, Step::Joint]
+        } else {
+            vec![Step::Correspondences, Step::Similarity, Step::Joint]
+        };
+        assert_eq!(kinds, expected);
+        for pair in state.steps.windows(2) {
+            assert!(pair[1].energy <= pair[0].energy + 1e-9 * pair[0].energy.max(1.0));
+        }
+    }
+    let point_to_plane = *fit.energies.last().unwrap();
+    assert!(
+        point_to_plane <= finals[2] * (1.0 + 1e-3),
+        "point to point E after point to plane {point_to_plane}, point to point alone {} ({} \
+         iterations)",
+        finals[2],
+        states.len()
+    );
+}
+
+/// The coarse stage (a vertex-clustered model first) reaches the same fit as the
+/// full-resolution loop alone: a noise-free skin instance at a random pose gives the same
+/// skull and the same energy.
+#[test]
+fn coarse_stage_reaches_the_full_resolution_fit() {
+    let (model, skin, _) = fixture(23);
+    let mlm = &model.multilinear;
+    let (truth, scan, pose) = skin_instance_scan(&model, &skin, 24, 0.8);
+    let n_skin = skin.vertex_count();
+    let mean = points(&mlm.mean);
+    let truth_skull: Vec<DVec3> = truth[n_skin..].iter().map(|&p| pose.apply(p)).collect();
+    let mut results = Vec::new();
+    for coarse in [
+        None,
+        Some(CoarseStage {
+            vertices: 150,
+            min_part_vertices: 0,
+            scan_points: 400,
+            ..Default::default()
+        }),
+    ] {
+        let mut coarse_states = 0;
+        let options = FitOptions {
+            initial: landmarks(&mean[..n_skin], &scan),
+            regularization: 1e-6,
+            max_iterations: 100,
+            relative_tolerance: 1e-8,
+            coarse,
+            ..Default::default()
+        };
+        let fit = fit_multilinear(&model, &scan, &options, &mut |s| {
+            coarse_states += usize::from(s.is_coarse)
+        })
+        .unwrap();
+        assert_eq!(coarse_states, fit.coarse_iterations);
+        assert_eq!(fit.coarse_iterations > 0, coarse.is_some());
+        let skin_rms = surface_rms(&fit.skin, &scan.positions) / pose.scale;
+        let skull_rms = rms(&fit.skull.positions, &truth_skull) / pose.scale;
+        assert!(skin_rms <= 0.05, "{coarse:?}: skin RMS {skin_rms} mm");
+        assert!(skull_rms <= 0.5, "{coarse:?}: skull RMS {skull_rms} mm");
+        results.push((fit.rms_mm, skull_rms));
+    }
+    let ((rms_full, skull_full), (rms_coarse, skull_coarse)) = (results[0], results[1]);
+    assert!(
+        (rms_coarse - rms_full).abs() <= 0.01 + 0.05 * rms_full,
+        "pair RMS: full only {rms_full}, with coarse stage {rms_coarse}"
+    );
+    assert!((skull_coarse - skull_full).abs() <= 0.05);
 }
 
 /// Masks: excluded vertices take no part in the pairs — a fit to a scan that is wrong only on a

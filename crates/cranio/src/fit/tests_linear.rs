@@ -75,6 +75,7 @@ fn linear_skin_fit_decreases_the_energy_and_is_unit_free() {
         max_iterations: 60,
         relative_tolerance: 1e-10,
         joint: JointStep::GaussNewton,
+        point_to_plane: None,
         ..Default::default()
     };
     let mut states = Vec::new();

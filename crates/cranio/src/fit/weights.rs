@@ -26,6 +26,11 @@ pub(crate) struct Pairs {
     pub targets: Vec<DVec3>,
     /// `ω_i`.
     pub weights: Vec<f64>,
+    /// Point-to-plane pairs: the unit model normal `n_i` of each pair, whose residual counts as
+    /// `r_iᵀ P_i r_i` with `P_i = μ I + (1 − μ) n_i n_iᵀ` (`μ = tangential`); empty: `P_i = I`,
+    /// point to point (Eq. 6).
+    pub normals: Vec<DVec3>,
+    pub tangential: f64,
 }
 
 impl Pairs {
@@ -46,13 +51,34 @@ impl Pairs {
             .collect()
     }
 
-    /// `E_fit = Σ ω_i ‖x_i − y_i‖² / Σ ω_i` for part coordinates `x`.
+    /// Whether the pairs are point to plane (`P_i ≠ I`, see [`Pairs::normals`]).
+    pub fn is_point_to_plane(&self) -> bool {
+        !self.normals.is_empty()
+    }
+
+    /// `P_i v` (see [`Pairs::normals`]).
+    pub fn apply_metric(&self, i: usize, v: DVec3) -> DVec3 {
+        if self.normals.is_empty() {
+            return v;
+        }
+        let n = self.normals[i];
+        self.tangential * v + (1.0 - self.tangential) * n.dot(v) * n
+    }
+
+    /// `E_fit = Σ ω_i r_iᵀ P_i r_i / Σ ω_i`, `r_i = y_i − x_i`, for part coordinates `x`
+    /// (`Σ ω_i ‖x_i − y_i‖² / Σ ω_i` for point-to-point pairs).
     pub fn fit_energy(&self, x: &[f64]) -> f64 {
         let points = self.model_points(x);
         let mut sum = 0.0;
         let mut total = 0.0;
-        for ((p, y), w) in points.iter().zip(&self.targets).zip(&self.weights) {
-            sum += w * p.distance_squared(*y);
+        for (i, ((p, y), w)) in points
+            .iter()
+            .zip(&self.targets)
+            .zip(&self.weights)
+            .enumerate()
+        {
+            let r = *y - *p;
+            sum += w * r.dot(self.apply_metric(i, r));
             total += w;
         }
         sum / total.max(f64::MIN_POSITIVE)

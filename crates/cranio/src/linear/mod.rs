@@ -184,6 +184,30 @@ impl LinearModel {
             .collect()
     }
 
+    /// The model restricted to `vertices` (indices into skin-then-skull, any order), as a
+    /// skin-only model of `vertices.len()` vertices with the same modes and variances.
+    ///
+    /// # Panics
+    /// If a vertex is out of range.
+    #[track_caller]
+    pub fn select_vertices(&self, vertices: &[usize]) -> LinearModel {
+        let (d, k) = (self.d_vert(), self.modes());
+        assert!(vertices.iter().all(|&v| 3 * v < d), "vertex out of range");
+        let rows = || vertices.iter().flat_map(|&v| 3 * v..3 * v + 3);
+        let mean = rows().map(|r| self.mean[r]).collect();
+        let basis = (0..k)
+            .flat_map(|c| rows().map(move |r| c * d + r))
+            .map(|i| self.basis[i])
+            .collect();
+        LinearModel {
+            n_skin: vertices.len(),
+            n_skull: 0,
+            mean,
+            basis,
+            variances: self.variances.clone(),
+        }
+    }
+
     /// Number of modes `d`.
     pub fn modes(&self) -> usize {
         self.variances.len()
@@ -225,6 +249,21 @@ mod tests {
             .zip(b)
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn a_vertex_selection_evaluates_as_the_model_at_those_vertices() {
+        let data = bilinear_data(5, 7, 2, 2, 0.05, 12);
+        let model = LinearModel::from_data(&data, 6).unwrap();
+        let w: Vec<f64> = (0..model.modes()).map(|k| 0.3 * k as f64 - 0.5).collect();
+        let full = model.evaluate(&w);
+        let vertices = [11usize, 0, 6, 3];
+        let selected = model.select_vertices(&vertices);
+        assert_eq!((selected.n_skin, selected.n_skull), (4, 0));
+        let part = selected.evaluate(&w);
+        for (i, &v) in vertices.iter().enumerate() {
+            assert!(max_abs_diff(&part[3 * i..3 * i + 3], &full[3 * v..3 * v + 3]) < 1e-6);
+        }
     }
 
     #[test]

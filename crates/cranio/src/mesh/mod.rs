@@ -10,9 +10,11 @@
 //! - topology ([`topology`]): [`topology::connected_components`], [`topology::boundary_loops`],
 //!   [`topology::edge_manifold_report`], [`topology::Edges`];
 //! - cleaning ([`clean`]): [`clean::submesh`], [`clean::remove_unreferenced`],
-//!   [`clean::weld`], [`clean::remove_degenerate_faces`].
+//!   [`clean::weld`], [`clean::remove_degenerate_faces`];
+//! - simplification ([`cluster`]): [`cluster::cluster_vertices`], a coarse mesh on a vertex subset.
 
 pub mod clean;
+pub mod cluster;
 pub mod topology;
 
 use glam::DVec3;

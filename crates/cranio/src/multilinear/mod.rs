@@ -111,4 +111,50 @@ impl MultilinearModel {
     pub fn d_vert(&self) -> usize {
         3 * (self.n_skin + self.n_skull)
     }
+
+    /// The model restricted to `vertices` (indices into skin-then-skull, any order): Eq. 5 of
+    /// the result is Eq. 5 of `self` at those vertices, as a skin-only model of
+    /// `vertices.len()` vertices (the priors and design maps are copied).
+    ///
+    /// # Panics
+    /// If a vertex is out of range.
+    #[track_caller]
+    pub fn select_vertices(&self, vertices: &[usize]) -> MultilinearModel {
+        let n = self.n_skin + self.n_skull;
+        assert!(vertices.iter().all(|&v| v < n), "vertex out of range");
+        let row = self.r_skull * self.r_fstt;
+        let mut mean = Vec::with_capacity(3 * vertices.len());
+        let mut core = Vec::with_capacity(3 * vertices.len() * row);
+        for &v in vertices {
+            mean.extend_from_slice(&self.mean[3 * v..3 * v + 3]);
+            core.extend_from_slice(&self.core[3 * v * row..(3 * v + 3) * row]);
+        }
+        MultilinearModel {
+            n_skin: vertices.len(),
+            n_skull: 0,
+            mean,
+            core,
+            ..self.clone_without_rows()
+        }
+    }
+
+    /// `self` with empty `mean` and `core` (everything but the per-row data).
+    fn clone_without_rows(&self) -> MultilinearModel {
+        MultilinearModel {
+            n_skin: 0,
+            n_skull: 0,
+            r_skull: self.r_skull,
+            r_fstt: self.r_fstt,
+            mean: Vec::new(),
+            core: Vec::new(),
+            u_skull: self.u_skull.clone(),
+            u_fstt: self.u_fstt.clone(),
+            w_mean_skull: self.w_mean_skull.clone(),
+            w_mean_fstt: self.w_mean_fstt.clone(),
+            w_sd_skull: self.w_sd_skull.clone(),
+            w_sd_fstt: self.w_sd_fstt.clone(),
+            design_skull: self.design_skull.clone(),
+            design_fstt: self.design_fstt.clone(),
+        }
+    }
 }

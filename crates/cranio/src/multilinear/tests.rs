@@ -305,6 +305,15 @@ fn fast_evaluation_matches_the_naive_loop_and_the_partial_contractions() {
     });
     assert_eq!(fast, fast_1);
     assert_eq!(model, model_1);
+
+    // Restricted to some vertices (skin and skull, any order): the same Eq. 5 there.
+    let vertices = [65usize, 3, 0, 41, 69, 12];
+    let selected = model.select_vertices(&vertices);
+    assert_eq!((selected.n_skin, selected.n_skull), (vertices.len(), 0));
+    let part = selected.evaluate(&w_skull, &w_fstt);
+    for (i, &v) in vertices.iter().enumerate() {
+        assert_eq!(part[3 * i..3 * i + 3], fast[3 * v..3 * v + 3], "vertex {v}");
+    }
 }
 
 #[test]
