@@ -2,7 +2,8 @@
 //! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
 //! RMS and the nonrigid time beside the similarity-ICP time of the same run (baseline), and the
 //! nonrigid stages: assembly + symbolic analysis, one numeric factorisation, one solve, one
-//! correspondence search.
+//! correspondence search, the template BVH build beside its refit to the deformed template (and
+//! the scan → template queries on the refitted tree beside a fresh build of the deformed one).
 
 use cranio::registration::correspondence::{find_correspondences, target_samples};
 use cranio::registration::surface::strided_indices;
@@ -10,6 +11,8 @@ use cranio::registration::{
     nonrigid_deform, register, InitialAlignment, NonrigidOptions, NonrigidSolver, RegisterOptions,
     TargetSurface, TemplateSurface,
 };
+use cranio::spatial::Bvh;
+use cranio::{DVec3, TriMesh};
 use cranio_testkit::{median_seconds, shared_data};
 
 fn case(name: &str, template: &str, target: &str) {
@@ -37,6 +40,7 @@ fn case(name: &str, template: &str, target: &str) {
     let target_surface = TargetSurface::new(target.clone());
     let pose = similarity.target_from_template;
     let mut last = None;
+    let mut deformed = None;
     let timing = median_seconds(3, || {
         let r = nonrigid_deform(
             &surface,
@@ -47,8 +51,11 @@ fn case(name: &str, template: &str, target: &str) {
         )
         .unwrap();
         last = Some(r.factorizations);
+        deformed = Some(r.positions);
     });
-    let stages = stage_timings(&surface, &target_surface, &pose);
+    let mut deformed_mesh = template.clone();
+    deformed_mesh.positions = deformed.unwrap();
+    let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
     let full = register(
         &template,
         &target,
@@ -83,6 +90,7 @@ fn stage_timings(
     surface: &TemplateSurface,
     target: &TargetSurface,
     pose: &cranio::procrustes::Similarity,
+    deformed: &TriMesh,
 ) -> String {
     let mut solver = None;
     let assembly = median_seconds(3, || {
@@ -110,11 +118,24 @@ fn stage_timings(
         );
     });
     let bvh = median_seconds(3, || {
-        cranio::spatial::Bvh::new(&surface.mesh);
+        Bvh::new(&surface.mesh);
     });
+    // The rest-shape tree refitted to the deformed template (repeated refits redo the same work).
+    let mut refitted = surface.bvh.clone();
+    let refit = median_seconds(3, || refitted.refit(deformed));
+    let fresh = Bvh::new(deformed);
+    let template_from_target = pose.inverse();
+    let scan: Vec<DVec3> = scan_samples
+        .iter()
+        .map(|&i| template_from_target.apply(target.mesh.positions[i as usize]))
+        .collect();
+    let on_refitted = median_seconds(3, || refitted.closest_points(&scan, None));
+    let on_fresh = median_seconds(3, || fresh.closest_points(&scan, None));
     format!(
         "stages: assembly + analysis {assembly}; factorisation {factor}; solve {solve}; \
-         correspondences {search}; template BVH {bvh}"
+         correspondences {search}; template BVH build {bvh}, refit to the deformed template \
+         {refit}; scan → deformed template queries on the refitted tree {on_refitted}, on a \
+         fresh build {on_fresh}"
     )
 }
 

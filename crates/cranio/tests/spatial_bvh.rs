@@ -3,7 +3,7 @@
 use cranio::mesh::TriMesh;
 use cranio::rng::Rng;
 use cranio::shapes::{icosphere, torus};
-use cranio::spatial::{closest_point_on_triangle, Bvh, ClosestHit};
+use cranio::spatial::{closest_point_on_triangle, Bvh, ClosestHit, Refit};
 use cranio::DVec3;
 
 /// Lexicographic minimum of `(d², triangle index)` over all faces, as `(index, distance)`.
@@ -219,4 +219,73 @@ fn real_skull_sample_matches_brute_force() {
         let reference = brute_force(&mesh, *p).unwrap();
         check_hit(&mesh, *p, &hit.unwrap(), reference);
     }
+}
+
+/// The mesh with every vertex moved by a smooth field (amplitude `amplitude`) plus noise.
+fn deformed(mesh: &TriMesh, amplitude: f64, noise: f64, seed: u64) -> TriMesh {
+    let mut rng = Rng::new(seed);
+    let mut moved = mesh.clone();
+    for p in &mut moved.positions {
+        let wave = DVec3::new((0.1 * p.y).sin(), (0.1 * p.z).cos(), (0.1 * p.x).sin());
+        *p += amplitude * wave + noise * rng.normal_vec3();
+    }
+    moved
+}
+
+/// A refitted hierarchy answers every query exactly as a fresh build on the moved mesh (which
+/// matches brute force): same triangle, point, barycentrics and distance.
+fn check_refit_matches_fresh_build(bvh: &mut Bvh, moved: &TriMesh, expected: Refit, seed: u64) {
+    assert_eq!(bvh.refit(moved), expected);
+    let fresh = Bvh::new(moved);
+    assert_eq!(bvh.triangle_count(), fresh.triangle_count());
+    let points = queries(moved, 300, 1.0, 60.0, seed);
+    let refitted = bvh.closest_points(&points, None);
+    assert_eq!(refitted, fresh.closest_points(&points, None));
+    for (&p, hit) in points.iter().zip(&refitted).step_by(3) {
+        let reference = brute_force(moved, p).expect("mesh is not empty");
+        check_hit(moved, p, &hit.expect("mesh is not empty"), reference);
+        assert_eq!(
+            bvh.closest_point_within(p, 0.5),
+            fresh.closest_point_within(p, 0.5)
+        );
+    }
+}
+
+#[test]
+fn refit_after_small_deformations_matches_fresh_build() {
+    let torus = perturbed(torus(DVec3::ZERO, 12.0, 4.0, 48, 24), 0.1, 12);
+    let mut bvh = Bvh::new(&torus);
+    // Several successive moves, as in nonrigid registration: the tree is kept throughout.
+    for (k, amplitude) in [0.3, 0.8, 1.5].into_iter().enumerate() {
+        let moved = deformed(&torus, amplitude, 0.05, 13 + k as u64);
+        check_refit_matches_fresh_build(&mut bvh, &moved, Refit::Refitted, 20 + k as u64);
+    }
+    let soup = soup(1200, 14);
+    let mut bvh = Bvh::new(&soup);
+    let moved = deformed(&soup, 0.2, 0.01, 15);
+    check_refit_matches_fresh_build(&mut bvh, &moved, Refit::Refitted, 24);
+}
+
+#[test]
+fn refit_rebuilds_when_the_tree_no_longer_fits() {
+    let sphere = perturbed(icosphere(DVec3::ZERO, 20.0, 3), 0.1, 16);
+    let mut bvh = Bvh::new(&sphere);
+    // Vertices scattered: the old tree's boxes would overlap everywhere.
+    let mut rng = Rng::new(17);
+    let mut scattered = sphere.clone();
+    for p in &mut scattered.positions {
+        *p = rng.in_box(DVec3::splat(-20.0), DVec3::splat(20.0));
+    }
+    check_refit_matches_fresh_build(&mut bvh, &scattered, Refit::Rebuilt, 25);
+    // A vertex becoming non-finite drops its faces, and they come back when it is finite again.
+    let mut broken = sphere.clone();
+    broken.positions[5] = DVec3::new(f64::NAN, 0.0, 0.0);
+    let mut bvh = Bvh::new(&sphere);
+    check_refit_matches_fresh_build(&mut bvh, &broken, Refit::Rebuilt, 26);
+    assert!(bvh.triangle_count() < sphere.face_count());
+    check_refit_matches_fresh_build(&mut bvh, &sphere, Refit::Rebuilt, 27);
+    assert_eq!(bvh.triangle_count(), sphere.face_count());
+    // Another mesh (face count differs).
+    let other = icosphere(DVec3::ZERO, 20.0, 2);
+    check_refit_matches_fresh_build(&mut bvh, &other, Refit::Rebuilt, 28);
 }

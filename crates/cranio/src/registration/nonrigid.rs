@@ -25,9 +25,10 @@
 //!   of the pruned energy).
 //!
 //! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each; a step
-//! may end early by [`NonrigidOptions::step_tolerance`]). Per iteration the template's BVH (for
-//! the scan → template queries) is rebuilt in parallel with the template → scan queries, which
-//! need only its positions and normals. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
+//! may end early by [`NonrigidOptions::step_tolerance`]). After each solve the template's BVH
+//! (for the scan → template queries) is refitted to the new positions
+//! ([`crate::spatial::Bvh::refit`]: same tree, recomputed boxes, exact answers) instead of being
+//! rebuilt. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     backward_pairs, forward_pairs, prune_by_distance, target_samples, CorrespondenceOptions,
@@ -39,7 +40,6 @@ use crate::laplace::{laplacian_triplets, mixed_voronoi_areas};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
 use crate::solve::{sparse_from_triplets, SolveError, SparseCholesky};
-use crate::spatial::Bvh;
 use faer::sparse::linalg::matmul::sparse_sparse_matmul;
 use faer::sparse::SparseColMat;
 use faer::Mat;
@@ -405,25 +405,14 @@ pub fn nonrigid_deform(
         let mut coefficients: Option<Vec<f64>> = None;
         for inner in 0..options.iterations_per_step {
             let correspondences = &options.correspondences;
-            let mut forward = || {
-                forward_pairs(
-                    &surface,
-                    target,
-                    target_from_template,
-                    &template_samples,
-                    correspondences,
-                    Some(&mut hints),
-                )
-            };
-            // After a solve only positions and normals are updated; the BVH (needed by the scan
-            // → template queries alone) is rebuilt while the template → scan queries run.
-            let forward = if iteration > 0 {
-                let (bvh, forward) = rayon::join(|| Bvh::new(&surface.mesh), forward);
-                surface.bvh = bvh;
-                forward
-            } else {
-                forward()
-            };
+            let forward = forward_pairs(
+                &surface,
+                target,
+                target_from_template,
+                &template_samples,
+                correspondences,
+                Some(&mut hints),
+            );
             let mut pairs = Correspondences {
                 forward,
                 backward: backward_pairs(
@@ -458,7 +447,7 @@ pub fn nonrigid_deform(
                 .map(|i| current[i] + (confidence[i] / c[i]).min(1.0) * offsets[i])
                 .collect();
             let (positions, energy_start, energy) = solver.solve(current, &targets)?;
-            surface.set_positions_without_bvh(positions);
+            surface.set_positions(positions);
             rms = pairs_rms(&surface, &pairs);
             on_state(&FitState {
                 stage: Stage::Nonrigid { step, stiffness },

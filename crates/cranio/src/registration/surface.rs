@@ -207,22 +207,16 @@ impl TemplateSurface {
         }
     }
 
-    /// Moves the vertices to `positions` (`#V`) and rebuilds normals and BVH.
+    /// Moves the vertices to `positions` (`#V`, same faces) and updates the normals and the BVH
+    /// ([`Bvh::refit`]: the tree is kept while the positions move little, rebuilt otherwise).
+    ///
+    /// # Panics
+    /// If `positions` is not `#V` long.
     #[track_caller]
     pub fn set_positions(&mut self, positions: Vec<DVec3>) {
         assert_eq!(positions.len(), self.mesh.vertex_count());
         self.mesh.positions = positions;
-        self.bvh = Bvh::new(&self.mesh);
-        self.vertex_normals = self.mesh.vertex_normals();
-        self.face_normals = self.mesh.face_normals();
-    }
-
-    /// Moves the vertices to `positions` and updates the normals but not the BVH: the caller
-    /// rebuilds it before the next query on it.
-    #[track_caller]
-    pub(super) fn set_positions_without_bvh(&mut self, positions: Vec<DVec3>) {
-        assert_eq!(positions.len(), self.mesh.vertex_count());
-        self.mesh.positions = positions;
+        self.bvh.refit(&self.mesh);
         self.vertex_normals = self.mesh.vertex_normals();
         self.face_normals = self.mesh.face_normals();
     }

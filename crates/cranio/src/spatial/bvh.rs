@@ -5,6 +5,11 @@
 //! distance never exceeds the true one) and the children's references. The triangles' corners are
 //! copied in leaf order (f64) so that a leaf is one contiguous read.
 //!
+//! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
+//! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
+//! O(#F) instead of a SAH build; it rebuilds when the face set changed or the refitted boxes'
+//! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build.
+//!
 //! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
 //! [`Bvh::closest_points`]) descend nearest child first, keep the farther child on a stack with its
 //! box distance, and prune every box farther than the best triangle so far. The answer is exact
@@ -150,6 +155,63 @@ struct Best {
 pub struct Bvh {
     nodes: Vec<Node>,
     triangles: Vec<LeafTriangle>,
+    /// `#F` of the mesh it was built from (faces with non-finite corners included).
+    face_count: usize,
+    /// [`box_cost`] of the tree as last built.
+    built_cost: f64,
+}
+
+/// What [`Bvh::refit`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refit {
+    /// The tree was kept and its boxes recomputed for the new positions.
+    Refitted,
+    /// The hierarchy was built anew ([`Bvh::new`]): the face count or the set of faces with
+    /// finite corners changed, or the refitted boxes grew beyond [`REFIT_MAX_COST_RATIO`].
+    Rebuilt,
+}
+
+/// A refitted tree whose [`box_cost`] exceeds this multiple of its cost at build is rebuilt
+/// (its boxes overlap so much that queries slow down).
+pub const REFIT_MAX_COST_RATIO: f64 = 1.5;
+
+/// Sum of the half surface areas of all non-empty child boxes: proportional to the expected
+/// number of boxes a query near the surface visits (the SAH cost without the triangle term).
+fn box_cost(nodes: &[Node]) -> f64 {
+    let mut cost = 0.0;
+    for n in nodes {
+        for s in 0..2 {
+            let e = [
+                n.max_x[s] - n.min_x[s],
+                n.max_y[s] - n.min_y[s],
+                n.max_z[s] - n.min_z[s],
+            ]
+            .map(f64::from);
+            if e.iter().all(|x| *x >= 0.0) {
+                cost += e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
+            }
+        }
+    }
+    cost
+}
+
+/// The f32 box padding for a mesh whose largest absolute coordinate is `magnitude`: f32 query
+/// rounding moves a query by ≤ 2⁻²⁴·|p|, and a pad of 2⁻²⁰ times the largest coordinate covers
+/// that (and the f32 subtraction) for every query near the mesh; for far queries the relative
+/// slack of `prune_bound` does.
+fn box_margin(magnitude: f64) -> f64 {
+    magnitude * 2f64.powi(-20)
+}
+
+fn leaf_triangle(mesh: &TriMesh, index: u32) -> LeafTriangle {
+    let [a, b, c] = mesh.triangle(index as usize);
+    LeafTriangle {
+        a,
+        b,
+        c,
+        index,
+        is_collinear: is_collinear(a, b, c),
+    }
 }
 
 impl Bvh {
@@ -168,30 +230,84 @@ impl Bvh {
                 boxes.push(b);
             }
         }
-        // f32 query rounding moves a query by ≤ 2⁻²⁴·|p|; a pad of 2⁻²⁰ times the largest
-        // coordinate covers that (and the f32 subtraction) for every query near the mesh; for far
-        // queries the relative slack of `prune_bound` does.
-        let margin = magnitude * 2f64.powi(-20);
-        let built = bvh_build::build(&boxes, margin);
+        let built = bvh_build::build(&boxes, box_margin(magnitude));
         let triangles = built
             .order
             .iter()
-            .map(|&k| {
-                let index = kept[k as usize];
-                let [a, b, c] = mesh.triangle(index as usize);
-                LeafTriangle {
-                    a,
-                    b,
-                    c,
-                    index,
-                    is_collinear: is_collinear(a, b, c),
-                }
-            })
+            .map(|&k| leaf_triangle(mesh, kept[k as usize]))
             .collect();
         Bvh {
+            built_cost: box_cost(&built.nodes),
             nodes: built.nodes,
             triangles,
+            face_count: mesh.faces.len(),
         }
+    }
+
+    /// Moves the hierarchy to the current positions of `mesh`, which has the faces it was built
+    /// from (same order) with moved vertices: the tree is kept, the triangles are re-read and
+    /// every box is recomputed bottom-up, rounded outwards and padded exactly as by
+    /// [`Bvh::new`], so queries stay exact — the same answers as a fresh build, only the tree
+    /// (and so the query time) differs. Falls back to a fresh build when the refit cannot keep
+    /// the tree ([`Refit::Rebuilt`]). O(#F), no allocation besides one box per node.
+    pub fn refit(&mut self, mesh: &TriMesh) -> Refit {
+        if mesh.faces.len() != self.face_count || !self.refit_boxes(mesh) {
+            *self = Bvh::new(mesh);
+            return Refit::Rebuilt;
+        }
+        if box_cost(&self.nodes) > REFIT_MAX_COST_RATIO * self.built_cost {
+            *self = Bvh::new(mesh);
+            return Refit::Rebuilt;
+        }
+        Refit::Refitted
+    }
+
+    /// The refit of [`Bvh::refit`]; `false` (hierarchy left inconsistent, to be rebuilt) when
+    /// the set of faces with finite corners changed.
+    fn refit_boxes(&mut self, mesh: &TriMesh) -> bool {
+        let mut magnitude = 0.0f64;
+        for t in &mut self.triangles {
+            *t = leaf_triangle(mesh, t.index);
+            if !(t.a.is_finite() && t.b.is_finite() && t.c.is_finite()) {
+                return false;
+            }
+            magnitude = magnitude.max(t.a.abs().max(t.b.abs()).max(t.c.abs()).max_element());
+        }
+        // The kept triangles are distinct and finite: the set is unchanged when no left-out face
+        // became finite.
+        if self.triangles.len() < self.face_count {
+            let finite = (0..mesh.faces.len())
+                .filter(|&f| mesh.triangle(f).iter().all(|c| c.is_finite()))
+                .count();
+            if finite != self.triangles.len() {
+                return false;
+            }
+        }
+        let margin = box_margin(magnitude);
+        // Children are stored after their parent, so one reverse sweep sees children first.
+        let mut bounds = vec![Aabb::EMPTY; self.nodes.len()];
+        for i in (0..self.nodes.len()).rev() {
+            let mut node = self.nodes[i];
+            let mut total = Aabb::EMPTY;
+            for slot in 0..2 {
+                let (child, count) = (node.children[slot], node.counts[slot]);
+                let b = if child & LEAF_BIT != 0 {
+                    let start = (child & !LEAF_BIT) as usize;
+                    self.triangles[start..start + count as usize]
+                        .iter()
+                        .fold(Aabb::EMPTY, |b, t| {
+                            b.including(t.a).including(t.b).including(t.c)
+                        })
+                } else {
+                    bounds[child as usize]
+                };
+                node.set_child(slot, (child, count), b, margin);
+                total = total.union(b);
+            }
+            self.nodes[i] = node;
+            bounds[i] = total;
+        }
+        true
     }
 
     /// Number of triangles in the hierarchy (faces with non-finite corners are not counted).
@@ -355,3 +471,87 @@ fn prune_bound(bound: f64) -> f32 {
 }
 
 const _: () = assert!(MAX_LEAF < LEAF_BIT as usize);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::shapes::icosphere;
+
+    /// Every child box bounds, in f32 and padded by the margin, the corners of all triangles
+    /// below it.
+    fn assert_boxes_bound_triangles(bvh: &Bvh) {
+        let magnitude = bvh
+            .triangles
+            .iter()
+            .map(|t| t.a.abs().max(t.b.abs()).max(t.c.abs()).max_element())
+            .fold(0.0, f64::max);
+        let margin = box_margin(magnitude);
+        // Slot ranges per node, children after parents: sweep in reverse.
+        let mut ranges = vec![(u32::MAX, 0u32); bvh.nodes.len()];
+        for i in (0..bvh.nodes.len()).rev() {
+            let n = &bvh.nodes[i];
+            let mut whole = (u32::MAX, 0u32);
+            for s in 0..2 {
+                let (start, end) = if n.children[s] & LEAF_BIT != 0 {
+                    let start = n.children[s] & !LEAF_BIT;
+                    (start, start + n.counts[s])
+                } else {
+                    ranges[n.children[s] as usize]
+                };
+                for t in &bvh.triangles[start as usize..end as usize] {
+                    for c in [t.a, t.b, t.c] {
+                        let lo = [n.min_x[s], n.min_y[s], n.min_z[s]].map(f64::from);
+                        let hi = [n.max_x[s], n.max_y[s], n.max_z[s]].map(f64::from);
+                        for k in 0..3 {
+                            assert!(lo[k] <= c[k] - margin && c[k] + margin <= hi[k]);
+                        }
+                    }
+                }
+                if start < end {
+                    whole = (whole.0.min(start), whole.1.max(end));
+                }
+            }
+            ranges[i] = whole;
+        }
+    }
+
+    fn node_bits(bvh: &Bvh) -> Vec<[u32; 16]> {
+        bvh.nodes
+            .iter()
+            .map(|n| {
+                let mut bits = [0u32; 16];
+                let boxes = [n.min_x, n.min_y, n.min_z, n.max_x, n.max_y, n.max_z];
+                for (k, b) in boxes.iter().enumerate() {
+                    bits[2 * k] = b[0].to_bits();
+                    bits[2 * k + 1] = b[1].to_bits();
+                }
+                bits[12..14].copy_from_slice(&n.children);
+                bits[14..16].copy_from_slice(&n.counts);
+                bits
+            })
+            .collect()
+    }
+
+    /// A refit to unchanged positions reproduces the built nodes bit for bit; after moving the
+    /// vertices every box still bounds its triangles and the triangle copies are the new ones.
+    #[test]
+    fn refit_recomputes_the_built_boxes_and_bounds_moved_triangles() {
+        let mut mesh = icosphere(DVec3::new(3.0, -1.0, 2.0), 40.0, 3);
+        let mut bvh = Bvh::new(&mesh);
+        let built = node_bits(&bvh);
+        assert_boxes_bound_triangles(&bvh);
+        assert_eq!(bvh.refit(&mesh), Refit::Refitted);
+        assert_eq!(node_bits(&bvh), built);
+        let mut rng = Rng::new(21);
+        for p in &mut mesh.positions {
+            *p += 0.8 * rng.normal_vec3();
+        }
+        assert_eq!(bvh.refit(&mesh), Refit::Refitted);
+        assert_boxes_bound_triangles(&bvh);
+        for t in &bvh.triangles {
+            assert_eq!([t.a, t.b, t.c], mesh.triangle(t.index as usize));
+        }
+        assert_ne!(node_bits(&bvh), built);
+    }
+}

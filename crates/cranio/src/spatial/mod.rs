@@ -20,6 +20,6 @@ mod kdtree;
 mod morton;
 mod triangle;
 
-pub use bvh::{Bvh, ClosestHit};
+pub use bvh::{Bvh, ClosestHit, Refit, REFIT_MAX_COST_RATIO};
 pub use kdtree::KdTree;
 pub use triangle::{closest_point_on_segment, closest_point_on_triangle};
