@@ -1,7 +1,9 @@
 //! Registration benchmark: the Bielefeld mean skull (69k v) → the Yahoo skull and the mean skin
 //! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
-//! RMS and the nonrigid time beside the similarity-ICP time of the same run (baseline), and the
-//! nonrigid stages: assembly + symbolic analysis, one numeric factorisation, one solve, one
+//! RMS and the nonrigid time beside the similarity-ICP time of the same run and beside the
+//! nonrigid time with faer's global parallelism for the Cholesky factorisations and solves (the
+//! path before the sequential default; baselines), and the nonrigid stages: assembly + symbolic
+//! analysis, one numeric factorisation, one solve (both also with global parallelism), one
 //! correspondence search, the template BVH build beside its refit to the deformed template (and
 //! the scan → template queries on the refitted tree beside a fresh build of the deformed one).
 
@@ -11,6 +13,7 @@ use cranio::registration::{
     nonrigid_deform, register, InitialAlignment, NonrigidOptions, NonrigidSolver, RegisterOptions,
     TargetSurface, TemplateSurface,
 };
+use cranio::solve::Parallelism;
 use cranio::spatial::Bvh;
 use cranio::{DVec3, TriMesh};
 use cranio_testkit::{median_seconds, shared_data};
@@ -39,22 +42,29 @@ fn case(name: &str, template: &str, target: &str) {
     let surface = TemplateSurface::new(template.clone(), None);
     let target_surface = TargetSurface::new(target.clone());
     let pose = similarity.target_from_template;
-    let mut last = None;
-    let mut deformed = None;
-    let timing = median_seconds(3, || {
-        let r = nonrigid_deform(
-            &surface,
-            &target_surface,
-            &pose,
-            &NonrigidOptions::default(),
-            &mut |_| {},
-        )
-        .unwrap();
-        last = Some(r.factorizations);
-        deformed = Some(r.positions);
-    });
+    // (timing, factorisations, deformed positions) of nonrigid_deform with `parallelism`.
+    let nonrigid = |parallelism| {
+        let options = NonrigidOptions {
+            parallelism,
+            ..Default::default()
+        };
+        let mut last = None;
+        let timing = median_seconds(3, || {
+            last = Some(
+                nonrigid_deform(&surface, &target_surface, &pose, &options, &mut |_| {}).unwrap(),
+            );
+        });
+        let last = last.unwrap();
+        (timing, last.factorizations, last.positions)
+    };
+    let (timing, factorizations, sequential_positions) = nonrigid(Parallelism::Sequential);
+    let (global_timing, _, global_positions) = nonrigid(Parallelism::Global);
+    assert!(
+        global_positions == sequential_positions,
+        "the result depends on the parallelism"
+    );
     let mut deformed_mesh = template.clone();
-    deformed_mesh.positions = deformed.unwrap();
+    deformed_mesh.positions = sequential_positions;
     let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
     let full = register(
         &template,
@@ -71,7 +81,8 @@ fn case(name: &str, template: &str, target: &str) {
     println!(
         "{name}: {} template v, {} scan v; scale {:.5}\n  automatic alignment + similarity ICP: {:.2} s \
          (baseline); similarity RMS scan→template {:.3} mm, template→scan {:.3} mm\n  \
-         nonrigid: {timing} ({} factorisations); after nonrigid RMS scan→registered {:.3} mm, \
+         nonrigid: {timing} ({} factorisations, sequential Cholesky: the default), baseline \
+         with faer's global parallelism {global_timing}; after nonrigid RMS scan→registered {:.3} mm, \
          registered→scan {:.3} mm (template-frame mm)\n  {stages}",
         template.vertex_count(),
         target.vertex_count(),
@@ -79,7 +90,7 @@ fn case(name: &str, template: &str, target: &str) {
         alignment_seconds,
         similarity.distances.target_to_registered_rms,
         similarity.distances.registered_to_target_rms,
-        last.unwrap_or(0),
+        factorizations,
         full.distances.target_to_registered_rms,
         full.distances.registered_to_target_rms,
     );
@@ -94,16 +105,21 @@ fn stage_timings(
 ) -> String {
     let mut solver = None;
     let assembly = median_seconds(3, || {
-        solver = Some(NonrigidSolver::new(&surface.mesh).unwrap());
+        solver = Some(NonrigidSolver::new(&surface.mesh, Parallelism::Sequential).unwrap());
     });
-    let mut solver = solver.unwrap();
     let n = surface.mesh.vertex_count();
     let coefficients = vec![1.0; n];
-    let factor = median_seconds(3, || solver.set_weights(1.0, &coefficients).unwrap());
-    let rest = solver.rest().to_vec();
-    let solve = median_seconds(3, || {
-        solver.solve(&rest, &rest).unwrap();
-    });
+    let rest = surface.mesh.positions.clone();
+    let factor_and_solve = |solver: &mut NonrigidSolver| {
+        let factor = median_seconds(3, || solver.set_weights(1.0, &coefficients).unwrap());
+        let solve = median_seconds(3, || {
+            solver.solve(&rest, &rest).unwrap();
+        });
+        (factor, solve)
+    };
+    let (factor, solve) = factor_and_solve(&mut solver.unwrap());
+    let (global_factor, global_solve) =
+        factor_and_solve(&mut NonrigidSolver::new(&surface.mesh, Parallelism::Global).unwrap());
     let options = NonrigidOptions::default().correspondences;
     let template_samples = strided_indices(n, options.max_samples);
     let scan_samples = target_samples(target, options.max_samples);
@@ -132,7 +148,8 @@ fn stage_timings(
     let on_refitted = median_seconds(3, || refitted.closest_points(&scan, None));
     let on_fresh = median_seconds(3, || fresh.closest_points(&scan, None));
     format!(
-        "stages: assembly + analysis {assembly}; factorisation {factor}; solve {solve}; \
+        "stages: assembly + analysis {assembly}; factorisation {factor} (global parallelism \
+         {global_factor}); solve {solve} (global parallelism {global_solve}); \
          correspondences {search}; template BVH build {bvh}, refit to the deformed template \
          {refit}; scan → deformed template queries on the refitted tree {on_refitted}, on a \
          fresh build {on_fresh}"

@@ -28,7 +28,15 @@
 //! may end early by [`NonrigidOptions::step_tolerance`]). After each solve the template's BVH
 //! (for the scan → template queries) is refitted to the new positions
 //! ([`crate::spatial::Bvh::refit`]: same tree, recomputed boxes, exact answers) instead of being
-//! rebuilt. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
+//! rebuilt.
+//!
+//! The numeric factorisations and solves run on one thread by default
+//! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
+//! parallel supernodal kernels gained nothing on this 2-core machine and lost when the cores
+//! were busy. Registration bench, same run, another heavy job beside it: the skull (69k v)
+//! nonrigid median 4.44 s sequential vs 5.56 s with faer's global parallelism (one
+//! factorisation 269 vs 285 ms, one solve 51 vs 62 ms); the skin (24.5k v) 1.16 vs 1.12 s
+//! (another run: 0.94 vs 1.28 s). Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     backward_pairs, forward_pairs, prune_by_distance, target_samples, CorrespondenceOptions,
@@ -39,7 +47,9 @@ use super::{FitState, RegistrationError, Stage};
 use crate::laplace::{laplacian_triplets, mixed_voronoi_areas};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
-use crate::solve::{sparse_from_triplets, SolveError, SparseCholesky};
+use crate::solve::{
+    sparse_from_triplets, CholeskyOptions, Parallelism, SolveError, SparseCholesky,
+};
 use faer::sparse::linalg::matmul::sparse_sparse_matmul;
 use faer::sparse::SparseColMat;
 use faer::Mat;
@@ -58,6 +68,9 @@ pub struct NonrigidOptions {
     /// its pairs by at most this fraction (0: always run every iteration).
     pub step_tolerance: f64,
     pub correspondences: CorrespondenceOptions,
+    /// Threads of the factorisations and solves (see the module docs; the results do not
+    /// depend on it).
+    pub parallelism: Parallelism,
 }
 
 impl Default for NonrigidOptions {
@@ -74,6 +87,7 @@ impl Default for NonrigidOptions {
                 keep_fraction: 1.0,
                 ..Default::default()
             },
+            parallelism: Parallelism::Sequential,
         }
     }
 }
@@ -148,11 +162,12 @@ fn sparse_times_points(a: &SparseColMat<usize, f64>, x: &[DVec3]) -> Vec<DVec3> 
 
 impl NonrigidSolver {
     /// Assembles `ē·M^{-½}L` of `template` (its positions are `X₀`) and `G`, and analyses the
-    /// pattern (stiffness 1 and coefficients 1 until [`NonrigidSolver::set_weights`]).
+    /// pattern (stiffness 1 and coefficients 1 until [`NonrigidSolver::set_weights`]); the
+    /// factorisations and solves run with `parallelism`.
     ///
     /// # Errors
     /// [`RegistrationError::Solve`] if the pattern cannot be analysed.
-    pub fn new(template: &TriMesh) -> Result<Self, RegistrationError> {
+    pub fn new(template: &TriMesh, parallelism: Parallelism) -> Result<Self, RegistrationError> {
         const WHAT: &str = "nonrigid normal equations";
         let n = template.vertex_count();
         let areas = mixed_voronoi_areas(template);
@@ -214,7 +229,11 @@ impl NonrigidSolver {
             // Aᵀ(A X₀) = G X₀.
             sparse_times_points(&transposed, &ax0)
         });
-        let cholesky = SparseCholesky::analyze(normal.symbolic(), Default::default(), WHAT)?;
+        let options = CholeskyOptions {
+            parallelism,
+            ..Default::default()
+        };
+        let cholesky = SparseCholesky::analyze(normal.symbolic(), options, WHAT)?;
         Ok(Self {
             rest,
             bending,
@@ -392,7 +411,7 @@ pub fn nonrigid_deform(
     options: &NonrigidOptions,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<NonrigidResult, RegistrationError> {
-    let mut solver = NonrigidSolver::new(&template.mesh)?;
+    let mut solver = NonrigidSolver::new(&template.mesh, options.parallelism)?;
     let mut surface = template.clone();
     let n = surface.mesh.vertex_count();
     let template_samples = strided_indices(n, options.correspondences.max_samples);

@@ -10,7 +10,7 @@ use faer::sparse::linalg::cholesky::{
     SymbolicCholeskyRaw, SymmetricOrdering,
 };
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
-use faer::{Conj, Mat, MatMut, MatRef, Side};
+use faer::{Conj, Mat, MatMut, MatRef, Par, Side};
 use std::sync::Arc;
 
 /// Options of [`SparseCholesky`].
@@ -20,12 +20,37 @@ pub struct CholeskyOptions {
     /// is rejected as numerically singular ([`SolveError::Singular`]). Such a matrix has a
     /// condition number of at least `1 / singular_tolerance`, beyond what f64 solves reliably.
     pub singular_tolerance: f64,
+    /// Threads of the numeric factorisation and the solves (the symbolic analysis is
+    /// sequential). The results do not depend on it.
+    pub parallelism: Parallelism,
 }
 
 impl Default for CholeskyOptions {
     fn default() -> Self {
         Self {
             singular_tolerance: 1e-12,
+            parallelism: Parallelism::default(),
+        }
+    }
+}
+
+/// Threads used by [`SparseCholesky`] (see [`CholeskyOptions::parallelism`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Parallelism {
+    /// faer's global setting (`faer::get_global_parallelism`: the rayon pool by default).
+    #[default]
+    Global,
+    /// One thread: for a caller whose factorisations and solves are too small to gain from
+    /// faer's parallel supernodal kernels on few cores (they lose to the synchronisation when the
+    /// cores are busy; see `registration::nonrigid`).
+    Sequential,
+}
+
+impl Parallelism {
+    fn par(self) -> Par {
+        match self {
+            Parallelism::Global => faer::get_global_parallelism(),
+            Parallelism::Sequential => Par::Seq,
         }
     }
 }
@@ -132,7 +157,7 @@ impl SparseCholesky {
                 location: "matrix",
             });
         }
-        let par = faer::get_global_parallelism();
+        let par = self.options.parallelism.par();
         let scratch = self
             .symbolic
             .factorize_numeric_llt_scratch::<f64>(par, Default::default());
@@ -229,7 +254,7 @@ impl SparseCholesky {
             rhs.nrows(),
             self.dimension()
         );
-        let par = faer::get_global_parallelism();
+        let par = self.options.parallelism.par();
         let scratch = self
             .symbolic
             .solve_in_place_scratch::<f64>(rhs.ncols(), par);

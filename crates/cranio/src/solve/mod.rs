@@ -6,7 +6,9 @@
 //! Entry points (STYLE.md rule 3: a one-off function plus a prepared struct):
 //! - [`SparseCholesky`]: sparse `LLᵀ` of a symmetric positive definite matrix with AMD ordering;
 //!   the symbolic analysis is kept, so [`SparseCholesky::factor`] on new values of the same
-//!   pattern only redoes the numeric part.
+//!   pattern only redoes the numeric part. [`CholeskyOptions`]: the singular-pivot tolerance
+//!   and the [`Parallelism`] of the factorisation and solves (faer's global setting, or one
+//!   thread).
 //! - [`LeastSquares`] → [`PreparedLeastSquares`]: weighted stacked blocks
 //!   `Σ_k w_k ‖A_k X − B_k‖² + Σ_d w_d Σ_i c_i ‖X_i − T_i‖²` solved through the normal equations;
 //!   block weights, diagonal weights and right-hand sides can change between solves while the
@@ -29,7 +31,7 @@ mod least_squares;
 mod tests;
 
 pub use assemble::{sparse_diagonal, sparse_from_triplets, Entry};
-pub use cholesky::{CholeskyOptions, SparseCholesky};
+pub use cholesky::{CholeskyOptions, Parallelism, SparseCholesky};
 pub use fixed::{harmonic_fill, harmonic_fill_columns, solve_with_fixed, FixedQuadratic};
 pub use least_squares::{least_squares, BlockId, DiagonalId, LeastSquares, PreparedLeastSquares};
 

@@ -276,6 +276,7 @@ fn pivot_tolerance_is_checked_on_both_factorisation_paths() {
         let a = bending_system(subdivisions, 11);
         let strict = CholeskyOptions {
             singular_tolerance: 0.99,
+            ..Default::default()
         };
         match SparseCholesky::new(a.as_ref(), strict, "strict") {
             Err(SolveError::Singular { ratio, .. }) => {
@@ -524,6 +525,12 @@ fn results_do_not_depend_on_the_thread_count() {
         solutions.push(solver.solve(b.as_ref()));
     }
     faer::set_global_parallelism(before);
+    let sequential = CholeskyOptions {
+        parallelism: Parallelism::Sequential,
+        ..Default::default()
+    };
+    let solver = SparseCholesky::new(a.as_ref(), sequential, "sequential").unwrap();
+    solutions.push(solver.solve(b.as_ref()));
     for x in &solutions[1..] {
         assert_eq!(max_abs_diff(x.as_ref(), solutions[0].as_ref()), 0.0);
     }
