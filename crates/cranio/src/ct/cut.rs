@@ -406,8 +406,8 @@ fn slice_components(
     components
 }
 
-/// Smaller in-plane extent (mm) of a set of cells with edge lengths `size` (mm).
-fn cells_width(cells: &[[usize; 2]], size: [f64; 2]) -> f64 {
+/// Bounding box `(lo, hi)` of cells `[x, y]` (inclusive; `None` for no cells).
+fn cells_bounds(cells: &[[usize; 2]]) -> Option<([usize; 2], [usize; 2])> {
     let (lo, hi) = cells
         .iter()
         .fold(([usize::MAX; 2], [0usize; 2]), |(lo, hi), q| {
@@ -416,9 +416,14 @@ fn cells_width(cells: &[[usize; 2]], size: [f64; 2]) -> f64 {
                 [hi[0].max(q[0]), hi[1].max(q[1])],
             )
         });
-    if lo[0] > hi[0] {
+    (lo[0] <= hi[0]).then_some((lo, hi))
+}
+
+/// Smaller in-plane extent (mm) of a set of cells with edge lengths `size` (mm).
+fn cells_width(cells: &[[usize; 2]], size: [f64; 2]) -> f64 {
+    let Some((lo, hi)) = cells_bounds(cells) else {
         return 0.0;
-    }
+    };
     ((hi[0] - lo[0]) as f64 * size[0]).min((hi[1] - lo[1]) as f64 * size[1])
 }
 
@@ -533,16 +538,8 @@ pub(crate) fn slice_cells(volume: &Volume, bone: &Mask, axis: usize, s: usize) -
 
 /// Centre of the bounding box of cells `[x, y]` (`[0, 0]` for none).
 pub(crate) fn box_centre(cells: &[[usize; 2]]) -> [f64; 2] {
-    let (lo, hi) = cells
-        .iter()
-        .fold(([usize::MAX; 2], [0usize; 2]), |(lo, hi), q| {
-            (
-                [lo[0].min(q[0]), lo[1].min(q[1])],
-                [hi[0].max(q[0]), hi[1].max(q[1])],
-            )
-        });
-    if lo[0] > hi[0] {
+    let Some((lo, hi)) = cells_bounds(cells) else {
         return [0.0, 0.0];
-    }
+    };
     [0.5 * (lo[0] + hi[0]) as f64, 0.5 * (lo[1] + hi[1]) as f64]
 }

@@ -90,8 +90,9 @@ impl VertexQuadratic {
         let mut rows: Vec<Vec<(u32, [f64; 9])>> = vec![Vec::new(); vertices.len()];
         for (i, ((v, b), &w)) in pairs.corners.iter().zip(&pairs.weights).enumerate() {
             let w = w / total;
-            let metric = if is_isotropic {
-                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            // `P_i` row-major (unused for point-to-point pairs: `q I` is stored as `q`).
+            let metric: [f64; 9] = if is_isotropic {
+                [0.0; 9]
             } else {
                 let columns = [DVec3::X, DVec3::Y, DVec3::Z].map(|e| pairs.apply_metric(i, e));
                 std::array::from_fn(|e| columns[e % 3][e / 3])
@@ -115,10 +116,14 @@ impl VertexQuadratic {
                         }
                     };
                     let entry = &mut row[at].1;
-                    entry
-                        .iter_mut()
-                        .zip(&metric)
-                        .for_each(|(e, m)| *e += scale * m);
+                    if is_isotropic {
+                        entry[0] += scale;
+                    } else {
+                        entry
+                            .iter_mut()
+                            .zip(&metric)
+                            .for_each(|(e, m)| *e += scale * m);
+                    }
                 }
             }
         }
