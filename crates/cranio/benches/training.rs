@@ -5,16 +5,16 @@
 //!    the slice time is scaled linearly as the baseline), and the Eq. 9 linear model of the same
 //!    2049 samples (Gram matrix through faer matmul).
 //! 2. One training sample (§5.1) at the Bielefeld template size (skull 69k, skin 24.5k
-//!    vertices): the sphere-mesh offset at 2 mm and the head fit to it, with the registration
-//!    defaults (the paper's configuration; the paper: ≈ 90 s per sample on 4 cores). Skipped with
-//!    a printed reason when ../shared/data is absent.
+//!    vertices): the sphere-mesh offset at 2 mm and the head fit to it, for both
+//!    [`HeadFit`] choices (the default and the closer §4.3 fit; the paper: ≈ 90 s per sample on
+//!    4 cores). Skipped with a printed reason when ../shared/data is absent.
 
 use cranio::linear::LinearModel;
 use cranio::multilinear::{DataTensor, HosvdOptions, MultilinearModel};
 use cranio::pca::{Pca, PcaOptions};
 use cranio::phantom::TemplatePair;
 use cranio::rng::Rng;
-use cranio::training::samples::{Generator, SampleOptions};
+use cranio::training::samples::{Generator, HeadFit, SampleOptions};
 use cranio::training::Template;
 use cranio_testkit::{format_seconds, shared_data};
 use std::collections::BTreeMap;
@@ -167,38 +167,43 @@ fn sample_benchmark() {
     let pca_head = pca(flatten(&template.skin.positions), 1.02);
     let radii: Vec<f64> = outer.iter().map(|&v| initial.radii[v as usize]).collect();
     let pca_fstt = pca(radii, 1.1);
-    let generator = Generator::new(
-        &template,
-        &pca_skull,
-        &pca_head,
-        &pca_fstt,
-        &outer,
-        &SampleOptions::default(),
-        false,
-    )
-    .unwrap();
-    let mut times = Vec::new();
-    for (i, c) in [[2.0], [-2.0], [0.0]].iter().enumerate() {
-        let started = Instant::now();
-        let skull = generator.skull(c);
-        let radii = generator.radii(c, template.skull.vertex_count());
-        let (_, rms) = generator
-            .head(&format!("bench{i}"), &skull, &radii)
-            .unwrap();
-        let seconds = started.elapsed().as_secs_f64();
+    for head_fit in [HeadFit::Pruned, HeadFit::Offset] {
+        let generator = Generator::new(
+            &template,
+            &pca_skull,
+            &pca_head,
+            &pca_fstt,
+            &outer,
+            &SampleOptions {
+                head_fit,
+                ..SampleOptions::default()
+            },
+            false,
+        )
+        .unwrap();
+        let mut times = Vec::new();
+        for (i, c) in [[2.0], [-2.0], [0.0]].iter().enumerate() {
+            let started = Instant::now();
+            let skull = generator.skull(c);
+            let radii = generator.radii(c, template.skull.vertex_count());
+            let (_, rms) = generator
+                .head(&format!("bench{i}"), &skull, &radii)
+                .unwrap();
+            let seconds = started.elapsed().as_secs_f64();
+            println!(
+                "  {head_fit:?} head fit, sample c = {:+.0}: {} (head fit RMS to the offset {rms:.3} mm)",
+                c[0],
+                format_seconds(seconds)
+            );
+            times.push(seconds);
+        }
+        times.sort_by(f64::total_cmp);
         println!(
-            "  sample c = {:+.0}: {} (head fit RMS to the offset {rms:.3} mm)",
-            c[0],
-            format_seconds(seconds)
+            "one training sample at Bielefeld size (offset 2 mm + {head_fit:?} head fit): median {} \
+             (target ≤ 3 s; paper ≈ 90 s)",
+            format_seconds(times[1])
         );
-        times.push(seconds);
     }
-    times.sort_by(f64::total_cmp);
-    println!(
-        "one training sample at Bielefeld size (offset 2 mm + head fit, registration defaults): \
-         median {} (target ≤ 3 s; paper ≈ 90 s)",
-        format_seconds(times[1])
-    );
 }
 
 fn main() {

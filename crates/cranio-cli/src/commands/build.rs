@@ -1,5 +1,5 @@
 //! `cranio build --dataset DIR --out MODEL [--skull-modes 6] [--fstt-modes 5] [--sigma 2]
-//! [--jobs N] [--quick]`: registers the dataset, builds the PCA models, the §5.1 training set
+//! [--jobs N] [--quick] [--head-fit pruned|offset]`: registers the dataset, builds the PCA models, the §5.1 training set
 //! (resumable: finished samples are kept in `MODEL.work/`), the multilinear model by HOSVD and the
 //! Eq. 9 linear model, and writes the model file.
 
@@ -36,12 +36,32 @@ pub struct BuildArgs {
     /// Use only the dataset's `train` split (phantom datasets), leaving `test` out.
     #[arg(long)]
     pub train_split: bool,
+    /// How closely training heads follow the FSTT offset: `pruned` (best skull → face) or
+    /// `offset` (follows the offset as §4.3, best face → skull).
+    #[arg(long, value_enum, default_value_t = HeadFitArg::Pruned)]
+    pub head_fit: HeadFitArg,
     /// Work folder for registered pairs and finished samples (default: MODEL.work).
     #[arg(long)]
     pub work_dir: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--head-fit` of `build` and `evaluate` ([`cranio::training::HeadFit`]).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeadFitArg {
+    Pruned,
+    Offset,
+}
+
+impl From<HeadFitArg> for cranio::training::HeadFit {
+    fn from(arg: HeadFitArg) -> Self {
+        match arg {
+            HeadFitArg::Pruned => Self::Pruned,
+            HeadFitArg::Offset => Self::Offset,
+        }
+    }
 }
 
 /// `MODEL.work` beside the model file.
@@ -143,6 +163,7 @@ pub fn run(args: &BuildArgs) -> Result<()> {
         BuildOptions::new(work_dir)
     };
     options.sigma = args.sigma;
+    options.samples.head_fit = args.head_fit.into();
     if let Some(k) = args.skull_modes {
         options.skull_modes = k;
     }

@@ -1,11 +1,11 @@
-//! `cranio evaluate --dataset DIR [--folds K] [--quick]`: k-fold cross-validation on the
+//! `cranio evaluate --dataset DIR [--folds K] [--quick] [--head-fit pruned|offset]`: k-fold cross-validation on the
 //! dataset's pairs — for each fold, a model built without the fold's pairs, then face → skull
 //! (the pair's skin fitted, the estimate measured against the pair's skull on `skull_eval`) and
 //! skull → face (the pair's skull fitted, the estimate measured against its skin on the face)
 //! with the MLM, the LM and the mean aligned by similarity; prints the table of
 //! [`cranio::eval::reconstruction`].
 
-use super::build::{default_work_dir, BuildProgress};
+use super::build::{default_work_dir, BuildProgress, HeadFitArg};
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::eval::reconstruction::{evaluate_pair, summarize, SubjectResult, TemplateLandmarks};
@@ -26,6 +26,9 @@ pub struct EvaluateArgs {
     /// Build each fold's model with --quick settings (3 × 2 modes).
     #[arg(long)]
     pub quick: bool,
+    /// How closely training heads follow the FSTT offset (see `cranio build --help`).
+    #[arg(long, value_enum, default_value_t = HeadFitArg::Pruned)]
+    pub head_fit: HeadFitArg,
     /// Work folder (fold models and their caches; default: DATASET/evaluate.work).
     #[arg(long)]
     pub work_dir: Option<PathBuf>,
@@ -75,6 +78,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         } else {
             BuildOptions::new(work.join(format!("fold{fold}")))
         };
+        options.samples.head_fit = args.head_fit.into();
         options.subjects = Some(kept.iter().map(|(_, p)| p.subject.clone()).collect());
         // Skull scans of held-out subjects must not leak into the skull PCA.
         options.use_skull_scans = false;

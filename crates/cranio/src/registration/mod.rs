@@ -191,6 +191,8 @@ pub struct Registration {
     pub model_weights: Option<Vec<f64>>,
     pub stages: Vec<StageSummary>,
     pub distances: SurfaceDistances,
+    /// `#V`: distance of each registered vertex to the scan (mm, template frame).
+    pub vertex_distances: Vec<f64>,
 }
 
 /// Registers `template` (template frame, mm) to `target` (any frame, units, topology; a mesh or a
@@ -275,7 +277,7 @@ pub fn register(
         surface.set_positions(result.positions);
     }
 
-    let distances = surface_distances(&surface, &target, &similarity);
+    let (distances, vertex_distances) = surface_distances(&surface, &target, &similarity);
     let template_frame_positions = surface.mesh.positions.clone();
     let mut mesh = surface.mesh;
     mesh.positions = template_frame_positions
@@ -289,15 +291,17 @@ pub fn register(
         model_weights,
         stages,
         distances,
+        vertex_distances,
     })
 }
 
-/// [`SurfaceDistances`] of the template surface (template frame) and the scan.
+/// [`SurfaceDistances`] of the template surface (template frame) and the scan, and the `#V`
+/// distances of the template vertices to the scan (mm, template frame).
 pub fn surface_distances(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
-) -> SurfaceDistances {
+) -> (SurfaceDistances, Vec<f64>) {
     let template_from_target = target_from_template.inverse();
     let scan: Vec<DVec3> = target
         .mesh
@@ -305,8 +309,8 @@ pub fn surface_distances(
         .iter()
         .map(|&p| template_from_target.apply(p))
         .collect();
-    let rms = |d: Vec<f64>| (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
-    let to_registered = template
+    let rms = |d: &[f64]| (d.iter().map(|x| x * x).sum::<f64>() / d.len().max(1) as f64).sqrt();
+    let to_registered: Vec<f64> = template
         .bvh
         .closest_points(&scan, None)
         .into_iter()
@@ -318,16 +322,17 @@ pub fn surface_distances(
         .iter()
         .map(|&p| target_from_template.apply(p))
         .collect();
-    let to_target = target
+    let to_target: Vec<f64> = target
         .closest_points(&queries)
         .into_iter()
         .zip(&queries)
         .map(|(h, q)| h.map_or(0.0, |h| h.point.distance(*q) / target_from_template.scale))
         .collect();
-    SurfaceDistances {
-        target_to_registered_rms: rms(to_registered),
-        registered_to_target_rms: rms(to_target),
-    }
+    let distances = SurfaceDistances {
+        target_to_registered_rms: rms(&to_registered),
+        registered_to_target_rms: rms(&to_target),
+    };
+    (distances, to_target)
 }
 
 /// Collects the states of one stage into a [`StageSummary`].

@@ -39,7 +39,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 pub use pairs::{RegisteredPair, RegisteredSkull};
-pub use samples::{Design, SampleOptions};
+pub use samples::{Design, HeadFit, SampleOptions};
 
 /// Why a model could not be built.
 #[derive(Debug, thiserror::Error)]

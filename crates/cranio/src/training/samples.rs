@@ -11,7 +11,9 @@ use crate::io::{write_atomic, IoError, IoErrorKind};
 use crate::mesh::TriMesh;
 use crate::pca::Pca;
 use crate::procrustes::Similarity;
-use crate::registration::{register, InitialAlignment, LinearShapeModel};
+use crate::registration::{
+    register, InitialAlignment, LinearShapeModel, NonrigidOptions, RegisterOptions,
+};
 use crate::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh, RADIUS_FLOOR};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -62,6 +64,7 @@ pub struct SampleOptions {
     pub voxel: f64,
     /// Regularisation weight of the head PCA in the head fit.
     pub head_regularization: f64,
+    pub head_fit: HeadFit,
 }
 
 impl Default for SampleOptions {
@@ -69,12 +72,68 @@ impl Default for SampleOptions {
         Self {
             voxel: 2.0,
             head_regularization: 1.0,
+            head_fit: HeadFit::default(),
         }
     }
 }
 
 /// Template skin farther than this from the template skull (mm) has no bone to offset from.
 pub const NO_BONE_DISTANCE: f64 = 25.0;
+
+/// How closely the head model is fitted to the FSTT offset (§4.3) — the one choice of the
+/// training set that trades the two reconstruction directions against each other.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum HeadFit {
+    /// The registration defaults: template → offset pairs farther than 1 mm and 4× their median
+    /// are pruned, so where the offset departs from a plausible head (the mouth, below the
+    /// cheekbones, thin tissue over detailed bone) the head stays near the head PCA. Best
+    /// skull → face accuracy (built-in phantom, demo: 2.42 vs 2.78 mm; Bielefeld-template
+    /// population 2.64 vs 2.71 mm).
+    #[default]
+    Pruned,
+    /// [`NonrigidOptions::offset_fit`]: template → offset pairs kept up to 10 mm and a softer
+    /// last step, which follows the offset closely (RMS to it 0.48 vs 1.45 mm on the demo's
+    /// samples, as the paper's 0.51 mm) — better face → skull (1.01 vs 1.09 mm; Bielefeld
+    /// population 3.79 vs 4.13 mm) but worse skull → face.
+    Offset,
+}
+
+/// Registration options of the head fit to an offset (§4.3): the head PCA fit (with its own
+/// similarity steps), then the nonrigid steps of `head_fit` with at most
+/// [`OFFSET_FIT_SAMPLES`] points per correspondence direction; fewer iterations when
+/// `is_fast`.
+///
+/// No separate similarity ICP: the offset is computed in the template frame, where the head
+/// model's mean already sits, so the pose is refined by the model fit alone. On the Bielefeld
+/// template this gives the same fit as 40 ICP iterations first (RMS to the offset within
+/// 0.02 mm) and saves 0.3–1 s per sample.
+pub fn head_fit_options(options: &SampleOptions, is_fast: bool) -> RegisterOptions {
+    let mut nonrigid = match options.head_fit {
+        HeadFit::Pruned => NonrigidOptions::default(),
+        HeadFit::Offset => NonrigidOptions::offset_fit(),
+    };
+    nonrigid.correspondences.max_samples = OFFSET_FIT_SAMPLES;
+    if is_fast {
+        nonrigid.stiffness = match options.head_fit {
+            HeadFit::Pruned => vec![10.0, 1.0, 0.2],
+            HeadFit::Offset => vec![10.0, 1.0, 0.2, 0.05],
+        };
+        nonrigid.iterations_per_step = 2;
+    }
+    let mut register = RegisterOptions {
+        initial: InitialAlignment::Given(Similarity::identity()),
+        nonrigid: Some(nonrigid),
+        ..RegisterOptions::default()
+    };
+    register.icp.iterations = 0;
+    register.model.regularization = options.head_regularization;
+    register
+}
+
+/// Correspondence samples per direction of the head fit: a 2 mm offset of a head has 50–75k
+/// vertices, 2–3 per template vertex of the Bielefeld skin; more pairs do not change the fit
+/// (RMS to the offset within 0.01 mm) but cost a BVH query each.
+pub const OFFSET_FIT_SAMPLES: usize = 30_000;
 
 /// What one sample needs, shared by all samples.
 pub struct Generator<'a> {
@@ -188,9 +247,10 @@ impl<'a> Generator<'a> {
         fnv(
             &mut key,
             format!(
-                "v1 {} {} fast={is_fast} excl={}",
+                "v2 {} {} {:?} fast={is_fast} excl={}",
                 options.voxel,
                 options.head_regularization,
+                options.head_fit,
                 head_excluded.iter().filter(|&&e| e).count()
             )
             .as_bytes(),
@@ -255,11 +315,7 @@ impl<'a> Generator<'a> {
                 ..OffsetOptions::default()
             },
         );
-        let mut options = super::pairs::register_options(
-            InitialAlignment::Given(Similarity::identity()),
-            self.is_fast,
-        );
-        options.model.regularization = self.options.head_regularization;
+        let options = head_fit_options(&self.options, self.is_fast);
         let fit = register(
             &self.head_template,
             &offset.mesh,
@@ -269,7 +325,12 @@ impl<'a> Generator<'a> {
             &mut |_| {},
         )
         .map_err(|e| failed(e.to_string()))?;
-        let distances = crate::eval::surface_distances(&offset.mesh, &fit.mesh.positions);
+        // The offset is in mm in the skull's frame: template-frame distances times the scale.
+        let distances: Vec<f64> = fit
+            .vertex_distances
+            .iter()
+            .map(|d| d * fit.target_from_template.scale)
+            .collect();
         let kept: Vec<bool> = self.head_excluded.iter().map(|e| !e).collect();
         let rms = crate::eval::DistanceStats::from_distances(&distances, Some(&kept))
             .map_or(f64::NAN, |s| s.rms);

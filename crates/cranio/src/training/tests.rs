@@ -130,6 +130,22 @@ fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
         "only the missing samples are recomputed"
     );
     assert_eq!(third, model, "recomputed samples are bit-identical");
+
+    // The offset head fit is a different training set (no sample reused) that follows the
+    // offset more closely.
+    options.samples.head_fit = HeadFit::Offset;
+    let (_, offset_report) = build_model(&dataset, &options, &|_| {}).unwrap();
+    assert_eq!(offset_report.samples_cached, 0);
+    println!(
+        "head fit RMS to the offset: pruned {:.3} mm, offset {:.3} mm",
+        report.head_fit_rms_mean_mm, offset_report.head_fit_rms_mean_mm
+    );
+    assert!(
+        offset_report.head_fit_rms_mean_mm < 0.8 * report.head_fit_rms_mean_mm,
+        "offset {} vs pruned {} mm",
+        offset_report.head_fit_rms_mean_mm,
+        report.head_fit_rms_mean_mm
+    );
 }
 
 #[test]
