@@ -230,7 +230,7 @@ fn a_scan_in_metres_gets_the_same_fit_as_in_millimetres() {
 }
 
 #[test]
-#[ignore = "known failure: automatic alignment picks a wrong hypothesis for a front-only scan"]
+#[ignore = "known failure: the part hypotheses find the surface (RMS 0.10 mm) but the vertices slide (correspondence RMS 5.6 mm)"]
 fn front_only_scan_registers_automatically() {
     let mut rng = Rng::new(6);
     let template_shape = StarShape::template();

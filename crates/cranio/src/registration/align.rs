@@ -11,6 +11,15 @@
 //! similarity ICP on a few thousand points; the best few (lowest trimmed residual) are refined by
 //! the full ICP, and the lowest trimmed residual wins.
 //!
+//! Part hypotheses cover a scan whose extent differs from the template's: a bust (head and
+//! shoulders) whose centroid and radius are the chest's, or a face that is part of the
+//! template's head. For each of the 24 rotations and each `(f, t)` of [`PART_HYPOTHESES`], the
+//! template at `1/f` of the radius ratio is placed at the scan's centroid shifted by ±`t`
+//! standard deviations along each scan axis (the template is a part of the scan), and at `f`
+//! times the ratio with the template's centroid shifted likewise along the template's axes (the
+//! scan is a part of the template). These 576 are screened by their score on a quarter of the coarse
+//! samples, without ICP; the best `part_hypotheses` join the coarse ICP.
+//!
 //! The score is the RMS of the closest 85 % of the scan → template distances (template frame),
 //! plus template → scan (hits on the scan's boundary dropped, so the part of the template an open
 //! scan does not cover cannot bias the choice; scan → template alone would favour a shrunken scan
@@ -24,6 +33,7 @@ use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
 use crate::procrustes::{self, Similarity};
 use glam::{DMat3, DVec3};
+use rayon::prelude::*;
 
 /// Options of [`automatic_alignment`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -37,6 +47,8 @@ pub struct AutoAlignOptions {
     pub icp: IcpOptions,
     /// Fraction of the closest pairs scored.
     pub score_fraction: f64,
+    /// How many part hypotheses (see the module docs) get the coarse ICP after screening.
+    pub part_hypotheses: usize,
 }
 
 impl Default for AutoAlignOptions {
@@ -47,6 +59,7 @@ impl Default for AutoAlignOptions {
             refined_hypotheses: 2,
             icp: IcpOptions::default(),
             score_fraction: 0.85,
+            part_hypotheses: 4,
         }
     }
 }
@@ -109,6 +122,26 @@ pub(super) fn moments(points: &[DVec3], weights: &[f64]) -> (DVec3, DMat3, f64) 
     }
     (centroid, axes, trace.max(0.0).sqrt())
 }
+
+/// Area-weighted standard deviations of `points` about `centroid` along the columns of `axes`.
+fn axis_deviations(points: &[DVec3], weights: &[f64], centroid: DVec3, axes: &DMat3) -> DVec3 {
+    let total: f64 = weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+    let mut variance = DVec3::ZERO;
+    for (p, w) in points.iter().zip(weights) {
+        let d = axes.transpose() * (*p - centroid);
+        variance += *w * d * d;
+    }
+    (variance / total).max(DVec3::ZERO).map(f64::sqrt)
+}
+
+/// The part hypotheses are screened on `coarse_samples / PART_SCREENING_DIVISOR` points per
+/// direction (a rough score suffices to pick the few that get the coarse ICP).
+pub const PART_SCREENING_DIVISOR: usize = 4;
+
+/// `(scale factor, centroid shift in standard deviations along an axis)` of the part
+/// hypotheses (see the module docs): (1.15, 0.87) is a hemisphere of a sphere, (1.6, 0.6) a head
+/// on a bust.
+pub const PART_HYPOTHESES: [(f64, f64); 2] = [(1.15, 0.87), (1.6, 0.6)];
 
 /// Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3×3 matrix (Jacobi).
 fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], DMat3) {
@@ -238,6 +271,27 @@ pub fn automatic_alignment(
         },
         ..options.icp
     };
+    // A hypothesis after the coarse ICP, with its score (∞ when it cannot be scored).
+    let coarse_refined = |initial: Similarity| -> (f64, Similarity) {
+        let refined = similarity_icp(template, target, initial, &coarse, &mut |_| {})
+            .map(|r| r.target_from_template)
+            .unwrap_or(initial);
+        let score = alignment_score(
+            template,
+            target,
+            &refined,
+            options.coarse_samples,
+            options.score_fraction,
+        );
+        (
+            if score.is_finite() {
+                score
+            } else {
+                f64::INFINITY
+            },
+            refined,
+        )
+    };
     let mut candidates: Vec<(f64, Similarity)> = Vec::new();
     for &scale_factor in scales {
         for q in axis_rotations() {
@@ -248,24 +302,56 @@ pub fn automatic_alignment(
                 rotation,
                 translation: c_s - scale * (rotation * c_t),
             };
-            let refined = similarity_icp(template, target, initial, &coarse, &mut |_| {})
-                .map(|r| r.target_from_template)
-                .unwrap_or(initial);
-            let score = alignment_score(
-                template,
-                target,
-                &refined,
-                options.coarse_samples,
-                options.score_fraction,
-            );
-            candidates.push((
-                if score.is_finite() {
-                    score
-                } else {
-                    f64::INFINITY
-                },
-                refined,
-            ));
+            candidates.push(coarse_refined(initial));
+        }
+    }
+    if options.part_hypotheses > 0 {
+        let sd_t = axis_deviations(&template.mesh.positions, &template_weights, c_t, &e_t);
+        let sd_s = axis_deviations(&target.mesh.positions, &target.vertex_areas, c_s, &e_s);
+        let mut parts: Vec<Similarity> = Vec::new();
+        for q in axis_rotations() {
+            let rotation = e_s * q * e_t.transpose();
+            for ((factor, shift), k) in PART_HYPOTHESES
+                .into_iter()
+                .flat_map(|p| (0..3).map(move |k| (p, k)))
+            {
+                for sign in [-1.0, 1.0] {
+                    // The template is a part of the scan: smaller, at a shifted scan centroid.
+                    let scale = r_s / r_t / factor;
+                    let centre = c_s + sign * shift * sd_s[k] * e_s.col(k);
+                    parts.push(Similarity {
+                        scale,
+                        rotation,
+                        translation: centre - scale * (rotation * c_t),
+                    });
+                    // The scan is a part of the template: larger, about a shifted template
+                    // centroid.
+                    let scale = r_s / r_t * factor;
+                    let centre = c_t + sign * shift * sd_t[k] * e_t.col(k);
+                    parts.push(Similarity {
+                        scale,
+                        rotation,
+                        translation: c_s - scale * (rotation * centre),
+                    });
+                }
+            }
+        }
+        let mut screened: Vec<(f64, Similarity)> = parts
+            .into_par_iter()
+            .map(|s| {
+                let score = alignment_score(
+                    template,
+                    target,
+                    &s,
+                    (options.coarse_samples / PART_SCREENING_DIVISOR).max(100),
+                    options.score_fraction,
+                );
+                (if score.is_nan() { f64::INFINITY } else { score }, s)
+            })
+            .collect();
+        screened.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (_, initial) in screened.into_iter().take(options.part_hypotheses) {
+            candidates.push(coarse_refined(initial));
         }
     }
     let hypothesis_scores: Vec<f64> = candidates.iter().map(|c| c.0).collect();
