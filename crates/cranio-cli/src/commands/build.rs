@@ -1,7 +1,7 @@
 //! `cranio build --dataset DIR --out MODEL [--skull-modes 6] [--fstt-modes 5] [--sigma 2]
-//! [--jobs N] [--quick] [--head-fit pruned|offset]`: registers the dataset, builds the PCA models, the §5.1 training set
-//! (resumable: finished samples are kept in `MODEL.work/`), the multilinear model by HOSVD and the
-//! Eq. 9 linear model, and writes the model file.
+//! [--jobs N] [--quick] [--head-fit pruned|offset]`: registers the dataset, builds the PCA
+//! models, the §5.1 training set (resumable: finished samples are kept in `MODEL.work/`), the
+//! multilinear model by HOSVD and the Eq. 9 linear model, and writes the model file.
 
 use crate::report;
 use anyhow::{bail, Context, Result};

@@ -1,9 +1,9 @@
-//! `cranio evaluate --dataset DIR [--folds K] [--quick] [--head-fit pruned|offset]`: k-fold cross-validation on the
-//! dataset's pairs — for each fold, a model built without the fold's pairs, then face → skull
-//! (the pair's skin fitted, the estimate measured against the pair's skull on `skull_eval`) and
-//! skull → face (the pair's skull fitted, the estimate measured against its skin on the face)
-//! with the MLM, the LM and the mean aligned by similarity; prints the table of
-//! [`cranio::eval::reconstruction`].
+//! `cranio evaluate --dataset DIR [--folds K] [--quick] [--head-fit pruned|offset]`: k-fold
+//! cross-validation on the dataset's pairs — for each fold, a model built without the fold's
+//! pairs, then face → skull (the pair's skin fitted, the estimate measured against the pair's
+//! skull on `skull_eval`) and skull → face (the pair's skull fitted, the estimate measured
+//! against its skin on the face) with the MLM, the LM and the mean aligned by similarity; prints
+//! the table of [`cranio::eval::reconstruction`].
 
 use super::build::{default_work_dir, BuildProgress, HeadFitArg};
 use crate::report;

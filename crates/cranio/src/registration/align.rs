@@ -17,8 +17,8 @@
 //! template at `1/f` of the radius ratio is placed at the scan's centroid shifted by ±`t`
 //! standard deviations along each scan axis (the template is a part of the scan), and at `f`
 //! times the ratio with the template's centroid shifted likewise along the template's axes (the
-//! scan is a part of the template). These 576 are screened by their score on a quarter of the coarse
-//! samples, without ICP; the best `part_hypotheses` join the coarse ICP.
+//! scan is a part of the template). These 576 are screened by their score on a quarter of the
+//! coarse samples, without ICP; the best `part_hypotheses` join the coarse ICP.
 //!
 //! The score is the RMS of the closest 85 % of the scan → template distances (template frame),
 //! plus template → scan (hits on the scan's boundary dropped, so the part of the template an open
@@ -132,6 +132,15 @@ fn axis_deviations(points: &[DVec3], weights: &[f64], centroid: DVec3, axes: &DM
         variance += *w * d * d;
     }
     (variance / total).max(DVec3::ZERO).map(f64::sqrt)
+}
+
+/// A score for ranking: `∞` when it could not be computed (NaN, no pairs).
+fn finite_or_infinity(score: f64) -> f64 {
+    if score.is_finite() {
+        score
+    } else {
+        f64::INFINITY
+    }
 }
 
 /// The part hypotheses are screened on `coarse_samples / PART_SCREENING_DIVISOR` points per
@@ -283,14 +292,7 @@ pub fn automatic_alignment(
             options.coarse_samples,
             options.score_fraction,
         );
-        (
-            if score.is_finite() {
-                score
-            } else {
-                f64::INFINITY
-            },
-            refined,
-        )
+        (finite_or_infinity(score), refined)
     };
     let mut candidates: Vec<(f64, Similarity)> = Vec::new();
     for &scale_factor in scales {
@@ -346,7 +348,7 @@ pub fn automatic_alignment(
                     (options.coarse_samples / PART_SCREENING_DIVISOR).max(100),
                     options.score_fraction,
                 );
-                (if score.is_nan() { f64::INFINITY } else { score }, s)
+                (finite_or_infinity(score), s)
             })
             .collect();
         screened.sort_by(|a, b| a.0.total_cmp(&b.0));
