@@ -184,24 +184,35 @@ fn empty_mesh_and_bad_queries_give_none() {
     assert!(bvh.closest_point_within(DVec3::ZERO, 1.0).is_some());
 }
 
+/// The tree is built in parallel above `PARALLEL_MIN` triangles per child (20,480 faces here):
+/// built and queried with one or three threads, the answers are identical and exact.
 #[test]
-fn batch_is_identical_across_thread_counts() {
-    let mesh = perturbed(icosphere(DVec3::ZERO, 50.0, 4), 0.5, 9);
-    let bvh = Bvh::new(&mesh);
+fn build_and_batch_are_identical_across_thread_counts() {
+    let mesh = perturbed(icosphere(DVec3::ZERO, 50.0, 5), 0.5, 9);
     let points = queries(&mesh, 3000, 5.0, 100.0, 10);
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
-    let three = rayon::ThreadPoolBuilder::new()
-        .num_threads(3)
-        .build()
-        .unwrap();
-    let a = one.install(|| bvh.closest_points(&points, Some(20.0)));
+    let pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+    };
+    let (one, three) = (pool(1), pool(3));
+    let bvh = three.install(|| Bvh::new(&mesh));
+    let serial = one.install(|| Bvh::new(&mesh));
+    let a = one.install(|| serial.closest_points(&points, Some(20.0)));
     let b = three.install(|| bvh.closest_points(&points, Some(20.0)));
     assert_eq!(a, b);
     for (p, hit) in points.iter().zip(&a).step_by(7) {
         assert_eq!(*hit, bvh.closest_point_within(*p, 20.0));
+    }
+    for (p, hit) in points.iter().zip(&b).step_by(61) {
+        match (hit, brute_force(&mesh, *p)) {
+            (Some(hit), Some(reference)) if reference.1 <= 20.0 => {
+                check_hit(&mesh, *p, hit, reference)
+            }
+            (None, reference) => assert!(reference.is_none_or(|r| r.1 > 20.0 * (1.0 - 1e-9))),
+            (Some(hit), reference) => panic!("hit {hit:?} beyond the bound: {reference:?}"),
+        }
     }
 }
 

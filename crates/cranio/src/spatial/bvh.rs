@@ -72,6 +72,16 @@ impl Node {
         [self.max_x[slot], self.max_y[slot], self.max_z[slot]] = hi;
     }
 
+    /// The node of a subtree built with its root at 0, moved to start at index `base`.
+    pub(super) fn relocated(mut self, base: u32) -> Node {
+        for child in &mut self.children {
+            if *child & LEAF_BIT == 0 {
+                *child += base;
+            }
+        }
+        self
+    }
+
     /// Squared distances from `q` to both children's boxes (a lower bound of the true ones).
     #[inline(always)]
     fn child_distances(&self, q: Vec3) -> [f32; 2] {

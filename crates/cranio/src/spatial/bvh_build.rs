@@ -17,6 +17,8 @@ const BINS: usize = 16;
 pub(super) const MAX_LEAF: usize = 4;
 /// Depth after which splits are median splits.
 const SAH_DEPTH: usize = 32;
+/// Both children of a split have at least this many triangles: they are built in parallel.
+const PARALLEL_MIN: usize = 4096;
 /// Cost of visiting a node relative to testing one triangle.
 const TRAVERSAL_COST: f64 = 1.0;
 
@@ -103,16 +105,43 @@ impl Builder<'_> {
     }
 
     /// Splits `ids` (which start at `offset` in the leaf order) into the two children of node
-    /// `node`, recursing depth-first.
+    /// `node`, recursing depth-first; two large inner children are built in parallel
+    /// ([`PARALLEL_MIN`]) as separate node lists that are appended left, then right — the same
+    /// tree for any thread count.
     fn split_into(&mut self, node: usize, ids: &mut [u32], offset: usize, depth: usize) {
         let mid = self.partition(ids, depth);
         let (left, right) = ids.split_at_mut(mid);
+        let bounds = [self.bounds_of(left), self.bounds_of(right)];
+        let is_leaf = [
+            left.len() <= MAX_LEAF || self.leaf_is_cheaper(left, bounds[0]),
+            right.len() <= MAX_LEAF || self.leaf_is_cheaper(right, bounds[1]),
+        ];
+        let margin = self.margin;
+        if !is_leaf[0] && !is_leaf[1] && left.len().min(right.len()) >= PARALLEL_MIN {
+            let subtree = |ids: &mut [u32], offset: usize| {
+                let mut builder = Builder {
+                    items: self.items,
+                    nodes: vec![Node::EMPTY],
+                    margin,
+                };
+                builder.split_into(0, ids, offset, depth + 1);
+                builder.nodes
+            };
+            let (left_nodes, right_nodes) =
+                rayon::join(|| subtree(left, offset), || subtree(right, offset + mid));
+            for (slot, nodes) in [left_nodes, right_nodes].into_iter().enumerate() {
+                let base = self.nodes.len() as u32;
+                self.nodes
+                    .extend(nodes.into_iter().map(|n| n.relocated(base)));
+                self.nodes[node].set_child(slot, Child::Inner(base).encode(), bounds[slot], margin);
+            }
+            return;
+        }
         for (slot, (part, part_offset)) in [(left, offset), (right, offset + mid)]
             .into_iter()
             .enumerate()
         {
-            let bounds = self.bounds_of(part);
-            let child = if part.len() <= MAX_LEAF || self.leaf_is_cheaper(part, bounds) {
+            let child = if is_leaf[slot] {
                 Child::Leaf {
                     start: part_offset as u32,
                     count: part.len() as u32,
@@ -123,8 +152,7 @@ impl Builder<'_> {
                 self.split_into(index, part, part_offset, depth + 1);
                 Child::Inner(index as u32)
             };
-            let margin = self.margin;
-            self.nodes[node].set_child(slot, child.encode(), bounds, margin);
+            self.nodes[node].set_child(slot, child.encode(), bounds[slot], margin);
         }
     }
 
