@@ -475,6 +475,7 @@ fn fit_stages(
         max_iterations: stage.max_iterations,
         relative_tolerance: stage.relative_tolerance,
         max_scan_points: stage.scan_points.min(options.max_scan_points),
+        point_to_plane: options.point_to_plane.map(|_| stage.tangential_weight),
         ..options.clone()
     };
     let coarse_result = fit_blocks(

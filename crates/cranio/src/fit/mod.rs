@@ -166,7 +166,9 @@ pub struct FitOptions {
     /// `λ` of Eq. 8 (0: no prior).
     pub regularization: f64,
     pub max_iterations: usize,
-    /// Stop when `E` after an iteration changes by less than this fraction.
+    /// Stop when `E` after an iteration changes by less than this fraction (default 10⁻³; on
+    /// the demo's 20 held-out subjects, face → skull MLM RMS 1.081 mm at 0.53 s per fit vs
+    /// 1.086 mm at 0.74 s with 10⁻⁴: the last point-to-point iteration follows either way).
     pub relative_tolerance: f64,
     /// The scan is uniformly subsampled to about this many points ([`uniform_subsample`]).
     pub max_scan_points: usize,
@@ -204,6 +206,12 @@ pub struct CoarseStage {
     pub max_iterations: usize,
     /// The coarse stage stops when `E` changes by less than this fraction.
     pub relative_tolerance: f64,
+    /// Tangential weight `μ` of the coarse stage's point-to-plane iterations (when
+    /// [`FitOptions::point_to_plane`] is on). Lower than the full stage's: the coarse stage
+    /// moves the pose far, and sliding along the surface is what it must do. On the
+    /// Bielefeld-size benchmark (`benches/fit.rs`) μ = 0.1 there took 18 coarse iterations,
+    /// μ = 0.01 takes 5, and the full stage ends at the same energy.
+    pub tangential_weight: f64,
 }
 
 impl Default for CoarseStage {
@@ -214,6 +222,7 @@ impl Default for CoarseStage {
             scan_points: 12_000,
             max_iterations: 30,
             relative_tolerance: 1e-3,
+            tangential_weight: 0.01,
         }
     }
 }
@@ -228,7 +237,7 @@ impl Default for FitOptions {
             automatic: AutoAlignOptions::default(),
             regularization: DEFAULT_REGULARIZATION,
             max_iterations: 20,
-            relative_tolerance: 1e-4,
+            relative_tolerance: 1e-3,
             max_scan_points: 100_000,
             correspondences: CorrespondenceOptions {
                 max_samples: 100_000,

@@ -21,10 +21,13 @@
 
 use super::weights::Pairs;
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, MatRef, Par};
 use glam::DVec3;
 use rayon::prelude::*;
 
+/// Pairs per chunk of the pose sums.
+const PAIR_CHUNK: usize = 8192;
 /// Touched vertices per chunk of the Gram products.
 const VERTEX_CHUNK: usize = 1024;
 
@@ -165,30 +168,26 @@ impl VertexQuadratic {
         // Per-vertex sums: ρ (3 per vertex) and E (3 × 7 per vertex), and the pose-only terms.
         let mut rho = vec![0.0; 3 * m];
         let mut coupling = vec![0.0; 3 * m * n_pose];
-        let mut pose_gram = [[0.0f64; 7]; 7];
-        let mut pose_rhs = [0.0f64; 7];
         let points = pairs.model_points(x0);
-        for (i, (((v, b), &w), (y, x))) in pairs
-            .corners
-            .iter()
-            .zip(&pairs.weights)
-            .zip(pairs.targets.iter().zip(&points))
-            .enumerate()
-        {
-            let w = w / self.total;
-            // `P r` and `P D` (rows k of the 3 × 7 `D_i`).
-            let pr = pairs.apply_metric(i, *y - *x);
-            let rows: Option<[[f64; 7]; 3]> =
-                pose.map(|center| [0, 1, 2].map(|k| pose_row(*y, center, k)));
-            let metric_rows = rows.map(|rows| {
-                let mut out = [[0.0; 7]; 3];
+        // `P r` and, with the pose, the rows `D_i` and `P D_i` (rows k of the 3 × 7 matrices).
+        let terms = |i: usize| {
+            let y = pairs.targets[i];
+            let pr = pairs.apply_metric(i, y - points[i]);
+            let rows = pose.map(|center| {
+                let rows = [0, 1, 2].map(|k| pose_row(y, center, k));
+                let mut metric_rows = [[0.0; 7]; 3];
                 for p in 0..7 {
                     let column = DVec3::new(rows[0][p], rows[1][p], rows[2][p]);
                     let mapped = pairs.apply_metric(i, column);
-                    (0..3).for_each(|k| out[k][p] = mapped[k]);
+                    (0..3).for_each(|k| metric_rows[k][p] = mapped[k]);
                 }
-                out
+                (rows, metric_rows)
             });
+            (pr, rows)
+        };
+        for (i, ((v, b), &w)) in pairs.corners.iter().zip(&pairs.weights).enumerate() {
+            let w = w / self.total;
+            let (pr, rows) = terms(i);
             for c in 0..3 {
                 if b[c] == 0.0 {
                     continue;
@@ -197,31 +196,79 @@ impl VertexQuadratic {
                 let wb = w * b[c];
                 for k in 0..3 {
                     rho[3 * a + k] += wb * pr[k];
-                    if let Some(rows) = &metric_rows {
+                    if let Some((_, metric_rows)) = &rows {
                         let e = &mut coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7];
-                        e.iter_mut().zip(&rows[k]).for_each(|(e, d)| *e += wb * d);
-                    }
-                }
-            }
-            if let (Some(rows), Some(metric_rows)) = (&rows, &metric_rows) {
-                for k in 0..3 {
-                    for p in 0..7 {
-                        pose_rhs[p] += w * rows[k][p] * pr[k];
-                        for q in 0..7 {
-                            pose_gram[p][q] += w * rows[k][p] * metric_rows[k][q];
-                        }
+                        e.iter_mut()
+                            .zip(&metric_rows[k])
+                            .for_each(|(e, d)| *e += wb * d);
                     }
                 }
             }
         }
+        // The pose-only sums `Σ ω̃ Dᵀ P D` (upper triangle) and `Σ ω̃ Dᵀ P r`, over fixed chunks
+        // of pairs in parallel, added in chunk order.
+        let (pose_gram, pose_rhs) = if pose.is_some() {
+            (0..pairs.len())
+                .into_par_iter()
+                .step_by(PAIR_CHUNK)
+                .map(|start| {
+                    let mut gram = [[0.0f64; 7]; 7];
+                    let mut rhs = [0.0f64; 7];
+                    for i in start..(start + PAIR_CHUNK).min(pairs.len()) {
+                        let w = pairs.weights[i] / self.total;
+                        let (pr, rows) = terms(i);
+                        let Some((rows, metric_rows)) = rows else {
+                            continue;
+                        };
+                        for k in 0..3 {
+                            for p in 0..7 {
+                                let wr = w * rows[k][p];
+                                rhs[p] += wr * pr[k];
+                                for q in p..7 {
+                                    gram[p][q] += wr * metric_rows[k][q];
+                                }
+                            }
+                        }
+                    }
+                    (gram, rhs)
+                })
+                .collect::<Vec<_>>()
+                .into_iter()
+                .fold(
+                    ([[0.0f64; 7]; 7], [0.0f64; 7]),
+                    |(mut g, mut r), (cg, cr)| {
+                        for p in 0..7 {
+                            r[p] += cr[p];
+                            for q in p..7 {
+                                g[p][q] += cg[p][q];
+                            }
+                        }
+                        (g, r)
+                    },
+                )
+        } else {
+            ([[0.0f64; 7]; 7], [0.0f64; 7])
+        };
         // Per chunk of vertices: J_c (3·chunk × n_w) and K_c = [(Q J)_c | E_c | ρ_c], then
         // J_cᵀ K_c, added in chunk order.
         let width = n_w + n_pose + 1;
+        // Blocks whose unknowns are all their columns are copied row by row.
+        let is_whole: Vec<bool> = blocks
+            .iter()
+            .map(|b| {
+                b.columns.len() == b.rank && b.columns.iter().enumerate().all(|(i, &c)| i == c)
+            })
+            .collect();
         let gather = |a: usize, k: usize, out: &mut [f64]| {
             let row = 3 * self.vertices[a] as usize + k;
             let mut at = 0;
-            for block in blocks {
+            for (block, &is_whole) in blocks.iter().zip(&is_whole) {
                 let source = &block.jacobian[row * block.rank..(row + 1) * block.rank];
+                if is_whole {
+                    out[at..at + block.rank].copy_from_slice(source);
+                    at += block.rank;
+                    continue;
+                }
                 for &column in block.columns {
                     out[at] = source[column];
                     at += 1;
@@ -286,8 +333,28 @@ impl VertexQuadratic {
                 }
                 let j = MatRef::from_row_major_slice(&j, count, n_w);
                 let kq = MatRef::from_row_major_slice(&kq, count, width);
+                // The weight block of the sum over chunks is symmetric: its lower triangle is
+                // the sum of the chunks' lower triangles (half the products).
                 let mut out = Mat::<f64>::zeros(n_w, width);
-                matmul(&mut out, Accum::Replace, j.transpose(), kq, 1.0, Par::Seq);
+                triangular::matmul(
+                    out.as_mut().subcols_mut(0, n_w),
+                    BlockStructure::TriangularLower,
+                    Accum::Replace,
+                    j.transpose(),
+                    BlockStructure::Rectangular,
+                    kq.subcols(0, n_w),
+                    BlockStructure::Rectangular,
+                    1.0,
+                    Par::Seq,
+                );
+                matmul(
+                    out.as_mut().subcols_mut(n_w, width - n_w),
+                    Accum::Replace,
+                    j.transpose(),
+                    kq.subcols(n_w, width - n_w),
+                    1.0,
+                    Par::Seq,
+                );
                 out
             })
             .collect();
@@ -299,16 +366,23 @@ impl VertexQuadratic {
         let mut rhs = vec![0.0; n];
         for a in 0..n_w {
             for b in 0..n_w + n_pose {
-                system[(a, b)] = products[(a, b)];
+                // Weight × weight from the lower triangle (the upper one was not computed).
+                let value = if b < n_w {
+                    products[(a.max(b), a.min(b))]
+                } else {
+                    products[(a, b)]
+                };
+                system[(a, b)] = value;
                 if b >= n_w {
-                    system[(b, a)] = products[(a, b)];
+                    system[(b, a)] = value;
                 }
             }
             rhs[a] = products[(a, width - 1)];
         }
         for p in 0..n_pose {
             for q in 0..n_pose {
-                system[(n_w + p, n_w + q)] = pose_gram[p][q];
+                // The upper triangle was summed.
+                system[(n_w + p, n_w + q)] = pose_gram[p.min(q)][p.max(q)];
             }
             rhs[n_w + p] = pose_rhs[p];
         }
