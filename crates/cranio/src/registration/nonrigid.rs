@@ -25,7 +25,9 @@
 //!   of the pruned energy).
 //!
 //! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each; a step
-//! may end early by [`NonrigidOptions::step_tolerance`]). After each solve the template's BVH
+//! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
+//! analysis, mostly on one thread, run beside the first correspondence search (skull, 69k v:
+//! 2.52 vs 2.69 s per registration in alternating runs of both versions). After each solve the template's BVH
 //! (for the scan → template queries) is refitted to the new positions
 //! ([`crate::spatial::Bvh::refit`]: same tree, recomputed boxes, exact answers) instead of being
 //! rebuilt.
@@ -411,38 +413,53 @@ pub fn nonrigid_deform(
     options: &NonrigidOptions,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<NonrigidResult, RegistrationError> {
-    let mut solver = NonrigidSolver::new(&template.mesh, options.parallelism)?;
     let mut surface = template.clone();
     let n = surface.mesh.vertex_count();
     let template_samples = strided_indices(n, options.correspondences.max_samples);
     let scan_samples = target_samples(target, options.correspondences.max_samples);
+    let correspondences = &options.correspondences;
+    // One iteration's pruned pairs; the previous closest scan points (`hints`) bound the
+    // template → scan searches.
+    let pairs_of = |surface: &TemplateSurface, hints: &mut Vec<Option<DVec3>>| {
+        let forward = forward_pairs(
+            surface,
+            target,
+            target_from_template,
+            &template_samples,
+            correspondences,
+            Some(hints),
+        );
+        let mut pairs = Correspondences {
+            forward,
+            backward: backward_pairs(
+                surface,
+                target,
+                target_from_template,
+                &scan_samples,
+                correspondences,
+            ),
+        };
+        prune_by_distance(&mut pairs, correspondences);
+        pairs
+    };
+    let mut hints = Vec::new();
+    // The solver's assembly and symbolic analysis (mostly one thread) overlap the first
+    // correspondence search.
+    let (solver, first_pairs) = rayon::join(
+        || NonrigidSolver::new(&template.mesh, options.parallelism),
+        || pairs_of(&surface, &mut hints),
+    );
+    let mut solver = solver?;
+    let mut first_pairs = Some(first_pairs);
     let mut rms = f64::NAN;
     let mut iteration = 0;
-    // The previous closest scan points bound the template → scan searches.
-    let mut hints = Vec::new();
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let mut coefficients: Option<Vec<f64>> = None;
         for inner in 0..options.iterations_per_step {
-            let correspondences = &options.correspondences;
-            let forward = forward_pairs(
-                &surface,
-                target,
-                target_from_template,
-                &template_samples,
-                correspondences,
-                Some(&mut hints),
-            );
-            let mut pairs = Correspondences {
-                forward,
-                backward: backward_pairs(
-                    &surface,
-                    target,
-                    target_from_template,
-                    &scan_samples,
-                    correspondences,
-                ),
+            let pairs = match first_pairs.take() {
+                Some(pairs) => pairs,
+                None => pairs_of(&surface, &mut hints),
             };
-            prune_by_distance(&mut pairs, correspondences);
             if pairs.len() < 3 {
                 return Err(RegistrationError::NoCorrespondences {
                     stage: Stage::Nonrigid { step, stiffness },
