@@ -206,7 +206,9 @@ impl VertexQuadratic {
             }
         }
         // The pose-only sums `Σ ω̃ Dᵀ P D` (upper triangle) and `Σ ω̃ Dᵀ P r`, over fixed chunks
-        // of pairs in parallel, added in chunk order.
+        // of pairs in parallel, added in chunk order. `terms` is recomputed here rather than
+        // stored from the scatter above: 24 values per pair would be ≈ 20 MB at 100k pairs,
+        // and recomputing costs a fraction of the 7 × 7 products.
         let (pose_gram, pose_rhs) = if pose.is_some() {
             (0..pairs.len())
                 .into_par_iter()

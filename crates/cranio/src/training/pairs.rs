@@ -8,7 +8,9 @@ use crate::io::dataset::{PairEntry, ScanEntry};
 use crate::io::{read_mesh, write_text_atomic, IoError, IoErrorKind};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
-use crate::registration::{register, InitialAlignment, RegisterOptions, Registration};
+use crate::registration::{
+    register, InitialAlignment, NonrigidOptions, RegisterOptions, Registration,
+};
 use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -61,11 +63,23 @@ pub(crate) fn register_options(initial: InitialAlignment, is_fast: bool) -> Regi
     if is_fast {
         options.icp.iterations = 15;
         if let Some(nonrigid) = options.nonrigid.as_mut() {
-            nonrigid.stiffness = vec![10.0, 1.0, 0.2];
-            nonrigid.iterations_per_step = 2;
+            quicken(nonrigid);
         }
     }
     options
+}
+
+/// The `--quick` nonrigid schedule: `k = 10, 1, 0.2`, then any softer steps of `nonrigid`, two
+/// iterations each.
+pub(crate) fn quicken(nonrigid: &mut NonrigidOptions) {
+    let softer: Vec<f64> = nonrigid
+        .stiffness
+        .iter()
+        .copied()
+        .filter(|&k| k < 0.2)
+        .collect();
+    nonrigid.stiffness = [10.0, 1.0, 0.2].into_iter().chain(softer).collect();
+    nonrigid.iterations_per_step = 2;
 }
 
 fn fit(

@@ -114,11 +114,7 @@ pub fn head_fit_options(options: &SampleOptions, is_fast: bool) -> RegisterOptio
     };
     nonrigid.correspondences.max_samples = OFFSET_FIT_SAMPLES;
     if is_fast {
-        nonrigid.stiffness = match options.head_fit {
-            HeadFit::Pruned => vec![10.0, 1.0, 0.2],
-            HeadFit::Offset => vec![10.0, 1.0, 0.2, 0.05],
-        };
-        nonrigid.iterations_per_step = 2;
+        super::pairs::quicken(&mut nonrigid);
     }
     let mut register = RegisterOptions {
         initial: InitialAlignment::Given(Similarity::identity()),
