@@ -49,6 +49,7 @@ fn random_model(r_skull: usize, r_fstt: usize, seed: u64) -> MultilinearModel {
         w_sd_fstt: Vec::new(),
         design_skull: None,
         design_fstt: None,
+        skull_factor: None,
     };
     model.priors_from_u();
     model

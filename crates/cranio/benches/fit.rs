@@ -1,12 +1,15 @@
 //! Model-fit benchmark (§5.3 MLM fit, §6 LM fit): a 64 × 32 multilinear model at Bielefeld size
 //! (the real mean skin, 24,574 v, and skull, 69,122 v, of `bielefeld-mean/` as `X̄` and template
 //! faces; the core is random noise in the Eq. 5 layout — the authors' tensor is not shipped — so
-//! the figures are timings, not accuracies) fitted to a ≈ 100k-point skin scan (a model instance,
+//! the figures are timings, not accuracies; its skull rows are rank one in the FSTT mode, as in
+//! every model of §5.1 data) fitted to a ≈ 100k-point skin scan (a model instance,
 //! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The default fit
 //! (coarse stage, point-to-plane iterations, one final point-to-point iteration) is timed beside
 //! the previous default in the same run (point-to-point iterations at full resolution, as
 //! §5.3), with the Eq. 6 energy each ends at, and the LM fit (96 modes, the paper's
-//! `d = d_skull + d_fstt`) of the same scan (paper: MLM 28–30 s, LM 8–10 s). Medians over a few
+//! `d = d_skull + d_fstt`) of the same scan (paper: MLM 28–30 s, LM 8–10 s). Then the MLM fitted
+//! to a skull instance (skull → face), its skull rows read through their rank-one factor
+//! (`multilinear/factor.rs`) beside the same fit reading them from the core. Medians over a few
 //! runs.
 
 use cranio::fit::synthetic::random_core_model;
@@ -129,6 +132,38 @@ fn main() {
     let one_iteration = median_seconds(3, || {
         fit_multilinear(&model, &scan, &single_iteration, &mut |_| {}).unwrap();
     });
+
+    // Skull → face: the MLM fitted to a skull instance (69k vertices, same pose), with the
+    // skull rows read through their rank-one factor (the default, `multilinear/factor.rs`) and,
+    // as the baseline in the same run, from the core (1.7 GB per pass).
+    let skull_scan = TriMesh::new(
+        x[3 * mlm.n_skin..]
+            .chunks_exact(3)
+            .map(|c| pose.apply(DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)))
+            .collect(),
+        skull.faces.clone(),
+    );
+    let skull_options = FitOptions {
+        part: cranio::fit::ModelPart::Skull,
+        ..options.clone()
+    };
+    let unfactored = {
+        let mut m = model.clone();
+        m.multilinear.skull_factor = None;
+        m
+    };
+    let skull_fit = |model: &cranio::model::CranioModel| {
+        let mut summary = (0, 0.0);
+        let timing = median_seconds(3, || {
+            let fit = fit_multilinear(model, &skull_scan, &skull_options, &mut |_| {}).unwrap();
+            summary = (fit.iterations, fit.rms_mm);
+        });
+        (timing, summary)
+    };
+    assert!(model.multilinear.skull_factor.is_some());
+    let (skull_timing, skull_summary) = skull_fit(&model);
+    let (core_timing, core_summary) = skull_fit(&unfactored);
+    drop(unfactored);
     println!(
         "fit: MLM 64 × 32 on the Bielefeld mean skin ({} v) + skull ({} v), d_vert {}; RANDOM \
          core (timing only; built in {build_seconds:.2} s); scan {} points (metres, random pose)\n  \
@@ -155,5 +190,16 @@ fn main() {
         lm.0,
         lm.3,
         lm.2,
+    );
+    println!(
+        "  MLM fit to a skull ({} v): {skull_timing} ({} iterations, pair RMS {:.3} mm)\n  \
+         baseline, skull rows from the core: {core_timing} ({} iterations, pair RMS {:.3} mm); \
+         ratio {:.2}×",
+        skull.vertex_count(),
+        skull_summary.0,
+        skull_summary.1,
+        core_summary.0,
+        core_summary.1,
+        core_timing.median / skull_timing.median,
     );
 }

@@ -6,8 +6,9 @@
 //!   FSTT field and a skull × FSTT interaction field move the skin only. The multilinear model is
 //!   the real HOSVD of that tensor ([`MultilinearModel::from_data`]: real Eq. 7 priors and design
 //!   maps) and the linear model the PCA of the same samples (Eq. 9). Deterministic for a seed.
-//! - [`random_core_model`]: a model of any size with a random core in the Eq. 5 layout and
-//!   random orthonormal-ish priors — for timing only (its shapes are not meaningful).
+//! - [`random_core_model`]: a model of any size with a random core in the Eq. 5 layout (skull
+//!   rows rank one in the FSTT mode, as in every model of §5.1 data) and random orthonormal-ish
+//!   priors — for timing only (its shapes are not meaningful).
 
 use crate::linear::LinearModel;
 use crate::mesh::{Aabb, TriMesh};
@@ -254,7 +255,9 @@ fn random_modes(rows: usize, cols: usize, rng: &mut Rng) -> (Mat<f64>, Vec<f64>,
 }
 
 /// A model of ranks `r_skull × r_fstt` on `skin` and `skull` whose core is uniform noise of
-/// `amplitude` mm per entry (Eq. 5 layout), with a linear model of `linear_modes` random modes
+/// `amplitude` mm per entry (Eq. 5 layout) on the skin rows, and on the skull rows the rank-one
+/// slabs `g_v aᵀ` (noise `g_v`, one random `a` with entries in ±1) that every model built from
+/// §5.1 data has (`multilinear/factor.rs`), with a linear model of `linear_modes` random modes
 /// (not orthonormal; variances 1). For timing only (module docs).
 pub fn random_core_model(
     skin: &TriMesh,
@@ -286,6 +289,15 @@ pub fn random_core_model(
     };
     let mut core = vec![0.0f32; d_vert * r_skull * r_fstt];
     noise(&mut core, 1);
+    let mut a = vec![0.0f32; r_fstt];
+    noise(&mut a, 4);
+    a.iter_mut().for_each(|x| *x /= amplitude as f32);
+    core[3 * skin.vertex_count() * r_skull * r_fstt..]
+        .par_chunks_mut(r_fstt.max(1))
+        .for_each(|row| {
+            let g = row[0];
+            row.iter_mut().zip(&a).for_each(|(x, &af)| *x = g * af);
+        });
     let mut basis = vec![0.0f32; d_vert * linear_modes];
     noise(&mut basis, 2);
     let mut modes_rng = rng.fork(3);
@@ -318,6 +330,8 @@ pub fn random_core_model(
         w_sd_fstt,
         design_skull: None,
         design_fstt: None,
-    };
+        skull_factor: None,
+    }
+    .with_factored_skull();
     bundle(multilinear, linear, skin, skull)
 }

@@ -226,8 +226,10 @@ pub fn read_authors_model(dir: &Path) -> Result<CranioModel, IoError> {
         w_sd_fstt: Vec::new(),
         design_skull: None,
         design_fstt: None,
+        skull_factor: None,
     };
     multilinear.priors_from_u();
+    multilinear.factor_skull();
     let (skin_faces, skull_faces) = (skin.faces.clone(), skull.faces.clone());
     let template = TemplatePair::from_meshes(skull, skin, BTreeMap::new(), Vec::new(), Vec::new());
     let masks = template

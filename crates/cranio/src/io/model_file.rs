@@ -643,7 +643,9 @@ impl<'data> Reader<'_, 'data> {
             w_sd_fstt: vector("w_sd_fstt", r_fstt)?,
             design_skull: self.design("design_skull", r_skull)?,
             design_fstt: self.design("design_fstt", r_fstt)?,
-        };
+            skull_factor: None,
+        }
+        .with_factored_skull();
         let mut masks = BTreeMap::new();
         for tensor in self.tensors.names() {
             if let Some(mask) = tensor.strip_prefix("mask_") {

@@ -182,6 +182,21 @@ impl MultilinearModel {
     ) -> Vec<f32> {
         self.check_weights(w_skull, w_fstt);
         assert!(rows.end <= self.d_vert(), "rows within the model");
+        let (core_rows, factored) = self.core_and_factored(rows);
+        let mut out = self.evaluate_core_rows(core_rows, w_skull, w_fstt);
+        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+            out.extend(factor.evaluate(factored, &self.mean, w_skull, w_fstt));
+        }
+        out
+    }
+
+    /// Eq. 5 on `rows` from the core.
+    fn evaluate_core_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        w_skull: &[f64],
+        w_fstt: &[f64],
+    ) -> Vec<f32> {
         let outer: Vec<f32> = w_skull
             .iter()
             .flat_map(|&s| w_fstt.iter().map(move |&f| (s * f) as f32))
@@ -236,15 +251,35 @@ impl MultilinearModel {
             "one FSTT weight per retained mode"
         );
         let (rs, rf) = (self.r_skull, self.r_fstt);
-        let mut out = vec![0.0f32; self.d_vert() * rs];
+        let (core_rows, factored) = self.core_and_factored(0..self.d_vert());
+        let mut out = vec![0.0f32; core_rows.len() * rs];
         out.par_chunks_mut(COORDS_PER_TASK * rs)
-            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
+            .zip(self.core[..core_rows.end * rs * rf].par_chunks(COORDS_PER_TASK * rs * rf))
             .for_each(|(out, core)| {
                 for (o, row) in out.iter_mut().zip(core.chunks_exact(rf)) {
                     *o = dot(row, w_fstt) as f32;
                 }
             });
+        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+            let zeros = vec![0.0; rs];
+            let (a, _) = factor.contract_both(factored, w_fstt, &zeros);
+            out.extend(a.iter().map(|&x| x as f32));
+        }
         out
+    }
+
+    /// `rows` split into the part read from the core and the part read from the skull factor.
+    fn core_and_factored(
+        &self,
+        rows: std::ops::Range<usize>,
+    ) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        match &self.skull_factor {
+            Some(factor) => {
+                let factored = factor.part(&rows);
+                (rows.start..factored.start, factored)
+            }
+            None => (rows.clone(), rows.end..rows.end),
+        }
     }
 
     /// `B(w_skull) = M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`);
@@ -260,9 +295,10 @@ impl MultilinearModel {
             "one skull weight per retained mode"
         );
         let (rs, rf) = (self.r_skull, self.r_fstt);
-        let mut out = vec![0.0f32; self.d_vert() * rf];
+        let (core_rows, factored) = self.core_and_factored(0..self.d_vert());
+        let mut out = vec![0.0f32; core_rows.len() * rf];
         out.par_chunks_mut(COORDS_PER_TASK * rf)
-            .zip(self.core.par_chunks(COORDS_PER_TASK * rs * rf))
+            .zip(self.core[..core_rows.end * rs * rf].par_chunks(COORDS_PER_TASK * rs * rf))
             .for_each(|(out, core)| {
                 let mut acc = vec![0.0f64; rf];
                 for (row_out, slab) in out.chunks_exact_mut(rf).zip(core.chunks_exact(rs * rf)) {
@@ -278,6 +314,11 @@ impl MultilinearModel {
                         .for_each(|(o, &a)| *o = a as f32);
                 }
             });
+        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+            let zeros = vec![0.0; rf];
+            let (_, b) = factor.contract_both(factored, &zeros, w_skull);
+            out.extend(b.iter().map(|&x| x as f32));
+        }
         out
     }
 
@@ -297,6 +338,23 @@ impl MultilinearModel {
     ) -> (Vec<f64>, Vec<f64>) {
         self.check_weights(v_skull, u_fstt);
         assert!(rows.end <= self.d_vert(), "rows within the model");
+        let (core_rows, factored) = self.core_and_factored(rows);
+        let (mut a, mut b) = self.contract_both_core_rows(core_rows, u_fstt, v_skull);
+        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+            let (fa, fb) = factor.contract_both(factored, u_fstt, v_skull);
+            a.extend(fa);
+            b.extend(fb);
+        }
+        (a, b)
+    }
+
+    /// [`Self::contract_both_rows`] from the core.
+    fn contract_both_core_rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        u_fstt: &[f64],
+        v_skull: &[f64],
+    ) -> (Vec<f64>, Vec<f64>) {
         let (rs, rf) = (self.r_skull, self.r_fstt);
         let n = rows.len();
         let (mut a, mut b) = (vec![0.0; n * rs], vec![0.0; n * rf]);

@@ -116,7 +116,9 @@ impl MultilinearModel {
             w_sd_fstt,
             design_skull: Some(design_skull),
             design_fstt: Some(design_fstt),
-        };
+            skull_factor: None,
+        }
+        .with_factored_skull();
         Ok((model, report))
     }
 }

@@ -17,6 +17,7 @@
 
 mod error;
 mod eval;
+mod factor;
 mod hosvd;
 mod params;
 #[cfg(test)]
@@ -24,6 +25,7 @@ pub(crate) mod tests;
 
 pub use error::ModelError;
 pub use eval::SkullCache;
+pub use factor::SkullFactor;
 pub use hosvd::{HosvdOptions, HosvdReport};
 
 use faer::Mat;
@@ -104,6 +106,9 @@ pub struct MultilinearModel {
     /// (the authors' published models).
     pub design_skull: Option<DesignMap>,
     pub design_fstt: Option<DesignMap>,
+    /// The skull rows of `core` in factored form, when they have it (`factor.rs`; derived from
+    /// `core` by [`MultilinearModel::factor_skull`], not stored in files).
+    pub skull_factor: Option<SkullFactor>,
 }
 
 impl MultilinearModel {
@@ -129,11 +134,27 @@ impl MultilinearModel {
             mean.extend_from_slice(&self.mean[3 * v..3 * v + 3]);
             core.extend_from_slice(&self.core[3 * v * row..(3 * v + 3) * row]);
         }
+        // The factored rows stay factored when they end the selection (the skull vertices of a
+        // skin-then-skull list).
+        let skull_factor = self.skull_factor.as_ref().and_then(|factor| {
+            let first = vertices
+                .iter()
+                .rposition(|&v| 3 * v < factor.first_row)
+                .map_or(0, |i| i + 1);
+            (first < vertices.len()).then(|| {
+                let rows = vertices[first..].iter().flat_map(|&v| 3 * v..3 * v + 3);
+                SkullFactor {
+                    first_row: 3 * first,
+                    ..factor.gather(rows, self.r_skull)
+                }
+            })
+        });
         MultilinearModel {
             n_skin: vertices.len(),
             n_skull: 0,
             mean,
             core,
+            skull_factor,
             ..self.clone_without_rows()
         }
     }
@@ -155,6 +176,7 @@ impl MultilinearModel {
             w_sd_fstt: self.w_sd_fstt.clone(),
             design_skull: self.design_skull.clone(),
             design_fstt: self.design_fstt.clone(),
+            skull_factor: None,
         }
     }
 }

@@ -349,3 +349,113 @@ fn bad_data_is_an_error_not_a_panic() {
         Err(ModelError::DegenerateDesign { mode: "skull", .. })
     ));
 }
+
+/// [`bilinear_data`] with the skull rows of sample `(a, b)` those of `(a, 0)`: the skull does not
+/// depend on the FSTT variant, as in §5.1.
+fn section_5_1_data(n_skin: usize, n_skull: usize, seed: u64) -> DataTensor {
+    let mut data = bilinear_data(n_skin, n_skull, 3, 2, 0.5, seed);
+    let d = data.d_vert();
+    for a in 0..data.d_skull {
+        let first = a * data.d_fstt * d;
+        for b in 1..data.d_fstt {
+            let start = (a * data.d_fstt + b) * d;
+            data.samples
+                .copy_within(first + 3 * n_skin..first + d, start + 3 * n_skin);
+        }
+    }
+    data
+}
+
+#[test]
+fn skull_rows_of_section_5_1_data_are_evaluated_through_their_factor() {
+    let data = section_5_1_data(40, 30, 6);
+    let model = MultilinearModel::from_data(&data, &HosvdOptions::default()).unwrap();
+    let factor = model
+        .skull_factor
+        .as_ref()
+        .expect("rank-one skull rows found");
+    assert_eq!(factor.first_row, 120);
+    assert_eq!(factor.g.len(), 90 * model.r_skull);
+    let reference = MultilinearModel {
+        skull_factor: None,
+        ..model.clone()
+    };
+    let mut rng = Rng::new(7);
+    let w_skull: Vec<f64> = (0..model.r_skull).map(|_| rng.normal() * 0.3).collect();
+    let w_fstt: Vec<f64> = (0..model.r_fstt).map(|_| rng.normal() * 0.3).collect();
+    let close32 = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 2e-4)
+    };
+    let close64 = |a: &[f64], b: &[f64]| {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-5 * scale)
+    };
+    let full = model.evaluate(&w_skull, &w_fstt);
+    assert!(close32(&full, &reference.evaluate(&w_skull, &w_fstt)));
+    assert!(close32(&full, &model.evaluate_naive(&w_skull, &w_fstt)));
+    for rows in [0..120, 120..210, 90..150, 150..151] {
+        assert!(close32(
+            &model.evaluate_rows(rows.clone(), &w_skull, &w_fstt),
+            &full[rows.clone()]
+        ));
+        let (a, b) = model.contract_both_rows(rows.clone(), &w_fstt, &w_skull);
+        let (ra, rb) = reference.contract_both_rows(rows.clone(), &w_fstt, &w_skull);
+        assert!(close64(&a, &ra) && close64(&b, &rb), "rows {rows:?}");
+    }
+    assert!(close32(
+        &model.contract_fstt(&w_fstt),
+        &reference.contract_fstt(&w_fstt)
+    ));
+    assert!(close32(
+        &model.contract_skull(&w_skull),
+        &reference.contract_skull(&w_skull)
+    ));
+    let cache = model.skull_cache(&w_skull);
+    assert!(close32(
+        &model.evaluate_with_skull_cache(&cache, &w_fstt),
+        &full
+    ));
+
+    // A selection that ends in skull vertices keeps them factored.
+    let vertices = [3usize, 0, 41, 69, 45];
+    let selected = model.select_vertices(&vertices);
+    assert_eq!(selected.skull_factor.as_ref().map(|f| f.first_row), Some(6));
+    let part = selected.evaluate(&w_skull, &w_fstt);
+    for (i, &v) in vertices.iter().enumerate() {
+        assert!(
+            close32(&part[3 * i..3 * i + 3], &full[3 * v..3 * v + 3]),
+            "vertex {v}"
+        );
+    }
+    let (a, b) = selected.contract_both_rows(0..15, &w_fstt, &w_skull);
+    let (ra, rb) =
+        reference
+            .select_vertices(&vertices)
+            .contract_both_rows(0..15, &w_fstt, &w_skull);
+    assert!(close64(&a, &ra) && close64(&b, &rb));
+}
+
+#[test]
+fn skull_rows_that_depend_on_the_fstt_weights_are_not_factored() {
+    // bilinear_data's skull rows move with the FSTT variant: no factor, the core is used.
+    let model = MultilinearModel::from_data(
+        &bilinear_data(40, 30, 3, 2, 0.5, 6),
+        &HosvdOptions::default(),
+    )
+    .unwrap();
+    assert!(model.skull_factor.is_none());
+    // One coordinate off rank one, or a NaN, is enough.
+    let data = section_5_1_data(40, 30, 6);
+    let model = MultilinearModel::from_data(&data, &HosvdOptions::default()).unwrap();
+    let row = model.r_skull * model.r_fstt;
+    for (value, what) in [(1e-3f32, "perturbed"), (f32::NAN, "NaN")] {
+        let mut broken = model.clone();
+        broken.core[150 * row + 1] += value;
+        broken.factor_skull();
+        assert!(broken.skull_factor.is_none(), "{what}");
+    }
+    // A skin-only model has nothing to factor.
+    assert!(model.select_vertices(&[0, 1, 2]).skull_factor.is_none());
+}
