@@ -101,7 +101,8 @@ impl NonrigidOptions {
     /// template pairs keep the default 1 mm floor, so offset points in cavities do not pull the
     /// template), and a fifth, softer step (`k = 0.05`) lets the fit follow the smooth offset.
     /// On a phantom subject (true radii; nose, lips, eyes, ears masked) this lowers the RMS to the
-    /// offset from 1.08 mm to 0.45 mm, at 0.73 mm (was 0.69 mm) to the true skin.
+    /// offset from 1.08 mm to 0.45 mm, at 0.73 mm (was 0.69 mm) to the true skin; on the face
+    /// region an offset can represent ([`crate::fstt::face_region`]) 0.11 mm and 0.31 mm.
     pub fn offset_fit() -> Self {
         let default = Self::default();
         Self {
