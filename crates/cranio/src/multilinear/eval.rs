@@ -23,7 +23,7 @@
 //! [`SkullCache`]: for a slider over FSTT with a fixed skull, `B(w_skull) = M ×_skull w_skull`
 //! (`d_vert × r_fstt`) is computed once; each FSTT change is then `X̄ + B w_fstt`.
 
-use super::MultilinearModel;
+use super::{MultilinearModel, SkullFactor};
 use rayon::prelude::*;
 
 /// Output coordinates per parallel task.
@@ -184,7 +184,7 @@ impl MultilinearModel {
         assert!(rows.end <= self.d_vert(), "rows within the model");
         let (core_rows, factored) = self.core_and_factored(rows);
         let mut out = self.evaluate_core_rows(core_rows, w_skull, w_fstt);
-        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+        if let Some((factor, factored)) = factored {
             out.extend(factor.evaluate(factored, &self.mean, w_skull, w_fstt));
         }
         out
@@ -260,7 +260,7 @@ impl MultilinearModel {
                     *o = dot(row, w_fstt) as f32;
                 }
             });
-        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+        if let Some((factor, factored)) = factored {
             let zeros = vec![0.0; rs];
             let (a, _) = factor.contract_both(factored, w_fstt, &zeros);
             out.extend(a.iter().map(|&x| x as f32));
@@ -268,17 +268,22 @@ impl MultilinearModel {
         out
     }
 
-    /// `rows` split into the part read from the core and the part read from the skull factor.
+    /// `rows` split into the part read from the core and, when it is not empty, the part read
+    /// from the skull factor.
     fn core_and_factored(
         &self,
         rows: std::ops::Range<usize>,
-    ) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+    ) -> (
+        std::ops::Range<usize>,
+        Option<(&SkullFactor, std::ops::Range<usize>)>,
+    ) {
         match &self.skull_factor {
             Some(factor) => {
                 let factored = factor.part(&rows);
-                (rows.start..factored.start, factored)
+                let core = rows.start..factored.start;
+                (core, (!factored.is_empty()).then_some((factor, factored)))
             }
-            None => (rows.clone(), rows.end..rows.end),
+            None => (rows, None),
         }
     }
 
@@ -314,7 +319,7 @@ impl MultilinearModel {
                         .for_each(|(o, &a)| *o = a as f32);
                 }
             });
-        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+        if let Some((factor, factored)) = factored {
             let zeros = vec![0.0; rf];
             let (_, b) = factor.contract_both(factored, &zeros, w_skull);
             out.extend(b.iter().map(|&x| x as f32));
@@ -340,7 +345,7 @@ impl MultilinearModel {
         assert!(rows.end <= self.d_vert(), "rows within the model");
         let (core_rows, factored) = self.core_and_factored(rows);
         let (mut a, mut b) = self.contract_both_core_rows(core_rows, u_fstt, v_skull);
-        if let (Some(factor), false) = (&self.skull_factor, factored.is_empty()) {
+        if let Some((factor, factored)) = factored {
             let (fa, fb) = factor.contract_both(factored, u_fstt, v_skull);
             a.extend(fa);
             b.extend(fb);

@@ -198,8 +198,14 @@ impl SkullFactor {
         (a, b)
     }
 
-    /// The factor of the coordinates `rows` (factored ones, in order), starting at row 0.
-    pub(crate) fn gather(&self, rows: impl Iterator<Item = usize>, rs: usize) -> SkullFactor {
+    /// The factor of the coordinates `rows` (factored ones, in order) as rows `first_row..` of
+    /// another model.
+    pub(crate) fn gather(
+        &self,
+        rows: impl Iterator<Item = usize>,
+        rs: usize,
+        first_row: usize,
+    ) -> SkullFactor {
         let g = rows
             .flat_map(|r| {
                 let i = r - self.first_row;
@@ -207,7 +213,7 @@ impl SkullFactor {
             })
             .collect();
         SkullFactor {
-            first_row: 0,
+            first_row,
             g,
             a: self.a.clone(),
         }

@@ -143,10 +143,7 @@ impl MultilinearModel {
                 .map_or(0, |i| i + 1);
             (first < vertices.len()).then(|| {
                 let rows = vertices[first..].iter().flat_map(|&v| 3 * v..3 * v + 3);
-                SkullFactor {
-                    first_row: 3 * first,
-                    ..factor.gather(rows, self.r_skull)
-                }
+                factor.gather(rows, self.r_skull, 3 * first)
             })
         });
         MultilinearModel {
