@@ -314,24 +314,84 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
     );
     assert!(summary["displacement_max"].as_f64().unwrap() > 0.0);
 
+    // Registration of the template skull with the model's skull PCA, from landmarks: the model
+    // fit and the affine iterations appear as stages of their own.
+    let registered = dir.path().join("registered.ply");
+    let summary = run_ok(&[
+        "register",
+        "--template",
+        &s(&d.join("template/skull.ply")),
+        "--target",
+        &s(&d.join("pairs/p001/skull.ply")),
+        "--landmarks",
+        &s(&d.join("pairs/p001/skull.landmarks.json")),
+        "--template-landmarks",
+        &s(&d.join("template/skull.landmarks.json")),
+        "--model",
+        &m,
+        "--out",
+        &s(&registered),
+        "--json",
+    ]);
+    let stages: Vec<&str> = summary["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|stage| stage["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(stages, ["similarity", "model", "affine", "nonrigid"]);
+    let rms = summary["distances_mm"]["registered_to_target_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(rms < 1.0, "registered → scan RMS {rms} mm");
+    assert!(registered.exists() && dir.path().join("registered.ply.transform.json").exists());
+    // A template none of the model's PCAs fits (another vertex count): one line, no output.
+    let never = dir.path().join("never.ply");
+    fails_in_one_line(
+        &[
+            "register",
+            "--template",
+            &s(&d.join("pairs/p001/skull.ply")),
+            "--target",
+            &s(&d.join("template/skull.ply")),
+            "--model",
+            &m,
+            "--out",
+            &s(&never),
+        ],
+        "model.cranio",
+        &never,
+    );
+
     // Bad input: a corrupt model is one line naming it, and nothing is written.
     let bad = dir.path().join("bad.cranio");
     std::fs::write(&bad, b"not a model").unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_cranio"))
-        .args([
+    let never = dir.path().join("never");
+    fails_in_one_line(
+        &[
             "skull-from-face",
             "--model",
             &s(&bad),
             "--face",
             &s(&face),
             "--out",
-            &s(&dir.path().join("never")),
-        ])
+            &s(&never),
+        ],
+        "bad.cranio",
+        &never,
+    );
+}
+
+/// `cranio args` exits non-zero with one line on stderr that contains `names` and writes nothing
+/// at `output`.
+fn fails_in_one_line(args: &[&str], names: &str, output: &Path) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args(args)
         .output()
         .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(stderr.lines().count(), 1, "{stderr}");
-    assert!(stderr.contains("bad.cranio"), "{stderr}");
-    assert!(!dir.path().join("never").exists());
+    assert!(stderr.contains(names), "{stderr}");
+    assert!(!output.exists());
 }

@@ -10,8 +10,8 @@
 use cranio::registration::correspondence::{find_correspondences, target_samples};
 use cranio::registration::surface::strided_indices;
 use cranio::registration::{
-    nonrigid_deform, register, InitialAlignment, NonrigidOptions, NonrigidSolver, RegisterOptions,
-    TargetSurface, TemplateSurface,
+    nonrigid_deform, register, surface_distances, InitialAlignment, NonrigidOptions,
+    NonrigidSolver, RegisterOptions, TargetSurface, TemplateSurface,
 };
 use cranio::solve::Parallelism;
 use cranio::spatial::Bvh;
@@ -42,27 +42,36 @@ fn case(name: &str, template: &str, target: &str) {
     let surface = TemplateSurface::new(template.clone(), None);
     let target_surface = TargetSurface::new(target.clone());
     let pose = similarity.target_from_template;
-    // (timing, factorisations, deformed positions) of nonrigid_deform with `parallelism`.
-    let nonrigid = |parallelism| {
-        let options = NonrigidOptions {
-            parallelism,
-            ..Default::default()
-        };
+    // (timing, factorisations, deformed positions) of nonrigid_deform with `options`.
+    let nonrigid = |options: NonrigidOptions| {
         let mut last = None;
         let timing = median_seconds(3, || {
             last = Some(
-                nonrigid_deform(&surface, &target_surface, &pose, &options, &mut |_| {}).unwrap(),
+                nonrigid_deform(&surface, &target_surface, &pose, &[], &options, &mut |_| {})
+                    .unwrap(),
             );
         });
         let last = last.unwrap();
         (timing, last.factorizations, last.positions)
     };
-    let (timing, factorizations, sequential_positions) = nonrigid(Parallelism::Sequential);
-    let (global_timing, _, global_positions) = nonrigid(Parallelism::Global);
+    let (timing, factorizations, sequential_positions) = nonrigid(NonrigidOptions::default());
+    let (global_timing, _, global_positions) = nonrigid(NonrigidOptions {
+        parallelism: Parallelism::Global,
+        ..Default::default()
+    });
     assert!(
         global_positions == sequential_positions,
         "the result depends on the parallelism"
     );
+    // Baseline: the default before the affine iterations and the k = 100 step.
+    let (four_timing, _, four_positions) = nonrigid(NonrigidOptions {
+        stiffness: vec![20.0, 5.0, 1.0, 0.2],
+        affine_iterations: 0,
+        ..Default::default()
+    });
+    let mut four_surface = surface.clone();
+    four_surface.set_positions(four_positions);
+    let (four, _) = surface_distances(&four_surface, &target_surface, &pose);
     let mut deformed_mesh = template.clone();
     deformed_mesh.positions = sequential_positions;
     let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
@@ -83,7 +92,9 @@ fn case(name: &str, template: &str, target: &str) {
          (baseline); similarity RMS scan→template {:.3} mm, template→scan {:.3} mm\n  \
          nonrigid: {timing} ({} factorisations, sequential Cholesky: the default), baseline \
          with faer's global parallelism {global_timing}; after nonrigid RMS scan→registered {:.3} mm, \
-         registered→scan {:.3} mm (template-frame mm)\n  {stages}",
+         registered→scan {:.3} mm (template-frame mm)\n  baseline, the previous default \
+         (no affine iterations, k = 20, 5, 1, 0.2): {four_timing}; RMS scan→registered {:.3} mm, registered→scan {:.3} mm\n  \
+         {stages}",
         template.vertex_count(),
         target.vertex_count(),
         pose.scale,
@@ -93,6 +104,8 @@ fn case(name: &str, template: &str, target: &str) {
         factorizations,
         full.distances.target_to_registered_rms,
         full.distances.registered_to_target_rms,
+        four.target_to_registered_rms,
+        four.registered_to_target_rms,
     );
 }
 

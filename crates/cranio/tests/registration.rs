@@ -385,6 +385,13 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// Phantom: the coarse built-in template skull and skin registered (landmark start) to a phantom
 /// subject's surface skull scan and CT skin (re-meshed, noisy, posed); the truth meshes are in
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
+///
+/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.118 / 0.596 mm,
+/// skin 0.281 / 1.226 mm. Before the affine iterations, the k = 100 step and the landmark pairs
+/// of the nonrigid stage: skull 0.303 / 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 %
+/// per-axis scale, which a similarity cannot take, made the vertices slide). The skin's
+/// remaining correspondence error is at the mouth (the mandible rotation) and along the neck,
+/// where nothing on the surface fixes the vertices.
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
@@ -449,12 +456,13 @@ fn phantom_template_registers_to_a_phantom_subject() {
              {correspondence:.3} mm (template vs truth {initial:.3} mm)",
             template.vertex_count()
         );
-        // Achieved, not the issue's targets (surface ≤ 0.3 mm, correspondence ≤ 1 mm): see the
-        // printed figures. The bounds catch a failed or diverged fit.
-        assert!(surface <= 0.6, "{name}: surface RMS {surface}");
+        // The issue's targets, except the skin's correspondence (a known miss, bounded so that
+        // regressions show).
+        let correspondence_bound = if name == "skin" { 1.3 } else { 1.0 };
+        assert!(surface <= 0.3, "{name}: surface RMS {surface}");
         assert!(
-            correspondence < 0.7 * initial,
-            "{name}: correspondence {correspondence} vs initial {initial}"
+            correspondence <= correspondence_bound,
+            "{name}: correspondence {correspondence} (template {initial})"
         );
     }
 }

@@ -1,11 +1,13 @@
 //! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
-//! [--exclude M] [--model MODEL]`: fits the template to a scan (§3, §4.3) and writes R (template
+//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine]`: fits the template to a scan (§3, §4.3) and writes R (template
 //! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
 
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::io::landmarks::{match_landmarks, read_landmarks};
-use cranio::registration::{self, FitState, InitialAlignment, RegisterOptions, Stage};
+use cranio::registration::{
+    self, FitState, InitialAlignment, LinearShapeModel, NonrigidOptions, RegisterOptions, Stage,
+};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -29,15 +31,40 @@ pub struct RegisterArgs {
     /// Text file of template vertex indices (one per line) left out of the correspondences.
     #[arg(long)]
     pub exclude: Vec<PathBuf>,
-    /// A shape model (not yet readable by this command: model files come with issue 6).
+    /// A model bundle (`cranio build` output) whose skull or head PCA matches the template
+    /// (same vertex count): adds the PCA-model fit before the nonrigid stage.
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Stop after the similarity fit (no nonrigid deformation).
     #[arg(long)]
     pub similarity_only: bool,
+    /// No affine iterations before the nonrigid schedule (for a scan with much more than the
+    /// template, such as a bust for a head template, which the affine fit would follow).
+    #[arg(long, conflicts_with = "similarity_only")]
+    pub no_affine: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The skull or head PCA of the model bundle at `path` whose vertex count is the template's.
+fn shape_model(path: &Path, vertices: usize) -> Result<LinearShapeModel> {
+    let model = cranio::model::CranioModel::load(path)?;
+    let dimension = |pca: &Option<cranio::pca::Pca>| pca.as_ref().map(|p| p.dimension() / 3);
+    let found = [&model.pca_skull, &model.pca_head]
+        .into_iter()
+        .flatten()
+        .find(|pca| pca.dimension() == 3 * vertices)
+        .map(LinearShapeModel::from_pca);
+    found.with_context(|| {
+        format!(
+            "{}: no PCA of the model has the template's {vertices} vertices (skull PCA: {:?}, \
+             head PCA: {:?})",
+            path.display(),
+            dimension(&model.pca_skull),
+            dimension(&model.pca_head)
+        )
+    })
 }
 
 /// `R.transform.json` beside `R`.
@@ -48,14 +75,11 @@ fn transform_path(out: &Path) -> PathBuf {
 }
 
 pub fn run(args: &RegisterArgs) -> Result<()> {
-    if let Some(model) = &args.model {
-        bail!(
-            "{}: reading shape models is not implemented yet (the model file format lands with \
-             the PCA issue)",
-            model.display()
-        );
-    }
     let template = cranio::io::read_mesh(&args.template)?;
+    let shape_model = match &args.model {
+        Some(path) => Some(shape_model(path, template.vertex_count())?),
+        None => None,
+    };
     let target = cranio::io::read_mesh(&args.target)?;
     if template.is_point_cloud() {
         bail!("{}: the template has no triangles", args.template.display());
@@ -94,7 +118,16 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         nonrigid: if args.similarity_only {
             None
         } else {
-            RegisterOptions::default().nonrigid
+            RegisterOptions::default()
+                .nonrigid
+                .map(|n| NonrigidOptions {
+                    affine_iterations: if args.no_affine {
+                        0
+                    } else {
+                        n.affine_iterations
+                    },
+                    ..n
+                })
         },
         ..Default::default()
     };
@@ -106,6 +139,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
             Stage::Alignment => "alignment".to_owned(),
             Stage::Similarity => "similarity".to_owned(),
             Stage::Model => "model".to_owned(),
+            Stage::Affine => "affine".to_owned(),
             Stage::Nonrigid { stiffness, .. } => format!("nonrigid k={stiffness}"),
         };
         progress.set_message(format!(
@@ -119,7 +153,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         &template,
         &target,
         masked.then_some(mask.as_slice()),
-        None,
+        shape_model.as_ref(),
         &options,
         &mut on_state,
     )

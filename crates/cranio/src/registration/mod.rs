@@ -9,8 +9,10 @@
 //!    boundary and template masks ([`correspondence`]), weighted Umeyama per iteration;
 //! 3. optionally [`model_fit::fit_linear_model`]: similarity + Tikhonov-regularised PCA weights,
 //!    alternating (shared with the model fitting of §5.3);
-//! 4. [`nonrigid::nonrigid_deform`]: fit + bending energy (cotangent Laplacian of the
-//!    displacement) under a stiff-to-soft schedule, factored once per step.
+//! 4. [`nonrigid::nonrigid_deform`]: affine ICP iterations (a deviation from the paper, see
+//!    there), then fit + bending energy (cotangent Laplacian of the displacement) under a
+//!    stiff-to-soft schedule, factored once per step, with the landmark pairs (when the
+//!    alignment came from landmarks) steering the stiff steps.
 //!
 //! Frames (DESIGN.md): every energy is computed in the template frame after mapping the scan by
 //! the inverse of the current `target_from_template` similarity, so a scan in metres fits exactly
@@ -30,7 +32,9 @@ pub use align::{automatic_alignment, landmark_alignment, AlignmentResult, AutoAl
 pub use correspondence::{CorrespondenceOptions, Directions};
 pub use icp::{similarity_icp, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
-pub use nonrigid::{nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver};
+pub use nonrigid::{
+    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark,
+};
 pub use surface::{TargetSurface, TemplateSurface};
 
 use crate::mesh::TriMesh;
@@ -48,6 +52,8 @@ pub enum Stage {
     Similarity,
     /// PCA-model fit (similarity and weights alternating).
     Model,
+    /// Affine fit of the template before the nonrigid stiffness schedule.
+    Affine,
     /// Nonrigid deformation at stiffness step `step` with relative stiffness `stiffness`.
     Nonrigid { step: usize, stiffness: f64 },
 }
@@ -219,6 +225,17 @@ pub fn register(
     }
     let mut surface = TemplateSurface::new(template.clone(), is_excluded);
     let target = TargetSurface::new(target.clone());
+    // Landmarks also guide the nonrigid stage (placed on the rest template).
+    let landmarks = match &options.initial {
+        InitialAlignment::Landmarks {
+            template: lt,
+            target: ls,
+        } => {
+            let pairs: Vec<(DVec3, DVec3)> = lt.iter().copied().zip(ls.iter().copied()).collect();
+            SurfaceLandmark::on_template(&surface, &pairs)
+        }
+        _ => Vec::new(),
+    };
     let mut stages = Vec::new();
     let mut recorder = StageRecorder::default();
 
@@ -268,11 +285,33 @@ pub fn register(
     }
 
     if let Some(nonrigid) = &options.nonrigid {
+        // The affine iterations come first and are summarised as a stage of their own.
+        let mut affine = StageRecorder::default();
+        let mut affine_summary = None;
+        affine.start("affine");
         recorder.start("nonrigid");
-        let result = nonrigid_deform(&surface, &target, &similarity, nonrigid, &mut |s| {
-            recorder.record(s);
-            on_state(s)
-        })?;
+        let result = nonrigid_deform(
+            &surface,
+            &target,
+            &similarity,
+            &landmarks,
+            nonrigid,
+            &mut |s| {
+                if s.stage == Stage::Affine {
+                    affine.record(s);
+                } else {
+                    if affine_summary.is_none() && !affine.energies.is_empty() {
+                        affine_summary = Some(affine.finish());
+                    }
+                    recorder.record(s);
+                }
+                on_state(s)
+            },
+        )?;
+        if affine_summary.is_none() && !affine.energies.is_empty() {
+            affine_summary = Some(affine.finish());
+        }
+        stages.extend(affine_summary);
         stages.push(recorder.finish());
         surface.set_positions(result.positions);
     }

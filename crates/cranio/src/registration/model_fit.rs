@@ -33,6 +33,27 @@ pub struct LinearShapeModel {
 }
 
 impl LinearShapeModel {
+    /// The model of a vertex PCA (`d = 3·#V`, coordinates interleaved): `B_k = √λ_k u_k`, so
+    /// the weights are in standard deviations and every prior σ is 1.
+    pub fn from_pca(pca: &crate::pca::Pca) -> Self {
+        let to_points = |x: &[f64]| -> Vec<DVec3> {
+            x.chunks_exact(3)
+                .map(|c| DVec3::new(c[0], c[1], c[2]))
+                .collect()
+        };
+        Self {
+            mean: to_points(&pca.mean),
+            modes: (0..pca.modes())
+                .map(|k| {
+                    let sd = pca.variances[k].sqrt();
+                    let mode: Vec<f64> = pca.basis.col(k).iter().map(|b| b * sd).collect();
+                    to_points(&mode)
+                })
+                .collect(),
+            standard_deviations: vec![1.0; pca.modes()],
+        }
+    }
+
     /// `X(w) = X̄ + Σ w_k B_k`.
     ///
     /// # Panics

@@ -24,13 +24,33 @@
 //!   it is and moved by the bending term only — a proximal step whose fixed point is the minimiser
 //!   of the pruned energy).
 //!
-//! The schedule runs from stiff to soft (default `k = 20, 5, 1, 0.2`, 3 iterations each; a step
-//! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
-//! analysis, mostly on one thread, run beside the first correspondence search (skull, 69k v:
-//! 2.52 vs 2.69 s per registration in alternating runs of both versions). After each solve the template's BVH
-//! (for the scan → template queries) is refitted to the new positions
-//! ([`crate::spatial::Bvh::refit`]: same tree, recomputed boxes, exact answers) instead of being
-//! rebuilt.
+//! - Landmarks (when the registration starts from them, [`SurfaceLandmark`]): each adds
+//!   `λ_k ‖Σ_j b_j X_j − P‖²` with `λ_k` = [`NonrigidOptions::landmark_weight`] × the step's `k`,
+//!   distributed to the triangle's corners like a scan → template pair (added to `c_i` and
+//!   `T_i`), so landmarks steer the stiff steps and fade in the soft ones.
+//!
+//! **Deviation from the paper** (which goes from the similarity straight to the fine-scale
+//! deformation): before the schedule, up to [`NonrigidOptions::affine_iterations`] affine ICP
+//! iterations (point-to-plane, 12 unknowns, on 5000 samples per direction; beside the solver's
+//! assembly) take the template to `X = M X₀ + b`, and the bending is then measured from that
+//! affine shape. The cotangent Laplacian does not annihilate a stretch of a curved surface, so
+//! without it a subject's different proportions (the phantom's ±3.5 % per-axis scale, a long or
+//! short skull) are fought by the bending and the vertices slide instead. The schedule also
+//! starts stiffer (`k = 100`). On the phantom registration test (coarse template, landmark start;
+//! see `tests/registration.rs`) the vertex-to-truth RMS drops from 2.10 to 0.60 mm (skull) and
+//! from 3.45 to 1.23 mm (skin), the surface RMS from 0.30 to 0.12 mm and from 0.52 to 0.28 mm.
+//! On real scans without a truth it changes the surface distances little (registration bench:
+//! Bielefeld mean skull → Yahoo skull 1.626 / 6.838 → 1.518 / 6.869 mm), but on the bust
+//! (Lee Perry-Smith: head, neck and shoulders) the mean skin ends 2.07 mm from the scan instead
+//! of 1.76 mm: the affine fit also follows the neck into the shoulders. Set `affine_iterations`
+//! to 0 for such scans (`cranio register --no-affine`).
+//!
+//! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
+//! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
+//! analysis, mostly on one thread, run beside the affine iterations (or the first correspondence
+//! search when there are none). After each solve the template's BVH (for the scan → template
+//! queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]: same tree,
+//! recomputed boxes, exact answers) instead of being rebuilt.
 //!
 //! The numeric factorisations and solves run on one thread by default
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
@@ -73,12 +93,22 @@ pub struct NonrigidOptions {
     /// Threads of the factorisations and solves (see the module docs; the results do not
     /// depend on it).
     pub parallelism: Parallelism,
+    /// Fit coefficient of each landmark pair ([`SurfaceLandmark`]) relative to the step's
+    /// stiffness: a landmark weighs `landmark_weight · k` (a vertex with a full correspondence
+    /// weighs 1), so it guides the stiff steps, where the template slides as a whole, and fades in
+    /// the soft ones, where a single point must not dent the surface. 0 ignores landmarks.
+    pub landmark_weight: f64,
+    /// Affine ICP iterations before the stiffness schedule (0: none); see
+    /// [`nonrigid_deform`].
+    pub affine_iterations: usize,
+    /// Correspondence samples per direction of the affine iterations (12 unknowns).
+    pub affine_samples: usize,
 }
 
 impl Default for NonrigidOptions {
     fn default() -> Self {
         Self {
-            stiffness: vec![20.0, 5.0, 1.0, 0.2],
+            stiffness: vec![100.0, 20.0, 5.0, 1.0, 0.2],
             iterations_per_step: 3,
             min_confidence: 0.05,
             step_tolerance: 0.0,
@@ -90,6 +120,9 @@ impl Default for NonrigidOptions {
                 ..Default::default()
             },
             parallelism: Parallelism::Sequential,
+            landmark_weight: 1.0,
+            affine_iterations: 10,
+            affine_samples: 5_000,
         }
     }
 }
@@ -161,6 +194,19 @@ fn sparse_times_points(a: &SparseColMat<usize, f64>, x: &[DVec3]) -> Vec<DVec3> 
         }
     }
     out
+}
+
+/// `Aᵀ·Y` for `A` (CSC) and `Y` `#rows` points.
+fn transpose_times_points(a: &SparseColMat<usize, f64>, y: &[DVec3]) -> Vec<DVec3> {
+    (0..a.ncols())
+        .map(|j| {
+            let rows = a.symbolic().row_idx_of_col_raw(j);
+            rows.iter()
+                .zip(a.val_of_col(j))
+                .map(|(&i, &v)| v * y[i])
+                .sum()
+        })
+        .collect()
 }
 
 impl NonrigidSolver {
@@ -255,6 +301,19 @@ impl NonrigidSolver {
     /// The undeformed positions `X₀`.
     pub fn rest(&self) -> &[DVec3] {
         &self.rest
+    }
+
+    /// Measures the bending from `rest` (`#V`; e.g. the template after an affine fit) instead:
+    /// the energy becomes `k ‖A (X − rest)‖²` with the operator `A` of the original template.
+    ///
+    /// # Panics
+    /// If `rest` is not `#V` long.
+    #[track_caller]
+    pub fn set_rest(&mut self, rest: Vec<DVec3>) {
+        assert_eq!(rest.len(), self.rest.len(), "#V points expected");
+        let a_rest = sparse_times_points(&self.bending, &rest);
+        self.bending_rhs = to_mat(&transpose_times_points(&self.bending, &a_rest));
+        self.rest = rest;
     }
 
     /// Sets stiffness `k` and coefficients `c` (`#V`), and refactors numerically (the symbolic
@@ -390,6 +449,71 @@ fn vertex_offsets(
     (offsets, confidence)
 }
 
+/// A landmark pair of the nonrigid fit: a point of the template surface (a triangle and its
+/// barycentric coordinates, so it moves with the template) and where it belongs on the scan (scan
+/// frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceLandmark {
+    pub triangle: u32,
+    pub barycentric: [f64; 3],
+    pub target: DVec3,
+}
+
+impl SurfaceLandmark {
+    /// Pairs each template-frame landmark with its scan-frame counterpart, placing it at the
+    /// closest point of `template` (its rest shape).
+    pub fn on_template(template: &TemplateSurface, pairs: &[(DVec3, DVec3)]) -> Vec<Self> {
+        pairs
+            .iter()
+            .filter_map(|&(on_template, target)| {
+                let hit = template.bvh.closest_point(on_template)?;
+                Some(Self {
+                    triangle: hit.triangle,
+                    barycentric: hit.barycentric,
+                    target,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Per-vertex landmark coefficients `L_i = λ Σ_l b_li` and mean offsets `δᴸ_i` (template frame)
+/// at the current positions, for a landmark weight `λ`.
+fn landmark_offsets(
+    surface: &TemplateSurface,
+    landmarks: &[SurfaceLandmark],
+    template_from_target: &Similarity,
+    weight: f64,
+) -> (Vec<f64>, Vec<DVec3>) {
+    let n = surface.mesh.vertex_count();
+    let mut coefficient = vec![0.0; n];
+    let mut sum = vec![DVec3::ZERO; n];
+    if weight <= 0.0 {
+        return (coefficient, sum);
+    }
+    let x = &surface.mesh.positions;
+    for l in landmarks {
+        let face = surface.mesh.faces[l.triangle as usize];
+        let point = face
+            .iter()
+            .zip(&l.barycentric)
+            .map(|(&v, &b)| b * x[v as usize])
+            .sum::<DVec3>();
+        let offset = template_from_target.apply(l.target) - point;
+        for (&v, &b) in face.iter().zip(&l.barycentric) {
+            let w = weight * b.max(0.0);
+            coefficient[v as usize] += w;
+            sum[v as usize] += w * offset;
+        }
+    }
+    let offsets = sum
+        .iter()
+        .zip(&coefficient)
+        .map(|(s, &w)| if w > 0.0 { *s / w } else { DVec3::ZERO })
+        .collect();
+    (coefficient, offsets)
+}
+
 /// The outcome of [`nonrigid_deform`].
 #[derive(Clone, Debug)]
 pub struct NonrigidResult {
@@ -403,7 +527,9 @@ pub struct NonrigidResult {
 /// Deforms `template` (template frame; its positions are the rest shape `X₀`) towards `target`
 /// (scan frame, related by the fixed `target_from_template`). Reports one [`FitState`] per
 /// iteration with stage [`Stage::Nonrigid`] (`energy_start` / `energy`: the step's quadratic
-/// energy, per vertex, before and after the solve with fixed correspondences).
+/// energy, per vertex, before and after the solve with fixed correspondences). `landmarks` add
+/// the pairs `λ_k ‖Σ_j b_j X_j − P‖²` (`λ_k` = [`NonrigidOptions::landmark_weight`] × the step's
+/// stiffness), distributed to the triangle corners like the scan → template pairs.
 ///
 /// # Errors
 /// [`RegistrationError::NoCorrespondences`] or [`RegistrationError::Solve`].
@@ -411,14 +537,15 @@ pub fn nonrigid_deform(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
+    landmarks: &[SurfaceLandmark],
     options: &NonrigidOptions,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<NonrigidResult, RegistrationError> {
     let mut surface = template.clone();
     let n = surface.mesh.vertex_count();
-    let template_samples = strided_indices(n, options.correspondences.max_samples);
-    let scan_samples = target_samples(target, options.correspondences.max_samples);
     let correspondences = &options.correspondences;
+    let template_samples = strided_indices(n, correspondences.max_samples);
+    let scan_samples = target_samples(target, correspondences.max_samples);
     // One iteration's pruned pairs; the previous closest scan points (`hints`) bound the
     // template → scan searches.
     let pairs_of = |surface: &TemplateSurface, hints: &mut Vec<Option<DVec3>>| {
@@ -444,17 +571,29 @@ pub fn nonrigid_deform(
         pairs
     };
     let mut hints = Vec::new();
-    // The solver's assembly and symbolic analysis (mostly one thread) overlap the first
-    // correspondence search.
-    let (solver, first_pairs) = rayon::join(
+    // The solver's assembly and symbolic analysis (mostly one thread) overlap the affine
+    // iterations, or the first correspondence search when there are none.
+    let (solver, (affine_states, first_pairs)) = rayon::join(
         || NonrigidSolver::new(&template.mesh, options.parallelism),
-        || pairs_of(&surface, &mut hints),
+        || {
+            let states = affine_iterations(&mut surface, target, target_from_template, options);
+            let first = states.is_empty().then(|| pairs_of(&surface, &mut hints));
+            (states, first)
+        },
     );
     let mut solver = solver?;
-    let mut first_pairs = Some(first_pairs);
+    for state in &affine_states {
+        on_state(state);
+    }
+    if !affine_states.is_empty() {
+        solver.set_rest(surface.mesh.positions.clone());
+    }
+    let mut first_pairs = first_pairs;
     let mut rms = f64::NAN;
     let mut iteration = 0;
+    let template_from_target = target_from_template.inverse();
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
+        let landmark_weight = options.landmark_weight * stiffness;
         let mut coefficients: Option<Vec<f64>> = None;
         for inner in 0..options.iterations_per_step {
             let pairs = match first_pairs.take() {
@@ -468,20 +607,29 @@ pub fn nonrigid_deform(
                 });
             }
             let (offsets, confidence) = vertex_offsets(&surface, &pairs);
+            let (landmark_coefficients, landmark_offsets) =
+                landmark_offsets(&surface, landmarks, &template_from_target, landmark_weight);
             let c = match &coefficients {
                 Some(c) => c,
                 None => {
                     let c: Vec<f64> = confidence
                         .iter()
-                        .map(|w| w.max(options.min_confidence))
+                        .zip(&landmark_coefficients)
+                        .map(|(w, l)| w.max(options.min_confidence) + l)
                         .collect();
                     solver.set_weights(stiffness, &c)?;
                     coefficients.insert(c)
                 }
             };
+            // Fit weight `min(W_i, c_i − L_i)` on `δ_i`, `L_i` on `δᴸ_i`, the rest of `c_i` on
+            // the current position (the proximal term).
             let current = &surface.mesh.positions;
             let targets: Vec<DVec3> = (0..n)
-                .map(|i| current[i] + (confidence[i] / c[i]).min(1.0) * offsets[i])
+                .map(|i| {
+                    let l = landmark_coefficients[i];
+                    let fit = confidence[i].min(c[i] - l).max(0.0);
+                    current[i] + (fit * offsets[i] + l * landmark_offsets[i]) / c[i]
+                })
                 .collect();
             let (positions, energy_start, energy) = solver.solve(current, &targets)?;
             surface.set_positions(positions);
@@ -508,6 +656,188 @@ pub fn nonrigid_deform(
         rms,
         factorizations: solver.factorizations,
     })
+}
+
+/// The affine iterations of [`nonrigid_deform`]: `X = M X₀ + b` with `(M, b)` the weighted
+/// point-to-plane least-squares fit ([`affine_fit`]) of the template points (as affine images of
+/// their rest positions) to their scan points, re-paired each iteration on
+/// [`NonrigidOptions::affine_samples`] samples per direction. Stops after
+/// [`NonrigidOptions::affine_iterations`], once an iteration lowers the energy of its pairs by
+/// less than 10⁻³ of it, or before a fit that is degenerate or would stretch the template by more
+/// than 2 or less than ½ in some direction (a partial scan can leave a direction unconstrained).
+/// Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
+/// `energy`: the weighted mean point-to-plane energy of its pairs, `rms` its square root); the
+/// positions of `surface` are updated.
+fn affine_iterations(
+    surface: &mut TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    options: &NonrigidOptions,
+) -> Vec<FitState> {
+    let n = surface.mesh.vertex_count();
+    let count = options
+        .affine_samples
+        .min(options.correspondences.max_samples);
+    let template_samples = strided_indices(n, count);
+    let scan_samples = target_samples(target, count);
+    let rest = surface.mesh.positions.clone();
+    let mut states = Vec::new();
+    for iteration in 0..options.affine_iterations {
+        let pairs = super::correspondence::find_correspondences(
+            surface,
+            target,
+            target_from_template,
+            &template_samples,
+            &scan_samples,
+            &options.correspondences,
+        );
+        let mut points = Vec::with_capacity(pairs.len());
+        for p in &pairs.forward {
+            let v = p.vertex as usize;
+            points.push(AffinePair {
+                rest: rest[v],
+                current: surface.mesh.positions[v],
+                target: p.target,
+                normal: surface.vertex_normals[v],
+                weight: 1.0,
+            });
+        }
+        for p in &pairs.backward {
+            let f = surface.mesh.faces[p.triangle as usize];
+            points.push(AffinePair {
+                rest: (0..3).map(|k| p.barycentric[k] * rest[f[k] as usize]).sum(),
+                current: p.template,
+                target: p.target,
+                normal: surface.face_normals[p.triangle as usize],
+                weight: p.weight,
+            });
+        }
+        let Some((m, b)) = affine_fit(&points) else {
+            break;
+        };
+        let total: f64 = points.iter().map(|q| q.weight).sum();
+        let energy_of = |x: &dyn Fn(&AffinePair) -> DVec3| {
+            points
+                .iter()
+                .map(|q| q.weight * q.metric_squared(x(q) - q.target))
+                .sum::<f64>()
+                / total
+        };
+        let energy_start = energy_of(&|q| q.current);
+        let energy = energy_of(&|q| m * q.rest + b);
+        if energy.is_nan() || energy > energy_start {
+            break;
+        }
+        surface.set_positions(rest.iter().map(|&x0| m * x0 + b).collect());
+        states.push(FitState {
+            stage: Stage::Affine,
+            iteration,
+            energy_start,
+            energy,
+            rms: energy.sqrt(),
+            correspondences: pairs.len(),
+            target_from_template: *target_from_template,
+        });
+        if energy_start - energy <= 1e-3 * energy_start {
+            break;
+        }
+    }
+    states
+}
+
+/// Tangential weight `μ` of the affine fit's point-to-plane metric `n nᵀ + μ (I − n nᵀ)`.
+const AFFINE_TANGENTIAL_WEIGHT: f64 = 0.1;
+
+/// One pair of the affine fit: a template point (its rest position, its current position and
+/// normal) and its scan point (template frame).
+struct AffinePair {
+    rest: DVec3,
+    current: DVec3,
+    target: DVec3,
+    normal: DVec3,
+    weight: f64,
+}
+
+impl AffinePair {
+    /// `rᵀ (n nᵀ + μ (I − n nᵀ)) r`.
+    fn metric_squared(&self, r: DVec3) -> f64 {
+        let normal = r.dot(self.normal);
+        AFFINE_TANGENTIAL_WEIGHT * r.length_squared()
+            + (1.0 - AFFINE_TANGENTIAL_WEIGHT) * normal * normal
+    }
+}
+
+/// The affine map `x ↦ M x + b` minimising `Σ w (M x₀ + b − y)ᵀ Q (M x₀ + b − y)` with the
+/// point-to-plane metric `Q` of each pair ([`AffinePair::metric_squared`]; linear least squares
+/// in the 12 entries, solved in coordinates centred on the rest points); `None` when the system
+/// is singular (too few or coplanar points) or `M` is reflecting or stretches outside `[½, 2]`.
+fn affine_fit(points: &[AffinePair]) -> Option<(glam::DMat3, DVec3)> {
+    use faer::linalg::solvers::Solve;
+    let total: f64 = points.iter().map(|q| q.weight).sum();
+    if points.len() < 12 || total.is_nan() || total <= 0.0 {
+        return None;
+    }
+    let centre = points.iter().map(|q| q.weight * q.rest).sum::<DVec3>() / total;
+    let mu = AFFINE_TANGENTIAL_WEIGHT;
+    let mut normal = faer::Mat::<f64>::zeros(12, 12);
+    let mut rhs = faer::Mat::<f64>::zeros(12, 1);
+    for q in points {
+        let d = q.rest - centre;
+        let n = q.normal;
+        // Residual component k is row k of J θ − y, J (3×12): d in columns 3k..3k+3, 1 in 9+k.
+        let mut j = [[0.0; 12]; 3];
+        for k in 0..3 {
+            for c in 0..3 {
+                j[k][3 * k + c] = d[c];
+            }
+            j[k][9 + k] = 1.0;
+        }
+        // Q J and Q y.
+        let mut qj = [[0.0; 12]; 3];
+        for (k, row) in qj.iter_mut().enumerate() {
+            for (l, jl) in j.iter().enumerate() {
+                let qkl = (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 };
+                for a in 0..12 {
+                    row[a] += qkl * jl[a];
+                }
+            }
+        }
+        let qy: Vec<f64> = (0..3)
+            .map(|k| {
+                (0..3)
+                    .map(|l| {
+                        ((1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 }) * q.target[l]
+                    })
+                    .sum()
+            })
+            .collect();
+        for k in 0..3 {
+            for a in 0..12 {
+                if j[k][a] == 0.0 {
+                    continue;
+                }
+                rhs[(a, 0)] += q.weight * j[k][a] * qy[k];
+                for b in 0..12 {
+                    normal[(a, b)] += q.weight * j[k][a] * qj[k][b];
+                }
+            }
+        }
+    }
+    let theta = normal.llt(faer::Side::Lower).ok()?.solve(&rhs);
+    let t = |i: usize| theta[(i, 0)];
+    let m = glam::DMat3::from_cols(
+        DVec3::new(t(0), t(3), t(6)),
+        DVec3::new(t(1), t(4), t(7)),
+        DVec3::new(t(2), t(5), t(8)),
+    );
+    let c = DVec3::new(t(9), t(10), t(11));
+    // Singular values of M from the eigenvalues of MᵀM.
+    let (eigenvalues, _) = super::align::symmetric_eigen((m.transpose() * m).to_cols_array_2d());
+    let is_plausible = m.determinant() > 0.0
+        && eigenvalues
+            .iter()
+            .all(|&e| e.is_finite() && (0.25..=4.0).contains(&e));
+    is_plausible.then(|| (m, c - m * centre))
 }
 
 /// RMS of fixed pairs at the surface's current positions.

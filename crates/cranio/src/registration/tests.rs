@@ -31,3 +31,154 @@ fn moments_recover_random_principal_axes() {
         assert!((radius - expected).abs() < 1e-9, "{radius} vs {expected}");
     }
 }
+
+/// A bumpy sphere (radius ≈ 50 mm, no symmetry an affine map could exploit).
+fn bumpy_sphere(subdivisions: u32) -> crate::mesh::TriMesh {
+    crate::shapes::icosphere(DVec3::ZERO, 50.0, subdivisions).map_positions(|p| {
+        let u = p / 50.0;
+        p * (1.0 + 0.08 * (3.0 * u.x + 1.0).sin() * (2.0 * u.y).cos() + 0.05 * (4.0 * u.z).sin())
+    })
+}
+
+fn nonrigid_options(stiffness: Vec<f64>, affine_iterations: usize) -> super::NonrigidOptions {
+    super::NonrigidOptions {
+        stiffness,
+        affine_iterations,
+        ..Default::default()
+    }
+}
+
+/// The affine iterations alone (no stiffness step) take the template onto an anisotropically
+/// scaled and sheared copy of itself, seen through a similarity of scale 1/16, each iteration
+/// lowering its energy: the pairs end within 0.05 mm RMS, the vertices within 0.5 mm RMS of
+/// their images (from 6 mm; closest-point pairs cannot see the last slide along the smooth
+/// bumps).
+#[test]
+fn affine_iterations_recover_an_affine_deformation() {
+    use super::{nonrigid_deform, Stage, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template = bumpy_sphere(4);
+    let m = DMat3::from_cols(
+        DVec3::new(1.12, 0.04, 0.0),
+        DVec3::new(0.0, 0.91, -0.03),
+        DVec3::new(0.02, 0.0, 1.05),
+    );
+    let b = DVec3::new(2.0, -1.5, 3.0);
+    let pose = Similarity {
+        scale: 1.0 / 16.0,
+        rotation: DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 3.0).normalize(), 0.7),
+        translation: DVec3::new(4.0, 5.0, -6.0),
+    };
+    let truth: Vec<DVec3> = template.positions.iter().map(|&p| m * p + b).collect();
+    let scan = template.map_positions(|p| pose.apply(m * p + b));
+    let mut states = Vec::new();
+    let result = nonrigid_deform(
+        &TemplateSurface::new(template.clone(), None),
+        &TargetSurface::new(scan),
+        &pose,
+        &[],
+        &nonrigid_options(Vec::new(), 30),
+        &mut |s| states.push(*s),
+    )
+    .unwrap();
+    assert!(!states.is_empty() && states.iter().all(|s| s.stage == Stage::Affine));
+    for s in &states {
+        assert!(s.energy <= s.energy_start, "{s:?}");
+    }
+    let rms = |x: &[DVec3]| {
+        (x.iter()
+            .zip(&truth)
+            .map(|(p, t)| p.distance_squared(*t))
+            .sum::<f64>()
+            / truth.len() as f64)
+            .sqrt()
+    };
+    let last = states.last().unwrap();
+    assert!(last.rms < 0.05, "pair RMS {} mm", last.rms);
+    let (initial, fitted) = (rms(&template.positions), rms(&result.positions));
+    assert!(
+        initial > 5.0 && fitted < 0.5,
+        "vertex RMS {initial} → {fitted} mm"
+    );
+    // Without the affine iterations the same schedule-free call leaves the template as it was.
+    let unchanged = nonrigid_deform(
+        &TemplateSurface::new(template.clone(), None),
+        &TargetSurface::new(template.map_positions(|p| pose.apply(m * p + b))),
+        &pose,
+        &[],
+        &nonrigid_options(Vec::new(), 0),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(unchanged.positions, template.positions);
+}
+
+/// A flat template (coplanar rest points: the affine fit is singular) skips the affine
+/// iterations and still registers by the stiffness schedule.
+#[test]
+fn a_flat_template_skips_the_affine_fit() {
+    use super::{nonrigid_deform, Stage, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template = crate::shapes::grid(12, 12, 2.0);
+    let scan = template.map_positions(|p| p + DVec3::new(0.0, 0.0, 0.5));
+    let mut states = Vec::new();
+    let result = nonrigid_deform(
+        &TemplateSurface::new(template.clone(), None),
+        &TargetSurface::new(scan),
+        &Similarity::identity(),
+        &[],
+        &nonrigid_options(vec![1.0, 0.2], 10),
+        &mut |s| states.push(*s),
+    )
+    .unwrap();
+    assert!(states.iter().all(|s| s.stage != Stage::Affine));
+    assert!(result.rms < 0.1, "{}", result.rms);
+}
+
+/// Landmark pairs pull their template points: a landmark placed 3 mm along the surface from
+/// where the template point is (the scan is the template itself, so the surface alone gives no
+/// reason to move) ends closer with a larger landmark weight, and not at all without one.
+#[test]
+fn landmarks_pull_their_template_points_along_the_surface() {
+    use super::{nonrigid_deform, SurfaceLandmark, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template = bumpy_sphere(3);
+    let surface = TemplateSurface::new(template.clone(), None);
+    let target = TargetSurface::new(template.clone());
+    let normals = template.vertex_normals();
+    let ids = [0usize, 97, 311, 500];
+    let pairs: Vec<(DVec3, DVec3)> = ids
+        .iter()
+        .map(|&i| {
+            let p = template.positions[i];
+            let tangent = normals[i].any_orthonormal_vector();
+            (p, p + 3.0 * tangent)
+        })
+        .collect();
+    let landmarks = SurfaceLandmark::on_template(&surface, &pairs);
+    assert_eq!(landmarks.len(), ids.len());
+    let distance = |weight: f64| {
+        let options = super::NonrigidOptions {
+            landmark_weight: weight,
+            affine_iterations: 0,
+            ..Default::default()
+        };
+        let r = nonrigid_deform(
+            &surface,
+            &target,
+            &Similarity::identity(),
+            &landmarks,
+            &options,
+            &mut |_| {},
+        )
+        .unwrap();
+        ids.iter()
+            .zip(&pairs)
+            .map(|(&i, (_, t))| r.positions[i].distance(*t))
+            .sum::<f64>()
+            / ids.len() as f64
+    };
+    let (none, some, strong) = (distance(0.0), distance(1.0), distance(10.0));
+    assert!((none - 3.0).abs() < 0.05, "without landmarks: {none} mm");
+    assert!(some < none && strong < some, "{none} {some} {strong}");
+}

@@ -194,23 +194,7 @@ impl<'a> Generator<'a> {
                 "PCA dimensions do not match the template".into(),
             ));
         }
-        let head_model = LinearShapeModel {
-            mean: to_points(&pca_head.mean),
-            modes: (0..pca_head.modes())
-                .map(|k| {
-                    let sd = pca_head.variances[k].sqrt();
-                    to_points(
-                        &pca_head
-                            .basis
-                            .col(k)
-                            .iter()
-                            .map(|b| b * sd)
-                            .collect::<Vec<_>>(),
-                    )
-                })
-                .collect(),
-            standard_deviations: vec![1.0; pca_head.modes()],
-        };
+        let head_model = LinearShapeModel::from_pca(pca_head);
         let mut head_template = template.skin.clone();
         head_template.positions = head_model.mean.clone();
         head_template.colors = None;
