@@ -477,11 +477,11 @@ fn phantom_template_registers_to_a_phantom_subject() {
 /// bone beneath, no nose, lips or ears). With the true radii (the minimum distance to the skin)
 /// the offset itself is 1.3–1.6 mm RMS from the true skin on the kept vertices — the cheeks over
 /// the mouth, under the chin, the back of the head — but 0.33–0.49 mm on the face region.
-/// Subjects 0–5 (seed 1): RMS to the offset 0.35–0.45 mm on the kept vertices (0.59 mm for
-/// subject 5), 0.10 mm on the face region (0.31 for subject 5); to the true skin 0.73–1.35 mm on
-/// the kept vertices, 0.31–0.52 mm on the face region. Issue targets: to the offset ≤ 0.4 mm, to
-/// the true skin on the face ≤ 1 mm (asserted on the face region; the kept-vertex figures are
-/// printed and bounded to catch a failed fit).
+/// Subjects 0, 1, 2 (seed 1; these three are run): RMS to the offset 0.450 / 0.357 / 0.370 mm on
+/// the kept vertices (subject 5: 0.501 mm), 0.116 / 0.094 / 0.095 mm on the face region (subject
+/// 5: 0.174 mm); to the true skin 0.68–1.31 mm on the kept vertices, 0.39–0.48 mm on the face
+/// region. Issue targets: to the offset ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (asserted
+/// on the face region; the kept-vertex figures are printed and bounded to catch a failed fit).
 #[test]
 fn head_template_fits_the_fstt_offset_of_a_phantom_skull() {
     use cranio::eval::{surface_distances, DistanceStats};

@@ -43,7 +43,9 @@
 //! Bielefeld mean skull → Yahoo skull 1.626 / 6.838 → 1.518 / 6.869 mm), but on the bust
 //! (Lee Perry-Smith: head, neck and shoulders) the mean skin ends 2.07 mm from the scan instead
 //! of 1.76 mm: the affine fit also follows the neck into the shoulders. Set `affine_iterations`
-//! to 0 for such scans (`cranio register --no-affine`).
+//! to 0 for such scans (`cranio register --no-affine`). Cost, same bench run (a 2-core machine
+//! about 1.7× slower than the one of the timings below): skull 5.08 s vs 4.45 s for the previous
+//! default, skin 1.25 vs 1.26 s (the extra step's factorisation is small there).
 //!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
 //! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
@@ -132,14 +134,17 @@ impl NonrigidOptions {
     /// offset cannot represent masked out: template → scan pairs up to 10 mm are kept (vertices
     /// beside the masks start far from the offset and would otherwise never be pulled; scan →
     /// template pairs keep the default 1 mm floor, so offset points in cavities do not pull the
-    /// template), and a fifth, softer step (`k = 0.05`) lets the fit follow the smooth offset.
-    /// On a phantom subject (true radii; nose, lips, eyes, ears masked) this lowers the RMS to the
-    /// offset from 1.08 mm to 0.45 mm, at 0.73 mm (was 0.69 mm) to the true skin; on the face
-    /// region an offset can represent ([`crate::fstt::face_region`]) 0.11 mm and 0.31 mm.
+    /// template), and a sixth, softer step (`k = 0.05`) lets the fit follow the smooth offset.
+    /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears masked;
+    /// `tests/registration.rs`) the RMS to the offset is 0.450 / 0.357 / 0.370 / 0.501 mm on the
+    /// kept vertices, 0.116 / 0.094 / 0.095 / 0.174 mm on the face region an offset can represent
+    /// ([`crate::fstt::face_region`]), and to the true skin 0.387 / 0.479 / 0.424 / 0.383 mm there.
+    /// Before the affine iterations and the `k = 100` step: 0.446 / 0.352 / 0.385 / 0.590 mm,
+    /// 0.112 / 0.096 / 0.100 / 0.307 mm and 0.308 / 0.486 / 0.523 / 0.453 mm.
     pub fn offset_fit() -> Self {
         let default = Self::default();
         Self {
-            stiffness: vec![20.0, 5.0, 1.0, 0.2, 0.05],
+            stiffness: default.stiffness.iter().copied().chain([0.05]).collect(),
             correspondences: CorrespondenceOptions {
                 forward_min_distance: Some(10.0),
                 ..default.correspondences
