@@ -43,9 +43,9 @@
 //! Bielefeld mean skull → Yahoo skull 1.626 / 6.838 → 1.518 / 6.869 mm), but on the bust
 //! (Lee Perry-Smith: head, neck and shoulders) the mean skin ends 2.07 mm from the scan instead
 //! of 1.76 mm: the affine fit also follows the neck into the shoulders. Set `affine_iterations`
-//! to 0 for such scans (`cranio register --no-affine`). Cost, same bench run (a 2-core machine
-//! about 1.7× slower than the one of the timings below): skull 5.08 s vs 4.45 s for the previous
-//! default, skin 1.25 vs 1.26 s (the extra step's factorisation is small there).
+//! to 0 for such scans (`cranio register --no-affine`). Cost, same bench run (on a slower
+//! machine than the timings below): skull 5.08 s vs 4.45 s for the previous default, skin 1.25
+//! vs 1.26 s.
 //!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
 //! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
