@@ -188,13 +188,12 @@ fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
             "{auto_surface} vs {lm_surface}"
         );
         // Known miss (the issue asks ≤ 1 mm vertex correspondence): from the automatic start
-        // the similarity ICP settles 2–7° away from the landmark-started one, at a higher
-        // residual (a local minimum or slow convergence along the weakly constrained rotation;
-        // 150 instead of 20 iterations only reduced 6.8° to 5.1°), and the nonrigid stage keeps
-        // that rotation, so
-        // vertices slide (full pipeline: ≈ 9.0 and 10.1 mm on these seeds against 1.2 and 1.8 mm
-        // from landmarks). Bounded so that a wrong hypothesis (≥ 90°) fails.
-        assert!(angle < 8.0, "rotation {angle}° from the landmark fit");
+        // the point-to-plane similarity ICP settles 4.0° and 2.7° away from the point-to-point
+        // one started at the landmarks (7.1° with point-to-point from both starts), near the
+        // minimum of the ICP energy, which the subject's deformation moves away from its true
+        // pose (similarity only: 5.5 and 4.8 mm against 1.3 and 2.0 mm from landmarks).
+        // Bounded so that a regression or a wrong hypothesis (≥ 90°) fails.
+        assert!(angle < 5.0, "rotation {angle}° from the landmark fit");
         // The transform carries the scan's units.
         let s = automatic.target_from_template.scale;
         assert!((s / scale - 1.0).abs() < 0.05, "scale {s} for {scale}");
@@ -230,7 +229,7 @@ fn a_scan_in_metres_gets_the_same_fit_as_in_millimetres() {
 }
 
 #[test]
-#[ignore = "known failure: the part hypotheses find the surface (RMS 0.10 mm) but the vertices slide (correspondence RMS 5.6 mm)"]
+#[ignore = "known failure: the part hypotheses find the surface (RMS 0.085 mm) but the vertices slide (correspondence RMS 1.55 mm, target 1 mm)"]
 fn front_only_scan_registers_automatically() {
     let mut rng = Rng::new(6);
     let template_shape = StarShape::template();

@@ -1,16 +1,37 @@
 //! Similarity ICP (§3): alternate bidirectional closest-point correspondences and a weighted
-//! Umeyama fit, every residual measured in the template frame.
+//! similarity fit, every residual measured in the template frame.
 //!
 //! Each iteration maps the scan into the template frame by the inverse of the current
 //! `target_from_template = S`, finds pairs `(x_i, y_i)` (template point, mapped scan point), and
-//! fits the similarity `Γ` minimising `Σ w_i ‖Γ y_i − x_i‖²` (scan → template, so the energy is in
-//! template millimetres whatever the scan's units); then `S ← S ∘ Γ⁻¹`.
+//! fits the similarity `Γ` minimising `Σ w_i (Γ y_i − x_i)ᵀ Q_i (Γ y_i − x_i)` (scan → template, so
+//! the energy is in template millimetres whatever the scan's units); then `S ← S ∘ Γ⁻¹`.
+//!
+//! `Q_i = n_i n_iᵀ + μ (I − n_i n_iᵀ)` with `n_i` the template normal at `x_i` and `μ` =
+//! [`IcpOptions::tangential_weight`]. With `μ = 1` this is the point-to-point fit of the paper,
+//! solved exactly (weighted Umeyama). Below 1 (mostly point-to-plane; a deviation from the paper)
+//! it is solved by one Gauss–Newton step per iteration in the rotation vector, translation and
+//! log-scale about the pairs' centroid, halved until the energy of the iteration's pairs does not
+//! rise. Closest-point pairs have no tangential offset, so point-to-point ICP slides along a smooth
+//! surface only as fast as the pairs re-form; the point-to-plane step reaches the minimum of the
+//! energy at once.
+//!
+//! That minimum is not the subject's true pose when the subject differs from the template, and
+//! the slow point-to-point ICP stays near where it starts. So [`super::register`] uses
+//! point-to-point after a landmark or given start (which it trusts) and point-to-plane (`μ` =
+//! [`AUTOMATIC_TANGENTIAL_WEIGHT`]) after the automatic alignment, whose start is only one of 24
+//! orientation hypotheses. On the bumpy-sphere scans of `tests/registration.rs` (similarity
+//! only) this takes the automatic result from 7.1° / 7.1° to 4.0° / 2.7° from the
+//! landmark-started fit (vertex-to-truth RMS 9.4 / 10.3 → 5.5 / 4.8 mm), and the front-only
+//! scan's vertex-to-truth RMS after the whole registration from 3.6 to 1.6 mm.
 
 use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
 use crate::procrustes::{self, ProcrustesOptions, Similarity, TransformKind};
-use glam::DVec3;
+use glam::{DMat3, DVec3};
+
+/// `μ` of the similarity ICP when none is set (module docs).
+pub const AUTOMATIC_TANGENTIAL_WEIGHT: f64 = 0.1;
 
 /// Options of [`similarity_icp`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -20,6 +41,10 @@ pub struct IcpOptions {
     pub relative_tolerance: f64,
     /// Similarity (default) or rigid.
     pub kind: TransformKind,
+    /// `μ` of the metric (see the module docs): 1 point-to-point (Umeyama), below 1 mostly
+    /// point-to-plane. `None`: [`AUTOMATIC_TANGENTIAL_WEIGHT`], except that [`super::register`]
+    /// keeps point-to-point after landmarks or a given pose (see the module docs).
+    pub tangential_weight: Option<f64>,
     pub correspondences: CorrespondenceOptions,
 }
 
@@ -29,6 +54,7 @@ impl Default for IcpOptions {
             iterations: 40,
             relative_tolerance: 1e-4,
             kind: TransformKind::Similarity,
+            tangential_weight: None,
             correspondences: CorrespondenceOptions {
                 max_samples: 20_000,
                 ..Default::default()
@@ -89,12 +115,32 @@ pub fn similarity_icp(
             });
         }
         let (x, y, w) = pairs.point_pairs(template);
-        let gamma = procrustes::fit(&y, &x, Some(&w), &procrustes_options)
-            .map_err(RegistrationError::Procrustes)?;
-        let energy_start = weighted_mean_squared(&y, &x, &w, &Similarity::identity());
-        let energy = weighted_mean_squared(&y, &x, &w, &gamma);
+        let mu = options
+            .tangential_weight
+            .unwrap_or(AUTOMATIC_TANGENTIAL_WEIGHT);
+        let (gamma, energy_start, energy) = if mu < 1.0 {
+            let normals = pair_normals(&pairs, template);
+            let metric = Metric {
+                x: &x,
+                y: &y,
+                w: &w,
+                normals: &normals,
+                mu,
+            };
+            metric.step(options.kind)
+        } else {
+            let gamma = procrustes::fit(&y, &x, Some(&w), &procrustes_options)
+                .map_err(RegistrationError::Procrustes)?;
+            let energy_start = weighted_mean_squared(&y, &x, &w, &Similarity::identity());
+            (
+                gamma,
+                energy_start,
+                weighted_mean_squared(&y, &x, &w, &gamma),
+            )
+        };
+        let rms_after = weighted_mean_squared(&y, &x, &w, &gamma).sqrt();
         similarity = similarity.compose(&gamma.inverse());
-        rms = energy.sqrt();
+        rms = rms_after;
         iterations = iteration + 1;
         on_state(&FitState {
             stage: Stage::Similarity,
@@ -115,6 +161,131 @@ pub fn similarity_icp(
         rms,
         iterations,
     })
+}
+
+/// The template normal of each pair of [`super::correspondence::Correspondences::point_pairs`]
+/// (in its order): the vertex normal of a template → scan pair, the face normal of a scan →
+/// template pair.
+fn pair_normals(
+    pairs: &super::correspondence::Correspondences,
+    template: &TemplateSurface,
+) -> Vec<DVec3> {
+    pairs
+        .forward
+        .iter()
+        .map(|p| template.vertex_normals[p.vertex as usize])
+        .chain(
+            pairs
+                .backward
+                .iter()
+                .map(|p| template.face_normals[p.triangle as usize]),
+        )
+        .collect()
+}
+
+/// The energy `Σ w (Γ y − x)ᵀ Q (Γ y − x) / Σ w` of one iteration's pairs (module docs).
+struct Metric<'a> {
+    x: &'a [DVec3],
+    y: &'a [DVec3],
+    w: &'a [f64],
+    normals: &'a [DVec3],
+    mu: f64,
+}
+
+impl Metric<'_> {
+    fn squared(&self, n: DVec3, r: DVec3) -> f64 {
+        let along = r.dot(n);
+        self.mu * r.length_squared() + (1.0 - self.mu) * along * along
+    }
+
+    fn energy(&self, gamma: &Similarity) -> f64 {
+        let mut sum = 0.0;
+        let mut total = 0.0;
+        for i in 0..self.x.len() {
+            sum += self.w[i] * self.squared(self.normals[i], gamma.apply(self.y[i]) - self.x[i]);
+            total += self.w[i];
+        }
+        sum / total.max(f64::MIN_POSITIVE)
+    }
+
+    /// One damped Gauss–Newton step from the identity: `(Γ, energy before, energy after)`, with
+    /// `Γ` the identity when no step lowers the energy.
+    fn step(&self, kind: TransformKind) -> (Similarity, f64, f64) {
+        use faer::linalg::solvers::Solve;
+        let start = self.energy(&Similarity::identity());
+        let total: f64 = self.w.iter().sum();
+        let centre = self
+            .y
+            .iter()
+            .zip(self.w)
+            .map(|(y, w)| *w * *y)
+            .sum::<DVec3>()
+            / total.max(f64::MIN_POSITIVE);
+        // Unknowns: rotation vector ω (3), translation t (3), log-scale σ (1, similarity only);
+        // Γ y ≈ y + ω × d + t + σ d with d = y − centre.
+        let unknowns = if kind == TransformKind::Similarity {
+            7
+        } else {
+            6
+        };
+        let mut normal = faer::Mat::<f64>::zeros(unknowns, unknowns);
+        let mut rhs = faer::Mat::<f64>::zeros(unknowns, 1);
+        for i in 0..self.x.len() {
+            let d = self.y[i] - centre;
+            let n = self.normals[i];
+            let r = self.y[i] - self.x[i];
+            // Columns of the 3 × unknowns Jacobian.
+            let mut columns = [DVec3::ZERO; 7];
+            for (k, axis) in DVec3::AXES.iter().enumerate() {
+                columns[k] = axis.cross(d);
+                columns[3 + k] = *axis;
+            }
+            columns[6] = d;
+            // Q v = μ v + (1 − μ)(n·v) n.
+            let q = |v: DVec3| self.mu * v + (1.0 - self.mu) * v.dot(n) * n;
+            let qr = q(r);
+            for a in 0..unknowns {
+                let qa = q(columns[a]);
+                rhs[(a, 0)] -= self.w[i] * columns[a].dot(qr);
+                for b in 0..=a {
+                    normal[(a, b)] += self.w[i] * qa.dot(columns[b]);
+                }
+            }
+        }
+        for a in 0..unknowns {
+            for b in 0..a {
+                normal[(b, a)] = normal[(a, b)];
+            }
+        }
+        let Ok(llt) = normal.llt(faer::Side::Lower) else {
+            return (Similarity::identity(), start, start);
+        };
+        let delta = llt.solve(&rhs);
+        let mut fraction = 1.0;
+        for _ in 0..8 {
+            let at = |k: usize| fraction * delta[(k, 0)];
+            let omega = DVec3::new(at(0), at(1), at(2));
+            let t = DVec3::new(at(3), at(4), at(5));
+            let scale = if unknowns == 7 { at(6).exp() } else { 1.0 };
+            let rotation = if omega.length() > 0.0 {
+                DMat3::from_axis_angle(omega.normalize(), omega.length())
+            } else {
+                DMat3::IDENTITY
+            };
+            // Γ y = centre + scale R (y − centre) + t.
+            let gamma = Similarity {
+                scale,
+                rotation,
+                translation: centre + t - scale * (rotation * centre),
+            };
+            let energy = self.energy(&gamma);
+            if energy <= start {
+                return (gamma, start, energy);
+            }
+            fraction *= 0.5;
+        }
+        (Similarity::identity(), start, start)
+    }
 }
 
 /// `Σ w_i ‖Γ y_i − x_i‖² / Σ w_i`.

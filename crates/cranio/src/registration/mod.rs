@@ -257,7 +257,11 @@ pub fn register(
     };
 
     recorder.start("similarity");
-    let icp = similarity_icp(&surface, &target, initial, &options.icp, &mut |s| {
+    let mut icp_options = options.icp;
+    if icp_options.tangential_weight.is_none() && options.initial != InitialAlignment::Automatic {
+        icp_options.tangential_weight = Some(1.0);
+    }
+    let icp = similarity_icp(&surface, &target, initial, &icp_options, &mut |s| {
         recorder.record(s);
         on_state(s)
     })?;
