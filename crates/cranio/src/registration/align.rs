@@ -18,7 +18,10 @@
 //! standard deviations along each scan axis (the template is a part of the scan), and at `f`
 //! times the ratio with the template's centroid shifted likewise along the template's axes (the
 //! scan is a part of the template). These 576 are screened by their score on a quarter of the
-//! coarse samples, without ICP; the best `part_hypotheses` join the coarse ICP.
+//! coarse samples, without ICP; the best `part_hypotheses` join the coarse ICP. With the
+//! point-to-plane similarity ICP ([`super::icp`]) the synthetic front-only scans of the alignment
+//! bench align without them as well (20/20 either way; 15/20 with them and 0/20 without when the
+//! ICP was point-to-point); they remain for busts (the Lee Perry-Smith test).
 //!
 //! The score is the RMS of the closest 85 % of the scan → template distances (template frame),
 //! plus template → scan (hits on the scan's boundary dropped, so the part of the template an open
