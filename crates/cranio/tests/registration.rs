@@ -188,10 +188,10 @@ fn automatic_alignment_matches_landmarks_on_random_poses_and_units() {
             "{auto_surface} vs {lm_surface}"
         );
         // Known miss (the issue asks ≤ 1 mm vertex correspondence): from the automatic start
-        // the point-to-plane similarity ICP settles 4.0° and 2.7° away from the point-to-point
-        // one started at the landmarks (7.1° with point-to-point from both starts), near the
+        // the point-to-plane similarity ICP settles 3.1° and 2.0° away from the point-to-point
+        // one started at the landmarks (7.1° with point-to-point from both starts), at the
         // minimum of the ICP energy, which the subject's deformation moves away from its true
-        // pose (similarity only: 5.5 and 4.8 mm against 1.3 and 2.0 mm from landmarks).
+        // pose (similarity only: 4.5 and 4.0 mm against 1.3 and 2.0 mm from landmarks).
         // Bounded so that a regression or a wrong hypothesis (≥ 90°) fails.
         assert!(angle < 5.0, "rotation {angle}° from the landmark fit");
         // The transform carries the scan's units.

@@ -20,9 +20,13 @@
 //! point-to-point after a landmark or given start (which it trusts) and point-to-plane (`μ` =
 //! [`AUTOMATIC_TANGENTIAL_WEIGHT`]) after the automatic alignment, whose start is only one of 24
 //! orientation hypotheses. On the bumpy-sphere scans of `tests/registration.rs` (similarity
-//! only) this takes the automatic result from 7.1° / 7.1° to 4.0° / 2.7° from the
-//! landmark-started fit (vertex-to-truth RMS 9.4 / 10.3 → 5.5 / 4.8 mm), and the front-only
-//! scan's vertex-to-truth RMS after the whole registration from 3.6 to 1.6 mm.
+//! only) this takes the automatic result from 7.1° / 7.1° to 3.1° / 2.0° from the
+//! landmark-started fit (vertex-to-truth RMS 9.4 / 10.3 → 4.5 / 4.0 mm), and the front-only
+//! scan's vertex-to-truth RMS after the whole registration from 3.6 to 1.5 mm. `μ` = 0.01: the
+//! tangential term resists sliding in every linearised step, so with `μ` = 0.1 a posed copy of a
+//! bumpy sphere was still 0.74 mm from its pose after 40 iterations (3.1° / 2.0° above were 4.0° /
+//! 2.7°); with 0.01 it is exact (test `point_to_plane_icp_reaches_the_pose_of_a_posed_copy`;
+//! point-to-point: 3.35 mm).
 
 use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
@@ -31,7 +35,7 @@ use crate::procrustes::{self, ProcrustesOptions, Similarity, TransformKind};
 use glam::{DMat3, DVec3};
 
 /// `μ` of the similarity ICP when none is set (module docs).
-pub const AUTOMATIC_TANGENTIAL_WEIGHT: f64 = 0.1;
+pub const AUTOMATIC_TANGENTIAL_WEIGHT: f64 = 0.01;
 
 /// Options of [`similarity_icp`].
 #[derive(Clone, Copy, Debug, PartialEq)]

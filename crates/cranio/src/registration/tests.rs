@@ -182,3 +182,54 @@ fn landmarks_pull_their_template_points_along_the_surface() {
     assert!((none - 3.0).abs() < 0.05, "without landmarks: {none} mm");
     assert!(some < none && strong < some, "{none} {some} {strong}");
 }
+
+/// The point-to-plane similarity ICP (μ = 0.01) takes a 6°-rotated, 6 %-scaled, shifted start to
+/// the exact pose of a posed copy of a bumpy sphere within 40 iterations, each lowering its
+/// energy; the point-to-point ICP (μ = 1) from the same start is still 3.3 mm away after them.
+#[test]
+fn point_to_plane_icp_reaches_the_pose_of_a_posed_copy() {
+    use super::{similarity_icp, IcpOptions, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template = bumpy_sphere(4);
+    let pose = Similarity {
+        scale: 0.5,
+        rotation: DMat3::from_axis_angle(DVec3::new(-1.0, 2.0, 0.5).normalize(), 1.1),
+        translation: DVec3::new(10.0, -4.0, 7.0),
+    };
+    let surface = TemplateSurface::new(template.clone(), None);
+    let target = TargetSurface::new(template.map_positions(|p| pose.apply(p)));
+    let start = pose.compose(&Similarity {
+        scale: 1.06,
+        rotation: DMat3::from_axis_angle(DVec3::new(0.3, 0.1, 1.0).normalize(), 0.1),
+        translation: DVec3::new(1.5, -1.0, 2.0),
+    });
+    let error = |tangential_weight: f64| {
+        let options = IcpOptions {
+            iterations: 40,
+            relative_tolerance: 0.0,
+            tangential_weight: Some(tangential_weight),
+            ..Default::default()
+        };
+        let mut states = Vec::new();
+        let result =
+            similarity_icp(&surface, &target, start, &options, &mut |s| states.push(*s)).unwrap();
+        for s in &states {
+            assert!(s.energy <= s.energy_start, "μ {tangential_weight}: {s:?}");
+        }
+        // Vertex RMS in the template frame between the fitted and the true pose.
+        let back = pose.inverse();
+        (template
+            .positions
+            .iter()
+            .map(|&p| {
+                back.apply(result.target_from_template.apply(p))
+                    .distance_squared(p)
+            })
+            .sum::<f64>()
+            / template.vertex_count() as f64)
+            .sqrt()
+    };
+    let (plane, point) = (error(super::icp::AUTOMATIC_TANGENTIAL_WEIGHT), error(1.0));
+    assert!(plane < 1e-3, "point-to-plane: {plane} mm from the pose");
+    assert!(point > 1.0, "point-to-point: {point} mm from the pose");
+}
