@@ -61,8 +61,7 @@ impl Pairs {
         if self.normals.is_empty() {
             return v;
         }
-        let n = self.normals[i];
-        self.tangential * v + (1.0 - self.tangential) * n.dot(v) * n
+        crate::registration::correspondence::point_to_plane(v, self.normals[i], self.tangential)
     }
 
     /// `E_fit = Σ ω_i r_iᵀ P_i r_i / Σ ω_i`, `r_i = y_i − x_i`, for part coordinates `x`

@@ -61,6 +61,14 @@ impl Default for CorrespondenceOptions {
     }
 }
 
+/// `Q v` for the point-to-plane metric `Q = μ I + (1 − μ) n nᵀ` of a pair with unit normal `n`
+/// and tangential weight `μ` (1: point-to-point), shared by the similarity ICP, the affine
+/// iterations' energy and the model fit (§5.3).
+#[inline]
+pub fn point_to_plane(v: DVec3, n: DVec3, mu: f64) -> DVec3 {
+    mu * v + (1.0 - mu) * v.dot(n) * n
+}
+
 /// Template vertex `vertex` ↔ scan point `target` (template frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ForwardPair {

@@ -28,7 +28,9 @@
 //! 2.7°); with 0.01 it is exact (test `point_to_plane_icp_reaches_the_pose_of_a_posed_copy`;
 //! point-to-point: 3.35 mm).
 
-use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
+use super::correspondence::{
+    find_correspondences, point_to_plane, target_samples, CorrespondenceOptions,
+};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
 use crate::procrustes::{self, ProcrustesOptions, Similarity, TransformKind};
@@ -245,8 +247,7 @@ impl Metric<'_> {
                 columns[3 + k] = *axis;
             }
             columns[6] = d;
-            // Q v = μ v + (1 − μ)(n·v) n.
-            let q = |v: DVec3| self.mu * v + (1.0 - self.mu) * v.dot(n) * n;
+            let q = |v: DVec3| point_to_plane(v, n, self.mu);
             let qr = q(r);
             for a in 0..unknowns {
                 let qa = q(columns[a]);
