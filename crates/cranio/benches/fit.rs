@@ -1,19 +1,21 @@
 //! Model-fit benchmark (§5.3 MLM fit, §6 LM fit): a 64 × 32 multilinear model at Bielefeld size
 //! (the real mean skin, 24,574 v, and skull, 69,122 v, of `bielefeld-mean/` as `X̄` and template
 //! faces; the core is random noise in the Eq. 5 layout — the authors' tensor is not shipped — so
-//! the figures are timings, not accuracies; its skull rows are rank one in the FSTT mode, as in
-//! every model of §5.1 data) fitted to a ≈ 100k-point skin scan (a model instance,
-//! midpoint-subdivided, at a random pose and scale), from a perturbed pose. The default fit
-//! (coarse stage, point-to-plane iterations, one final point-to-point iteration) is timed beside
-//! the previous default in the same run (point-to-point iterations at full resolution, as
-//! §5.3), with the Eq. 6 energy each ends at, and the LM fit (96 modes, the paper's
+//! the figures are timings and a known answer, not the paper's accuracies; its skull rows are
+//! rank one in the FSTT mode, as in every model of §5.1 data) fitted to a ≈ 100k-point skin scan
+//! (a model instance, midpoint-subdivided, at a random pose and scale), from a perturbed pose.
+//! The default fit (coarse stage, point-to-plane iterations, one final point-to-point
+//! iteration) is timed beside two baselines in the same run — the previous default (a
+//! 3000-vertex coarse stage, μ = 0.1, no step tolerance) and point-to-point iterations at full
+//! resolution (§5.3 as written) — with the Eq. 6 energy each ends at and the RMS distance of the
+//! estimated skull from the generating one; then the LM fit (96 modes, the paper's
 //! `d = d_skull + d_fstt`) of the same scan (paper: MLM 28–30 s, LM 8–10 s). Then the MLM fitted
 //! to a skull instance (skull → face), its skull rows read through their rank-one factor
 //! (`multilinear/factor.rs`) beside the same fit reading them from the core. Medians over a few
 //! runs.
 
 use cranio::fit::synthetic::random_core_model;
-use cranio::fit::{fit_linear, fit_multilinear, FitOptions, FitWeights};
+use cranio::fit::{fit_linear, fit_multilinear, CoarseStage, FitOptions, FitWeights};
 use cranio::procrustes::Similarity;
 use cranio::registration::InitialAlignment;
 use cranio::rng::Rng;
@@ -91,9 +93,25 @@ fn main() {
         ..Default::default()
     };
 
-    // (iterations, coarse iterations, pair RMS, Eq. 6 energy, scale ratio) of the last run.
+    // The generating skull in the scan's frame: what a skull-from-face fit should estimate.
+    let truth_skull: Vec<DVec3> = x[3 * mlm.n_skin..]
+        .chunks_exact(3)
+        .map(|c| pose.apply(DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64)))
+        .collect();
+    let skull_error_mm = |skull: &TriMesh| {
+        let sum: f64 = skull
+            .positions
+            .iter()
+            .zip(&truth_skull)
+            .map(|(p, q)| p.distance_squared(*q))
+            .sum();
+        (sum / truth_skull.len() as f64).sqrt() / pose.scale
+    };
+
+    // (iterations, coarse iterations, pair RMS, Eq. 6 energy, scale ratio, skull RMS to the
+    // generating skull in mm) of the last run.
     let run = |options: &FitOptions, linear: bool| {
-        let mut summary = (0, 0, 0.0, 0.0, 0.0);
+        let mut summary = (0, 0, 0.0, 0.0, 0.0, 0.0);
         let timing = median_seconds(3, || {
             let fit = if linear {
                 fit_linear(&model, &scan, options, &mut |_| {})
@@ -110,19 +128,33 @@ fn main() {
                 fit.rms_mm,
                 *fit.energies.last().unwrap(),
                 fit.scan_from_model.scale / pose.scale,
+                skull_error_mm(&fit.skull),
             );
         });
         (timing, summary)
     };
     let (mlm_timing, fitted) = run(&options, false);
-    // Baseline in the same run: the previous default, point-to-point pairs at full resolution
-    // throughout (§5.3 as written, with the joint step).
+    // Baselines in the same run: the previous default (a 3000-vertex coarse stage, μ = 0.1, the
+    // energy test alone), and point-to-point pairs at full resolution throughout (§5.3 as
+    // written, with the joint step).
     let previous = FitOptions {
-        coarse: None,
-        point_to_plane: None,
+        coarse: Some(CoarseStage {
+            vertices: 3000,
+            scan_points: 12_000,
+            ..CoarseStage::default()
+        }),
+        point_to_plane: Some(0.1),
+        step_tolerance_mm: 0.0,
         ..options.clone()
     };
-    let (previous_timing, old) = run(&previous, false);
+    let (previous_timing, previous_fit) = run(&previous, false);
+    let paper = FitOptions {
+        coarse: None,
+        point_to_plane: None,
+        step_tolerance_mm: 0.0,
+        ..options.clone()
+    };
+    let (paper_timing, old) = run(&paper, false);
     let (lm_timing, lm) = run(&options, true);
     let single_iteration = FitOptions {
         max_iterations: 1,
@@ -166,13 +198,16 @@ fn main() {
     drop(unfactored);
     println!(
         "fit: MLM 64 × 32 on the Bielefeld mean skin ({} v) + skull ({} v), d_vert {}; RANDOM \
-         core (timing only; built in {build_seconds:.2} s); scan {} points (metres, random pose)\n  \
-         MLM fit (default): {mlm_timing} ({} coarse + {} full iterations, Eq. 6 E {:.5}, pair \
-         RMS {:.3} mm, scale ratio {:.4})\n  baseline, previous default (point to point, full \
-         resolution): {previous_timing} ({} iterations, E {:.5}, pair RMS {:.3} mm); ratio \
-         {:.2}×\n  one full-resolution iteration incl. setup: {one_iteration}\n  LM fit (96 \
-         modes, default): {lm_timing} ({} coarse + {} full iterations, E {:.5}, pair RMS {:.3} \
-         mm)   [paper: MLM 28–30 s, LM 8–10 s]",
+         core (timing and known answer; built in {build_seconds:.2} s); scan {} points (metres, \
+         random pose)\n  MLM fit (default): {mlm_timing} ({} coarse + {} full iterations, Eq. 6 \
+         E {:.5}, pair RMS {:.3} mm, scale ratio {:.4}, skull {:.4} mm RMS from the generating \
+         one)\n  baseline, previous default (3000-vertex coarse stage, μ = 0.1, energy test \
+         only): {previous_timing} ({} coarse + {} full iterations, E {:.5}, skull {:.4} mm); \
+         ratio {:.2}×\n  baseline, §5.3 (point to point, full resolution): {paper_timing} ({} \
+         iterations, E {:.5}, pair RMS {:.3} mm, skull {:.4} mm); ratio {:.2}×\n  one \
+         full-resolution iteration incl. setup: {one_iteration}\n  LM fit (96 modes, default): \
+         {lm_timing} ({} coarse + {} full iterations, E {:.5}, pair RMS {:.3} mm)   [paper: MLM \
+         28–30 s, LM 8–10 s]",
         skin.vertex_count(),
         skull.vertex_count(),
         model.multilinear.d_vert(),
@@ -182,10 +217,17 @@ fn main() {
         fitted.3,
         fitted.2,
         fitted.4,
+        fitted.5,
+        previous_fit.1,
+        previous_fit.0,
+        previous_fit.3,
+        previous_fit.5,
+        previous_timing.median / mlm_timing.median,
         old.0,
         old.3,
         old.2,
-        previous_timing.median / mlm_timing.median,
+        old.5,
+        paper_timing.median / mlm_timing.median,
         lm.1,
         lm.0,
         lm.3,

@@ -20,7 +20,7 @@ use std::ops::Range;
 const ROW_CHUNK: usize = 512;
 
 /// A model that is linear in each weight block given the others.
-pub(crate) trait BlockModel: Sync {
+pub(crate) trait BlockModel: Sync + Send {
     /// Number of weight blocks.
     fn block_count(&self) -> usize;
     /// `X̄` on `rows` (f64).
@@ -93,14 +93,7 @@ impl BlockModel for MultilinearModel {
     /// `second = M ×_skull δ_skull ×_fstt δ_fstt`, `ΔA = M ×_fstt δ_fstt`, `ΔB = M ×_skull δ_skull`.
     fn step_terms(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<StepTerms> {
         let (change_a, change_b) = self.contract_both_rows(rows, &delta[1], &delta[0]);
-        let second = change_b
-            .par_chunks_exact(self.r_fstt.max(1))
-            .map(|row| row.iter().zip(&delta[1]).map(|(c, d)| c * d).sum())
-            .collect();
-        Some(StepTerms {
-            second,
-            jacobian_changes: vec![change_a, change_b],
-        })
+        Some(step_terms(change_a, change_b, &delta[1]))
     }
 
     fn step(&self, block: usize) -> super::Step {
@@ -109,6 +102,78 @@ impl BlockModel for MultilinearModel {
         } else {
             super::Step::FsttWeights
         }
+    }
+}
+
+/// The MLM on a subset of its vertices (the coarse stage, [`super::CoarseStage`]): Eq. 5 at
+/// those vertices, as the rows `3i..3i + 3` of the `i`-th, read from the model's core in place
+/// (a copy would be `3 · 2048` values per vertex of a 64 × 32 model: 150 MB for 6000 vertices).
+pub(crate) struct MultilinearSubset<'a> {
+    pub model: &'a MultilinearModel,
+    pub vertices: Vec<usize>,
+}
+
+impl MultilinearSubset<'_> {
+    /// The vertices of the subset's (vertex-aligned) `rows`.
+    #[track_caller]
+    fn vertices_of(&self, rows: &Range<usize>) -> &[usize] {
+        assert!(rows.start % 3 == 0 && rows.end % 3 == 0, "whole vertices");
+        &self.vertices[rows.start / 3..rows.end / 3]
+    }
+}
+
+impl BlockModel for MultilinearSubset<'_> {
+    fn block_count(&self) -> usize {
+        2
+    }
+
+    fn mean(&self, rows: Range<usize>) -> Vec<f64> {
+        self.vertices_of(&rows)
+            .iter()
+            .flat_map(|&v| {
+                self.model.mean[3 * v..3 * v + 3]
+                    .iter()
+                    .map(|&m| f64::from(m))
+            })
+            .collect()
+    }
+
+    fn jacobian(&self, block: usize, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<f64> {
+        self.jacobians(weights, rows).swap_remove(block)
+    }
+
+    fn jacobians(&self, weights: &[Vec<f64>], rows: Range<usize>) -> Vec<Vec<f64>> {
+        let (a, b) =
+            self.model
+                .contract_both_vertices(self.vertices_of(&rows), &weights[1], &weights[0]);
+        vec![a, b]
+    }
+
+    fn prior(&self, block: usize) -> (Vec<f64>, Vec<f64>) {
+        self.model.prior(block)
+    }
+
+    fn step(&self, block: usize) -> super::Step {
+        self.model.step(block)
+    }
+
+    fn step_terms(&self, delta: &[Vec<f64>], rows: Range<usize>) -> Option<StepTerms> {
+        let (change_a, change_b) =
+            self.model
+                .contract_both_vertices(self.vertices_of(&rows), &delta[1], &delta[0]);
+        Some(step_terms(change_a, change_b, &delta[1]))
+    }
+}
+
+/// [`StepTerms`] from `ΔA = M ×_fstt δ_fstt` and `ΔB = M ×_skull δ_skull`: `second = ΔB δ_fstt`.
+fn step_terms(change_a: Vec<f64>, change_b: Vec<f64>, delta_fstt: &[f64]) -> StepTerms {
+    let second = change_b
+        .par_chunks_exact(delta_fstt.len().max(1))
+        .map(|row| row.iter().zip(delta_fstt).map(|(c, d)| c * d).sum())
+        .collect();
+    StepTerms {
+        second,
+        jacobian_changes: vec![change_a, change_b],
     }
 }
 

@@ -1,7 +1,7 @@
 //! The block-coordinate loop of §5.3 shared by the MLM and the LM (see the module docs of
 //! [`crate::fit`]), and the two public entry points.
 
-use super::blocks::{affine_rows, BlockModel};
+use super::blocks::{affine_rows, BlockModel, MultilinearSubset};
 use super::joint::{joint_step, JointInput};
 use super::quadratic::VertexQuadratic;
 use super::sample::uniform_subsample;
@@ -142,6 +142,20 @@ fn pairs_of(found: &Correspondences, surface: &TemplateSurface, plane: Option<f6
     }
     pairs.tangential = plane.unwrap_or(1.0);
     pairs
+}
+
+/// RMS over the vertices of `S_before⁻¹(S_after(x_after)) − x_before`: how far an iteration
+/// moved the part relative to the scan, in the model's mm (`x` are part coordinates, `S` the
+/// `scan_from_model` similarities).
+fn motion_mm(x_before: &[f64], before: &Similarity, x_after: &[f64], after: &Similarity) -> f64 {
+    let to_before = before.inverse().compose(after);
+    let (a, b) = (to_points(x_before), to_points(x_after));
+    let sum: f64 = a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| to_before.apply(*q).distance_squared(*p))
+        .sum();
+    (sum / a.len().max(1) as f64).sqrt()
 }
 
 /// What the loop returns.
@@ -292,6 +306,7 @@ fn fit_blocks(
             });
         }
         let mut pairs = pairs_of(&found, &surface, plane);
+        let (x_before, similarity_before) = (x.clone(), similarity);
         let mut steps = vec![StepEnergy {
             step: Step::Correspondences,
             energy: pairs.fit_energy(&x) + regularization(&weights),
@@ -381,6 +396,7 @@ fn fit_blocks(
         }
         let fit = pairs.fit_energy(&x);
         let energy = fit + regularization(&weights);
+        let step_mm = motion_mm(&x_before, &similarity_before, &x, &similarity);
         rms = fit.sqrt();
         energies.push(energy);
         on_state(&FitState {
@@ -391,13 +407,17 @@ fn fit_blocks(
             steps,
             energy,
             rms,
+            step_mm,
             scan_from_model: similarity,
             weights: weights.clone(),
         });
         if is_final {
             break;
         }
-        if (previous - energy).abs() <= options.relative_tolerance * energy.max(f64::MIN_POSITIVE) {
+        let is_converged = (previous - energy).abs()
+            <= options.relative_tolerance * energy.max(f64::MIN_POSITIVE)
+            || step_mm <= options.step_tolerance_mm;
+        if is_converged {
             if plane.is_none() || is_coarse {
                 break;
             }
@@ -422,11 +442,41 @@ struct StagesResult {
     coarse_iterations: usize,
 }
 
+/// The coarse stage's model: `model` restricted to a vertex clustering of the part's mean shape.
+fn coarse_model<'a>(
+    model: &dyn BlockModel,
+    select: &SelectVertices<'a>,
+    part: &PartGeometry,
+    stage: &super::CoarseStage,
+) -> (Box<dyn BlockModel + 'a>, PartGeometry) {
+    let mean = TriMesh::new(to_points(&model.mean(part.rows())), part.faces.clone());
+    let clustered = cluster_vertices(&mean, stage.vertices);
+    let global: Vec<usize> = clustered
+        .vertices
+        .iter()
+        .map(|&v| part.first_vertex + v as usize)
+        .collect();
+    let coarse_part = PartGeometry {
+        first_vertex: 0,
+        vertex_count: clustered.vertices.len(),
+        faces: clustered.faces,
+        is_excluded: clustered
+            .vertices
+            .iter()
+            .map(|&v| part.is_excluded[v as usize])
+            .collect(),
+    };
+    (select(&global), coarse_part)
+}
+
+/// Restricts a model to a list of model vertices.
+type SelectVertices<'a> = dyn Fn(&[usize]) -> Box<dyn BlockModel + 'a> + Sync + 'a;
+
 /// The coarse stage ([`super::CoarseStage`]) when it applies, then the full-resolution loop
 /// from its pose and weights. `select` restricts the model to a list of model vertices.
 fn fit_stages(
     model: &dyn BlockModel,
-    select: &dyn Fn(&[usize]) -> Box<dyn BlockModel>,
+    select: &SelectVertices<'_>,
     part: &PartGeometry,
     initial_weights: Vec<Vec<f64>>,
     scan: &TriMesh,
@@ -434,11 +484,15 @@ fn fit_stages(
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<StagesResult, FitError> {
     check_scan(scan)?;
-    let target = TargetSurface::new(scan.clone());
     let coarse = options
         .coarse
         .filter(|c| c.vertices > 0 && part.vertex_count >= c.min_part_vertices.max(2 * c.vertices));
-    let Some(stage) = coarse else {
+    // The scan's BVH and the coarse model (a vertex clustering of the mean) side by side.
+    let (target, coarse_setup) = rayon::join(
+        || TargetSurface::new(scan.clone()),
+        || coarse.map(|stage| coarse_model(model, select, part, &stage)),
+    );
+    let (Some(stage), Some((coarse_model, coarse_part))) = (coarse, coarse_setup) else {
         let full = fit_blocks(
             model,
             part,
@@ -452,24 +506,6 @@ fn fit_stages(
             full,
             coarse_iterations: 0,
         });
-    };
-    let mean = TriMesh::new(to_points(&model.mean(part.rows())), part.faces.clone());
-    let clustered = cluster_vertices(&mean, stage.vertices);
-    let global: Vec<usize> = clustered
-        .vertices
-        .iter()
-        .map(|&v| part.first_vertex + v as usize)
-        .collect();
-    let coarse_model = select(&global);
-    let coarse_part = PartGeometry {
-        first_vertex: 0,
-        vertex_count: clustered.vertices.len(),
-        faces: clustered.faces,
-        is_excluded: clustered
-            .vertices
-            .iter()
-            .map(|&v| part.is_excluded[v as usize])
-            .collect(),
     };
     let coarse_options = FitOptions {
         max_iterations: stage.max_iterations,
@@ -563,7 +599,12 @@ pub fn fit_multilinear(
     let mlm = &model.multilinear;
     let part = part_geometry(model, mlm.n_skin, mlm.n_skull, options)?;
     let initial = vec![mlm.w_mean_skull.clone(), mlm.w_mean_fstt.clone()];
-    let select = |v: &[usize]| -> Box<dyn BlockModel> { Box::new(mlm.select_vertices(v)) };
+    let select = |v: &[usize]| -> Box<dyn BlockModel + '_> {
+        Box::new(MultilinearSubset {
+            model: mlm,
+            vertices: v.to_vec(),
+        })
+    };
     let StagesResult {
         full: result,
         coarse_iterations,
@@ -629,7 +670,7 @@ pub fn fit_linear(
         )));
     }
     let part = part_geometry(model, lm.n_skin, lm.n_skull, options)?;
-    let select = |v: &[usize]| -> Box<dyn BlockModel> { Box::new(lm.select_vertices(v)) };
+    let select = |v: &[usize]| -> Box<dyn BlockModel + '_> { Box::new(lm.select_vertices(v)) };
     let StagesResult {
         full: result,
         coarse_iterations,

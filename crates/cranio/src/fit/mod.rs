@@ -45,7 +45,7 @@
 //! benchmark, 20 point-to-point iterations end at 3× the converged energy):
 //! - **Point-to-plane iterations first** ([`FitOptions::point_to_plane`]): each pair's residual
 //!   counts as `rᵀ P r`, `P = μ I + (1 − μ) n nᵀ` with the model's normal `n` at the pair (vertex
-//!   or face normal) and `μ = 0.1`, so that sliding along the surface is nearly free and each
+//!   or face normal) and `μ = 0.01`, so that sliding along the surface is nearly free and each
 //!   iteration is close to a Gauss–Newton step on the squared distances to the surfaces; the
 //!   pose is then the joint step's (no Umeyama step). At a converged closest-point state the
 //!   residuals lie along the normals, so both kinds of pairs have the same stationary points;
@@ -54,6 +54,10 @@
 //! - **A coarse stage** ([`CoarseStage`], on by default for parts of 20k vertices or more): the same
 //!   loop first on the model restricted to a vertex-clustered subset of the part's vertices,
 //!   against fewer scan points, so the iterations that move far cost a fraction of a full one.
+//!
+//! Besides the energy test, a loop has converged when an iteration moved the fitted part by
+//! less than [`FitOptions::step_tolerance_mm`] (0.05 mm): after the coarse stage that is usually
+//! the first full-resolution iteration.
 //!
 //! Files: `driver.rs` (the loop, entry points), `blocks.rs` (the models as linear-per-block
 //! Jacobians, exact along a step), `weights.rs` (pairs, energy, block solve), `quadratic.rs`
@@ -121,7 +125,12 @@ impl ModelPart {
 pub const DEFAULT_REGULARIZATION: f64 = 0.1;
 
 /// Default tangential weight `μ` of the point-to-plane iterations ([`FitOptions::point_to_plane`]).
-pub const DEFAULT_TANGENTIAL_WEIGHT: f64 = 0.1;
+/// A larger `μ` resists the sliding along the surface that the fit must do, and the iterations
+/// crawl: on the Bielefeld-size benchmark the steps shrink by 0.45 per iteration at μ = 0.1 and
+/// by 0.28 at 0.01 (same final energy); on the unit-test model (`tests.rs`,
+/// `step_tolerance_ends_the_fit_where_the_energy_test_does`) μ = 0.1 took 66 iterations to
+/// converge, 0.01 took 14, to a lower energy.
+pub const DEFAULT_TANGENTIAL_WEIGHT: f64 = 0.01;
 
 /// Whether the fit refines the pose.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -170,6 +179,12 @@ pub struct FitOptions {
     /// the demo's 20 held-out subjects, face → skull MLM RMS 1.081 mm at 0.53 s per fit vs
     /// 1.086 mm at 0.74 s with 10⁻⁴: the last point-to-point iteration follows either way).
     pub relative_tolerance: f64,
+    /// Or when an iteration moved the fitted part by less than this RMS distance (mm, model
+    /// frame: the weights' and the pose's change together, [`FitState::step_mm`]; default
+    /// 0.05 mm, a tenth of a CT voxel and below any surface scanner's noise; 0 disables). With
+    /// the point-to-plane iterations the steps shrink geometrically (by about 0.3 per iteration
+    /// on the Bielefeld-size benchmark), so what is left is a fraction of the last step.
+    pub step_tolerance_mm: f64,
     /// The scan is uniformly subsampled to about this many points ([`uniform_subsample`]).
     pub max_scan_points: usize,
     /// Pruning; `max_samples` bounds the model vertices queried. A point cloud scan (no normals,
@@ -192,34 +207,42 @@ pub struct FitOptions {
 /// part's vertices (vertex clustering of the mean shape, [`crate::mesh::cluster`]; Eq. 5 at
 /// those vertices is exact, only the surface between them is coarser) against `scan_points` scan
 /// points, for at most `max_iterations`; the full-resolution loop then starts from its pose and
-/// weights and minimises the same energy as without it, so only the start moves. A coarse
-/// iteration reads `vertices / #V` of the core and of the correspondences, so the slow, linearly
-/// converging first iterations of closest-point fitting cost little. It applies when the part has
-/// at least `min_part_vertices` vertices: on smaller models the full loop alone is faster (the
-/// demo's 8.8k-vertex skin and 18k-vertex skull: its 120 fits took 110 s with the stage, 74 s
-/// without, at the same accuracy).
+/// weights and minimises the same energy. A coarse iteration reads `vertices / #V` of the core and
+/// of the correspondences, so the slow, linearly converging first iterations of closest-point
+/// fitting cost little. The finer the coarse model, the less is left for the full-resolution
+/// loop: on the Bielefeld-size benchmark (`benches/fit.rs`, 24.5k-vertex skin, 98k-point scan
+/// of a model instance, μ = 0.01 and the 0.05 mm step tolerance) the first full-resolution
+/// iteration moves the skin by 0.084 mm after a 3000-vertex stage and by 0.031 mm after a
+/// 6000-vertex one, which then ends the fit (one point-to-plane and the final point-to-point
+/// iteration) at E within 0.1 % of the fit run to its energy test and with the same skull
+/// (0.1364 vs 0.1361 mm RMS from the generating skull). It applies when the part has at least
+/// `min_part_vertices` vertices: on smaller models the full loop alone is faster (the demo's
+/// 8.8k-vertex skin and 18k-vertex skull: its 120 fits took 110 s with the stage, 74 s without,
+/// at the same accuracy).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoarseStage {
     pub vertices: usize,
     pub min_part_vertices: usize,
     pub scan_points: usize,
     pub max_iterations: usize,
-    /// The coarse stage stops when `E` changes by less than this fraction.
+    /// The coarse stage stops when `E` changes by less than this fraction (or by the fit's
+    /// [`FitOptions::step_tolerance_mm`]).
     pub relative_tolerance: f64,
     /// Tangential weight `μ` of the coarse stage's point-to-plane iterations (when
-    /// [`FitOptions::point_to_plane`] is on). Lower than the full stage's: the coarse stage
-    /// moves the pose far, and sliding along the surface is what it must do. On the
-    /// Bielefeld-size benchmark (`benches/fit.rs`) μ = 0.1 there took 18 coarse iterations,
-    /// μ = 0.01 takes 5, and the full stage ends at the same energy.
+    /// [`FitOptions::point_to_plane`] is on; the same as the full stage's default,
+    /// [`DEFAULT_TANGENTIAL_WEIGHT`]). The coarse stage moves the pose far, and sliding along the
+    /// surface is what it must do: on the Bielefeld-size benchmark (`benches/fit.rs`) μ = 0.1
+    /// there took 18 coarse iterations, μ = 0.01 takes 5, and the full stage ends at the same
+    /// energy.
     pub tangential_weight: f64,
 }
 
 impl Default for CoarseStage {
     fn default() -> Self {
         Self {
-            vertices: 3000,
+            vertices: 6000,
             min_part_vertices: 20_000,
-            scan_points: 12_000,
+            scan_points: 25_000,
             max_iterations: 30,
             relative_tolerance: 1e-3,
             tangential_weight: 0.01,
@@ -238,6 +261,7 @@ impl Default for FitOptions {
             regularization: DEFAULT_REGULARIZATION,
             max_iterations: 20,
             relative_tolerance: 1e-3,
+            step_tolerance_mm: 0.05,
             max_scan_points: 100_000,
             correspondences: CorrespondenceOptions {
                 max_samples: 100_000,
@@ -292,6 +316,9 @@ pub struct FitState {
     pub energy: f64,
     /// `sqrt(E_fit)` after the last step (mm, model frame).
     pub rms: f64,
+    /// RMS over the fitted part's vertices of how far the iteration moved them relative to the
+    /// scan (mm, model frame): the weights' and the pose's change together.
+    pub step_mm: f64,
     pub scan_from_model: Similarity,
     /// The weight blocks after the iteration (`[w_skull, w_fstt]` or `[w]`).
     pub weights: Vec<Vec<f64>>,

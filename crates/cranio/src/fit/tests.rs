@@ -148,6 +148,7 @@ fn known_pose_full_instance_is_fitted_back_exactly() {
         regularization: 0.0,
         max_iterations: 300,
         relative_tolerance: 1e-12,
+        step_tolerance_mm: 0.0,
         ..Default::default()
     };
     let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();
@@ -184,6 +185,7 @@ fn skin_scan_at_random_pose_estimates_the_skull() {
         regularization: 1e-6,
         max_iterations: 250,
         relative_tolerance: 1e-10,
+        step_tolerance_mm: 0.0,
         ..Default::default()
     };
     let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();
@@ -351,17 +353,31 @@ fn each_block_step_does_not_increase_the_energy() {
     );
 }
 
+/// The model of seed 23 and a noise-free skin scan of an instance (seed 24, scale 0.8): the
+/// model, the scan, its pose, the skin vertex count, the model's mean positions and the
+/// generating skull in the scan's frame.
+fn instance_problem() -> (
+    CranioModel,
+    TriMesh,
+    Similarity,
+    usize,
+    Vec<DVec3>,
+    Vec<DVec3>,
+) {
+    let (model, skin, _) = fixture(23);
+    let (truth, scan, pose) = skin_instance_scan(&model, &skin, 24, 0.8);
+    let n_skin = skin.vertex_count();
+    let mean = points(&model.multilinear.mean);
+    let truth_skull: Vec<DVec3> = truth[n_skin..].iter().map(|&p| pose.apply(p)).collect();
+    (model, scan, pose, n_skin, mean, truth_skull)
+}
+
 /// The coarse stage (a vertex-clustered model first) reaches the same fit as the
 /// full-resolution loop alone: a noise-free skin instance at a random pose gives the same
 /// skull and the same energy.
 #[test]
 fn coarse_stage_reaches_the_full_resolution_fit() {
-    let (model, skin, _) = fixture(23);
-    let mlm = &model.multilinear;
-    let (truth, scan, pose) = skin_instance_scan(&model, &skin, 24, 0.8);
-    let n_skin = skin.vertex_count();
-    let mean = points(&mlm.mean);
-    let truth_skull: Vec<DVec3> = truth[n_skin..].iter().map(|&p| pose.apply(p)).collect();
+    let (model, scan, pose, n_skin, mean, truth_skull) = instance_problem();
     let mut results = Vec::new();
     for coarse in [
         None,
@@ -378,6 +394,7 @@ fn coarse_stage_reaches_the_full_resolution_fit() {
             regularization: 1e-6,
             max_iterations: 100,
             relative_tolerance: 1e-8,
+            step_tolerance_mm: 0.0,
             coarse,
             ..Default::default()
         };
@@ -399,6 +416,53 @@ fn coarse_stage_reaches_the_full_resolution_fit() {
         "pair RMS: full only {rms_full}, with coarse stage {rms_coarse}"
     );
     assert!((skull_coarse - skull_full).abs() <= 0.05);
+}
+
+/// The step tolerance ([`FitOptions::step_tolerance_mm`]) ends the fit when an iteration moved
+/// the skin by less than it, near where the energy test alone ends it, in fewer iterations; the
+/// tangential weight μ = 0.01 converges in a fraction of μ = 0.1's iterations, to a lower energy.
+#[test]
+fn step_tolerance_ends_the_fit_where_the_energy_test_does() {
+    let (model, scan, pose, n_skin, mean, truth_skull) = instance_problem();
+    let run = |step_tolerance_mm: f64, mu: f64| {
+        let options = FitOptions {
+            initial: landmarks(&mean[..n_skin], &scan),
+            regularization: 0.01,
+            max_iterations: 100,
+            step_tolerance_mm,
+            point_to_plane: Some(mu),
+            coarse: None,
+            ..Default::default()
+        };
+        let mut steps = Vec::new();
+        let fit = fit_multilinear(&model, &scan, &options, &mut |s| steps.push(s.step_mm)).unwrap();
+        let skull_rms = rms(&fit.skull.positions, &truth_skull) / pose.scale;
+        (steps, *fit.energies.last().unwrap(), skull_rms)
+    };
+    let (energy_only, e_energy, skull_energy) = run(0.0, DEFAULT_TANGENTIAL_WEIGHT);
+    let (stepped, e_stepped, skull_stepped) = run(0.05, DEFAULT_TANGENTIAL_WEIGHT);
+    let (crawl, e_crawl, _) = run(0.0, 0.1);
+    // The last point-to-plane iteration of the stepped fit moved less than the tolerance (the
+    // one after it is the final point-to-point iteration); the ones before did not.
+    let n = stepped.len();
+    assert!(n >= 2 && stepped[n - 2] <= 0.05, "{stepped:?}");
+    assert!(stepped[..n - 2].iter().all(|&s| s > 0.05), "{stepped:?}");
+    assert!(
+        n < energy_only.len(),
+        "{n} vs {} iterations",
+        energy_only.len()
+    );
+    assert!(e_stepped <= 1.02 * e_energy, "E {e_stepped} vs {e_energy}");
+    assert!(
+        (skull_stepped - skull_energy).abs() <= 0.05,
+        "skull RMS {skull_stepped} vs {skull_energy} mm"
+    );
+    assert!(
+        2 * energy_only.len() < crawl.len() && e_energy < e_crawl,
+        "μ = 0.01: {} iterations, E {e_energy}; μ = 0.1: {} iterations, E {e_crawl}",
+        energy_only.len(),
+        crawl.len()
+    );
 }
 
 /// Masks: excluded vertices take no part in the pairs — a fit to a scan that is wrong only on a
@@ -429,6 +493,7 @@ fn masked_region_is_ignored() {
         regularization: 1e-6,
         max_iterations: 60,
         relative_tolerance: 1e-10,
+        step_tolerance_mm: 0.0,
         correspondences: CorrespondenceOptions {
             directions: Directions::TemplateToTarget,
             keep_fraction: 1.0,
@@ -600,6 +665,7 @@ fn skull_fit_keeps_the_mean_fstt_and_fits_the_skull() {
         regularization: 0.0,
         max_iterations: 100,
         relative_tolerance: 1e-12,
+        step_tolerance_mm: 0.0,
         ..Default::default()
     };
     let fit = fit_multilinear(&model, &scan, &options, &mut |_| {}).unwrap();

@@ -32,6 +32,7 @@ fn linear_known_pose_instance_is_fitted_back_exactly() {
         regularization: 0.0,
         max_iterations: 300,
         relative_tolerance: 1e-12,
+        step_tolerance_mm: 0.0,
         ..Default::default()
     };
     let fit = fit_linear(&model, &scan, &options, &mut |_| {}).unwrap();
@@ -74,6 +75,7 @@ fn linear_skin_fit_decreases_the_energy_and_is_unit_free() {
         regularization: 1e-6,
         max_iterations: 60,
         relative_tolerance: 1e-10,
+        step_tolerance_mm: 0.0,
         joint: JointStep::GaussNewton,
         point_to_plane: None,
         ..Default::default()

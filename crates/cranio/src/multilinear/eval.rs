@@ -353,6 +353,59 @@ impl MultilinearModel {
         (a, b)
     }
 
+    /// [`Self::contract_both_rows`] on the three rows of each of `vertices` (model vertices,
+    /// skin then skull, any order): `3 · vertices.len()` rows of `A` and `B`, in that order. What
+    /// a fit on a vertex subset reads, without a copy of the core.
+    ///
+    /// # Panics
+    /// As [`Self::contract_both_rows`], or if a vertex is out of range.
+    #[track_caller]
+    pub fn contract_both_vertices(
+        &self,
+        vertices: &[usize],
+        u_fstt: &[f64],
+        v_skull: &[f64],
+    ) -> (Vec<f64>, Vec<f64>) {
+        self.check_weights(v_skull, u_fstt);
+        let n = self.n_skin + self.n_skull;
+        assert!(vertices.iter().all(|&v| v < n), "vertex out of range");
+        let (rs, rf) = (self.r_skull, self.r_fstt);
+        let (mut a, mut b) = (
+            vec![0.0; 3 * vertices.len() * rs],
+            vec![0.0; 3 * vertices.len() * rf],
+        );
+        if rs == 0 || rf == 0 {
+            return (a, b);
+        }
+        let arch = pulp::Arch::new();
+        const VERTICES_PER_TASK: usize = 96;
+        a.par_chunks_mut(VERTICES_PER_TASK * 3 * rs)
+            .zip(b.par_chunks_mut(VERTICES_PER_TASK * 3 * rf))
+            .zip(vertices.par_chunks(VERTICES_PER_TASK))
+            .for_each(|((a, b), vertices)| {
+                for ((a, b), &v) in a
+                    .chunks_exact_mut(3 * rs)
+                    .zip(b.chunks_exact_mut(3 * rf))
+                    .zip(vertices)
+                {
+                    let rows = 3 * v..3 * v + 3;
+                    match &self.skull_factor {
+                        Some(factor) if rows.start >= factor.first_row => {
+                            factor.contract_both_into(rows, u_fstt, v_skull, a, b);
+                        }
+                        _ => arch.dispatch(SlabBoth {
+                            a,
+                            b,
+                            core: &self.core[rows.start * rs * rf..rows.end * rs * rf],
+                            u: u_fstt,
+                            v: v_skull,
+                        }),
+                    }
+                }
+            });
+        (a, b)
+    }
+
     /// [`Self::contract_both_rows`] from the core.
     fn contract_both_core_rows(
         &self,

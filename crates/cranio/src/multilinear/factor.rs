@@ -174,28 +174,43 @@ impl SkullFactor {
         v_skull: &[f64],
     ) -> (Vec<f64>, Vec<f64>) {
         let (rs, rf) = (v_skull.len(), u_fstt.len());
-        let scale = self.a.iter().zip(u_fstt).map(|(a, u)| a * u).sum::<f64>();
-        let g = self.g_rows(&rows, rs);
         let (mut a, mut b) = (vec![0.0; rows.len() * rs], vec![0.0; rows.len() * rf]);
         a.par_chunks_mut(COORDS_PER_TASK * rs)
             .zip(b.par_chunks_mut(COORDS_PER_TASK * rf))
-            .zip(g.par_chunks(COORDS_PER_TASK * rs))
-            .for_each(|((a, b), g)| {
-                for ((a, b), g) in a
-                    .chunks_exact_mut(rs)
-                    .zip(b.chunks_exact_mut(rf))
-                    .zip(g.chunks_exact(rs))
-                {
-                    a.iter_mut()
-                        .zip(g)
-                        .for_each(|(x, &gs)| *x = scale * f64::from(gs));
-                    let along = dot(g, v_skull);
-                    b.iter_mut()
-                        .zip(&self.a)
-                        .for_each(|(x, &af)| *x = along * af);
-                }
+            .enumerate()
+            .for_each(|(task, (a, b))| {
+                let start = rows.start + task * COORDS_PER_TASK;
+                let end = (start + COORDS_PER_TASK).min(rows.end);
+                self.contract_both_into(start..end, u_fstt, v_skull, a, b);
             });
         (a, b)
+    }
+
+    /// [`Self::contract_both`] on a few factored `rows`, sequentially, into `a` (`rows.len() ×
+    /// r_skull`) and `b` (`rows.len() × r_fstt`).
+    pub(crate) fn contract_both_into(
+        &self,
+        rows: Range<usize>,
+        u_fstt: &[f64],
+        v_skull: &[f64],
+        a: &mut [f64],
+        b: &mut [f64],
+    ) {
+        let (rs, rf) = (v_skull.len(), u_fstt.len());
+        let scale = self.a.iter().zip(u_fstt).map(|(a, u)| a * u).sum::<f64>();
+        for ((a, b), g) in a
+            .chunks_exact_mut(rs)
+            .zip(b.chunks_exact_mut(rf))
+            .zip(self.g_rows(&rows, rs).chunks_exact(rs))
+        {
+            a.iter_mut()
+                .zip(g)
+                .for_each(|(x, &gs)| *x = scale * f64::from(gs));
+            let along = dot(g, v_skull);
+            b.iter_mut()
+                .zip(&self.a)
+                .for_each(|(x, &af)| *x = along * af);
+        }
     }
 
     /// The factor of the coordinates `rows` (factored ones, in order) as rows `first_row..` of

@@ -435,6 +435,12 @@ fn skull_rows_of_section_5_1_data_are_evaluated_through_their_factor() {
             .select_vertices(&vertices)
             .contract_both_rows(0..15, &w_fstt, &w_skull);
     assert!(close64(&a, &ra) && close64(&b, &rb));
+    // The same contractions on the vertices in place (the fit's coarse stage), factored skull
+    // rows or not, without the copy.
+    for m in [&model, &reference] {
+        let (va, vb) = m.contract_both_vertices(&vertices, &w_fstt, &w_skull);
+        assert!(close64(&va, &ra) && close64(&vb, &rb));
+    }
 }
 
 #[test]

@@ -47,9 +47,17 @@ pub struct TargetHit {
     pub is_on_boundary: bool,
 }
 
-impl TargetSurface {
-    pub fn new(mesh: TriMesh) -> Self {
-        let is_cloud = mesh.is_point_cloud();
+/// The per-element data of a [`TargetSurface`].
+struct SurfaceElements {
+    face_normals: Vec<DVec3>,
+    vertex_normals: Vec<DVec3>,
+    is_boundary_face: Vec<bool>,
+    vertex_areas: Vec<f64>,
+    has_boundary: bool,
+}
+
+impl SurfaceElements {
+    fn new(mesh: &TriMesh, is_cloud: bool) -> Self {
         let face_normals = mesh.face_normals();
         let vertex_normals = if is_cloud {
             vec![DVec3::ZERO; mesh.vertex_count()]
@@ -58,7 +66,7 @@ impl TargetSurface {
         };
         let mut is_boundary_vertex = vec![false; mesh.vertex_count()];
         if !is_cloud {
-            let edges = Edges::new(&mesh);
+            let edges = Edges::new(mesh);
             for (e, faces) in edges.faces_of.iter().enumerate() {
                 if faces.len() == 1 {
                     for v in edges.vertices[e] {
@@ -84,20 +92,39 @@ impl TargetSurface {
             }
             areas
         };
-        let (bvh, kdtree) = if is_cloud {
-            (None, Some(KdTree::new(&mesh.positions)))
-        } else {
-            (Some(Bvh::new(&mesh)), None)
-        };
         Self {
-            mesh,
-            bvh,
-            kdtree,
             face_normals,
             vertex_normals,
             is_boundary_face,
             vertex_areas,
             has_boundary,
+        }
+    }
+}
+
+impl TargetSurface {
+    pub fn new(mesh: TriMesh) -> Self {
+        let is_cloud = mesh.is_point_cloud();
+        // The spatial index beside the per-element data (its top levels are built serially).
+        let ((bvh, kdtree), elements) = rayon::join(
+            || {
+                if is_cloud {
+                    (None, Some(KdTree::new(&mesh.positions)))
+                } else {
+                    (Some(Bvh::new(&mesh)), None)
+                }
+            },
+            || SurfaceElements::new(&mesh, is_cloud),
+        );
+        Self {
+            mesh,
+            bvh,
+            kdtree,
+            face_normals: elements.face_normals,
+            vertex_normals: elements.vertex_normals,
+            is_boundary_face: elements.is_boundary_face,
+            vertex_areas: elements.vertex_areas,
+            has_boundary: elements.has_boundary,
         }
     }
 

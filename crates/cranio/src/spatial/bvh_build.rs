@@ -162,7 +162,7 @@ impl Builder<'_> {
             return false;
         }
         let leaf_cost = ids.len() as f64 * half_area(bounds);
-        match self.best_sah_split(ids) {
+        match self.best_sah_split(ids, &self.centroid_bounds(ids)) {
             Some((_, _, cost)) => leaf_cost <= cost + TRAVERSAL_COST * half_area(bounds),
             None => true,
         }
@@ -170,9 +170,9 @@ impl Builder<'_> {
 
     /// Reorders `ids` so that `ids[..mid]` and `ids[mid..]` are the two children; `0 < mid < len`.
     fn partition(&self, ids: &mut [u32], depth: usize) -> usize {
+        let centroids = self.centroid_bounds(ids);
         if depth < SAH_DEPTH {
-            if let Some((axis, split, _)) = self.best_sah_split(ids) {
-                let centroids = self.centroid_bounds(ids);
+            if let Some((axis, split, _)) = self.best_sah_split(ids, &centroids) {
                 let mid = partition_in_place(ids, |i| {
                     bin_of(self.items[i as usize].centroid[axis], &centroids, axis) < split
                 });
@@ -182,7 +182,7 @@ impl Builder<'_> {
             }
         }
         // Median of the widest centroid axis (ties broken by triangle index: deterministic).
-        let axis = widest_axis(self.centroid_bounds(ids).extent());
+        let axis = widest_axis(centroids.extent());
         let mid = ids.len() / 2;
         ids.select_nth_unstable_by(mid, |&i, &j| {
             let (ci, cj) = (
@@ -200,23 +200,28 @@ impl Builder<'_> {
         })
     }
 
-    /// The cheapest binned split `(axis, first bin of the right side, cost)`, or `None` when all
-    /// centroids coincide.
-    fn best_sah_split(&self, ids: &[u32]) -> Option<(usize, usize, f64)> {
-        let centroids = self.centroid_bounds(ids);
+    /// The cheapest binned split `(axis, first bin of the right side, cost)` of `ids`, whose
+    /// centroid bounds are `centroids`, or `None` when all centroids coincide. One pass over
+    /// the triangles bins all three axes.
+    fn best_sah_split(&self, ids: &[u32], centroids: &Aabb) -> Option<(usize, usize, f64)> {
+        let extent = centroids.extent();
+        let is_active = [0, 1, 2].map(|axis| extent[axis] > 0.0);
+        if !is_active.contains(&true) {
+            return None;
+        }
+        let mut bin_bounds = [[Aabb::EMPTY; BINS]; 3];
+        let mut bin_counts = [[0usize; BINS]; 3];
+        for &i in ids {
+            let item = &self.items[i as usize];
+            for axis in (0..3).filter(|&a| is_active[a]) {
+                let bin = bin_of(item.centroid[axis], centroids, axis);
+                bin_bounds[axis][bin] = bin_bounds[axis][bin].union(item.bounds);
+                bin_counts[axis][bin] += 1;
+            }
+        }
         let mut best: Option<(usize, usize, f64)> = None;
-        for axis in 0..3 {
-            if centroids.extent()[axis] <= 0.0 {
-                continue;
-            }
-            let mut bin_bounds = [Aabb::EMPTY; BINS];
-            let mut bin_counts = [0usize; BINS];
-            for &i in ids.iter() {
-                let item = &self.items[i as usize];
-                let bin = bin_of(item.centroid[axis], &centroids, axis);
-                bin_bounds[bin] = bin_bounds[bin].union(item.bounds);
-                bin_counts[bin] += 1;
-            }
+        for axis in (0..3).filter(|&a| is_active[a]) {
+            let (bin_bounds, bin_counts) = (&bin_bounds[axis], &bin_counts[axis]);
             // Sweep from the right: right_cost[s] = n·area of bins s..BINS.
             let mut right_cost = [0.0; BINS];
             let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
