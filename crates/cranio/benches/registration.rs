@@ -2,7 +2,8 @@
 //! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
 //! RMS and the nonrigid time beside the similarity-ICP time of the same run and beside the
 //! nonrigid time with faer's global parallelism for the Cholesky factorisations and solves (the
-//! path before the sequential default; baselines), and the nonrigid stages: assembly + symbolic
+//! path before the sequential default) and without the Anderson acceleration (the previous
+//! default; baselines), and the nonrigid stages: assembly + symbolic
 //! analysis, one numeric factorisation, one solve (both also with global parallelism), one
 //! correspondence search, the template BVH build beside its refit to the deformed template (and
 //! the scan → template queries on the refitted tree beside a fresh build of the deformed one).
@@ -63,15 +64,14 @@ fn case(name: &str, template: &str, target: &str) {
         global_positions == sequential_positions,
         "the result depends on the parallelism"
     );
-    // Baseline: the default before the affine iterations and the k = 100 step.
-    let (four_timing, _, four_positions) = nonrigid(NonrigidOptions {
-        stiffness: vec![20.0, 5.0, 1.0, 0.2],
-        affine_iterations: 0,
+    // Baseline: the previous default, without the Anderson acceleration.
+    let (plain_timing, _, plain_positions) = nonrigid(NonrigidOptions {
+        acceleration: false,
         ..Default::default()
     });
-    let mut four_surface = surface.clone();
-    four_surface.set_positions(four_positions);
-    let (four, _) = surface_distances(&four_surface, &target_surface, &pose);
+    let mut plain_surface = surface.clone();
+    plain_surface.set_positions(plain_positions);
+    let (plain, _) = surface_distances(&plain_surface, &target_surface, &pose);
     let mut deformed_mesh = template.clone();
     deformed_mesh.positions = sequential_positions;
     let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
@@ -93,7 +93,7 @@ fn case(name: &str, template: &str, target: &str) {
          nonrigid: {timing} ({} factorisations, sequential Cholesky: the default), baseline \
          with faer's global parallelism {global_timing}; after nonrigid RMS scan→registered {:.3} mm, \
          registered→scan {:.3} mm (template-frame mm)\n  baseline, the previous default \
-         (no affine iterations, k = 20, 5, 1, 0.2): {four_timing}; RMS scan→registered {:.3} mm, registered→scan {:.3} mm\n  \
+         (no Anderson acceleration): {plain_timing}; RMS scan→registered {:.3} mm, registered→scan {:.3} mm\n  \
          {stages}",
         template.vertex_count(),
         target.vertex_count(),
@@ -104,8 +104,8 @@ fn case(name: &str, template: &str, target: &str) {
         factorizations,
         full.distances.target_to_registered_rms,
         full.distances.registered_to_target_rms,
-        four.target_to_registered_rms,
-        four.registered_to_target_rms,
+        plain.target_to_registered_rms,
+        plain.registered_to_target_rms,
     );
 }
 

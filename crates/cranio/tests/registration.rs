@@ -385,12 +385,14 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// subject's surface skull scan and CT skin (re-meshed, noisy, posed); the truth meshes are in
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
-/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.118 / 0.596 mm,
-/// skin 0.281 / 1.226 mm. Before the affine iterations, the k = 100 step and the landmark pairs
-/// of the nonrigid stage: skull 0.303 / 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 %
-/// per-axis scale, which a similarity cannot take, made the vertices slide). The skin's
-/// remaining correspondence error is at the mouth (the mandible rotation) and along the neck,
-/// where nothing on the surface fixes the vertices.
+/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.104 / 0.517 mm,
+/// skin 0.280 / 1.150 mm; without the Anderson acceleration of the nonrigid iterations 0.118 /
+/// 0.596 and 0.281 / 1.226 mm. Before the affine iterations, the k = 100 step and the landmark
+/// pairs of the nonrigid stage: skull 0.303 / 2.099 mm, skin 0.524 / 3.454 mm (the subject's
+/// ±3.5 % per-axis scale, which a similarity cannot take, made the vertices slide). The skin's
+/// remaining correspondence error is under the chin and along the neck (2.1 mm RMS in the lowest
+/// 30 mm of the template, 0.65–1.0 mm above), where the vertices slide along the smooth surface;
+/// more iterations per stiffness step keep lowering it (0.95 mm with 8).
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
@@ -457,7 +459,7 @@ fn phantom_template_registers_to_a_phantom_subject() {
         );
         // The issue's targets, except the skin's correspondence (a known miss, bounded so that
         // regressions show).
-        let correspondence_bound = if name == "skin" { 1.3 } else { 1.0 };
+        let correspondence_bound = if name == "skin" { 1.2 } else { 1.0 };
         assert!(surface <= 0.3, "{name}: surface RMS {surface}");
         assert!(
             correspondence <= correspondence_bound,

@@ -48,11 +48,22 @@
 //! vs 1.26 s.
 //!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
-//! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
-//! analysis, mostly on one thread, run beside the affine iterations (or the first correspondence
-//! search when there are none). After each solve the template's BVH (for the scan → template
-//! queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]: same tree,
-//! recomputed boxes, exact answers) instead of being rebuilt.
+//! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
+//! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
+//! correspondence search when there are none). After each solve the template's BVH (for the
+//! scan → template queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]:
+//! same tree, recomputed boxes, exact answers) instead of being rebuilt.
+//!
+//! **Anderson acceleration** ([`NonrigidOptions::acceleration`], a deviation from the paper):
+//! within a step, new pairs then a solve is a fixed-point iteration `X ← G(X)` that converges
+//! linearly — the template slides along the scan a fraction of the way each time, so more
+//! iterations keep improving the correspondence (phantom skin, vertex-to-truth RMS with 3 / 5 /
+//! 8 / 12 iterations per step: 1.23 / 1.08 / 0.95 / 0.85 mm). From the second iteration of a
+//! step the next start is the Anderson (one-step memory) combination of the last two solves
+//! (`anderson_step`; as in Zhang, Yao & Deng, *Fast and Robust Iterative Closest Point*, 2021),
+//! which moves on along the last change at no extra cost; the schedule's very last solve is
+//! kept as it is. On the phantom registration test the vertex-to-truth RMS goes from 1.23 to
+//! 1.15 mm (skin) and from 0.48 to 0.41 mm (skull, surface 0.18 → 0.16 mm).
 //!
 //! The numeric factorisations and solves run on one thread by default
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
@@ -105,6 +116,8 @@ pub struct NonrigidOptions {
     pub affine_iterations: usize,
     /// Correspondence samples per direction of the affine iterations (12 unknowns).
     pub affine_samples: usize,
+    /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
+    pub acceleration: bool,
 }
 
 impl Default for NonrigidOptions {
@@ -125,6 +138,7 @@ impl Default for NonrigidOptions {
             landmark_weight: 1.0,
             affine_iterations: 10,
             affine_samples: 5_000,
+            acceleration: true,
         }
     }
 }
@@ -600,6 +614,8 @@ pub fn nonrigid_deform(
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let landmark_weight = options.landmark_weight * stiffness;
         let mut coefficients: Option<Vec<f64>> = None;
+        // The step's previous solve and its change (Anderson acceleration, module docs).
+        let mut previous: Option<(Vec<DVec3>, Vec<DVec3>)> = None;
         for inner in 0..options.iterations_per_step {
             let pairs = match first_pairs.take() {
                 Some(pairs) => pairs,
@@ -636,7 +652,17 @@ pub fn nonrigid_deform(
                     current[i] + (fit * offsets[i] + l * landmark_offsets[i]) / c[i]
                 })
                 .collect();
-            let (positions, energy_start, energy) = solver.solve(current, &targets)?;
+            let (solved, energy_start, energy) = solver.solve(current, &targets)?;
+            let change: Vec<DVec3> = solved.iter().zip(current).map(|(g, x)| *g - *x).collect();
+            let is_last =
+                inner + 1 == options.iterations_per_step && step + 1 == options.stiffness.len();
+            let positions = match &previous {
+                Some(previous) if options.acceleration && !is_last => {
+                    anderson_step(&solved, &change, previous)
+                }
+                _ => solved.clone(),
+            };
+            previous = Some((solved, change));
             surface.set_positions(positions);
             rms = pairs_rms(&surface, &pairs);
             on_state(&FitState {
@@ -661,6 +687,36 @@ pub fn nonrigid_deform(
         rms,
         factorizations: solver.factorizations,
     })
+}
+
+/// Anderson acceleration with one step of memory of the fixed-point iteration `X ← G(X)` (new
+/// pairs, then the solve) within a stiffness step: from `g = G(X)`, `f = g − X` and the step's
+/// previous `(g', f')`, `X_next = g − γ (g − g')` with `γ = ⟨f − f', f⟩ / ‖f − f'‖²` (the
+/// combination of the last two residuals of least norm), clamped to `[−½, ½]`. For a
+/// linearly converging iteration (`f ≈ ρ f'`) `γ = ρ / (ρ − 1) < 0`: the next start moves on
+/// along the last change.
+fn anderson_step(
+    solved: &[DVec3],
+    change: &[DVec3],
+    previous: &(Vec<DVec3>, Vec<DVec3>),
+) -> Vec<DVec3> {
+    let (previous_solved, previous_change) = previous;
+    let (mut numerator, mut denominator) = (0.0, 0.0);
+    for (f, f_previous) in change.iter().zip(previous_change) {
+        let difference = *f - *f_previous;
+        numerator += difference.dot(*f);
+        denominator += difference.length_squared();
+    }
+    let gamma = if denominator > 0.0 {
+        (numerator / denominator).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    solved
+        .iter()
+        .zip(previous_solved)
+        .map(|(g, g_previous)| *g - gamma * (*g - *g_previous))
+        .collect()
 }
 
 /// The affine iterations of [`nonrigid_deform`]: `X = M X₀ + b` with `(M, b)` the weighted

@@ -113,6 +113,57 @@ fn affine_iterations_recover_an_affine_deformation() {
     assert_eq!(unchanged.positions, template.positions);
 }
 
+/// Anderson acceleration ([`super::NonrigidOptions::acceleration`]): on a bumpy sphere stretched
+/// by different factors along its axes (without the affine iterations the bending fights the
+/// stretch and the template must slide into it), the same
+/// schedule with the same number of iterations ends nearer the true correspondence with it than
+/// without it (vertex RMS 1.139 vs 1.262 mm), and as close to the surface (pairs 0.037 vs 0.039).
+#[test]
+fn anderson_acceleration_slides_further_in_the_same_iterations() {
+    use super::{nonrigid_deform, NonrigidOptions, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template = bumpy_sphere(4);
+    let stretch = |p: DVec3| p * DVec3::new(1.08, 0.94, 1.03);
+    let truth: Vec<DVec3> = template.positions.iter().map(|&p| stretch(p)).collect();
+    let scan = TargetSurface::new(template.map_positions(stretch));
+    let surface = TemplateSurface::new(template.clone(), None);
+    let run = |acceleration: bool| {
+        let options = NonrigidOptions {
+            affine_iterations: 0,
+            acceleration,
+            ..Default::default()
+        };
+        let result = nonrigid_deform(
+            &surface,
+            &scan,
+            &Similarity::identity(),
+            &[],
+            &options,
+            &mut |_| {},
+        )
+        .unwrap();
+        let vertex_rms = (result
+            .positions
+            .iter()
+            .zip(&truth)
+            .map(|(p, t)| p.distance_squared(*t))
+            .sum::<f64>()
+            / truth.len() as f64)
+            .sqrt();
+        (vertex_rms, result.rms)
+    };
+    let (plain, plain_pairs) = run(false);
+    let (accelerated, accelerated_pairs) = run(true);
+    assert!(
+        accelerated < 0.95 * plain,
+        "vertex RMS {plain} → {accelerated} mm"
+    );
+    assert!(
+        accelerated_pairs <= 1.1 * plain_pairs + 0.01,
+        "pairs {plain_pairs} → {accelerated_pairs} mm"
+    );
+}
+
 /// A flat template (coplanar rest points: the affine fit is singular) skips the affine
 /// iterations and still registers by the stiffness schedule.
 #[test]
