@@ -63,7 +63,7 @@
 //! (`anderson_step`; as in Zhang, Yao & Deng, *Fast and Robust Iterative Closest Point*, 2021),
 //! which moves on along the last change at no extra cost; the schedule's very last solve is
 //! kept as it is. On the phantom registration test the vertex-to-truth RMS goes from 1.23 to
-//! 1.15 mm (skin) and from 0.48 to 0.41 mm (skull, surface 0.18 → 0.16 mm).
+//! 1.15 mm (skin) and from 0.60 to 0.52 mm (skull; surface RMS 0.118 → 0.104 mm).
 //!
 //! The numeric factorisations and solves run on one thread by default
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
