@@ -74,8 +74,8 @@
 //! (another run: 0.94 vs 1.28 s). Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
-    backward_pairs, forward_pairs, point_to_plane, prune_by_distance, target_samples,
-    CorrespondenceOptions, Correspondences,
+    backward_pairs, forward_pairs, prune_by_distance, target_samples, CorrespondenceOptions,
+    Correspondences,
 };
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
@@ -822,7 +822,9 @@ struct AffinePair {
 impl AffinePair {
     /// `rᵀ (n nᵀ + μ (I − n nᵀ)) r`.
     fn metric_squared(&self, r: DVec3) -> f64 {
-        r.dot(point_to_plane(r, self.normal, AFFINE_TANGENTIAL_WEIGHT))
+        let normal = r.dot(self.normal);
+        AFFINE_TANGENTIAL_WEIGHT * r.length_squared()
+            + (1.0 - AFFINE_TANGENTIAL_WEIGHT) * normal * normal
     }
 }
 
@@ -842,24 +844,43 @@ fn affine_fit(points: &[AffinePair]) -> Option<(glam::DMat3, DVec3)> {
     let mut rhs = faer::Mat::<f64>::zeros(12, 1);
     for q in points {
         let d = q.rest - centre;
-        // `Q` by its columns `Q e_l`, and `Q y`.
-        let q_columns = [DVec3::X, DVec3::Y, DVec3::Z].map(|e| point_to_plane(e, q.normal, mu));
-        let qy = point_to_plane(q.target, q.normal, mu);
-        // Unknown `a` (row-major `M`, then `c`) enters residual component `k` with factor `s`:
-        // `J = [I ⊗ dᵀ | I]`.
-        let unknown = |a: usize| {
-            if a < 9 {
-                (a / 3, d[a % 3])
-            } else {
-                (a - 9, 1.0)
+        let n = q.normal;
+        // Residual component k is row k of J θ − y, J (3×12): d in columns 3k..3k+3, 1 in 9+k.
+        let mut j = [[0.0; 12]; 3];
+        for k in 0..3 {
+            for c in 0..3 {
+                j[k][3 * k + c] = d[c];
             }
-        };
-        for a in 0..12 {
-            let (k, s) = unknown(a);
-            rhs[(a, 0)] += q.weight * s * qy[k];
-            for b in 0..12 {
-                let (l, t) = unknown(b);
-                normal[(a, b)] += q.weight * s * t * q_columns[l][k];
+            j[k][9 + k] = 1.0;
+        }
+        // Q J and Q y.
+        let mut qj = [[0.0; 12]; 3];
+        for (k, row) in qj.iter_mut().enumerate() {
+            for (l, jl) in j.iter().enumerate() {
+                let qkl = (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 };
+                for a in 0..12 {
+                    row[a] += qkl * jl[a];
+                }
+            }
+        }
+        let qy: Vec<f64> = (0..3)
+            .map(|k| {
+                (0..3)
+                    .map(|l| {
+                        ((1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 }) * q.target[l]
+                    })
+                    .sum()
+            })
+            .collect();
+        for k in 0..3 {
+            for a in 0..12 {
+                if j[k][a] == 0.0 {
+                    continue;
+                }
+                rhs[(a, 0)] += q.weight * j[k][a] * qy[k];
+                for b in 0..12 {
+                    normal[(a, b)] += q.weight * j[k][a] * qj[k][b];
+                }
             }
         }
     }
