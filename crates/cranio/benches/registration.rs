@@ -5,10 +5,13 @@
 //! path before the sequential default) and without the Anderson acceleration (the previous
 //! default; baselines), and the nonrigid stages: assembly + symbolic
 //! analysis, one numeric factorisation, one solve (both also with global parallelism), one
-//! correspondence search, the template BVH build beside its refit to the deformed template (and
+//! correspondence search (and on the deformed template, unbounded beside bounded by the closest
+//! points of an earlier search, as the nonrigid iterations do), the template BVH build beside its refit to the deformed template (and
 //! the scan → template queries on the refitted tree beside a fresh build of the deformed one).
 
-use cranio::registration::correspondence::{find_correspondences, target_samples};
+use cranio::registration::correspondence::{
+    find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
+};
 use cranio::registration::surface::strided_indices;
 use cranio::registration::{
     nonrigid_deform, register, surface_distances, InitialAlignment, NonrigidOptions,
@@ -146,6 +149,50 @@ fn stage_timings(
             &options,
         );
     });
+    // The same search on the deformed template bounded by the closest points of a search on the
+    // rest shape (the whole nonrigid motion: the worst case) and on the deformed shape itself
+    // (a converged iteration): the pairs are those of the unbounded search.
+    let deformed_surface = TemplateSurface::new(deformed.clone(), None);
+    let search_on = |surface: &TemplateSurface, hints: &mut CorrespondenceHints| {
+        find_correspondences_near(
+            surface,
+            target,
+            pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+            hints,
+        )
+    };
+    let bounded = |from: &TemplateSurface| {
+        let mut hints = CorrespondenceHints::default();
+        search_on(from, &mut hints);
+        let mut pairs = None;
+        let timing = median_seconds(3, || {
+            pairs = Some(search_on(&deformed_surface, &mut hints.clone()));
+        });
+        (timing, pairs.unwrap())
+    };
+    let mut unbounded_pairs = None;
+    let unbounded = median_seconds(3, || {
+        unbounded_pairs = Some(find_correspondences(
+            &deformed_surface,
+            target,
+            pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+        ));
+    });
+    let (from_rest, rest_pairs) = bounded(surface);
+    let (from_same, same_pairs) = bounded(&deformed_surface);
+    let unbounded_pairs = unbounded_pairs.unwrap();
+    for pairs in [&rest_pairs, &same_pairs] {
+        assert!(
+            pairs.rms() == unbounded_pairs.rms() && pairs.len() == unbounded_pairs.len(),
+            "bounded searches found other pairs"
+        );
+    }
     let bvh = median_seconds(3, || {
         Bvh::new(&surface.mesh);
     });
@@ -163,7 +210,9 @@ fn stage_timings(
     format!(
         "stages: assembly + analysis {assembly}; factorisation {factor} (global parallelism \
          {global_factor}); solve {solve} (global parallelism {global_solve}); \
-         correspondences {search}; template BVH build {bvh}, refit to the deformed template \
+         correspondences {search}; on the deformed template {unbounded}, bounded by the \
+         points of a search on the rest shape {from_rest} or on the deformed shape \
+         {from_same} (same pairs); template BVH build {bvh}, refit to the deformed template \
          {refit}; scan → deformed template queries on the refitted tree {on_refitted}, on a \
          fresh build {on_fresh}"
     )

@@ -14,7 +14,9 @@ use crate::mesh::cluster::cluster_vertices;
 use crate::mesh::TriMesh;
 use crate::model::CranioModel;
 use crate::procrustes::{self, Similarity};
-use crate::registration::correspondence::{find_correspondences, Correspondences, Directions};
+use crate::registration::correspondence::{
+    find_correspondences_near, CorrespondenceHints, Correspondences, Directions,
+};
 use crate::registration::surface::{strided_indices, TargetSurface, TemplateSurface};
 use crate::registration::{automatic_alignment, landmark_alignment, InitialAlignment};
 use glam::DVec3;
@@ -283,6 +285,8 @@ fn fit_blocks(
         .point_to_plane
         .filter(|_| options.joint != JointStep::Off);
     let mut is_final = false;
+    // Each iteration's closest points bound the next one's searches (same pairs, faster).
+    let mut hints = CorrespondenceHints::default();
     for iteration in 0..options.max_iterations {
         if !is_coarse && iteration + 1 == options.max_iterations {
             // The last iteration is point to point even if point to plane has not converged.
@@ -291,13 +295,14 @@ fn fit_blocks(
         if iteration > 0 {
             surface.set_positions(to_points(&x));
         }
-        let found = find_correspondences(
+        let found = find_correspondences_near(
             &surface,
             target,
             &similarity,
             &template_samples,
             &scan_samples,
             &correspondence_options,
+            &mut hints,
         );
         if found.len() < 3 {
             return Err(FitError::NoCorrespondences {

@@ -171,9 +171,7 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
         } else {
             Similarity::identity()
         };
-        let mut moved = pairs.clone();
-        moved.targets.iter_mut().for_each(|y| *y = gamma.apply(*y));
-        let energy = moved.fit_energy(&x)
+        let energy = pairs.fit_energy_moved(&x, Some(&gamma))
             + input
                 .priors
                 .iter()

@@ -39,6 +39,9 @@ pub(crate) struct BlockColumns<'a> {
     pub columns: &'a [usize],
 }
 
+/// A chunk of rows of `Q` as built: their entries' columns and blocks, and each row's length.
+type RowChunk = (Vec<u32>, Vec<[f64; 9]>, Vec<usize>);
+
 /// `Q` of the module docs over the vertices the pairs touch.
 pub(crate) struct VertexQuadratic {
     /// Touched part-local vertices, ascending; row `a` of `Q` is vertex `vertices[a]`.
@@ -88,57 +91,94 @@ impl VertexQuadratic {
         for (a, &v) in vertices.iter().enumerate() {
             row_of[v as usize] = a as u32;
         }
-        // Rows as short lists (a vertex meets a few triangles' corners).
-        let is_isotropic = !pairs.is_point_to_plane();
-        let mut rows: Vec<Vec<(u32, [f64; 9])>> = vec![Vec::new(); vertices.len()];
-        for (i, ((v, b), &w)) in pairs.corners.iter().zip(&pairs.weights).enumerate() {
-            let w = w / total;
-            // `P_i` row-major (unused for point-to-point pairs: `q I` is stored as `q`).
-            let metric: [f64; 9] = if is_isotropic {
-                [0.0; 9]
-            } else {
-                let columns = [DVec3::X, DVec3::Y, DVec3::Z].map(|e| pairs.apply_metric(i, e));
-                std::array::from_fn(|e| columns[e % 3][e / 3])
-            };
+        // The pairs' corners grouped by row of `Q`, in pair order (a counting sort): row `a` is
+        // then built from its own corners alone, rows in parallel, each entry summed in the
+        // same order as a pass over the pairs would (bit-identical for any thread count).
+        let mut starts = vec![0usize; vertices.len() + 1];
+        for (v, b) in &pairs.corners {
             for c in 0..3 {
-                if b[c] == 0.0 {
-                    continue;
-                }
-                let row = &mut rows[row_of[v[c] as usize] as usize];
-                for d in 0..3 {
-                    if b[d] == 0.0 {
-                        continue;
-                    }
-                    let column = row_of[v[d] as usize];
-                    let scale = w * b[c] * b[d];
-                    let at = match row.iter().position(|(j, _)| *j == column) {
-                        Some(at) => at,
-                        None => {
-                            row.push((column, [0.0; 9]));
-                            row.len() - 1
-                        }
-                    };
-                    let entry = &mut row[at].1;
-                    if is_isotropic {
-                        entry[0] += scale;
-                    } else {
-                        entry
-                            .iter_mut()
-                            .zip(&metric)
-                            .for_each(|(e, m)| *e += scale * m);
-                    }
+                if b[c] != 0.0 {
+                    starts[row_of[v[c] as usize] as usize + 1] += 1;
                 }
             }
         }
-        let mut offsets = Vec::with_capacity(rows.len() + 1);
-        offsets.push(0);
-        let (mut columns, mut values) = (Vec::new(), Vec::new());
-        for row in &rows {
-            for &(j, value) in row {
-                columns.push(j);
-                values.push(value);
+        for a in 0..vertices.len() {
+            starts[a + 1] += starts[a];
+        }
+        let mut corners = vec![(0u32, 0u8); starts[vertices.len()]];
+        let mut next = starts.clone();
+        for (i, (v, b)) in pairs.corners.iter().enumerate() {
+            for c in 0..3 {
+                if b[c] != 0.0 {
+                    let a = row_of[v[c] as usize] as usize;
+                    corners[next[a]] = (i as u32, c as u8);
+                    next[a] += 1;
+                }
             }
-            offsets.push(columns.len());
+        }
+        let is_isotropic = !pairs.is_point_to_plane();
+        let chunks: Vec<RowChunk> = (0..vertices.len())
+            .into_par_iter()
+            .step_by(VERTEX_CHUNK)
+            .map(|first| {
+                let last = (first + VERTEX_CHUNK).min(vertices.len());
+                let (mut columns, mut values) = (Vec::new(), Vec::new());
+                let mut lengths = Vec::with_capacity(last - first);
+                for a in first..last {
+                    let row_start = columns.len();
+                    for &(i, c) in &corners[starts[a]..starts[a + 1]] {
+                        let (i, c) = (i as usize, c as usize);
+                        let (v, b) = &pairs.corners[i];
+                        let w = pairs.weights[i] / total;
+                        // `P_i` row-major (unused for point-to-point pairs: `q I` is stored
+                        // as `q`).
+                        let metric: [f64; 9] = if is_isotropic {
+                            [0.0; 9]
+                        } else {
+                            let columns =
+                                [DVec3::X, DVec3::Y, DVec3::Z].map(|e| pairs.apply_metric(i, e));
+                            std::array::from_fn(|e| columns[e % 3][e / 3])
+                        };
+                        for d in 0..3 {
+                            if b[d] == 0.0 {
+                                continue;
+                            }
+                            let column = row_of[v[d] as usize];
+                            let scale = w * b[c] * b[d];
+                            let at = match columns[row_start..].iter().position(|&j| j == column) {
+                                Some(at) => row_start + at,
+                                None => {
+                                    columns.push(column);
+                                    values.push([0.0; 9]);
+                                    columns.len() - 1
+                                }
+                            };
+                            let entry = &mut values[at];
+                            if is_isotropic {
+                                entry[0] += scale;
+                            } else {
+                                entry
+                                    .iter_mut()
+                                    .zip(&metric)
+                                    .for_each(|(e, m)| *e += scale * m);
+                            }
+                        }
+                    }
+                    lengths.push(columns.len() - row_start);
+                }
+                (columns, values, lengths)
+            })
+            .collect();
+        let mut offsets = Vec::with_capacity(vertices.len() + 1);
+        offsets.push(0);
+        let entries: usize = chunks.iter().map(|(c, _, _)| c.len()).sum();
+        let (mut columns, mut values) = (Vec::with_capacity(entries), Vec::with_capacity(entries));
+        for (chunk_columns, chunk_values, lengths) in chunks {
+            for length in lengths {
+                offsets.push(offsets.last().copied().unwrap_or(0) + length);
+            }
+            columns.extend_from_slice(&chunk_columns);
+            values.extend_from_slice(&chunk_values);
         }
         Self {
             vertices,
@@ -277,88 +317,96 @@ impl VertexQuadratic {
                 }
             }
         };
+        // The chunk buffers are reused within each rayon job (fresh 2–3 MB buffers per chunk
+        // would be first-touch page faults every time).
         let chunks: Vec<Mat<f64>> = (0..m)
             .into_par_iter()
             .step_by(VERTEX_CHUNK)
-            .map(|start| {
-                let end = (start + VERTEX_CHUNK).min(m);
-                let count = 3 * (end - start);
-                let mut j = vec![0.0; count * n_w];
-                for a in start..end {
-                    for k in 0..3 {
-                        let i = 3 * (a - start) + k;
-                        gather(a, k, &mut j[i * n_w..(i + 1) * n_w]);
-                    }
-                }
-                let mut kq = vec![0.0; count * width];
-                let mut neighbour = vec![0.0; 3 * n_w];
-                for a in start..end {
-                    for e in self.offsets[a]..self.offsets[a + 1] {
-                        let (b, q) = (self.columns[e] as usize, &self.values[e]);
-                        if self.is_isotropic {
-                            for k in 0..3 {
-                                gather(b, k, &mut neighbour[..n_w]);
-                                let i = 3 * (a - start) + k;
-                                kq[i * width..i * width + n_w]
-                                    .iter_mut()
-                                    .zip(&neighbour[..n_w])
-                                    .for_each(|(o, &x)| *o += q[0] * x);
-                            }
-                            continue;
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(j, kq): &mut (Vec<f64>, Vec<f64>), start| {
+                    let end = (start + VERTEX_CHUNK).min(m);
+                    let count = 3 * (end - start);
+                    // Every entry of `j` is written by `gather`; `kq` is summed into.
+                    j.resize(count * n_w, 0.0);
+                    kq.clear();
+                    kq.resize(count * width, 0.0);
+                    for a in start..end {
+                        for k in 0..3 {
+                            let i = 3 * (a - start) + k;
+                            gather(a, k, &mut j[i * n_w..(i + 1) * n_w]);
                         }
-                        for l in 0..3 {
-                            gather(b, l, &mut neighbour[l * n_w..(l + 1) * n_w]);
+                    }
+                    let mut neighbour = vec![0.0; 3 * n_w];
+                    for a in start..end {
+                        for e in self.offsets[a]..self.offsets[a + 1] {
+                            let (b, q) = (self.columns[e] as usize, &self.values[e]);
+                            if self.is_isotropic {
+                                for k in 0..3 {
+                                    gather(b, k, &mut neighbour[..n_w]);
+                                    let i = 3 * (a - start) + k;
+                                    kq[i * width..i * width + n_w]
+                                        .iter_mut()
+                                        .zip(&neighbour[..n_w])
+                                        .for_each(|(o, &x)| *o += q[0] * x);
+                                }
+                                continue;
+                            }
+                            for l in 0..3 {
+                                gather(b, l, &mut neighbour[l * n_w..(l + 1) * n_w]);
+                            }
+                            for k in 0..3 {
+                                let i = 3 * (a - start) + k;
+                                let out = &mut kq[i * width..i * width + n_w];
+                                for l in 0..3 {
+                                    let value = q[3 * k + l];
+                                    if value == 0.0 {
+                                        continue;
+                                    }
+                                    out.iter_mut()
+                                        .zip(&neighbour[l * n_w..(l + 1) * n_w])
+                                        .for_each(|(o, &x)| *o += value * x);
+                                }
+                            }
                         }
                         for k in 0..3 {
                             let i = 3 * (a - start) + k;
-                            let out = &mut kq[i * width..i * width + n_w];
-                            for l in 0..3 {
-                                let value = q[3 * k + l];
-                                if value == 0.0 {
-                                    continue;
-                                }
-                                out.iter_mut()
-                                    .zip(&neighbour[l * n_w..(l + 1) * n_w])
-                                    .for_each(|(o, &x)| *o += value * x);
+                            let row = &mut kq[i * width..(i + 1) * width];
+                            if n_pose > 0 {
+                                row[n_w..n_w + 7].copy_from_slice(
+                                    &coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7],
+                                );
                             }
+                            row[width - 1] = rho[3 * a + k];
                         }
                     }
-                    for k in 0..3 {
-                        let i = 3 * (a - start) + k;
-                        let row = &mut kq[i * width..(i + 1) * width];
-                        if n_pose > 0 {
-                            row[n_w..n_w + 7]
-                                .copy_from_slice(&coupling[(3 * a + k) * 7..(3 * a + k + 1) * 7]);
-                        }
-                        row[width - 1] = rho[3 * a + k];
-                    }
-                }
-                let j = MatRef::from_row_major_slice(&j, count, n_w);
-                let kq = MatRef::from_row_major_slice(&kq, count, width);
-                // The weight block of the sum over chunks is symmetric: its lower triangle is
-                // the sum of the chunks' lower triangles (half the products).
-                let mut out = Mat::<f64>::zeros(n_w, width);
-                triangular::matmul(
-                    out.as_mut().subcols_mut(0, n_w),
-                    BlockStructure::TriangularLower,
-                    Accum::Replace,
-                    j.transpose(),
-                    BlockStructure::Rectangular,
-                    kq.subcols(0, n_w),
-                    BlockStructure::Rectangular,
-                    1.0,
-                    Par::Seq,
-                );
-                matmul(
-                    out.as_mut().subcols_mut(n_w, width - n_w),
-                    Accum::Replace,
-                    j.transpose(),
-                    kq.subcols(n_w, width - n_w),
-                    1.0,
-                    Par::Seq,
-                );
-                out
-            })
+                    let j = MatRef::from_row_major_slice(&j[..count * n_w], count, n_w);
+                    let kq = MatRef::from_row_major_slice(&kq[..count * width], count, width);
+                    // The weight block of the sum over chunks is symmetric: its lower triangle is
+                    // the sum of the chunks' lower triangles (half the products).
+                    let mut out = Mat::<f64>::zeros(n_w, width);
+                    triangular::matmul(
+                        out.as_mut().subcols_mut(0, n_w),
+                        BlockStructure::TriangularLower,
+                        Accum::Replace,
+                        j.transpose(),
+                        BlockStructure::Rectangular,
+                        kq.subcols(0, n_w),
+                        BlockStructure::Rectangular,
+                        1.0,
+                        Par::Seq,
+                    );
+                    matmul(
+                        out.as_mut().subcols_mut(n_w, width - n_w),
+                        Accum::Replace,
+                        j.transpose(),
+                        kq.subcols(n_w, width - n_w),
+                        1.0,
+                        Par::Seq,
+                    );
+                    out
+                },
+            )
             .collect();
         let mut products = Mat::<f64>::zeros(n_w, width);
         for chunk in &chunks {

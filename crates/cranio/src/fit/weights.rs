@@ -11,6 +11,7 @@
 
 use super::quadratic::{BlockColumns, VertexQuadratic};
 use super::FitError;
+use crate::procrustes::Similarity;
 use faer::Mat;
 use glam::DVec3;
 
@@ -67,6 +68,12 @@ impl Pairs {
     /// `E_fit = Σ ω_i r_iᵀ P_i r_i / Σ ω_i`, `r_i = y_i − x_i`, for part coordinates `x`
     /// (`Σ ω_i ‖x_i − y_i‖² / Σ ω_i` for point-to-point pairs).
     pub fn fit_energy(&self, x: &[f64]) -> f64 {
+        self.fit_energy_moved(x, None)
+    }
+
+    /// [`Pairs::fit_energy`] with every target `y_i` replaced by `Γ(y_i)` (`None`: as they are),
+    /// without a copy of the pairs.
+    pub fn fit_energy_moved(&self, x: &[f64], gamma: Option<&Similarity>) -> f64 {
         let points = self.model_points(x);
         let mut sum = 0.0;
         let mut total = 0.0;
@@ -76,7 +83,8 @@ impl Pairs {
             .zip(&self.weights)
             .enumerate()
         {
-            let r = *y - *p;
+            let y = gamma.map_or(*y, |g| g.apply(*y));
+            let r = y - *p;
             sum += w * r.dot(self.apply_metric(i, r));
             total += w;
         }

@@ -6,7 +6,9 @@
 //! Every distance is measured in the template frame: scan points are mapped by the inverse of the
 //! current `target_from_template` similarity, so the result does not depend on the scan's units.
 
-use super::surface::{strided_indices, TargetSurface, TemplateSurface, DEFAULT_MAX_SAMPLES};
+use super::surface::{
+    strided_indices, TargetSurface, TemplateSurface, TrianglePoint, DEFAULT_MAX_SAMPLES,
+};
 use crate::procrustes::Similarity;
 use glam::DVec3;
 
@@ -176,6 +178,30 @@ pub fn find_correspondences(
     scan_samples: &[u32],
     options: &CorrespondenceOptions,
 ) -> Correspondences {
+    let samples = (template_samples, scan_samples);
+    search(
+        template,
+        target,
+        target_from_template,
+        samples,
+        options,
+        None,
+    )
+}
+
+/// Both directions' pairs, pruned; bounded by (and updating) `hints` when given.
+fn search(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    (template_samples, scan_samples): (&[u32], &[u32]),
+    options: &CorrespondenceOptions,
+    hints: Option<&mut CorrespondenceHints>,
+) -> Correspondences {
+    let (forward_hints, backward_hints) = match hints {
+        Some(hints) => (Some(&mut hints.forward), Some(&mut hints.backward)),
+        None => (None, None),
+    };
     let mut result = Correspondences {
         forward: forward_pairs(
             template,
@@ -183,7 +209,7 @@ pub fn find_correspondences(
             target_from_template,
             template_samples,
             options,
-            None,
+            forward_hints,
         ),
         backward: backward_pairs(
             template,
@@ -191,17 +217,53 @@ pub fn find_correspondences(
             target_from_template,
             scan_samples,
             options,
+            backward_hints,
         ),
     };
     prune_by_distance(&mut result, options);
     result
 }
 
+/// The closest points of a previous correspondence search, which bound the next one with the
+/// same samples and options ([`find_correspondences_near`]): per template sample its point on
+/// the scan (scan frame), per scan sample its point on the template (triangle, barycentric; read
+/// at the template's positions of the next search). Any point on a surface bounds the distance
+/// to it, so the answers are those of an unbounded search whatever moved in between (the
+/// template, its positions, the similarity); the bound only makes them faster to find when
+/// little did — ICP iterations.
+#[derive(Clone, Debug, Default)]
+pub struct CorrespondenceHints {
+    forward: Vec<Option<DVec3>>,
+    backward: Vec<Option<TrianglePoint>>,
+}
+
+/// [`find_correspondences`] bounded by, and updating, the `hints` of the previous search (empty
+/// at first): the same pairs, found faster.
+pub fn find_correspondences_near(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    template_samples: &[u32],
+    scan_samples: &[u32],
+    options: &CorrespondenceOptions,
+    hints: &mut CorrespondenceHints,
+) -> Correspondences {
+    let samples = (template_samples, scan_samples);
+    search(
+        template,
+        target,
+        target_from_template,
+        samples,
+        options,
+        Some(hints),
+    )
+}
+
 /// The template → scan pairs of [`find_correspondences`] before the distance pruning. Reads the
 /// template's positions, vertex normals and mask only (not its BVH). `hints`: the closest scan
-/// points (scan frame) of the previous call with the same samples, mask and similarity (empty at
-/// first), which bound the searches ([`TargetSurface::closest_points_near`]); updated in place.
-pub(super) fn forward_pairs(
+/// points (scan frame) of the previous call with the same samples and mask (empty at first),
+/// which bound the searches ([`TargetSurface::closest_points_near`]); updated in place.
+fn forward_pairs(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
@@ -257,13 +319,17 @@ pub(super) fn forward_pairs(
     forward
 }
 
-/// The scan → template pairs of [`find_correspondences`] before the distance pruning.
-pub(super) fn backward_pairs(
+/// The scan → template pairs of [`find_correspondences`] before the distance pruning. `hints`:
+/// the closest template points (triangle, barycentric) of the previous call with the same
+/// samples (empty at first), which bound the searches
+/// ([`TemplateSurface::closest_points_near`]); updated in place.
+fn backward_pairs(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
     scan_samples: &[u32],
     options: &CorrespondenceOptions,
+    hints: Option<&mut Vec<Option<TrianglePoint>>>,
 ) -> Vec<BackwardPair> {
     if options.directions == Directions::TemplateToTarget {
         return Vec::new();
@@ -282,7 +348,21 @@ pub(super) fn backward_pairs(
         .iter()
         .map(|&i| template_from_target.apply(target.mesh.positions[i as usize]))
         .collect();
-    let hits = template.bvh.closest_points(&queries, None);
+    let hits = match hints {
+        Some(hints) => {
+            let hits = if hints.len() == queries.len() {
+                template.closest_points_near(&queries, hints)
+            } else {
+                template.bvh.closest_points(&queries, None)
+            };
+            *hints = hits
+                .iter()
+                .map(|h| h.as_ref().map(|h| (h.triangle, h.barycentric)))
+                .collect();
+            hits
+        }
+        None => template.bvh.closest_points(&queries, None),
+    };
     let mut backward = Vec::with_capacity(queries.len());
     for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {
         let Some(hit) = hit else { continue };
@@ -309,7 +389,7 @@ pub(super) fn backward_pairs(
 }
 
 /// Drops the pairs beyond each direction's distance bound (see [`CorrespondenceOptions`]).
-pub(super) fn prune_by_distance(pairs: &mut Correspondences, options: &CorrespondenceOptions) {
+fn prune_by_distance(pairs: &mut Correspondences, options: &CorrespondenceOptions) {
     let mut forward_distances: Vec<f64> = pairs.forward.iter().map(|p| p.distance).collect();
     let forward_options = CorrespondenceOptions {
         min_distance: options.forward_min_distance.unwrap_or(options.min_distance),

@@ -29,7 +29,8 @@
 //! point-to-point: 3.35 mm).
 
 use super::correspondence::{
-    find_correspondences, point_to_plane, target_samples, CorrespondenceOptions,
+    find_correspondences_near, point_to_plane, target_samples, CorrespondenceHints,
+    CorrespondenceOptions,
 };
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
@@ -105,14 +106,16 @@ pub fn similarity_icp(
     let mut previous_rms = f64::INFINITY;
     let mut rms = f64::NAN;
     let mut iterations = 0;
+    let mut hints = CorrespondenceHints::default();
     for iteration in 0..options.iterations {
-        let pairs = find_correspondences(
+        let pairs = find_correspondences_near(
             template,
             target,
             &similarity,
             &template_samples,
             &scan_samples,
             &options.correspondences,
+            &mut hints,
         );
         if pairs.len() < 3 {
             return Err(RegistrationError::NoCorrespondences {

@@ -12,7 +12,9 @@
 //! `k×k` linear system), so `E` never increases for fixed pairs; then `S ← S ∘ Γ⁻¹` and the
 //! pairs are recomputed on `X(w)`.
 
-use super::correspondence::{find_correspondences, target_samples, CorrespondenceOptions};
+use super::correspondence::{
+    find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
+};
 use super::icp::weighted_mean_squared;
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
@@ -159,15 +161,17 @@ pub fn fit_linear_model(
     let template_samples = strided_indices(n, options.correspondences.max_samples);
     let scan_samples = target_samples(target, options.correspondences.max_samples);
     let mut rms = f64::NAN;
+    let mut hints = CorrespondenceHints::default();
     for iteration in 0..options.iterations {
         surface.set_positions(model.instance(&weights));
-        let pairs = find_correspondences(
+        let pairs = find_correspondences_near(
             &surface,
             target,
             &similarity,
             &template_samples,
             &scan_samples,
             &options.correspondences,
+            &mut hints,
         );
         if pairs.len() < 3 {
             return Err(RegistrationError::NoCorrespondences {

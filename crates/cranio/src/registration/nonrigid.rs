@@ -74,8 +74,7 @@
 //! (another run: 0.94 vs 1.28 s). Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
-    backward_pairs, forward_pairs, prune_by_distance, target_samples, CorrespondenceOptions,
-    Correspondences,
+    find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
 };
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
@@ -565,31 +564,19 @@ pub fn nonrigid_deform(
     let correspondences = &options.correspondences;
     let template_samples = strided_indices(n, correspondences.max_samples);
     let scan_samples = target_samples(target, correspondences.max_samples);
-    // One iteration's pruned pairs; the previous closest scan points (`hints`) bound the
-    // template → scan searches.
-    let pairs_of = |surface: &TemplateSurface, hints: &mut Vec<Option<DVec3>>| {
-        let forward = forward_pairs(
+    // One iteration's pruned pairs; the previous iteration's closest points bound the searches.
+    let pairs_of = |surface: &TemplateSurface, hints: &mut CorrespondenceHints| {
+        find_correspondences_near(
             surface,
             target,
             target_from_template,
             &template_samples,
+            &scan_samples,
             correspondences,
-            Some(hints),
-        );
-        let mut pairs = Correspondences {
-            forward,
-            backward: backward_pairs(
-                surface,
-                target,
-                target_from_template,
-                &scan_samples,
-                correspondences,
-            ),
-        };
-        prune_by_distance(&mut pairs, correspondences);
-        pairs
+            hints,
+        )
     };
-    let mut hints = Vec::new();
+    let mut hints = CorrespondenceHints::default();
     // The solver's assembly and symbolic analysis (mostly one thread) overlap the affine
     // iterations, or the first correspondence search when there are none.
     let (solver, (affine_states, first_pairs)) = rayon::join(
@@ -743,14 +730,16 @@ fn affine_iterations(
     let scan_samples = target_samples(target, count);
     let rest = surface.mesh.positions.clone();
     let mut states = Vec::new();
+    let mut hints = CorrespondenceHints::default();
     for iteration in 0..options.affine_iterations {
-        let pairs = super::correspondence::find_correspondences(
+        let pairs = find_correspondences_near(
             surface,
             target,
             target_from_template,
             &template_samples,
             &scan_samples,
             &options.correspondences,
+            &mut hints,
         );
         let mut points = Vec::with_capacity(pairs.len());
         for p in &pairs.forward {

@@ -1,7 +1,7 @@
 //! Meshes prepared for the repeated closest-point queries of ICP: the scan ([`TargetSurface`], in
 //! its own frame, built once) and the deforming template ([`TemplateSurface`], template frame).
 
-use crate::mesh::topology::Edges;
+use crate::mesh::topology::boundary_vertices;
 use crate::mesh::TriMesh;
 use crate::spatial::{Bvh, ClosestHit, KdTree};
 use glam::DVec3;
@@ -38,6 +38,9 @@ pub struct TargetSurface {
     pub has_boundary: bool,
 }
 
+/// A point on a mesh: its triangle and barycentric coordinates.
+pub type TrianglePoint = (u32, [f64; 3]);
+
 /// A closest point on the scan, in the scan frame.
 #[derive(Clone, Copy, Debug)]
 pub struct TargetHit {
@@ -64,17 +67,11 @@ impl SurfaceElements {
         } else {
             mesh.vertex_normals()
         };
-        let mut is_boundary_vertex = vec![false; mesh.vertex_count()];
-        if !is_cloud {
-            let edges = Edges::new(mesh);
-            for (e, faces) in edges.faces_of.iter().enumerate() {
-                if faces.len() == 1 {
-                    for v in edges.vertices[e] {
-                        is_boundary_vertex[v as usize] = true;
-                    }
-                }
-            }
-        }
+        let is_boundary_vertex = if is_cloud {
+            vec![false; mesh.vertex_count()]
+        } else {
+            boundary_vertices(mesh)
+        };
         let has_boundary = is_boundary_vertex.iter().any(|&b| b);
         let is_boundary_face = mesh
             .faces
@@ -232,6 +229,40 @@ impl TemplateSurface {
             mesh,
             is_excluded,
         }
+    }
+
+    /// The closest point of the template to each of `points` (template frame), in parallel,
+    /// given per query a point of a previous answer (`(triangle, barycentric)`, read at the
+    /// current positions): the search is bounded by the distance to it, which gives the same
+    /// closest point as an unbounded search, faster when the template moved little since.
+    /// `None` hints and misses fall back to the unbounded query.
+    ///
+    /// # Panics
+    /// If `hints` is not as long as `points`.
+    #[track_caller]
+    pub fn closest_points_near(
+        &self,
+        points: &[DVec3],
+        hints: &[Option<TrianglePoint>],
+    ) -> Vec<Option<ClosestHit>> {
+        assert_eq!(points.len(), hints.len(), "one hint per query");
+        let x = &self.mesh.positions;
+        points
+            .par_iter()
+            .zip(hints)
+            .with_min_len(256)
+            .map(|(&p, hint)| {
+                let bound = hint.and_then(|(triangle, b)| {
+                    let f = self.mesh.faces.get(triangle as usize)?;
+                    let q: DVec3 = (0..3).map(|k| b[k] * x[f[k] as usize]).sum();
+                    // Inflated so that rounding cannot lose the hinted point.
+                    Some(p.distance(q) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element())
+                });
+                bound
+                    .and_then(|r| self.bvh.closest_point_within(p, r))
+                    .or_else(|| self.bvh.closest_point(p))
+            })
+            .collect()
     }
 
     /// Moves the vertices to `positions` (`#V`, same faces) and updates the normals and the BVH

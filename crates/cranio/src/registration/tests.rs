@@ -284,3 +284,75 @@ fn point_to_plane_icp_reaches_the_pose_of_a_posed_copy() {
     assert!(plane < 1e-3, "point-to-plane: {plane} mm from the pose");
     assert!(point > 1.0, "point-to-point: {point} mm from the pose");
 }
+
+/// Correspondence searches bounded by an earlier search's closest points
+/// ([`super::correspondence::find_correspondences_near`]) find exactly the pairs of an unbounded
+/// search, after the template moved and the similarity changed, and with hints of another
+/// length (ignored).
+#[test]
+fn bounded_correspondence_searches_find_the_unbounded_pairs() {
+    use super::correspondence::{
+        find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
+        CorrespondenceOptions,
+    };
+    use super::surface::{strided_indices, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let mut rng = Rng::new(5);
+    let template_mesh = bumpy_sphere(4);
+    let pose = Similarity {
+        scale: 0.001,
+        rotation: DMat3::from_quat(rng.rotation()),
+        translation: DVec3::new(0.2, -0.1, 0.3),
+    };
+    // The scan: a stretched copy in another pose (metres), with some faces cut away.
+    let mut scan = template_mesh.map_positions(|p| pose.apply(DVec3::new(1.05, 0.97, 1.0) * p));
+    scan.faces.retain(|f| f[0] % 7 != 0);
+    let target = TargetSurface::new(scan);
+    let mut template = TemplateSurface::new(template_mesh.clone(), None);
+    let options = CorrespondenceOptions::default();
+    let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
+    let scan_samples = target_samples(&target, options.max_samples);
+    let mut hints = CorrespondenceHints::default();
+    // A bounded search and its pair count; it equals the unbounded one.
+    let check = |template: &TemplateSurface,
+                 similarity: &Similarity,
+                 samples: &[u32],
+                 hints: &mut CorrespondenceHints| {
+        let args = (
+            template,
+            &target,
+            similarity,
+            samples,
+            &scan_samples[..],
+            &options,
+        );
+        let found =
+            find_correspondences_near(args.0, args.1, args.2, args.3, args.4, args.5, hints);
+        let unbounded = find_correspondences(args.0, args.1, args.2, args.3, args.4, args.5);
+        assert_eq!(found.forward, unbounded.forward);
+        assert_eq!(found.backward, unbounded.backward);
+        found.len()
+    };
+    let mut similarity = pose;
+    for step in 0..4 {
+        let count = check(&template, &similarity, &template_samples, &mut hints);
+        assert!(count > 1000, "step {step}: {count} pairs");
+        // Move the template (a smooth wave of up to 2 mm) and the similarity.
+        let phase = rng.range(0.0, 6.0);
+        template.set_positions(
+            template_mesh
+                .positions
+                .iter()
+                .map(|p| *p + 2.0 * (p.x / 20.0 + phase).sin() * DVec3::Z)
+                .collect(),
+        );
+        similarity = similarity.compose(&Similarity {
+            scale: 1.01,
+            rotation: DMat3::from_rotation_z(0.02),
+            translation: DVec3::new(0.5, 0.0, -0.5),
+        });
+    }
+    // Hints of other samples are not used.
+    let fewer = &template_samples[..template_samples.len() / 2];
+    check(&template, &similarity, fewer, &mut hints);
+}

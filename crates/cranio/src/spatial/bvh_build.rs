@@ -1,7 +1,9 @@
 //! Construction of the [`Bvh`](super::Bvh): binned surface-area heuristic (SAH) on triangle
 //! centroids, flattened depth-first into two-wide nodes that hold both children's boxes.
 //!
-//! Every split tries all three axes with [`BINS`] bins and keeps the cheapest SAH cost
+//! Every split tries all three axes with [`BINS`] bins ([`SMALL_BINS`] for ranges of at most
+//! `2 · BINS` triangles, where sweeping empty bins cost more than the binning: 12 % of the build
+//! of a 196k-triangle scan) and keeps the cheapest SAH cost
 //! `n_left·area_left + n_right·area_right`; a range becomes a leaf when it has at most
 //! [`MAX_LEAF`] triangles or when no split beats the leaf cost. Below depth [`SAH_DEPTH`] the split
 //! falls back to the median of the widest centroid axis, which bounds the depth (and so the query
@@ -13,6 +15,8 @@ use glam::DVec3;
 
 /// Bins per axis of the SAH sweep.
 const BINS: usize = 16;
+/// Bins per axis for small ranges ([`bin_count`]).
+const SMALL_BINS: usize = 8;
 /// Most triangles per leaf.
 pub(super) const MAX_LEAF: usize = 4;
 /// Depth after which splits are median splits.
@@ -24,10 +28,12 @@ const TRAVERSAL_COST: f64 = 1.0;
 
 const _: () = assert!(SAH_DEPTH + 33 <= STACK_SIZE);
 
-/// One triangle's bounds and centroid during the build.
+/// One triangle's bounds, centroid and index during the build (the builder partitions the
+/// items themselves, so its passes read memory in order).
 struct Item {
     bounds: Aabb,
     centroid: DVec3,
+    id: u32,
 }
 
 /// A child reference as it is built: an inner node or a leaf range of `order`.
@@ -46,24 +52,24 @@ pub(super) struct Built {
 /// Builds the hierarchy over `#F` triangle boxes (`boxes[f]`); `margin` (≥ 0) pads every f32 box
 /// so that f32 query arithmetic never overestimates a box distance (see `Bvh::new`).
 pub(super) fn build(boxes: &[Aabb], margin: f64) -> Built {
-    let items: Vec<Item> = boxes
+    let mut items: Vec<Item> = boxes
         .iter()
-        .map(|&bounds| Item {
+        .enumerate()
+        .map(|(id, &bounds)| Item {
             bounds,
             centroid: bounds.center(),
+            id: id as u32,
         })
         .collect();
-    let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
     let mut builder = Builder {
-        items: &items,
         nodes: Vec::with_capacity(2 * boxes.len() / MAX_LEAF + 1),
         margin,
     };
     // The root is always an inner node; a single leaf gets an empty sibling.
     builder.nodes.push(Node::EMPTY);
-    let count = order.len();
+    let count = items.len();
     if count <= MAX_LEAF {
-        let bounds = builder.bounds_of(&order);
+        let bounds = bounds_of(&items);
         builder.nodes[0].set_child(
             0,
             Child::Leaf {
@@ -75,11 +81,11 @@ pub(super) fn build(boxes: &[Aabb], margin: f64) -> Built {
             margin,
         );
     } else {
-        builder.split_into(0, &mut order, 0, 0);
+        builder.split_into(0, &mut items, 0, 0);
     }
     Built {
         nodes: builder.nodes,
-        order,
+        order: items.iter().map(|item| item.id).collect(),
     }
 }
 
@@ -92,39 +98,44 @@ impl Child {
     }
 }
 
-struct Builder<'a> {
-    items: &'a [Item],
+struct Builder {
     nodes: Vec<Node>,
     margin: f64,
 }
 
-impl Builder<'_> {
-    fn bounds_of(&self, ids: &[u32]) -> Aabb {
-        ids.iter()
-            .fold(Aabb::EMPTY, |b, &i| b.union(self.items[i as usize].bounds))
-    }
+fn bounds_of(items: &[Item]) -> Aabb {
+    items
+        .iter()
+        .fold(Aabb::EMPTY, |b, item| b.union(item.bounds))
+}
 
-    /// Splits `ids` (which start at `offset` in the leaf order) into the two children of node
+fn centroid_bounds(items: &[Item]) -> Aabb {
+    items
+        .iter()
+        .fold(Aabb::EMPTY, |b, item| b.including(item.centroid))
+}
+
+impl Builder {
+    /// Splits `items` (which start at `offset` in the leaf order) into the two children of node
     /// `node`, recursing depth-first; two large inner children are built in parallel
     /// ([`PARALLEL_MIN`]) as separate node lists that are appended left, then right — the same
     /// tree for any thread count.
-    fn split_into(&mut self, node: usize, ids: &mut [u32], offset: usize, depth: usize) {
-        let mid = self.partition(ids, depth);
-        let (left, right) = ids.split_at_mut(mid);
-        let bounds = [self.bounds_of(left), self.bounds_of(right)];
+    fn split_into(&mut self, node: usize, items: &mut [Item], offset: usize, depth: usize) {
+        let mid = partition(items, depth);
+        let (left, right) = items.split_at_mut(mid);
+        let bounds = [bounds_of(left), bounds_of(right)];
         let is_leaf = [
-            left.len() <= MAX_LEAF || self.leaf_is_cheaper(left, bounds[0]),
-            right.len() <= MAX_LEAF || self.leaf_is_cheaper(right, bounds[1]),
+            left.len() <= MAX_LEAF || leaf_is_cheaper(left, bounds[0]),
+            right.len() <= MAX_LEAF || leaf_is_cheaper(right, bounds[1]),
         ];
         let margin = self.margin;
         if !is_leaf[0] && !is_leaf[1] && left.len().min(right.len()) >= PARALLEL_MIN {
-            let subtree = |ids: &mut [u32], offset: usize| {
+            let subtree = |items: &mut [Item], offset: usize| {
                 let mut builder = Builder {
-                    items: self.items,
                     nodes: vec![Node::EMPTY],
                     margin,
                 };
-                builder.split_into(0, ids, offset, depth + 1);
+                builder.split_into(0, items, offset, depth + 1);
                 builder.nodes
             };
             let (left_nodes, right_nodes) =
@@ -155,102 +166,131 @@ impl Builder<'_> {
             self.nodes[node].set_child(slot, child.encode(), bounds[slot], margin);
         }
     }
+}
 
-    /// Leaves of up to 2·MAX_LEAF triangles are kept when the best split does not pay.
-    fn leaf_is_cheaper(&self, ids: &[u32], bounds: Aabb) -> bool {
-        if ids.len() > 2 * MAX_LEAF {
-            return false;
-        }
-        let leaf_cost = ids.len() as f64 * half_area(bounds);
-        match self.best_sah_split(ids, &self.centroid_bounds(ids)) {
-            Some((_, _, cost)) => leaf_cost <= cost + TRAVERSAL_COST * half_area(bounds),
-            None => true,
-        }
+/// Leaves of up to 2·MAX_LEAF triangles are kept when the best split does not pay.
+fn leaf_is_cheaper(items: &[Item], bounds: Aabb) -> bool {
+    if items.len() > 2 * MAX_LEAF {
+        return false;
     }
-
-    /// Reorders `ids` so that `ids[..mid]` and `ids[mid..]` are the two children; `0 < mid < len`.
-    fn partition(&self, ids: &mut [u32], depth: usize) -> usize {
-        let centroids = self.centroid_bounds(ids);
-        if depth < SAH_DEPTH {
-            if let Some((axis, split, _)) = self.best_sah_split(ids, &centroids) {
-                let mid = partition_in_place(ids, |i| {
-                    bin_of(self.items[i as usize].centroid[axis], &centroids, axis) < split
-                });
-                if mid > 0 && mid < ids.len() {
-                    return mid;
-                }
-            }
-        }
-        // Median of the widest centroid axis (ties broken by triangle index: deterministic).
-        let axis = widest_axis(centroids.extent());
-        let mid = ids.len() / 2;
-        ids.select_nth_unstable_by(mid, |&i, &j| {
-            let (ci, cj) = (
-                self.items[i as usize].centroid,
-                self.items[j as usize].centroid,
-            );
-            ci[axis].total_cmp(&cj[axis]).then(i.cmp(&j))
-        });
-        mid
-    }
-
-    fn centroid_bounds(&self, ids: &[u32]) -> Aabb {
-        ids.iter().fold(Aabb::EMPTY, |b, &i| {
-            b.including(self.items[i as usize].centroid)
-        })
-    }
-
-    /// The cheapest binned split `(axis, first bin of the right side, cost)` of `ids`, whose
-    /// centroid bounds are `centroids`, or `None` when all centroids coincide. One pass over
-    /// the triangles bins all three axes.
-    fn best_sah_split(&self, ids: &[u32], centroids: &Aabb) -> Option<(usize, usize, f64)> {
-        let extent = centroids.extent();
-        let is_active = [0, 1, 2].map(|axis| extent[axis] > 0.0);
-        if !is_active.contains(&true) {
-            return None;
-        }
-        let mut bin_bounds = [[Aabb::EMPTY; BINS]; 3];
-        let mut bin_counts = [[0usize; BINS]; 3];
-        for &i in ids {
-            let item = &self.items[i as usize];
-            for axis in (0..3).filter(|&a| is_active[a]) {
-                let bin = bin_of(item.centroid[axis], centroids, axis);
-                bin_bounds[axis][bin] = bin_bounds[axis][bin].union(item.bounds);
-                bin_counts[axis][bin] += 1;
-            }
-        }
-        let mut best: Option<(usize, usize, f64)> = None;
-        for axis in (0..3).filter(|&a| is_active[a]) {
-            let (bin_bounds, bin_counts) = (&bin_bounds[axis], &bin_counts[axis]);
-            // Sweep from the right: right_cost[s] = n·area of bins s..BINS.
-            let mut right_cost = [0.0; BINS];
-            let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
-            for s in (1..BINS).rev() {
-                bounds = bounds.union(bin_bounds[s]);
-                count += bin_counts[s];
-                right_cost[s] = count as f64 * half_area(bounds);
-            }
-            let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
-            for s in 1..BINS {
-                bounds = bounds.union(bin_bounds[s - 1]);
-                count += bin_counts[s - 1];
-                if count == 0 || count == ids.len() {
-                    continue;
-                }
-                let cost = count as f64 * half_area(bounds) + right_cost[s];
-                if best.is_none_or(|(_, _, c)| cost < c) {
-                    best = Some((axis, s, cost));
-                }
-            }
-        }
-        best
+    let leaf_cost = items.len() as f64 * half_area(bounds);
+    match best_sah_split(items, &centroid_bounds(items)) {
+        Some((_, _, cost)) => leaf_cost <= cost + TRAVERSAL_COST * half_area(bounds),
+        None => true,
     }
 }
 
-fn bin_of(value: f64, centroids: &Aabb, axis: usize) -> usize {
-    let extent = centroids.extent()[axis];
-    let t = (value - centroids.min[axis]) / extent * BINS as f64;
-    (t as usize).min(BINS - 1)
+/// Reorders `items` so that `items[..mid]` and `items[mid..]` are the two children;
+/// `0 < mid < len`.
+fn partition(items: &mut [Item], depth: usize) -> usize {
+    let centroids = centroid_bounds(items);
+    if depth < SAH_DEPTH {
+        if let Some((axis, split, _)) = best_sah_split(items, &centroids) {
+            let bins = Bins::new(&centroids, items.len());
+            let mid = partition_in_place(items, |item| bins.of(item.centroid[axis], axis) < split);
+            if mid > 0 && mid < items.len() {
+                return mid;
+            }
+        }
+    }
+    // Median of the widest centroid axis (ties broken by triangle index: deterministic).
+    let axis = widest_axis(centroids.extent());
+    let mid = items.len() / 2;
+    items.select_nth_unstable_by(mid, |a, b| {
+        a.centroid[axis]
+            .total_cmp(&b.centroid[axis])
+            .then(a.id.cmp(&b.id))
+    });
+    mid
+}
+
+/// The cheapest binned split `(axis, first bin of the right side, cost)` of `items`, whose
+/// centroid bounds are `centroids`, or `None` when all centroids coincide. One pass over the
+/// triangles bins all three axes.
+fn best_sah_split(items: &[Item], centroids: &Aabb) -> Option<(usize, usize, f64)> {
+    let extent = centroids.extent();
+    let is_active = [0, 1, 2].map(|axis| extent[axis] > 0.0);
+    if !is_active.contains(&true) {
+        return None;
+    }
+    let bins = Bins::new(centroids, items.len());
+    let mut bin_bounds = [[Aabb::EMPTY; BINS]; 3];
+    let mut bin_counts = [[0usize; BINS]; 3];
+    for item in items {
+        for axis in (0..3).filter(|&a| is_active[a]) {
+            let bin = bins.of(item.centroid[axis], axis);
+            bin_bounds[axis][bin] = bin_bounds[axis][bin].union(item.bounds);
+            bin_counts[axis][bin] += 1;
+        }
+    }
+    let mut best: Option<(usize, usize, f64)> = None;
+    for axis in (0..3).filter(|&a| is_active[a]) {
+        let (bin_bounds, bin_counts) = (&bin_bounds[axis], &bin_counts[axis]);
+        // Sweep from the right: right_cost[s] = n·area of bins s..BINS.
+        let mut right_cost = [0.0; BINS];
+        let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
+        for s in (1..bins.count).rev() {
+            bounds = bounds.union(bin_bounds[s]);
+            count += bin_counts[s];
+            right_cost[s] = count as f64 * half_area(bounds);
+        }
+        let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
+        for s in 1..bins.count {
+            bounds = bounds.union(bin_bounds[s - 1]);
+            count += bin_counts[s - 1];
+            if count == 0 || count == items.len() {
+                continue;
+            }
+            let cost = count as f64 * half_area(bounds) + right_cost[s];
+            if best.is_none_or(|(_, _, c)| cost < c) {
+                best = Some((axis, s, cost));
+            }
+        }
+    }
+    best
+}
+
+/// The bins of one range's centroid bounds: `bin = ⌊(c − min) · BINS / extent⌋` per axis, the
+/// division done once per range (a flat axis gets scale 0: every centroid in bin 0).
+#[derive(Clone, Copy)]
+struct Bins {
+    min: DVec3,
+    scale: DVec3,
+    count: usize,
+}
+
+/// Bins for a range of `items` triangles: [`BINS`], or [`SMALL_BINS`] for a small range
+/// (≤ 2·BINS triangles), where the sweeps over empty bins would cost more than the binning.
+fn bin_count(items: usize) -> usize {
+    if items <= 2 * BINS {
+        SMALL_BINS
+    } else {
+        BINS
+    }
+}
+
+impl Bins {
+    fn new(centroids: &Aabb, count: usize) -> Self {
+        let extent = centroids.extent();
+        let count = bin_count(count);
+        let scale = DVec3::from_array([0, 1, 2].map(|a| {
+            if extent[a] > 0.0 {
+                count as f64 / extent[a]
+            } else {
+                0.0
+            }
+        }));
+        Self {
+            min: centroids.min,
+            scale,
+            count,
+        }
+    }
+
+    #[inline(always)]
+    fn of(&self, value: f64, axis: usize) -> usize {
+        (((value - self.min[axis]) * self.scale[axis]) as usize).min(self.count - 1)
+    }
 }
 
 fn widest_axis(extent: DVec3) -> usize {
@@ -274,11 +314,11 @@ fn half_area(b: Aabb) -> f64 {
 
 /// Stable-enough in-place partition: moves the elements satisfying `is_left` to the front and
 /// returns their count. Deterministic (depends only on the input order).
-fn partition_in_place(ids: &mut [u32], is_left: impl Fn(u32) -> bool) -> usize {
+fn partition_in_place(items: &mut [Item], is_left: impl Fn(&Item) -> bool) -> usize {
     let mut mid = 0;
-    for k in 0..ids.len() {
-        if is_left(ids[k]) {
-            ids.swap(mid, k);
+    for k in 0..items.len() {
+        if is_left(&items[k]) {
+            items.swap(mid, k);
             mid += 1;
         }
     }
