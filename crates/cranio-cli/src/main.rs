@@ -8,6 +8,14 @@
 mod commands;
 mod report;
 
+/// mimalloc instead of the system allocator: the fit and the registration allocate and free
+/// buffers of tens of MB every iteration, which glibc returns to the kernel and gets back as
+/// fresh, zeroed pages each time. Fit benchmark on this machine: 0.85 s vs 0.91–0.96 s per fit
+/// (`crates/cranio/benches/fit.rs`, which uses the same allocator). The results do not depend on
+/// it.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use clap::{Parser, Subcommand};
 
 /// Bidirectional craniofacial reconstruction: skull from face, face from skull.

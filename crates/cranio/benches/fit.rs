@@ -23,6 +23,11 @@ use cranio::{DVec3, TriMesh};
 use cranio_testkit::{median_seconds, shared_data};
 use std::collections::HashMap;
 
+/// The allocator of the `cranio` binary (`crates/cranio-cli/src/main.rs`), so that the timings
+/// are those of the tool.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// One midpoint subdivision (4 faces per face, a vertex per edge).
 fn subdivide(mesh: &TriMesh) -> TriMesh {
     let mut positions = mesh.positions.clone();

@@ -22,6 +22,11 @@ use cranio::spatial::Bvh;
 use cranio::{DVec3, TriMesh};
 use cranio_testkit::{median_seconds, shared_data};
 
+/// The allocator of the `cranio` binary (`crates/cranio-cli/src/main.rs`), so that the timings
+/// are those of the tool.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn case(name: &str, template: &str, target: &str) {
     let (Some(template_path), Some(target_path)) = (shared_data(template), shared_data(target))
     else {
