@@ -5,6 +5,10 @@
 //!
 //! Every distance is measured in the template frame: scan points are mapped by the inverse of the
 //! current `target_from_template` similarity, so the result does not depend on the scan's units.
+//!
+//! Entry points: [`find_correspondences`], and [`find_correspondences_near`] for ICP loops, whose
+//! searches are bounded by the previous iteration's closest points ([`CorrespondenceHints`]; the
+//! same pairs, found faster).
 
 use super::surface::{
     strided_indices, TargetSurface, TemplateSurface, TrianglePoint, DEFAULT_MAX_SAMPLES,

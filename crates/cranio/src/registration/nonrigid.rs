@@ -52,7 +52,11 @@
 //! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
 //! correspondence search when there are none). After each solve the template's BVH (for the
 //! scan → template queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]:
-//! same tree, recomputed boxes, exact answers) instead of being rebuilt.
+//! same tree, recomputed boxes, exact answers) instead of being rebuilt, and each iteration's
+//! closest points bound the next iteration's searches in both directions
+//! ([`super::correspondence::find_correspondences_near`]: the same pairs; registration bench,
+//! skull: 101–112 ms per search vs 112 ms unbounded — the batched unbounded search already
+//! seeds each query with its Morton neighbour's answer).
 //!
 //! **Anderson acceleration** ([`NonrigidOptions::acceleration`], a deviation from the paper):
 //! within a step, new pairs then a solve is a fixed-point iteration `X ← G(X)` that converges
