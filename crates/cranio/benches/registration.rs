@@ -6,8 +6,9 @@
 //! default; baselines), and the nonrigid stages: assembly + symbolic
 //! analysis, one numeric factorisation, one solve (both also with global parallelism), one
 //! correspondence search (and on the deformed template, unbounded beside bounded by the closest
-//! points of an earlier search, as the nonrigid iterations do), the template BVH build beside its refit to the deformed template (and
-//! the scan → template queries on the refitted tree beside a fresh build of the deformed one).
+//! points of an earlier search, as the nonrigid iterations do), the template BVH build beside
+//! its refit to the deformed template (and the scan → template queries on the refitted tree
+//! beside a fresh build of the deformed one).
 
 use cranio::registration::correspondence::{
     find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,

@@ -182,12 +182,12 @@ pub fn find_correspondences(
     scan_samples: &[u32],
     options: &CorrespondenceOptions,
 ) -> Correspondences {
-    let samples = (template_samples, scan_samples);
     search(
         template,
         target,
         target_from_template,
-        samples,
+        template_samples,
+        scan_samples,
         options,
         None,
     )
@@ -198,7 +198,8 @@ fn search(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
-    (template_samples, scan_samples): (&[u32], &[u32]),
+    template_samples: &[u32],
+    scan_samples: &[u32],
     options: &CorrespondenceOptions,
     hints: Option<&mut CorrespondenceHints>,
 ) -> Correspondences {
@@ -252,12 +253,12 @@ pub fn find_correspondences_near(
     options: &CorrespondenceOptions,
     hints: &mut CorrespondenceHints,
 ) -> Correspondences {
-    let samples = (template_samples, scan_samples);
     search(
         template,
         target,
         target_from_template,
-        samples,
+        template_samples,
+        scan_samples,
         options,
         Some(hints),
     )

@@ -38,6 +38,12 @@ pub struct TargetSurface {
     pub has_boundary: bool,
 }
 
+/// The search radius of a query at `p` that must find a surface point at least as close as
+/// `known` (a point on the surface): their distance, inflated so that rounding cannot lose it.
+fn search_bound(p: DVec3, known: DVec3) -> f64 {
+    p.distance(known) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element()
+}
+
 /// A point on a mesh: its triangle and barycentric coordinates.
 pub type TrianglePoint = (u32, [f64; 3]);
 
@@ -159,10 +165,8 @@ impl TargetSurface {
             .zip(on_scan)
             .with_min_len(256)
             .map(|(&p, hint)| {
-                // Inflated so that rounding cannot lose the known point; a miss falls back to
-                // the unbounded query.
-                let bound =
-                    hint.map(|q| p.distance(q) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element());
+                // A miss falls back to the unbounded query.
+                let bound = hint.map(|q| search_bound(p, q));
                 if let Some(bvh) = &self.bvh {
                     bound
                         .and_then(|r| bvh.closest_point_within(p, r))
@@ -254,9 +258,10 @@ impl TemplateSurface {
             .map(|(&p, hint)| {
                 let bound = hint.and_then(|(triangle, b)| {
                     let f = self.mesh.faces.get(triangle as usize)?;
-                    let q: DVec3 = (0..3).map(|k| b[k] * x[f[k] as usize]).sum();
-                    // Inflated so that rounding cannot lose the hinted point.
-                    Some(p.distance(q) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element())
+                    Some(search_bound(
+                        p,
+                        (0..3).map(|k| b[k] * x[f[k] as usize]).sum(),
+                    ))
                 });
                 bound
                     .and_then(|r| self.bvh.closest_point_within(p, r))

@@ -318,17 +318,23 @@ fn bounded_correspondence_searches_find_the_unbounded_pairs() {
                  similarity: &Similarity,
                  samples: &[u32],
                  hints: &mut CorrespondenceHints| {
-        let args = (
+        let found = find_correspondences_near(
             template,
             &target,
             similarity,
             samples,
-            &scan_samples[..],
+            &scan_samples,
+            &options,
+            hints,
+        );
+        let unbounded = find_correspondences(
+            template,
+            &target,
+            similarity,
+            samples,
+            &scan_samples,
             &options,
         );
-        let found =
-            find_correspondences_near(args.0, args.1, args.2, args.3, args.4, args.5, hints);
-        let unbounded = find_correspondences(args.0, args.1, args.2, args.3, args.4, args.5);
         assert_eq!(found.forward, unbounded.forward);
         assert_eq!(found.backward, unbounded.backward);
         found.len()

@@ -174,7 +174,7 @@ fn leaf_is_cheaper(items: &[Item], bounds: Aabb) -> bool {
         return false;
     }
     let leaf_cost = items.len() as f64 * half_area(bounds);
-    match best_sah_split(items, &centroid_bounds(items)) {
+    match best_sah_split(items, &Bins::new(&centroid_bounds(items), items.len())) {
         Some((_, _, cost)) => leaf_cost <= cost + TRAVERSAL_COST * half_area(bounds),
         None => true,
     }
@@ -185,8 +185,8 @@ fn leaf_is_cheaper(items: &[Item], bounds: Aabb) -> bool {
 fn partition(items: &mut [Item], depth: usize) -> usize {
     let centroids = centroid_bounds(items);
     if depth < SAH_DEPTH {
-        if let Some((axis, split, _)) = best_sah_split(items, &centroids) {
-            let bins = Bins::new(&centroids, items.len());
+        let bins = Bins::new(&centroids, items.len());
+        if let Some((axis, split, _)) = best_sah_split(items, &bins) {
             let mid = partition_in_place(items, |item| bins.of(item.centroid[axis], axis) < split);
             if mid > 0 && mid < items.len() {
                 return mid;
@@ -204,16 +204,15 @@ fn partition(items: &mut [Item], depth: usize) -> usize {
     mid
 }
 
-/// The cheapest binned split `(axis, first bin of the right side, cost)` of `items`, whose
-/// centroid bounds are `centroids`, or `None` when all centroids coincide. One pass over the
+/// The cheapest binned split `(axis, first bin of the right side, cost)` of `items` over the
+/// `bins` of their centroid bounds, or `None` when all centroids coincide. One pass over the
 /// triangles bins all three axes.
-fn best_sah_split(items: &[Item], centroids: &Aabb) -> Option<(usize, usize, f64)> {
-    let extent = centroids.extent();
-    let is_active = [0, 1, 2].map(|axis| extent[axis] > 0.0);
+fn best_sah_split(items: &[Item], bins: &Bins) -> Option<(usize, usize, f64)> {
+    // A flat axis has scale 0 (every centroid in one bin): no split along it.
+    let is_active = [0, 1, 2].map(|axis| bins.scale[axis] > 0.0);
     if !is_active.contains(&true) {
         return None;
     }
-    let bins = Bins::new(centroids, items.len());
     let mut bin_bounds = [[Aabb::EMPTY; BINS]; 3];
     let mut bin_counts = [[0usize; BINS]; 3];
     for item in items {
@@ -226,7 +225,7 @@ fn best_sah_split(items: &[Item], centroids: &Aabb) -> Option<(usize, usize, f64
     let mut best: Option<(usize, usize, f64)> = None;
     for axis in (0..3).filter(|&a| is_active[a]) {
         let (bin_bounds, bin_counts) = (&bin_bounds[axis], &bin_counts[axis]);
-        // Sweep from the right: right_cost[s] = n·area of bins s..BINS.
+        // Sweep from the right: right_cost[s] = n·area of bins s..bins.count.
         let mut right_cost = [0.0; BINS];
         let (mut bounds, mut count) = (Aabb::EMPTY, 0usize);
         for s in (1..bins.count).rev() {
@@ -250,8 +249,9 @@ fn best_sah_split(items: &[Item], centroids: &Aabb) -> Option<(usize, usize, f64
     best
 }
 
-/// The bins of one range's centroid bounds: `bin = ⌊(c − min) · BINS / extent⌋` per axis, the
-/// division done once per range (a flat axis gets scale 0: every centroid in bin 0).
+/// The bins of one range's centroid bounds: `bin = ⌊(c − min) · count / extent⌋` per axis
+/// ([`bin_count`] bins), the division done once per range (a flat axis gets scale 0: every
+/// centroid in bin 0).
 #[derive(Clone, Copy)]
 struct Bins {
     min: DVec3,
@@ -270,9 +270,9 @@ fn bin_count(items: usize) -> usize {
 }
 
 impl Bins {
-    fn new(centroids: &Aabb, count: usize) -> Self {
+    fn new(centroids: &Aabb, items: usize) -> Self {
         let extent = centroids.extent();
-        let count = bin_count(count);
+        let count = bin_count(items);
         let scale = DVec3::from_array([0, 1, 2].map(|a| {
             if extent[a] > 0.0 {
                 count as f64 / extent[a]
