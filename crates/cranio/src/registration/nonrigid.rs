@@ -15,8 +15,12 @@
 //!   the barycentric coordinates (weights `b_j` times the sample's area weight). `δ_i` is the
 //!   weighted mean offset, `W_i = min(1, Σ weights)`.
 //! - Pattern and factorisations: the diagonal coefficients `c_i` are fixed for a whole stiffness
-//!   step (`c_i = max(W_i, ε)` from the step's first correspondences), so the normal matrix
-//!   `diag(c) + k·AᵀA` is factored numerically once per step; `G = AᵀA`, the pattern and its
+//!   step (`c_i = max(W_i, ε)` with the confidences of the previous iteration's pairs: the last
+//!   ones of the previous step; the first step takes its own first pairs), so the normal matrix
+//!   `diag(c) + k·AᵀA` is factored numerically once per step, beside the step's first
+//!   correspondence search (the factorisation runs on one thread, the search on the others;
+//!   registration bench, skull: 3.95 → 3.35 s for the whole deformation, the surface distances
+//!   1.495 / 6.823 → 1.509 / 6.840 mm); `G = AᵀA`, the pattern and its
 //!   symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed once per
 //!   registration ([`NonrigidSolver`]), a refactorisation only rescales `G` and adds `c` to the
 //!   diagonal. Within a step, later iterations only change the
@@ -602,15 +606,37 @@ pub fn nonrigid_deform(
     let mut rms = f64::NAN;
     let mut iteration = 0;
     let template_from_target = target_from_template.inverse();
+    // The confidences `W` of the previous iteration's pairs: a step's coefficients come from
+    // them, so its factorisation runs beside its first correspondence search.
+    let mut previous_confidence: Option<Vec<f64>> = None;
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let landmark_weight = options.landmark_weight * stiffness;
         let mut coefficients: Option<Vec<f64>> = None;
         // The step's previous solve and its change (Anderson acceleration, module docs).
         let mut previous: Option<(Vec<DVec3>, Vec<DVec3>)> = None;
         for inner in 0..options.iterations_per_step {
-            let pairs = match first_pairs.take() {
-                Some(pairs) => pairs,
-                None => pairs_of(&surface, &mut hints),
+            let (landmark_coefficients, landmark_offsets) =
+                landmark_offsets(&surface, landmarks, &template_from_target, landmark_weight);
+            let step_coefficients = |confidence: &[f64]| -> Vec<f64> {
+                confidence
+                    .iter()
+                    .zip(&landmark_coefficients)
+                    .map(|(w, l)| w.max(options.min_confidence) + l)
+                    .collect()
+            };
+            let pairs = match (first_pairs.take(), &previous_confidence) {
+                (Some(pairs), _) => pairs,
+                (None, Some(confidence)) if coefficients.is_none() => {
+                    let c = step_coefficients(confidence);
+                    let (factored, pairs) = rayon::join(
+                        || solver.set_weights(stiffness, &c),
+                        || pairs_of(&surface, &mut hints),
+                    );
+                    factored?;
+                    coefficients = Some(c);
+                    pairs
+                }
+                (None, _) => pairs_of(&surface, &mut hints),
             };
             if pairs.len() < 3 {
                 return Err(RegistrationError::NoCorrespondences {
@@ -619,16 +645,10 @@ pub fn nonrigid_deform(
                 });
             }
             let (offsets, confidence) = vertex_offsets(&surface, &pairs);
-            let (landmark_coefficients, landmark_offsets) =
-                landmark_offsets(&surface, landmarks, &template_from_target, landmark_weight);
             let c = match &coefficients {
                 Some(c) => c,
                 None => {
-                    let c: Vec<f64> = confidence
-                        .iter()
-                        .zip(&landmark_coefficients)
-                        .map(|(w, l)| w.max(options.min_confidence) + l)
-                        .collect();
+                    let c = step_coefficients(&confidence);
                     solver.set_weights(stiffness, &c)?;
                     coefficients.insert(c)
                 }
@@ -654,6 +674,7 @@ pub fn nonrigid_deform(
                 _ => solved.clone(),
             };
             previous = Some((solved, change));
+            previous_confidence = Some(confidence);
             surface.set_positions(positions);
             rms = pairs_rms(&surface, &pairs);
             on_state(&FitState {
