@@ -2,8 +2,8 @@
 //! (24.5k v) → Lee Perry-Smith (automatic alignment, similarity ICP, nonrigid), reporting surface
 //! RMS and the nonrigid time beside the similarity-ICP time of the same run and beside the
 //! nonrigid time with faer's global parallelism for the Cholesky factorisations and solves (the
-//! path before the sequential default) and without the Anderson acceleration (the previous
-//! default; baselines), and the nonrigid stages: assembly + symbolic
+//! path before the sequential default), without the Anderson acceleration and with exact
+//! (uncapped) correspondence searches (baselines), and the nonrigid stages: assembly + symbolic
 //! analysis, one numeric factorisation, one solve (both also with global parallelism), one
 //! correspondence search (and on the deformed template, unbounded beside bounded by the closest
 //! points of an earlier search, as the nonrigid iterations do), the template BVH build beside
@@ -78,9 +78,18 @@ fn case(name: &str, template: &str, target: &str) {
         acceleration: false,
         ..Default::default()
     });
-    let mut plain_surface = surface.clone();
-    plain_surface.set_positions(plain_positions);
-    let (plain, _) = surface_distances(&plain_surface, &target_surface, &pose);
+    // Baseline: exact correspondence searches (no caps).
+    let (exact_timing, _, exact_positions) = nonrigid(NonrigidOptions {
+        search_cap: None,
+        ..Default::default()
+    });
+    let distances_of = |positions: Vec<DVec3>| {
+        let mut deformed = surface.clone();
+        deformed.set_positions(positions);
+        surface_distances(&deformed, &target_surface, &pose).0
+    };
+    let plain = distances_of(plain_positions);
+    let exact = distances_of(exact_positions);
     let mut deformed_mesh = template.clone();
     deformed_mesh.positions = sequential_positions;
     let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
@@ -103,7 +112,8 @@ fn case(name: &str, template: &str, target: &str) {
          with faer's global parallelism {global_timing}; after nonrigid RMS scan→registered {:.3} mm, \
          registered→scan {:.3} mm (template-frame mm)\n  baseline, the previous default \
          (no Anderson acceleration): {plain_timing}; RMS scan→registered {:.3} mm, registered→scan {:.3} mm\n  \
-         {stages}",
+         baseline, exact searches (no caps): {exact_timing}; RMS scan→registered {:.3} mm, \
+         registered→scan {:.3} mm\n  {stages}",
         template.vertex_count(),
         target.vertex_count(),
         pose.scale,
@@ -115,6 +125,8 @@ fn case(name: &str, template: &str, target: &str) {
         full.distances.registered_to_target_rms,
         plain.target_to_registered_rms,
         plain.registered_to_target_rms,
+        exact.target_to_registered_rms,
+        exact.registered_to_target_rms,
     );
 }
 

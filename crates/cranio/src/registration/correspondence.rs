@@ -152,22 +152,47 @@ pub fn target_samples(target: &TargetSurface, max_samples: usize) -> Vec<u32> {
     strided_indices(target.mesh.vertex_count(), max_samples)
 }
 
-/// The distance bound of one direction from its raw distances (see [`CorrespondenceOptions`]).
-fn distance_bound(distances: &mut [f64], options: &CorrespondenceOptions) -> f64 {
-    if distances.is_empty() {
+/// The distance bound of one direction from its raw distances (see [`CorrespondenceOptions`]),
+/// counting `beyond` more queries as infinitely far (those a capped search did not reach).
+pub(crate) fn distance_bound(
+    distances: &mut [f64],
+    beyond: usize,
+    options: &CorrespondenceOptions,
+) -> f64 {
+    let n = distances.len();
+    let total = n + beyond;
+    if total == 0 {
         return 0.0;
     }
-    let n = distances.len();
-    let mid = n / 2;
-    let median = *distances.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let mut order_statistic = |k: usize| {
+        if k < n {
+            *distances.select_nth_unstable_by(k, f64::total_cmp).1
+        } else {
+            f64::INFINITY
+        }
+    };
+    let median = order_statistic(total / 2);
     let mut bound = options
         .max_distance
         .min((options.median_factor * median).max(options.min_distance));
-    let keep = ((options.keep_fraction.clamp(0.0, 1.0) * n as f64).ceil() as usize).clamp(1, n);
-    if keep < n {
-        let quantile = *distances.select_nth_unstable_by(keep - 1, f64::total_cmp).1;
-        bound = bound.min(quantile);
+    let keep =
+        ((options.keep_fraction.clamp(0.0, 1.0) * total as f64).ceil() as usize).clamp(1, total);
+    if keep < total {
+        bound = bound.min(order_statistic(keep - 1));
     }
+    bound
+}
+
+/// Drops the pairs beyond their direction's distance bound ([`distance_bound`]); returns it.
+fn prune<P>(
+    pairs: &mut Vec<P>,
+    distance: impl Fn(&P) -> f64,
+    beyond: usize,
+    options: &CorrespondenceOptions,
+) -> f64 {
+    let mut distances: Vec<f64> = pairs.iter().map(&distance).collect();
+    let bound = distance_bound(&mut distances, beyond, options);
+    pairs.retain(|p| distance(p) <= bound);
     bound
 }
 
@@ -203,30 +228,79 @@ fn search(
     options: &CorrespondenceOptions,
     hints: Option<&mut CorrespondenceHints>,
 ) -> Correspondences {
-    let (forward_hints, backward_hints) = match hints {
-        Some(hints) => (Some(&mut hints.forward), Some(&mut hints.backward)),
-        None => (None, None),
-    };
-    let mut result = Correspondences {
-        forward: forward_pairs(
-            template,
-            target,
-            target_from_template,
-            template_samples,
-            options,
-            forward_hints,
+    let (forward_hints, backward_hints, bounds) = match hints {
+        Some(hints) => (
+            Some(&mut hints.forward),
+            Some(&mut hints.backward),
+            hints.cap_factor.map(|factor| (factor, &mut hints.bounds)),
         ),
-        backward: backward_pairs(
-            template,
-            target,
-            target_from_template,
-            scan_samples,
-            options,
-            backward_hints,
-        ),
+        None => (None, None, None),
     };
-    prune_by_distance(&mut result, options);
-    result
+    let caps = bounds.as_ref().and_then(|(factor, bounds)| {
+        bounds.map(|(forward, backward)| (factor * forward, factor * backward))
+    });
+    let (forward_cap, backward_cap) = (caps.map(|c| c.0), caps.map(|c| c.1));
+    let forward_options = CorrespondenceOptions {
+        min_distance: options.forward_min_distance.unwrap_or(options.min_distance),
+        ..*options
+    };
+    let (forward, forward_bound) = pruned_direction(
+        |hints, cap| {
+            forward_pairs(
+                template,
+                target,
+                target_from_template,
+                template_samples,
+                options,
+                hints,
+                cap,
+            )
+        },
+        forward_hints,
+        forward_cap,
+        |p| p.distance,
+        &forward_options,
+    );
+    let (backward, backward_bound) = pruned_direction(
+        |hints, cap| {
+            backward_pairs(
+                template,
+                target,
+                target_from_template,
+                scan_samples,
+                options,
+                hints,
+                cap,
+            )
+        },
+        backward_hints,
+        backward_cap,
+        |p| p.distance,
+        options,
+    );
+    if let Some((_, bounds)) = bounds {
+        *bounds = Some((forward_bound, backward_bound));
+    }
+    Correspondences { forward, backward }
+}
+
+/// One direction's pairs pruned by their distance bound, and the bound: `pairs_of(hints, cap)`
+/// (the pairs and the number of queries beyond the cap) within `cap` first, again in full when
+/// the bound comes out beyond it (the median moved far).
+fn pruned_direction<P, H>(
+    mut pairs_of: impl FnMut(Option<&mut H>, Option<f64>) -> (Vec<P>, usize),
+    mut hints: Option<&mut H>,
+    cap: Option<f64>,
+    distance: impl Fn(&P) -> f64 + Copy,
+    options: &CorrespondenceOptions,
+) -> (Vec<P>, f64) {
+    let (mut pairs, beyond) = pairs_of(hints.as_deref_mut(), cap);
+    let mut bound = prune(&mut pairs, distance, beyond, options);
+    if cap.is_some_and(|cap| bound > cap) {
+        (pairs, _) = pairs_of(hints, None);
+        bound = prune(&mut pairs, distance, 0, options);
+    }
+    (pairs, bound)
 }
 
 /// The closest points of a previous correspondence search, which bound the next one with the
@@ -240,6 +314,27 @@ fn search(
 pub struct CorrespondenceHints {
     forward: Vec<Option<DVec3>>,
     backward: Vec<Option<TrianglePoint>>,
+    /// See [`CorrespondenceHints::capped`].
+    cap_factor: Option<f64>,
+    /// The distance bounds (forward, backward; template frame) of the previous search.
+    bounds: Option<(f64, f64)>,
+}
+
+impl CorrespondenceHints {
+    /// Hints that also cap each direction's searches at `factor` (> 1) times the distance bound
+    /// of the previous search in that direction: the pairs beyond it would be dropped unless
+    /// the median distance grew by that factor, and the far queries (template parts the scan
+    /// lacks) are what makes a search slow. Unlike the plain hints this can change the pairs:
+    /// the queries beyond the cap count as infinitely far in the median (an exact search may
+    /// have dropped some of them for their normal or at the scan's boundary first, which
+    /// lowers its median); a direction whose new bound exceeds its cap is searched again
+    /// without it. The first search is not capped.
+    pub fn capped(factor: f64) -> Self {
+        Self {
+            cap_factor: Some(factor),
+            ..Self::default()
+        }
+    }
 }
 
 /// [`find_correspondences`] bounded by, and updating, the `hints` of the previous search (empty
@@ -275,9 +370,10 @@ fn forward_pairs(
     template_samples: &[u32],
     options: &CorrespondenceOptions,
     hints: Option<&mut Vec<Option<DVec3>>>,
-) -> Vec<ForwardPair> {
+    cap: Option<f64>,
+) -> (Vec<ForwardPair>, usize) {
     if options.directions == Directions::TargetToTemplate {
-        return Vec::new();
+        return (Vec::new(), 0);
     }
     let template_from_target = target_from_template.inverse();
     let rotation_back = template_from_target.rotation;
@@ -291,10 +387,16 @@ fn forward_pairs(
         .iter()
         .map(|&v| target_from_template.apply(template.mesh.positions[v as usize]))
         .collect();
+    // The cap in the scan's units.
+    let scan_cap = cap.map(|c| c * target_from_template.scale);
     let hits = match hints {
         Some(hints) => {
-            let hits = if hints.len() == queries.len() {
-                target.closest_points_near(&queries, hints)
+            let hits = if hints.len() == queries.len() || scan_cap.is_some() {
+                if hints.len() != queries.len() {
+                    // Another sample set's points: valid bounds but far from these queries.
+                    *hints = vec![None; queries.len()];
+                }
+                target.closest_points_near(&queries, hints, scan_cap)
             } else {
                 target.closest_points(&queries)
             };
@@ -302,6 +404,11 @@ fn forward_pairs(
             hits
         }
         None => target.closest_points(&queries),
+    };
+    let beyond = if cap.is_some() {
+        hits.iter().filter(|h| h.is_none()).count()
+    } else {
+        0
     };
     let mut forward = Vec::with_capacity(vertices.len());
     for (&v, hit) in vertices.iter().zip(hits) {
@@ -321,7 +428,7 @@ fn forward_pairs(
             distance,
         });
     }
-    forward
+    (forward, beyond)
 }
 
 /// The scan → template pairs of [`find_correspondences`] before the distance pruning. `hints`:
@@ -335,9 +442,10 @@ fn backward_pairs(
     scan_samples: &[u32],
     options: &CorrespondenceOptions,
     hints: Option<&mut Vec<Option<TrianglePoint>>>,
-) -> Vec<BackwardPair> {
+    cap: Option<f64>,
+) -> (Vec<BackwardPair>, usize) {
     if options.directions == Directions::TemplateToTarget {
-        return Vec::new();
+        return (Vec::new(), 0);
     }
     let template_from_target = target_from_template.inverse();
     let rotation_back = template_from_target.rotation;
@@ -355,8 +463,12 @@ fn backward_pairs(
         .collect();
     let hits = match hints {
         Some(hints) => {
-            let hits = if hints.len() == queries.len() {
-                template.closest_points_near(&queries, hints)
+            let hits = if hints.len() == queries.len() || cap.is_some() {
+                if hints.len() != queries.len() {
+                    // Another sample set's points: valid bounds but far from these queries.
+                    *hints = vec![None; queries.len()];
+                }
+                template.closest_points_near(&queries, hints, cap)
             } else {
                 template.bvh.closest_points(&queries, None)
             };
@@ -367,6 +479,11 @@ fn backward_pairs(
             hits
         }
         None => template.bvh.closest_points(&queries, None),
+    };
+    let beyond = if cap.is_some() {
+        hits.iter().filter(|h| h.is_none()).count()
+    } else {
+        0
     };
     let mut backward = Vec::with_capacity(queries.len());
     for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {
@@ -390,19 +507,5 @@ fn backward_pairs(
             weight: (target.vertex_areas[i as usize] / mean_area).min(4.0),
         });
     }
-    backward
-}
-
-/// Drops the pairs beyond each direction's distance bound (see [`CorrespondenceOptions`]).
-fn prune_by_distance(pairs: &mut Correspondences, options: &CorrespondenceOptions) {
-    let mut forward_distances: Vec<f64> = pairs.forward.iter().map(|p| p.distance).collect();
-    let forward_options = CorrespondenceOptions {
-        min_distance: options.forward_min_distance.unwrap_or(options.min_distance),
-        ..*options
-    };
-    let bound = distance_bound(&mut forward_distances, &forward_options);
-    pairs.forward.retain(|p| p.distance <= bound);
-    let mut backward_distances: Vec<f64> = pairs.backward.iter().map(|p| p.distance).collect();
-    let bound = distance_bound(&mut backward_distances, options);
-    pairs.backward.retain(|p| p.distance <= bound);
+    (backward, beyond)
 }

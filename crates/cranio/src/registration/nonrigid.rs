@@ -19,7 +19,7 @@
 //!   ones of the previous step; the first step takes its own first pairs), so the normal matrix
 //!   `diag(c) + k·AᵀA` is factored numerically once per step, beside the step's first
 //!   correspondence search (the factorisation runs on one thread, the search on the others;
-//!   registration bench, skull: 3.95 → 3.35 s for the whole deformation, the surface distances
+//!   Yahoo skull registration: 3.95 → 3.35 s for the whole deformation, the surface distances
 //!   1.495 / 6.823 → 1.509 / 6.840 mm); `G = AᵀA`, the pattern and its
 //!   symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed once per
 //!   registration ([`NonrigidSolver`]), a refactorisation only rescales `G` and adds `c` to the
@@ -56,11 +56,26 @@
 //! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
 //! correspondence search when there are none). After each solve the template's BVH (for the
 //! scan → template queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]:
-//! same tree, recomputed boxes, exact answers) instead of being rebuilt, and each iteration's
-//! closest points bound the next iteration's searches in both directions
-//! ([`super::correspondence::find_correspondences_near`]: the same pairs; registration bench,
-//! skull: 101–112 ms per search vs 112 ms unbounded — the batched unbounded search already
-//! seeds each query with its Morton neighbour's answer).
+//! same tree, recomputed boxes, exact answers; beside the new normals) instead of being
+//! rebuilt, and each iteration's closest points bound the next iteration's searches in both
+//! directions ([`super::correspondence::find_correspondences_near`]; registration bench, skull:
+//! 101–112 ms per search vs 112 ms unbounded — the batched unbounded search already seeds each
+//! query with its Morton neighbour's answer).
+//!
+//! **Capped searches** (a deviation that changes the pairs a little): the searches of an
+//! iteration only look for pairs within [`NonrigidOptions::search_cap`] = 2 times the previous
+//! iteration's distance bound of their direction ([`CorrespondenceHints::capped`]); the
+//! queries beyond it count as infinitely far in the median rule, and a direction whose bound
+//! comes out beyond its cap is searched again in full. The far queries are what makes a search
+//! slow: on the Yahoo skull (a different person, parts missing) a quarter of the template's
+//! vertices end more than 6 mm from the scan. An exact search may have dropped some far queries
+//! for their normal or at the scan's boundary before taking the median, so the capped median
+//! is a little larger and the bound a little more lenient. The affine iterations' searches are
+//! capped the same way, and their last bounds cap the schedule's first search. Registration
+//! bench, same run: skull 3.04 s vs 3.21 s with exact searches, and closer to the scan (RMS
+//! scan → registered 1.301 vs 1.509 mm, registered → scan 6.221 vs 6.840 mm); skin 0.84 vs
+//! 0.88 s, 1.964 vs 2.069 mm registered → scan. The phantom registration test: within 0.002 mm
+//! (skull vertex-to-truth RMS 0.524 → 0.522 mm).
 //!
 //! **Anderson acceleration** ([`NonrigidOptions::acceleration`], a deviation from the paper):
 //! within a step, new pairs then a solve is a fixed-point iteration `X ← G(X)` that converges
@@ -76,10 +91,10 @@
 //! The numeric factorisations and solves run on one thread by default
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
 //! parallel supernodal kernels gained nothing on this 2-core machine and lost when the cores
-//! were busy. Registration bench, same run, another heavy job beside it: the skull (69k v)
-//! nonrigid median 4.44 s sequential vs 5.56 s with faer's global parallelism (one
-//! factorisation 269 vs 285 ms, one solve 51 vs 62 ms); the skin (24.5k v) 1.16 vs 1.12 s
-//! (another run: 0.94 vs 1.28 s). Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
+//! were busy (and the factorisations now run beside the searches). Registration bench, same
+//! run: the skull (69k v) nonrigid median 3.04 s sequential vs 3.38 s with faer's global
+//! parallelism (one factorisation 190 vs 198 ms, one solve 31 vs 56 ms); the skin (24.5k v)
+//! 0.84 vs 1.02 s. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
@@ -93,7 +108,7 @@ use crate::solve::{
     sparse_from_triplets, CholeskyOptions, Parallelism, SolveError, SparseCholesky,
 };
 use faer::sparse::linalg::matmul::sparse_sparse_matmul;
-use faer::sparse::SparseColMat;
+use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::Mat;
 use glam::DVec3;
 
@@ -125,6 +140,9 @@ pub struct NonrigidOptions {
     pub affine_samples: usize,
     /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
     pub acceleration: bool,
+    /// The correspondence searches look for pairs within this factor of the previous search's
+    /// distance bounds ([`CorrespondenceHints::capped`], module docs); `None`: exact searches.
+    pub search_cap: Option<f64>,
 }
 
 impl Default for NonrigidOptions {
@@ -146,6 +164,7 @@ impl Default for NonrigidOptions {
             affine_iterations: 10,
             affine_samples: 5_000,
             acceleration: true,
+            search_cap: Some(2.0),
         }
     }
 }
@@ -250,11 +269,12 @@ impl NonrigidSolver {
         let floor = 1e-3 * mean_area.max(f64::MIN_POSITIVE);
         let edge = template.mean_edge_length();
         let row_scale: Vec<f64> = areas.iter().map(|a| edge / a.max(floor).sqrt()).collect();
-        let triplets: Vec<_> = laplacian_triplets(template)
-            .into_iter()
-            .map(|(i, j, v)| (i, j, v * row_scale[i]))
-            .collect();
+        let mut triplets = laplacian_triplets(template);
+        for (i, _, v) in &mut triplets {
+            *v *= row_scale[*i];
+        }
         let bending = sparse_from_triplets(n, n, &triplets);
+        drop(triplets);
         if bending.val().iter().any(|v| !v.is_finite()) {
             return Err(SolveError::NonFinite {
                 what: WHAT,
@@ -278,26 +298,32 @@ impl NonrigidSolver {
             faer::get_global_parallelism(),
         )
         .map_err(faer_error)?;
-        // Upper triangle of G plus the full diagonal (an isolated vertex has an empty column).
-        let mut upper: Vec<(usize, usize, f64)> = Vec::with_capacity(gram.val().len() / 2 + n);
+        // Upper triangle of G plus the full diagonal (an isolated vertex has an empty column),
+        // read off G's sorted columns; the diagonal is each column's last entry.
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::with_capacity(gram.val().len() / 2 + n);
+        let mut values = Vec::with_capacity(gram.val().len() / 2 + n);
+        col_ptr.push(0);
         for j in 0..n {
             let rows = gram.symbolic().row_idx_of_col_raw(j);
+            let mut diagonal = 0.0;
             for (&i, &v) in rows.iter().zip(gram.val_of_col(j)) {
                 if i < j {
-                    upper.push((i, j, v));
+                    row_idx.push(i);
+                    values.push(v);
+                } else if i == j {
+                    diagonal = v;
                 }
             }
-            upper.push((j, j, 0.0));
-            let diagonal = rows.iter().position(|&i| i == j);
-            if let Some(p) = diagonal {
-                upper.push((j, j, gram.val_of_col(j)[p]));
-            }
+            row_idx.push(j);
+            values.push(diagonal);
+            col_ptr.push(row_idx.len());
         }
-        let normal = sparse_from_triplets(n, n, &upper);
-        drop(upper);
-        let col_ptr = normal.symbolic().col_ptr();
-        // Rows are sorted per column and the diagonal is the last entry of the upper triangle.
-        let diagonal_slots: Vec<usize> = (0..n).map(|j| col_ptr[j + 1] - 1).collect();
+        let diagonal_slots: Vec<usize> = col_ptr[1..].iter().map(|&end| end - 1).collect();
+        let normal = SparseColMat::new(
+            SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx),
+            values,
+        );
         let rest = template.positions.clone();
         let bending_rhs = to_mat(&{
             let ax0 = sparse_times_points(&bending, &rest);
@@ -584,14 +610,25 @@ pub fn nonrigid_deform(
             hints,
         )
     };
-    let mut hints = CorrespondenceHints::default();
+    // The affine iterations' searches are capped too, and their last bounds cap the first
+    // search of the schedule.
+    let mut hints = match options.search_cap {
+        Some(factor) => CorrespondenceHints::capped(factor),
+        None => CorrespondenceHints::default(),
+    };
     // The solver's assembly and symbolic analysis (mostly one thread) overlap the affine
-    // iterations, or the first correspondence search when there are none.
+    // iterations and the first correspondence search.
     let (solver, (affine_states, first_pairs)) = rayon::join(
         || NonrigidSolver::new(&template.mesh, options.parallelism),
         || {
-            let states = affine_iterations(&mut surface, target, target_from_template, options);
-            let first = states.is_empty().then(|| pairs_of(&surface, &mut hints));
+            let states = affine_iterations(
+                &mut surface,
+                target,
+                target_from_template,
+                options,
+                &mut hints,
+            );
+            let first = pairs_of(&surface, &mut hints);
             (states, first)
         },
     );
@@ -602,7 +639,7 @@ pub fn nonrigid_deform(
     if !affine_states.is_empty() {
         solver.set_rest(surface.mesh.positions.clone());
     }
-    let mut first_pairs = first_pairs;
+    let mut first_pairs = Some(first_pairs);
     let mut rms = f64::NAN;
     let mut iteration = 0;
     let template_from_target = target_from_template.inverse();
@@ -740,12 +777,14 @@ fn anderson_step(
 /// than 2 or less than ½ in some direction (a partial scan can leave a direction unconstrained).
 /// Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
 /// `energy`: the weighted mean point-to-plane energy of its pairs, `rms` its square root); the
-/// positions of `surface` are updated.
+/// positions of `surface` are updated. `hints`: of the searches (their closest points are left
+/// for other samples, their bounds for the next search).
 fn affine_iterations(
     surface: &mut TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
     options: &NonrigidOptions,
+    hints: &mut CorrespondenceHints,
 ) -> Vec<FitState> {
     let n = surface.mesh.vertex_count();
     let count = options
@@ -755,7 +794,6 @@ fn affine_iterations(
     let scan_samples = target_samples(target, count);
     let rest = surface.mesh.positions.clone();
     let mut states = Vec::new();
-    let mut hints = CorrespondenceHints::default();
     for iteration in 0..options.affine_iterations {
         let pairs = find_correspondences_near(
             surface,
@@ -764,7 +802,7 @@ fn affine_iterations(
             &template_samples,
             &scan_samples,
             &options.correspondences,
-            &mut hints,
+            hints,
         );
         let mut points = Vec::with_capacity(pairs.len());
         for p in &pairs.forward {

@@ -44,6 +44,25 @@ fn search_bound(p: DVec3, known: DVec3) -> f64 {
     p.distance(known) * (1.0 + 1e-9) + 1e-12 * p.abs().max_element()
 }
 
+/// The first search radius of a capped query and whether the cap is below its hint's bound
+/// (then the capped search is the whole query).
+fn capped_bound(hint_bound: Option<f64>, cap: f64) -> (Option<f64>, bool) {
+    match hint_bound {
+        Some(r) if r <= cap => (Some(r), false),
+        _ => (cap.is_finite().then_some(cap), cap.is_finite()),
+    }
+}
+
+/// The fallback query of [`capped_bound`]: none when the capped search was already the query,
+/// within the cap otherwise (unbounded for an infinite cap).
+fn within<T>(cap: f64, is_capped: bool, query: impl FnOnce(f64) -> Option<T>) -> Option<T> {
+    if is_capped {
+        None
+    } else {
+        query(cap)
+    }
+}
+
 /// A point on a mesh: its triangle and barycentric coordinates.
 pub type TrianglePoint = (u32, [f64; 3]);
 
@@ -150,6 +169,8 @@ impl TargetSurface {
     /// [`TargetSurface::closest_points`] given, per query, a point known to lie on the scan (e.g.
     /// the query's previous closest point): the search is bounded by the distance to it, which
     /// gives the same closest point faster when the queries moved little. `None`: unbounded.
+    /// With a `cap` (scan units), only points within it are looked for: a query whose closest
+    /// point is farther gets `None` (a hint within the cap still finds its closest point).
     ///
     /// # Panics
     /// If `on_scan` is not as long as `points`.
@@ -158,25 +179,27 @@ impl TargetSurface {
         &self,
         points: &[DVec3],
         on_scan: &[Option<DVec3>],
+        cap: Option<f64>,
     ) -> Vec<Option<TargetHit>> {
         assert_eq!(points.len(), on_scan.len(), "one hint per query");
+        let cap = cap.unwrap_or(f64::INFINITY);
         points
             .par_iter()
             .zip(on_scan)
             .with_min_len(256)
             .map(|(&p, hint)| {
-                // A miss falls back to the unbounded query.
-                let bound = hint.map(|q| search_bound(p, q));
+                let (bound, is_capped) = capped_bound(hint.map(|q| search_bound(p, q)), cap);
+                // A miss within a hint's bound (rounding) falls back to the capped query.
                 if let Some(bvh) = &self.bvh {
                     bound
                         .and_then(|r| bvh.closest_point_within(p, r))
-                        .or_else(|| bvh.closest_point(p))
+                        .or_else(|| within(cap, is_capped, |r| bvh.closest_point_within(p, r)))
                         .map(|h| self.mesh_hit(&h))
                 } else {
                     let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
                     bound
                         .and_then(|r| tree.nearest_within(p, r))
-                        .or_else(|| tree.nearest(p))
+                        .or_else(|| within(cap, is_capped, |r| tree.nearest_within(p, r)))
                         .map(|(i, _)| self.cloud_hit(i))
                 }
             })
@@ -239,7 +262,9 @@ impl TemplateSurface {
     /// given per query a point of a previous answer (`(triangle, barycentric)`, read at the
     /// current positions): the search is bounded by the distance to it, which gives the same
     /// closest point as an unbounded search, faster when the template moved little since.
-    /// `None` hints and misses fall back to the unbounded query.
+    /// `None` hints and misses fall back to the unbounded query — or, with a `cap` (template
+    /// frame), to the query within the cap: a point whose closest template point is farther gets
+    /// `None`.
     ///
     /// # Panics
     /// If `hints` is not as long as `points`.
@@ -248,24 +273,27 @@ impl TemplateSurface {
         &self,
         points: &[DVec3],
         hints: &[Option<TrianglePoint>],
+        cap: Option<f64>,
     ) -> Vec<Option<ClosestHit>> {
         assert_eq!(points.len(), hints.len(), "one hint per query");
         let x = &self.mesh.positions;
+        let cap = cap.unwrap_or(f64::INFINITY);
         points
             .par_iter()
             .zip(hints)
             .with_min_len(256)
             .map(|(&p, hint)| {
-                let bound = hint.and_then(|(triangle, b)| {
+                let hint_bound = hint.and_then(|(triangle, b)| {
                     let f = self.mesh.faces.get(triangle as usize)?;
                     Some(search_bound(
                         p,
                         (0..3).map(|k| b[k] * x[f[k] as usize]).sum(),
                     ))
                 });
+                let (bound, is_capped) = capped_bound(hint_bound, cap);
                 bound
                     .and_then(|r| self.bvh.closest_point_within(p, r))
-                    .or_else(|| self.bvh.closest_point(p))
+                    .or_else(|| within(cap, is_capped, |r| self.bvh.closest_point_within(p, r)))
             })
             .collect()
     }
@@ -279,8 +307,13 @@ impl TemplateSurface {
     pub fn set_positions(&mut self, positions: Vec<DVec3>) {
         assert_eq!(positions.len(), self.mesh.vertex_count());
         self.mesh.positions = positions;
-        self.bvh.refit(&self.mesh);
-        self.vertex_normals = self.mesh.vertex_normals();
-        self.face_normals = self.mesh.face_normals();
+        let mesh = &self.mesh;
+        let bvh = &mut self.bvh;
+        let (_, (vertex_normals, face_normals)) = rayon::join(
+            || bvh.refit(mesh),
+            || rayon::join(|| mesh.vertex_normals(), || mesh.face_normals()),
+        );
+        self.vertex_normals = vertex_normals;
+        self.face_normals = face_normals;
     }
 }

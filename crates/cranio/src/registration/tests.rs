@@ -288,9 +288,26 @@ fn point_to_plane_icp_reaches_the_pose_of_a_posed_copy() {
 /// Correspondence searches bounded by an earlier search's closest points
 /// ([`super::correspondence::find_correspondences_near`]) find exactly the pairs of an unbounded
 /// search, after the template moved and the similarity changed, and with hints of another
-/// length (ignored).
+/// length.
 #[test]
 fn bounded_correspondence_searches_find_the_unbounded_pairs() {
+    check_bounded_searches(super::correspondence::CorrespondenceHints::default(), true);
+}
+
+/// So do the capped hints ([`super::correspondence::CorrespondenceHints::capped`]) on a closed
+/// scan, whose far queries all pass the normal test, and after a jump that takes the median
+/// beyond the caps (the directions are searched again).
+#[test]
+fn capped_correspondence_searches_find_the_unbounded_pairs_on_a_closed_scan() {
+    check_bounded_searches(
+        super::correspondence::CorrespondenceHints::capped(2.0),
+        false,
+    );
+}
+
+/// Bounded searches with `hints` (and the scan cut open when `is_cut`) against unbounded ones:
+/// four moves of the template and the similarity, other samples, a 30 mm jump and back.
+fn check_bounded_searches(mut hints: super::correspondence::CorrespondenceHints, is_cut: bool) {
     use super::correspondence::{
         find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
         CorrespondenceOptions,
@@ -306,13 +323,14 @@ fn bounded_correspondence_searches_find_the_unbounded_pairs() {
     };
     // The scan: a stretched copy in another pose (metres), with some faces cut away.
     let mut scan = template_mesh.map_positions(|p| pose.apply(DVec3::new(1.05, 0.97, 1.0) * p));
-    scan.faces.retain(|f| f[0] % 7 != 0);
+    if is_cut {
+        scan.faces.retain(|f| f[0] % 7 != 0);
+    }
     let target = TargetSurface::new(scan);
     let mut template = TemplateSurface::new(template_mesh.clone(), None);
     let options = CorrespondenceOptions::default();
     let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
     let scan_samples = target_samples(&target, options.max_samples);
-    let mut hints = CorrespondenceHints::default();
     // A bounded search and its pair count; it equals the unbounded one.
     let check = |template: &TemplateSurface,
                  similarity: &Similarity,
@@ -335,8 +353,14 @@ fn bounded_correspondence_searches_find_the_unbounded_pairs() {
             &scan_samples,
             &options,
         );
-        assert_eq!(found.forward, unbounded.forward);
-        assert_eq!(found.backward, unbounded.backward);
+        assert!(
+            found.forward == unbounded.forward && found.backward == unbounded.backward,
+            "{} / {} pairs found, {} / {} by the unbounded search",
+            found.forward.len(),
+            found.backward.len(),
+            unbounded.forward.len(),
+            unbounded.backward.len()
+        );
         found.len()
     };
     let mut similarity = pose;
@@ -358,7 +382,103 @@ fn bounded_correspondence_searches_find_the_unbounded_pairs() {
             translation: DVec3::new(0.5, 0.0, -0.5),
         });
     }
-    // Hints of other samples are not used.
+    // Hints of other samples.
     let fewer = &template_samples[..template_samples.len() / 2];
     check(&template, &similarity, fewer, &mut hints);
+    // A jump of 30 mm (every pair far beyond the previous bounds) and back.
+    let jumped = similarity.compose(&Similarity {
+        scale: 1.0,
+        rotation: DMat3::IDENTITY,
+        translation: DVec3::new(30.0, 0.0, 0.0),
+    });
+    check(&template, &jumped, fewer, &mut hints);
+    check(&template, &similarity, fewer, &mut hints);
+}
+
+/// Capped searches skip the far queries: a scan with a far second part (a small sphere 40 mm
+/// beside an exact copy of the template), the template moved by 0.1 mm after a first search.
+/// The far part's samples are beyond the cap (2 × the 1 mm bound) and count as infinitely far,
+/// and the pairs are still those of an unbounded search (the bound stays at its 1 mm floor).
+#[test]
+fn capped_correspondence_searches_skip_far_queries() {
+    use super::correspondence::{
+        find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
+        CorrespondenceOptions,
+    };
+    use super::surface::{strided_indices, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let template_mesh = bumpy_sphere(3);
+    let mut scan = template_mesh.clone();
+    let far = crate::shapes::icosphere(DVec3::new(100.0, 0.0, 0.0), 5.0, 2);
+    let offset = scan.vertex_count() as u32;
+    scan.positions.extend(&far.positions);
+    scan.faces
+        .extend(far.faces.iter().map(|f| f.map(|v| v + offset)));
+    let target = TargetSurface::new(scan);
+    let mut template = TemplateSurface::new(template_mesh.clone(), None);
+    let options = CorrespondenceOptions::default();
+    let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
+    let scan_samples = target_samples(&target, options.max_samples);
+    let pose = Similarity::identity();
+    let search = |template: &TemplateSurface, hints: Option<&mut CorrespondenceHints>| match hints {
+        Some(hints) => find_correspondences_near(
+            template,
+            &target,
+            &pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+            hints,
+        ),
+        None => find_correspondences(
+            template,
+            &target,
+            &pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+        ),
+    };
+    let mut hints = CorrespondenceHints::capped(2.0);
+    search(&template, Some(&mut hints));
+    template.set_positions(
+        template_mesh
+            .positions
+            .iter()
+            .map(|p| *p + 0.1 * DVec3::Z)
+            .collect(),
+    );
+    let capped = search(&template, Some(&mut hints));
+    let exact = search(&template, None);
+    assert_eq!(capped.forward, exact.forward);
+    assert_eq!(capped.backward, exact.backward);
+    // The far sphere's samples were searched and dropped.
+    assert!(exact.backward.len() + far.vertex_count() <= scan_samples.len());
+    assert!(exact.backward.len() > template_mesh.vertex_count() / 2);
+}
+
+/// The median of a capped search counts the queries beyond the cap as infinitely far.
+#[test]
+fn distance_bounds_count_the_queries_beyond_the_cap() {
+    use super::correspondence::{distance_bound, CorrespondenceOptions};
+    let options = CorrespondenceOptions {
+        keep_fraction: 1.0,
+        ..Default::default()
+    };
+    let bound =
+        |distances: &[f64], beyond| distance_bound(&mut distances.to_vec(), beyond, &options);
+    // 4 × the median, never below 1 mm.
+    assert_eq!(bound(&[0.5, 2.0, 3.0], 0), 8.0);
+    assert_eq!(bound(&[0.1, 0.2, 0.3], 0), 1.0);
+    // Two far queries move the median from the second to the third distance.
+    assert_eq!(bound(&[0.5, 2.0, 3.0], 2), 12.0);
+    // Half of them far: no finite bound.
+    assert_eq!(bound(&[0.5, 2.0], 2), f64::INFINITY);
+    assert_eq!(bound(&[], 0), 0.0);
+    // Trimming to the closest 60 % of 5 queries keeps the third distance.
+    let trimmed = CorrespondenceOptions {
+        keep_fraction: 0.6,
+        ..options
+    };
+    assert_eq!(distance_bound(&mut [0.5, 2.0, 3.0], 2, &trimmed), 3.0);
 }

@@ -275,13 +275,23 @@ impl Bvh {
     /// The refit of [`Bvh::refit`]; `false` (hierarchy left inconsistent, to be rebuilt) when
     /// the set of faces with finite corners changed.
     fn refit_boxes(&mut self, mesh: &TriMesh) -> bool {
-        let mut magnitude = 0.0f64;
-        for t in &mut self.triangles {
-            *t = leaf_triangle(mesh, t.index);
-            if !(t.a.is_finite() && t.b.is_finite() && t.c.is_finite()) {
-                return false;
-            }
-            magnitude = magnitude.max(t.a.abs().max(t.b.abs()).max(t.c.abs()).max_element());
+        // (all corners finite, largest coordinate magnitude); the maximum does not depend on
+        // the order of the reduction.
+        let (is_finite, magnitude) = self
+            .triangles
+            .par_iter_mut()
+            .with_min_len(4096)
+            .map(|t| {
+                *t = leaf_triangle(mesh, t.index);
+                let is_finite = t.a.is_finite() && t.b.is_finite() && t.c.is_finite();
+                (
+                    is_finite,
+                    t.a.abs().max(t.b.abs()).max(t.c.abs()).max_element(),
+                )
+            })
+            .reduce(|| (true, 0.0f64), |a, b| (a.0 && b.0, a.1.max(b.1)));
+        if !is_finite {
+            return false;
         }
         // The kept triangles are distinct and finite: the set is unchanged when no left-out face
         // became finite.
