@@ -17,10 +17,13 @@
 //! - Pattern and factorisations: the diagonal coefficients `c_i` are fixed for a whole stiffness
 //!   step (`c_i = max(W_i, ε)` with the confidences of the previous iteration's pairs: the last
 //!   ones of the previous step; the first step takes its own first pairs), so the normal matrix
-//!   `diag(c) + k·AᵀA` is factored numerically once per step, beside the step's first
-//!   correspondence search (the factorisation runs on one thread, the search on the others;
-//!   Yahoo skull registration: 3.95 → 3.35 s for the whole deformation, the surface distances
-//!   1.495 / 6.823 → 1.509 / 6.840 mm); `G = AᵀA`, the pattern and its
+//!   `diag(c) + k·AᵀA` is factored numerically once per step, on a thread of its own into a
+//!   second factor ([`NonrigidSolver::begin_weights`]), beside the previous step's last solve
+//!   and the step's first correspondence search. Yahoo skull registration: 3.95 → 3.35 s for
+//!   the whole deformation when the factorisation first ran beside the search only (the
+//!   surface distances 1.495 / 6.823 → 1.509 / 6.840 mm: the coefficients come from one
+//!   iteration earlier), 3.04 → 2.97 s (other bench runs) for the factorisation also beside the
+//!   solve (the same bits). `G = AᵀA`, the pattern and its
 //!   symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed once per
 //!   registration ([`NonrigidSolver`]), a refactorisation only rescales `G` and adds `c` to the
 //!   diagonal. Within a step, later iterations only change the
@@ -92,9 +95,9 @@
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
 //! parallel supernodal kernels gained nothing on this 2-core machine and lost when the cores
 //! were busy (and the factorisations now run beside the searches). Registration bench, same
-//! run: the skull (69k v) nonrigid median 3.04 s sequential vs 3.38 s with faer's global
-//! parallelism (one factorisation 190 vs 198 ms, one solve 31 vs 56 ms); the skin (24.5k v)
-//! 0.84 vs 1.02 s. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
+//! run: the skull (69k v) nonrigid median 2.97 s sequential vs 4.15 s with faer's global
+//! parallelism (one factorisation 191 vs 202 ms, one solve 32 vs 57 ms); the skin (24.5k v)
+//! 0.78 vs 1.04 s. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
@@ -108,9 +111,10 @@ use crate::solve::{
     sparse_from_triplets, CholeskyOptions, Parallelism, SolveError, SparseCholesky,
 };
 use faer::sparse::linalg::matmul::sparse_sparse_matmul;
-use faer::sparse::{SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{SparseColMat, SparseColMatRef, SymbolicSparseColMat};
 use faer::Mat;
 use glam::DVec3;
+use std::sync::Arc;
 
 /// Options of [`nonrigid_deform`].
 #[derive(Clone, Debug, PartialEq)]
@@ -197,26 +201,65 @@ impl NonrigidOptions {
 /// The prepared bending + fit system of one template (see the module docs): the normal matrix
 /// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
 /// triangle plus the full diagonal), its symbolic Cholesky analysis done once, and a numeric
-/// refactorisation only when `k` or `c` change ([`NonrigidSolver::set_weights`]).
+/// refactorisation only when `k` or `c` change ([`NonrigidSolver::set_weights`], or
+/// [`NonrigidSolver::begin_weights`] on another thread while the current factor still solves).
 #[derive(Clone, Debug)]
 pub struct NonrigidSolver {
     rest: Vec<DVec3>,
     /// `A` (`#V×#V`).
     bending: SparseColMat<usize, f64>,
-    /// `G` on the pattern of `normal`.
-    gram: Vec<f64>,
-    /// `diag(c) + k·G`, upper triangle (every diagonal entry present).
-    normal: SparseColMat<usize, f64>,
-    /// Slot of diagonal entry `i` in `normal`'s values.
-    diagonal_slots: Vec<usize>,
+    system: Arc<NormalSystem>,
     /// `G·X₀` (`#V×3`).
     bending_rhs: Mat<f64>,
     cholesky: SparseCholesky,
+    /// The factor storage of the next [`NonrigidSolver::begin_weights`] (the previous factor).
+    spare: Option<SparseCholesky>,
     stiffness: f64,
     coefficients: Vec<f64>,
     is_stale: bool,
     /// Number of numeric factorisations done so far.
     pub factorizations: usize,
+}
+
+/// The normal matrix `diag(c) + k·G` of a [`NonrigidSolver`] for any `k` and `c`: `G` on the
+/// matrix's pattern (upper triangle, every diagonal entry present).
+#[derive(Debug)]
+struct NormalSystem {
+    pattern: SymbolicSparseColMat<usize>,
+    gram: Vec<f64>,
+    /// Slot of diagonal entry `i` in the values.
+    diagonal_slots: Vec<usize>,
+}
+
+impl NormalSystem {
+    /// Factors `diag(c) + k·G` into `cholesky` (analysed for this pattern).
+    fn factor(
+        &self,
+        cholesky: &mut SparseCholesky,
+        stiffness: f64,
+        coefficients: &[f64],
+    ) -> Result<(), SolveError> {
+        let mut values: Vec<f64> = self.gram.iter().map(|g| stiffness * g).collect();
+        for (&s, &c) in self.diagonal_slots.iter().zip(coefficients) {
+            values[s] += c;
+        }
+        cholesky.factor(SparseColMatRef::new(self.pattern.as_ref(), &values))
+    }
+}
+
+/// A factorisation of [`NonrigidSolver::begin_weights`] running on its own thread.
+#[derive(Debug)]
+pub struct PendingWeights {
+    stiffness: f64,
+    coefficients: Vec<f64>,
+    factoring: std::thread::JoinHandle<(SparseCholesky, Result<(), SolveError>)>,
+}
+
+impl PendingWeights {
+    /// The coefficients `c` being factored.
+    pub fn coefficients(&self) -> &[f64] {
+        &self.coefficients
+    }
 }
 
 fn to_mat(points: &[DVec3]) -> Mat<f64> {
@@ -335,14 +378,18 @@ impl NonrigidSolver {
             ..Default::default()
         };
         let cholesky = SparseCholesky::analyze(normal.symbolic(), options, WHAT)?;
+        let (pattern, gram) = normal.into_parts();
         Ok(Self {
             rest,
             bending,
-            gram: normal.val().to_vec(),
-            normal,
-            diagonal_slots,
+            system: Arc::new(NormalSystem {
+                pattern,
+                gram,
+                diagonal_slots,
+            }),
             bending_rhs,
             cholesky,
+            spare: None,
             stiffness: 1.0,
             coefficients: vec![1.0; n],
             is_stale: true,
@@ -382,6 +429,57 @@ impl NonrigidSolver {
         stiffness: f64,
         coefficients: &[f64],
     ) -> Result<(), RegistrationError> {
+        self.check_weights(stiffness, coefficients);
+        self.stiffness = stiffness;
+        self.coefficients.copy_from_slice(coefficients);
+        self.refactor()
+    }
+
+    /// [`NonrigidSolver::set_weights`] in two halves: the factorisation for `k` and `c` starts
+    /// on a thread of its own, into a second factor, while [`NonrigidSolver::solve`] goes on
+    /// with the current weights; [`NonrigidSolver::finish_weights`] waits for it and makes the
+    /// new weights current. The same factor as `set_weights`, bit for bit.
+    ///
+    /// # Panics
+    /// As [`NonrigidSolver::set_weights`].
+    #[track_caller]
+    pub fn begin_weights(&mut self, stiffness: f64, coefficients: Vec<f64>) -> PendingWeights {
+        self.check_weights(stiffness, &coefficients);
+        let mut cholesky = self.spare.take().unwrap_or_else(|| self.cholesky.sibling());
+        let system = Arc::clone(&self.system);
+        let c = coefficients.clone();
+        let factoring = std::thread::spawn(move || {
+            let result = system.factor(&mut cholesky, stiffness, &c);
+            (cholesky, result)
+        });
+        PendingWeights {
+            stiffness,
+            coefficients,
+            factoring,
+        }
+    }
+
+    /// Waits for the factorisation of [`NonrigidSolver::begin_weights`] and makes its weights
+    /// current (the previous factor becomes the next one's storage).
+    ///
+    /// # Errors
+    /// [`RegistrationError::Solve`] on a failed factorisation (the solver then holds no factor
+    /// until the next success).
+    pub fn finish_weights(&mut self, pending: PendingWeights) -> Result<(), RegistrationError> {
+        let (cholesky, result) = match pending.factoring.join() {
+            Ok(done) => done,
+            Err(panic) => std::panic::resume_unwind(panic),
+        };
+        self.stiffness = pending.stiffness;
+        self.coefficients = pending.coefficients;
+        self.factorizations += 1;
+        self.spare = Some(std::mem::replace(&mut self.cholesky, cholesky));
+        self.is_stale = result.is_err();
+        Ok(result?)
+    }
+
+    #[track_caller]
+    fn check_weights(&self, stiffness: f64, coefficients: &[f64]) {
         assert_eq!(
             coefficients.len(),
             self.rest.len(),
@@ -393,23 +491,13 @@ impl NonrigidSolver {
                 && coefficients.iter().all(|c| c.is_finite() && *c >= 0.0),
             "stiffness and coefficients must be finite and ≥ 0"
         );
-        self.stiffness = stiffness;
-        self.coefficients.copy_from_slice(coefficients);
-        self.refactor()
     }
 
     fn refactor(&mut self) -> Result<(), RegistrationError> {
-        let k = self.stiffness;
-        let values = self.normal.val_mut();
-        for (v, g) in values.iter_mut().zip(&self.gram) {
-            *v = k * g;
-        }
-        for (&s, &c) in self.diagonal_slots.iter().zip(&self.coefficients) {
-            values[s] += c;
-        }
         self.is_stale = true;
         self.factorizations += 1;
-        self.cholesky.factor(self.normal.as_ref())?;
+        self.system
+            .factor(&mut self.cholesky, self.stiffness, &self.coefficients)?;
         self.is_stale = false;
         Ok(())
     }
@@ -468,6 +556,16 @@ impl NonrigidSolver {
         let energy = self.energy(&x, targets);
         Ok((x, energy_start, energy))
     }
+}
+
+/// A step's coefficients `c_i = max(W_i, ε) + L_i` from confidences `W` and landmark
+/// coefficients `L`.
+fn step_coefficients(confidence: &[f64], landmarks: &[f64], min_confidence: f64) -> Vec<f64> {
+    confidence
+        .iter()
+        .zip(landmarks)
+        .map(|(w, l)| w.max(min_confidence) + l)
+        .collect()
 }
 
 /// Per-vertex mean offsets `δ` and confidences `W` from one iteration's correspondences.
@@ -644,36 +742,21 @@ pub fn nonrigid_deform(
     let mut iteration = 0;
     let template_from_target = target_from_template.inverse();
     // The confidences `W` of the previous iteration's pairs: a step's coefficients come from
-    // them, so its factorisation runs beside its first correspondence search.
+    // them (the last iteration of the previous step), so its factorisation runs beside that
+    // iteration's solve and the step's first correspondence search.
     let mut previous_confidence: Option<Vec<f64>> = None;
+    let mut pending: Option<PendingWeights> = None;
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let landmark_weight = options.landmark_weight * stiffness;
         let mut coefficients: Option<Vec<f64>> = None;
         // The step's previous solve and its change (Anderson acceleration, module docs).
         let mut previous: Option<(Vec<DVec3>, Vec<DVec3>)> = None;
         for inner in 0..options.iterations_per_step {
-            let (landmark_coefficients, landmark_offsets) =
+            let (landmark_coefficients, landmark_deltas) =
                 landmark_offsets(&surface, landmarks, &template_from_target, landmark_weight);
-            let step_coefficients = |confidence: &[f64]| -> Vec<f64> {
-                confidence
-                    .iter()
-                    .zip(&landmark_coefficients)
-                    .map(|(w, l)| w.max(options.min_confidence) + l)
-                    .collect()
-            };
-            let pairs = match (first_pairs.take(), &previous_confidence) {
-                (Some(pairs), _) => pairs,
-                (None, Some(confidence)) if coefficients.is_none() => {
-                    let c = step_coefficients(confidence);
-                    let (factored, pairs) = rayon::join(
-                        || solver.set_weights(stiffness, &c),
-                        || pairs_of(&surface, &mut hints),
-                    );
-                    factored?;
-                    coefficients = Some(c);
-                    pairs
-                }
-                (None, _) => pairs_of(&surface, &mut hints),
+            let pairs = match first_pairs.take() {
+                Some(pairs) => pairs,
+                None => pairs_of(&surface, &mut hints),
             };
             if pairs.len() < 3 {
                 return Err(RegistrationError::NoCorrespondences {
@@ -682,14 +765,43 @@ pub fn nonrigid_deform(
                 });
             }
             let (offsets, confidence) = vertex_offsets(&surface, &pairs);
-            let c = match &coefficients {
-                Some(c) => c,
-                None => {
-                    let c = step_coefficients(&confidence);
-                    solver.set_weights(stiffness, &c)?;
-                    coefficients.insert(c)
+            if coefficients.is_none() {
+                let c = match pending.take() {
+                    Some(pending) => {
+                        let c = pending.coefficients().to_vec();
+                        solver.finish_weights(pending)?;
+                        c
+                    }
+                    None => {
+                        let c = step_coefficients(
+                            previous_confidence.as_deref().unwrap_or(&confidence),
+                            &landmark_coefficients,
+                            options.min_confidence,
+                        );
+                        solver.set_weights(stiffness, &c)?;
+                        c
+                    }
+                };
+                coefficients = Some(c);
+            }
+            let c = coefficients
+                .as_deref()
+                .expect("the step's coefficients are set");
+            // The next step's factorisation, from these confidences, beside this solve and the
+            // next search (a step that ends early factors its successor after its search).
+            if let Some(&next) = options.stiffness.get(step + 1) {
+                if inner + 1 == options.iterations_per_step {
+                    let (next_landmarks, _) = landmark_offsets(
+                        &surface,
+                        landmarks,
+                        &template_from_target,
+                        options.landmark_weight * next,
+                    );
+                    let next_coefficients =
+                        step_coefficients(&confidence, &next_landmarks, options.min_confidence);
+                    pending = Some(solver.begin_weights(next, next_coefficients));
                 }
-            };
+            }
             // Fit weight `min(W_i, c_i − L_i)` on `δ_i`, `L_i` on `δᴸ_i`, the rest of `c_i` on
             // the current position (the proximal term).
             let current = &surface.mesh.positions;
@@ -697,7 +809,7 @@ pub fn nonrigid_deform(
                 .map(|i| {
                     let l = landmark_coefficients[i];
                     let fit = confidence[i].min(c[i] - l).max(0.0);
-                    current[i] + (fit * offsets[i] + l * landmark_offsets[i]) / c[i]
+                    current[i] + (fit * offsets[i] + l * landmark_deltas[i]) / c[i]
                 })
                 .collect();
             let (solved, energy_start, energy) = solver.solve(current, &targets)?;

@@ -482,3 +482,50 @@ fn distance_bounds_count_the_queries_beyond_the_cap() {
     };
     assert_eq!(distance_bound(&mut [0.5, 2.0, 3.0], 2, &trimmed), 3.0);
 }
+
+/// A factorisation begun on its own thread ([`super::NonrigidSolver::begin_weights`]) while the
+/// current factor solves gives the solves of [`super::NonrigidSolver::set_weights`], bit for
+/// bit, and the previous weights keep solving until it is finished.
+#[test]
+fn background_refactorisation_matches_set_weights() {
+    use super::NonrigidSolver;
+    use crate::solve::Parallelism;
+    let mesh = bumpy_sphere(3);
+    let n = mesh.vertex_count();
+    let mut rng = Rng::new(11);
+    let targets: Vec<DVec3> = mesh
+        .positions
+        .iter()
+        .map(|p| *p + DVec3::new(rng.normal(), rng.normal(), rng.normal()))
+        .collect();
+    let first: Vec<f64> = (0..n).map(|i| 0.05 + (i % 3) as f64 * 0.4).collect();
+    let second: Vec<f64> = (0..n).map(|i| 1.0 - (i % 5) as f64 * 0.15).collect();
+    let mut reference = NonrigidSolver::new(&mesh, Parallelism::Sequential).unwrap();
+    let mut pipelined = reference.clone();
+    reference.set_weights(20.0, &first).unwrap();
+    let (before, _, _) = reference.solve(&mesh.positions, &targets).unwrap();
+    reference.set_weights(1.0, &second).unwrap();
+    let (after, _, _) = reference.solve(&mesh.positions, &targets).unwrap();
+    pipelined.set_weights(20.0, &first).unwrap();
+    for _ in 0..2 {
+        let pending = pipelined.begin_weights(1.0, second.clone());
+        let (solved, _, _) = pipelined.solve(&mesh.positions, &targets).unwrap();
+        assert!(
+            solved == before,
+            "the current weights solve while the next factor"
+        );
+        pipelined.finish_weights(pending).unwrap();
+        let (solved, _, _) = pipelined.solve(&mesh.positions, &targets).unwrap();
+        assert!(
+            solved == after,
+            "the new weights solve as after set_weights"
+        );
+        // Back to the first weights, through the spare factor.
+        let pending = pipelined.begin_weights(20.0, first.clone());
+        pipelined.finish_weights(pending).unwrap();
+        let (solved, _, _) = pipelined.solve(&mesh.positions, &targets).unwrap();
+        assert!(solved == before);
+    }
+    assert_eq!(pipelined.factorizations, 5);
+    assert!(after != before);
+}

@@ -116,6 +116,19 @@ impl SparseCholesky {
         })
     }
 
+    /// A solver for the same pattern sharing this one's symbolic analysis, with its own factor
+    /// storage (not factored yet).
+    pub fn sibling(&self) -> Self {
+        Self {
+            symbolic: Arc::clone(&self.symbolic),
+            pattern: self.pattern.clone(),
+            factor: vec![0.0; self.factor.len()],
+            is_factored: false,
+            options: self.options,
+            what: self.what,
+        }
+    }
+
     /// [`SparseCholesky::analyze`] followed by [`SparseCholesky::factor`].
     ///
     /// # Errors
