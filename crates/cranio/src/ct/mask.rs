@@ -15,7 +15,7 @@
 //! between two skin voxels.
 //!
 //! Connected components (labelling, the outside, cavities, hole filling) are found by union-find
-//! over maximal runs of voxels along x ([`Runs`], [`Labels`]): runs are listed per slab in
+//! over maximal runs of voxels along x (`Runs`, `Labels`): runs are listed per slab in
 //! parallel and joined with the overlapping runs of neighbouring rows, so the work per voxel is
 //! one sequential scan and the union-find touches runs, not voxels.
 

@@ -1,5 +1,5 @@
 //! The outer skin: threshold, solid head (everything the outside air does not reach), table
-//! removal, surface. See [`extract_skin`].
+//! removal, surface. See `extract_skin`.
 
 use std::time::Instant;
 

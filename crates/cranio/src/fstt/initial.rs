@@ -1,4 +1,4 @@
-//! Initial FSTT radii (§4.2): minimum distance from each outer vertex to the skin ([GBA*18]),
+//! Initial FSTT radii (§4.2): minimum distance from each outer vertex to the skin (\[GBA*18\]),
 //! undefined where the registered skull is farther than 2 mm from the raw extracted skull
 //! (missing calvaria, Fig. 3), filled by harmonic interpolation (`Δr = 0`, cotangent Laplacian,
 //! Dirichlet at the measured radii). Entry point: [`initial_radii`].
@@ -31,7 +31,7 @@ pub struct InitialOptions {
     /// Radii are raised to this floor (mm).
     pub radius_floor: f64,
     /// Minimum distance over the skin in front of the bone only (see the module docs); `false`:
-    /// over the whole skin, as [GBA*18].
+    /// over the whole skin, as \[GBA*18\].
     pub is_front_only: bool,
 }
 

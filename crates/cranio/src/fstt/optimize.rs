@@ -23,7 +23,7 @@
 //! that provably cannot come within rule 1's distance are not searched: Eq. (1) is 1-Lipschitz in
 //! the radii (each wedge's distance moves by at most the largest change of its corner radii), so
 //! `|dist(p)|` at the new radii is at least its value at the last search minus the largest radius
-//! change since. The search runs with a band [`SEARCH_SLACK`] wider than rule 1 so that vertices
+//! change since. The search runs with a band `SEARCH_SLACK` wider than rule 1 so that vertices
 //! just outside it get a useful bound.
 
 use super::{outer_faces, FsttError};

@@ -1,7 +1,7 @@
 //! The `.cranio` model file (DESIGN.md "Files", Model file): one safetensors file holding a
 //! [`CranioModel`], little-endian, every tensor row-major.
 //!
-//! Entry points: [`write`] / [`read`] (what `CranioModel::save` / `CranioModel::load` call) and
+//! Entry points: [`write()`] / [`read()`] (what `CranioModel::save` / `CranioModel::load` call) and
 //! [`to_bytes`] / [`parse`] (the same on memory, for tests).
 //!
 //! Tensors (`d_vert = 3(N_skin + M_skull)`, `r_*` the core's ranks, `d_*` the training variants,
@@ -27,7 +27,7 @@
 //!
 //! Writing streams the tensors through a small buffer (no second copy of a 2.3 GB core) into a
 //! temp file that is renamed over the target ([`super::write_atomic`]). Reading memory-maps the
-//! file (one `unsafe` call, see [`map_file`]) and decodes each tensor into owned vectors, so the
+//! file (one `unsafe` call, see `map_file`) and decodes each tensor into owned vectors, so the
 //! model does not borrow the file.
 
 use super::{write_atomic, IoError, IoErrorKind};

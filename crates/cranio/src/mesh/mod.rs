@@ -8,7 +8,7 @@
 //! - geometry: [`TriMesh::face_normals`], [`TriMesh::vertex_normals`], [`TriMesh::face_areas`],
 //!   [`TriMesh::bounding_box`] ([`Aabb`]), [`TriMesh::transformed`];
 //! - topology ([`topology`]): [`topology::connected_components`], [`topology::boundary_loops`],
-//!   [`topology::edge_manifold_report`], [`topology::Edges`];
+//!   [`topology::edge_manifold_report`], [`topology::boundary_vertices`];
 //! - cleaning ([`clean`]): [`clean::submesh`], [`clean::remove_unreferenced`],
 //!   [`clean::weld`], [`clean::remove_degenerate_faces`];
 //! - simplification ([`cluster`]): [`cluster::cluster_vertices`], a coarse mesh on a vertex subset.

@@ -24,7 +24,7 @@ pub fn covering_grid(bounds: &Aabb, voxel: f64) -> (DVec3, [usize; 3]) {
 }
 
 /// `#V` samples of `sdf` at the grid nodes (x fastest), computed in parallel, each pushed at
-/// least [`SNAP_FRACTION`] voxels away from zero (keeping its sign).
+/// least `SNAP_FRACTION` voxels away from zero (keeping its sign).
 pub fn sample_grid(
     sdf: &(impl Fn(DVec3) -> f64 + Sync),
     origin: DVec3,

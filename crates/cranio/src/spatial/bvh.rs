@@ -181,8 +181,8 @@ pub enum Refit {
     Rebuilt,
 }
 
-/// A refitted tree whose [`box_cost`] exceeds this multiple of its cost at build is rebuilt
-/// (its boxes overlap so much that queries slow down).
+/// A refitted tree whose box cost (the summed surface areas of its child boxes) exceeds this
+/// multiple of its cost at build is rebuilt (its boxes overlap so much that queries slow down).
 pub const REFIT_MAX_COST_RATIO: f64 = 1.5;
 
 /// Sum of the half surface areas of all non-empty child boxes: proportional to the expected

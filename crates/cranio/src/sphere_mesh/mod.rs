@@ -1,4 +1,4 @@
-//! FSTT offset of a skull as a sphere-mesh (§4.1, Eq. 1) or as a union of spheres ([GBA*18]).
+//! FSTT offset of a skull as a sphere-mesh (§4.1, Eq. 1) or as a union of spheres (\[GBA*18\]).
 //!
 //! The facial soft tissue is one thickness radius per outer-skull vertex. Every skull triangle
 //! whose three corners carry a radius, convolved with the barycentrically interpolated sphere, is
@@ -151,7 +151,7 @@ impl SphereMesh {
         ))
     }
 
-    /// The union of spheres of [GBA*18]: one sphere per vertex with a radius (the baseline).
+    /// The union of spheres of \[GBA*18\]: one sphere per vertex with a radius (the baseline).
     ///
     /// # Errors
     /// As [`SphereMesh::new`].
