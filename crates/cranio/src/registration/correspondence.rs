@@ -359,6 +359,42 @@ pub fn find_correspondences_near(
     )
 }
 
+/// The closest points of `count` queries, and how many of them were beyond `cap`: with `hints`
+/// (updated to the answers), by `near` — bounded by them and the cap (hints of another sample
+/// set are dropped) — or by the batched unbounded `full` search while there are neither
+/// matching hints nor a cap; without hints by `full`.
+fn hinted_search<H: Clone, R>(
+    count: usize,
+    hints: Option<&mut Vec<Option<H>>>,
+    cap: Option<f64>,
+    near: impl FnOnce(&[Option<H>]) -> Vec<Option<R>>,
+    full: impl FnOnce() -> Vec<Option<R>>,
+    hint_of: impl Fn(&R) -> H,
+) -> (Vec<Option<R>>, usize) {
+    let hits = match hints {
+        Some(hints) => {
+            let hits = if hints.len() == count || cap.is_some() {
+                if hints.len() != count {
+                    // Another sample set's points: valid bounds but far from these queries.
+                    *hints = vec![None; count];
+                }
+                near(hints)
+            } else {
+                full()
+            };
+            *hints = hits.iter().map(|h| h.as_ref().map(&hint_of)).collect();
+            hits
+        }
+        None => full(),
+    };
+    let beyond = if cap.is_some() {
+        hits.iter().filter(|h| h.is_none()).count()
+    } else {
+        0
+    };
+    (hits, beyond)
+}
+
 /// The template → scan pairs of [`find_correspondences`] before the distance pruning. Reads the
 /// template's positions, vertex normals and mask only (not its BVH). `hints`: the closest scan
 /// points (scan frame) of the previous call with the same samples and mask (empty at first),
@@ -389,27 +425,14 @@ fn forward_pairs(
         .collect();
     // The cap in the scan's units.
     let scan_cap = cap.map(|c| c * target_from_template.scale);
-    let hits = match hints {
-        Some(hints) => {
-            let hits = if hints.len() == queries.len() || scan_cap.is_some() {
-                if hints.len() != queries.len() {
-                    // Another sample set's points: valid bounds but far from these queries.
-                    *hints = vec![None; queries.len()];
-                }
-                target.closest_points_near(&queries, hints, scan_cap)
-            } else {
-                target.closest_points(&queries)
-            };
-            *hints = hits.iter().map(|h| h.map(|h| h.point)).collect();
-            hits
-        }
-        None => target.closest_points(&queries),
-    };
-    let beyond = if cap.is_some() {
-        hits.iter().filter(|h| h.is_none()).count()
-    } else {
-        0
-    };
+    let (hits, beyond) = hinted_search(
+        queries.len(),
+        hints,
+        cap,
+        |hints| target.closest_points_near(&queries, hints, scan_cap),
+        || target.closest_points(&queries),
+        |h| h.point,
+    );
     let mut forward = Vec::with_capacity(vertices.len());
     for (&v, hit) in vertices.iter().zip(hits) {
         let Some(hit) = hit else { continue };
@@ -461,30 +484,14 @@ fn backward_pairs(
         .iter()
         .map(|&i| template_from_target.apply(target.mesh.positions[i as usize]))
         .collect();
-    let hits = match hints {
-        Some(hints) => {
-            let hits = if hints.len() == queries.len() || cap.is_some() {
-                if hints.len() != queries.len() {
-                    // Another sample set's points: valid bounds but far from these queries.
-                    *hints = vec![None; queries.len()];
-                }
-                template.closest_points_near(&queries, hints, cap)
-            } else {
-                template.bvh.closest_points(&queries, None)
-            };
-            *hints = hits
-                .iter()
-                .map(|h| h.as_ref().map(|h| (h.triangle, h.barycentric)))
-                .collect();
-            hits
-        }
-        None => template.bvh.closest_points(&queries, None),
-    };
-    let beyond = if cap.is_some() {
-        hits.iter().filter(|h| h.is_none()).count()
-    } else {
-        0
-    };
+    let (hits, beyond) = hinted_search(
+        queries.len(),
+        hints,
+        cap,
+        |hints| template.closest_points_near(&queries, hints, cap),
+        || template.bvh.closest_points(&queries, None),
+        |h| (h.triangle, h.barycentric),
+    );
     let mut backward = Vec::with_capacity(queries.len());
     for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {
         let Some(hit) = hit else { continue };
