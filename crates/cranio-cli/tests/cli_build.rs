@@ -363,6 +363,23 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &never,
     );
 
+    // Bad input: a reach that is not a positive distance is one line, and nothing is written.
+    fails_in_one_line(
+        &[
+            "register",
+            "--template",
+            &s(&d.join("template/skull.ply")),
+            "--target",
+            &s(&d.join("pairs/p001/skull.ply")),
+            "--reach",
+            "0",
+            "--out",
+            &s(&never),
+        ],
+        "--reach",
+        &never,
+    );
+
     // Bad input: a corrupt model is one line naming it, and nothing is written.
     let bad = dir.path().join("bad.cranio");
     std::fs::write(&bad, b"not a model").unwrap();

@@ -385,14 +385,18 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// subject's surface skull scan and CT skin (re-meshed, noisy, posed); the truth meshes are in
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
-/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.104 / 0.517 mm,
-/// skin 0.280 / 1.150 mm; without the Anderson acceleration of the nonrigid iterations 0.118 /
-/// 0.596 and 0.281 / 1.226 mm. Before the affine iterations, the k = 100 step and the landmark
-/// pairs of the nonrigid stage: skull 0.303 / 2.099 mm, skin 0.524 / 3.454 mm (the subject's
-/// ±3.5 % per-axis scale, which a similarity cannot take, made the vertices slide). The skin's
-/// remaining correspondence error is under the chin and along the neck (2.1 mm RMS in the lowest
-/// 30 mm of the template, 0.65–1.0 mm above), where the vertices slide along the smooth surface;
-/// more iterations per stiffness step keep lowering it (0.95 mm with 8).
+/// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 5 mm), the
+/// skull with the defaults. Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm):
+/// skull 0.106 / 0.522 mm, skin 0.111 / 0.988 mm (with the defaults 0.280 / 1.152 mm: the
+/// vertices under the chin and at the throat, 5–10 mm from this subject's skin after the affine
+/// iterations, were never pulled). Without the Anderson acceleration of the nonrigid iterations
+/// (before the skin's reach) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine iterations,
+/// the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 / 2.099 mm, skin
+/// 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity cannot take, made
+/// the vertices slide). Other subjects of this population are harder for the skin (subjects
+/// 1, 2, 9: 0.804 / 3.737, 0.173 / 1.502, 0.170 / 1.512 mm; `NonrigidOptions::skin`); the
+/// skull's remaining error is mostly the mandible's rotation (subject 0: 1.46 mm RMS on the
+/// mandible, 0.20 mm elsewhere), which the smooth-displacement prior resists.
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
@@ -425,6 +429,7 @@ fn phantom_template_registers_to_a_phantom_subject() {
             &subject.skull,
             &observations.skull,
             &pair.skull_landmarks,
+            registration::NonrigidOptions::default(),
         ),
         (
             "skin",
@@ -432,11 +437,13 @@ fn phantom_template_registers_to_a_phantom_subject() {
             &subject.skin,
             &observations.pair_skin,
             &pair.skin_landmarks,
+            registration::NonrigidOptions::skin(),
         ),
     ];
-    for (name, template, truth, scan, template_landmarks) in cases {
+    for (name, template, truth, scan, template_landmarks, nonrigid) in cases {
         let options = RegisterOptions {
             initial: matched(template_landmarks, &scan.landmarks),
+            nonrigid: Some(nonrigid),
             ..fast()
         };
         let registration =
@@ -457,12 +464,10 @@ fn phantom_template_registers_to_a_phantom_subject() {
              {correspondence:.3} mm (template vs truth {initial:.3} mm)",
             template.vertex_count()
         );
-        // The issue's targets, except the skin's correspondence (a known miss, bounded so that
-        // regressions show).
-        let correspondence_bound = if name == "skin" { 1.2 } else { 1.0 };
+        // The issue's targets.
         assert!(surface <= 0.3, "{name}: surface RMS {surface}");
         assert!(
-            correspondence <= correspondence_bound,
+            correspondence <= 1.0,
             "{name}: correspondence {correspondence} (template {initial})"
         );
     }

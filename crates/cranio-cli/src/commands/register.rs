@@ -1,5 +1,5 @@
 //! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
-//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine]`: fits the template to a scan (§3, §4.3) and writes R (template
+//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM]`: fits the template to a scan (§3, §4.3) and writes R (template
 //! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
 
 use crate::report;
@@ -42,6 +42,11 @@ pub struct RegisterArgs {
     /// template, such as a bust for a head template, which the affine fit would follow).
     #[arg(long, conflicts_with = "similarity_only")]
     pub no_affine: bool,
+    /// Keep template → scan pairs up to MM (template frame, mm) whatever the median rule's
+    /// bound, so that a template region starting far from the scan is still pulled; 5 suits a
+    /// head template (under the chin and at the throat a subject's skin can lie 5–10 mm away).
+    #[arg(long, value_name = "MM", conflicts_with = "similarity_only")]
+    pub reach: Option<f64>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -75,6 +80,11 @@ fn transform_path(out: &Path) -> PathBuf {
 }
 
 pub fn run(args: &RegisterArgs) -> Result<()> {
+    if let Some(reach) = args.reach {
+        if !(reach.is_finite() && reach > 0.0) {
+            bail!("--reach {reach}: the reach must be a positive distance in mm");
+        }
+    }
     let template = cranio::io::read_mesh(&args.template)?;
     let shape_model = match &args.model {
         Some(path) => Some(shape_model(path, template.vertex_count())?),
@@ -118,16 +128,20 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         nonrigid: if args.similarity_only {
             None
         } else {
-            RegisterOptions::default()
-                .nonrigid
-                .map(|n| NonrigidOptions {
+            RegisterOptions::default().nonrigid.map(|n| {
+                let n = match args.reach {
+                    Some(reach) => n.with_reach(reach),
+                    None => n,
+                };
+                NonrigidOptions {
                     affine_iterations: if args.no_affine {
                         0
                     } else {
                         n.affine_iterations
                     },
                     ..n
-                })
+                }
+            })
         },
         ..Default::default()
     };

@@ -33,7 +33,7 @@ pub use correspondence::{CorrespondenceOptions, Directions};
 pub use icp::{similarity_icp, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
 pub use nonrigid::{
-    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark,
+    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark, SKIN_REACH,
 };
 pub use surface::{TargetSurface, TemplateSurface};
 

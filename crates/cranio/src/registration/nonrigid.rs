@@ -174,11 +174,39 @@ impl Default for NonrigidOptions {
 }
 
 impl NonrigidOptions {
+    /// Keeps template → scan pairs up to `mm` (template frame) whatever the median rule's
+    /// bound ([`CorrespondenceOptions::forward_min_distance`]): a region of the template that
+    /// starts farther from the scan than the bound of the others is still pulled. Scan →
+    /// template pairs keep their floor, so scan points in cavities do not pull the template.
+    pub fn with_reach(mut self, mm: f64) -> Self {
+        self.correspondences.forward_min_distance = Some(mm);
+        self
+    }
+
+    /// Options for a skin (head) template: the default with a reach of [`SKIN_REACH`] mm
+    /// ([`NonrigidOptions::with_reach`]). Under the chin and at the throat a subject's skin can
+    /// lie 5–10 mm from the template's after the affine iterations (the tissue there is thick
+    /// and its thickness varies most), beyond the 1 mm floor of the median rule, and those
+    /// vertices were never pulled. Phantom registration test (coarse template, landmark start,
+    /// seed 21; `tests/registration.rs`), skin surface / vertex-to-truth RMS, subjects 0, 1, 2,
+    /// 9: 0.111 / 0.988, 0.804 / 3.737, 0.173 / 1.502, 0.170 / 1.512 mm, against 0.280 / 1.152,
+    /// 1.262 / 4.012, 0.596 / 1.866, 0.499 / 1.731 mm with the default options (a reach of 2 /
+    /// 3 mm: 0.204 / 1.090 and 0.111 / 1.001 mm on subject 0). Not the skull's default: there
+    /// the same reach lowers subject 0's vertex-to-truth RMS (0.522 → 0.383 mm) but raises
+    /// subjects 1, 2, 9's (0.216 / 0.305 / 0.262 → 0.304 / 0.341 / 0.307 mm) and the surface RMS
+    /// (0.09 → 0.11 mm): inner and outer tables, arches and teeth give pairs to the wrong sheet.
+    /// `cranio build` keeps the defaults for its skins too: registering the demo's skins with
+    /// this reach changed its reconstructions by no more than their noise (face → skull MLM
+    /// 0.920 → 0.931 mm, LM 1.000 → 0.988 mm; skull → face MLM 2.190 → 2.226 mm).
+    pub fn skin() -> Self {
+        Self::default().with_reach(SKIN_REACH)
+    }
+
     /// Options for fitting a head template to an FSTT offset surface (§4.3) with the regions the
-    /// offset cannot represent masked out: template → scan pairs up to 10 mm are kept (vertices
-    /// beside the masks start far from the offset and would otherwise never be pulled; scan →
-    /// template pairs keep the default 1 mm floor, so offset points in cavities do not pull the
-    /// template), and a sixth, softer step (`k = 0.05`) lets the fit follow the smooth offset.
+    /// offset cannot represent masked out: template → scan pairs up to 10 mm are kept
+    /// ([`NonrigidOptions::with_reach`]; vertices beside the masks start far from the offset and
+    /// would otherwise never be pulled), and a sixth, softer step (`k = 0.05`) lets the fit
+    /// follow the smooth offset.
     /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears masked;
     /// `tests/registration.rs`) the RMS to the offset is 0.450 / 0.357 / 0.370 / 0.501 mm on the
     /// kept vertices, 0.116 / 0.094 / 0.095 / 0.174 mm on the face region an offset can represent
@@ -186,17 +214,16 @@ impl NonrigidOptions {
     /// Before the affine iterations and the `k = 100` step: 0.446 / 0.352 / 0.385 / 0.590 mm,
     /// 0.112 / 0.096 / 0.100 / 0.307 mm and 0.308 / 0.486 / 0.523 / 0.453 mm.
     pub fn offset_fit() -> Self {
-        let default = Self::default();
+        let default = Self::default().with_reach(10.0);
         Self {
             stiffness: default.stiffness.iter().copied().chain([0.05]).collect(),
-            correspondences: CorrespondenceOptions {
-                forward_min_distance: Some(10.0),
-                ..default.correspondences
-            },
             ..default
         }
     }
 }
+
+/// The reach of [`NonrigidOptions::skin`] (mm).
+pub const SKIN_REACH: f64 = 5.0;
 
 /// The prepared bending + fit system of one template (see the module docs): the normal matrix
 /// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
