@@ -386,17 +386,19 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
 /// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 5 mm), the
-/// skull with the defaults. Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm):
-/// skull 0.106 / 0.522 mm, skin 0.111 / 0.988 mm (with the defaults 0.280 / 1.152 mm: the
-/// vertices under the chin and at the throat, 5–10 mm from this subject's skin after the affine
-/// iterations, were never pulled). Without the Anderson acceleration of the nonrigid iterations
-/// (before the skin's reach) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine iterations,
-/// the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 / 2.099 mm, skin
-/// 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity cannot take, made
-/// the vertices slide). Other subjects of this population are harder for the skin (subjects
-/// 1, 2, 9: 0.804 / 3.737, 0.173 / 1.502, 0.170 / 1.512 mm; `NonrigidOptions::skin`); the
-/// skull's remaining error is mostly the mandible's rotation (subject 0: 1.46 mm RMS on the
-/// mandible, 0.20 mm elsewhere), which the smooth-displacement prior resists.
+/// skull with the defaults; both with the template's mandible as an articulated part
+/// ([`registration::NonrigidOptions::part_weights`]: the skull's mandible weights, the skin's
+/// [`phantom::TemplatePair::skin_mandible_weights`]). Achieved (issue targets: surface ≤ 0.3 mm,
+/// correspondence ≤ 1 mm): skull 0.090 / 0.212 mm, skin 0.108 / 0.905 mm. Without the part:
+/// 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible
+/// vertices were 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
+/// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
+/// skin after the affine iterations, were never pulled). Without the Anderson acceleration
+/// (before the reach and the part) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine
+/// iterations, the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 /
+/// 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity
+/// cannot take, made the vertices slide). Other subjects of this population are harder for the
+/// skin (subjects 1, 2, 9 with the part: 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm).
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
@@ -429,7 +431,10 @@ fn phantom_template_registers_to_a_phantom_subject() {
             &subject.skull,
             &observations.skull,
             &pair.skull_landmarks,
-            registration::NonrigidOptions::default(),
+            registration::NonrigidOptions {
+                part_weights: pair.mandible.as_ref().map(|m| m.skull_weights.clone()),
+                ..Default::default()
+            },
         ),
         (
             "skin",
@@ -437,7 +442,10 @@ fn phantom_template_registers_to_a_phantom_subject() {
             &subject.skin,
             &observations.pair_skin,
             &pair.skin_landmarks,
-            registration::NonrigidOptions::skin(),
+            registration::NonrigidOptions {
+                part_weights: pair.skin_mandible_weights(),
+                ..registration::NonrigidOptions::skin()
+            },
         ),
     ];
     for (name, template, truth, scan, template_landmarks, nonrigid) in cases {

@@ -124,25 +124,7 @@ impl<'a> Population<'a> {
             .map(|&p| skull_bvh.closest_point(p))
             .collect();
         let skin_thickness = hits.iter().map(|h| h.map_or(0.0, |h| h.distance)).collect();
-        let skin_mandible_weights = match &template.mandible {
-            None => Vec::new(),
-            Some(mandible) => {
-                let nearest: Vec<f64> = hits
-                    .iter()
-                    .map(|h| {
-                        h.map_or(0.0, |h| {
-                            let face = template.skull.faces[h.triangle as usize];
-                            (0..3)
-                                .map(|k| {
-                                    h.barycentric[k] * mandible.skull_weights[face[k] as usize]
-                                })
-                                .sum()
-                        })
-                    })
-                    .collect();
-                smooth_vertex_values(&template.skin, &nearest, WEIGHT_SMOOTHING_PASSES)
-            }
-        };
+        let skin_mandible_weights = skin_mandible_weights(template, &hits).unwrap_or_default();
         let mut is_outer = vec![false; template.skull.vertex_count()];
         for &v in template
             .masks
@@ -262,6 +244,48 @@ impl<'a> Population<'a> {
             radii,
         }
     }
+}
+
+impl TemplatePair {
+    /// Per skin vertex, the mandible weight of its nearest skull point (barycentric blend of the
+    /// corners' weights), smoothed over the skin: how much the skin moves with the mandible
+    /// (the subjects' skin follows their mandible rotation by these weights; a registration can
+    /// fit the same motion, [`crate::registration::NonrigidOptions::part_weights`]). `None`
+    /// without a mandible.
+    pub fn skin_mandible_weights(&self) -> Option<Vec<f64>> {
+        let skull_bvh = Bvh::new(&self.skull);
+        let hits: Vec<_> = self
+            .skin
+            .positions
+            .par_iter()
+            .map(|&p| skull_bvh.closest_point(p))
+            .collect();
+        skin_mandible_weights(self, &hits)
+    }
+}
+
+/// [`TemplatePair::skin_mandible_weights`] from each skin vertex's closest skull point.
+fn skin_mandible_weights(
+    template: &TemplatePair,
+    hits: &[Option<crate::spatial::ClosestHit>],
+) -> Option<Vec<f64>> {
+    let mandible = template.mandible.as_ref()?;
+    let nearest: Vec<f64> = hits
+        .iter()
+        .map(|h| {
+            h.map_or(0.0, |h| {
+                let face = template.skull.faces[h.triangle as usize];
+                (0..3)
+                    .map(|k| h.barycentric[k] * mandible.skull_weights[face[k] as usize])
+                    .sum()
+            })
+        })
+        .collect();
+    Some(smooth_vertex_values(
+        &template.skin,
+        &nearest,
+        WEIGHT_SMOOTHING_PASSES,
+    ))
 }
 
 /// Subject `index` of the population `(template, options, seed)` (one-off form of

@@ -54,6 +54,20 @@
 //! machine than the timings below): skull 5.08 s vs 4.45 s for the previous default, skin 1.25
 //! vs 1.26 s.
 //!
+//! **Articulated part** (a deviation from the paper, with [`NonrigidOptions::part_weights`]):
+//! after the affine iterations, as many iterations fit a rigid motion of a part of the template
+//! (the mandible) on the affine shape, each vertex moved by its part weight (linearised
+//! point-to-plane least squares in 6 unknowns, then the exact rotation; `part_fit`), and the
+//! bending is measured from that articulated shape. The bending of a displacement resists a
+//! jaw that opens by a few degrees (a rotation about the condyles is not a smooth small
+//! displacement of the whole skull), so the mandible's vertices slid instead. Phantom
+//! registration test population (coarse template, seed 21, subjects 0–9; mandible rotations
+//! −0.6° to 2.5°): skull vertex-to-truth RMS mean 0.278 → 0.227 mm (subject 0: 0.522 → 0.212 mm;
+//! better on 7 subjects, worse on 2: 0.231 → 0.258 and 0.262 → 0.300 mm, where the rigid
+//! motion takes up some of the smooth deformation of the jaw), surface RMS 0.092 → 0.090 mm; the
+//! skin (with [`crate::phantom::TemplatePair::skin_mandible_weights`] and
+//! [`NonrigidOptions::skin`]) 1.422 → 1.415 mm (subject 0: 0.988 → 0.905 mm).
+//!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
 //! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
 //! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
@@ -142,6 +156,11 @@ pub struct NonrigidOptions {
     pub affine_iterations: usize,
     /// Correspondence samples per direction of the affine iterations (12 unknowns).
     pub affine_samples: usize,
+    /// Per-template-vertex weights in `[0, 1]` of a part that moves rigidly relative to the
+    /// rest of the template (the mandible; 1: moves with it), fitted after the affine
+    /// iterations ([`nonrigid_deform`], "articulated part"); `None`: no part motion. Must have
+    /// one weight per template vertex.
+    pub part_weights: Option<Vec<f64>>,
     /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
     pub acceleration: bool,
     /// The correspondence searches look for pairs within this factor of the previous search's
@@ -167,6 +186,7 @@ impl Default for NonrigidOptions {
             landmark_weight: 1.0,
             affine_iterations: 10,
             affine_samples: 5_000,
+            part_weights: None,
             acceleration: true,
             search_cap: Some(2.0),
         }
@@ -914,7 +934,9 @@ fn anderson_step(
 /// [`NonrigidOptions::affine_iterations`], once an iteration lowers the energy of its pairs by
 /// less than 10⁻³ of it, or before a fit that is degenerate or would stretch the template by more
 /// than 2 or less than ½ in some direction (a partial scan can leave a direction unconstrained).
-/// Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
+/// With [`NonrigidOptions::part_weights`], as many iterations of the part's rigid motion follow
+/// on the affine shape ([`part_fit`], the same pairs and stopping rules; each vertex moved by its
+/// weight). Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
 /// `energy`: the weighted mean point-to-plane energy of its pairs, `rms` its square root); the
 /// positions of `surface` are updated. `hints`: of the searches (their closest points are left
 /// for other samples, their bounds for the next search).
@@ -932,69 +954,194 @@ fn affine_iterations(
     let template_samples = strided_indices(n, count);
     let scan_samples = target_samples(target, count);
     let rest = surface.mesh.positions.clone();
+    let part = options.part_weights.as_deref();
+    if let Some(weights) = part {
+        assert_eq!(weights.len(), n, "one part weight per template vertex");
+    }
+    // The affine iterations, then (with a part) as many of the part's rigid motion.
     let mut states = Vec::new();
-    for iteration in 0..options.affine_iterations {
-        let pairs = find_correspondences_near(
-            surface,
-            target,
-            target_from_template,
-            &template_samples,
-            &scan_samples,
-            &options.correspondences,
-            hints,
-        );
-        let mut points = Vec::with_capacity(pairs.len());
-        for p in &pairs.forward {
-            let v = p.vertex as usize;
-            points.push(AffinePair {
-                rest: rest[v],
-                current: surface.mesh.positions[v],
-                target: p.target,
-                normal: surface.vertex_normals[v],
-                weight: 1.0,
+    let phases: &[bool] = if part.is_some() {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    let mut iteration = 0;
+    for &is_part_phase in phases {
+        for _ in 0..options.affine_iterations {
+            let pairs = find_correspondences_near(
+                surface,
+                target,
+                target_from_template,
+                &template_samples,
+                &scan_samples,
+                &options.correspondences,
+                hints,
+            );
+            let mut points = Vec::with_capacity(pairs.len());
+            // The part weight of each pair's template point.
+            let mut point_weights = Vec::with_capacity(pairs.len());
+            let weight_of = |v: u32| part.map_or(0.0, |w| w[v as usize]);
+            for p in &pairs.forward {
+                let v = p.vertex as usize;
+                points.push(AffinePair {
+                    rest: rest[v],
+                    current: surface.mesh.positions[v],
+                    target: p.target,
+                    normal: surface.vertex_normals[v],
+                    weight: 1.0,
+                });
+                point_weights.push(weight_of(p.vertex));
+            }
+            for p in &pairs.backward {
+                let f = surface.mesh.faces[p.triangle as usize];
+                points.push(AffinePair {
+                    rest: (0..3).map(|k| p.barycentric[k] * rest[f[k] as usize]).sum(),
+                    current: p.template,
+                    target: p.target,
+                    normal: surface.face_normals[p.triangle as usize],
+                    weight: p.weight,
+                });
+                point_weights.push((0..3).map(|k| p.barycentric[k] * weight_of(f[k])).sum());
+            }
+            let total: f64 = points.iter().map(|q| q.weight).sum();
+            let energy_of = |x: &dyn Fn(usize, &AffinePair) -> DVec3| {
+                points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, q)| q.weight * q.metric_squared(x(i, q) - q.target))
+                    .sum::<f64>()
+                    / total
+            };
+            let energy_start = energy_of(&|_, q| q.current);
+            let fitted = if is_part_phase {
+                part_fit(&points, &point_weights).map(|motion| {
+                    let energy = energy_of(&|i, q| motion.blended(q.current, point_weights[i]));
+                    let weights = part.expect("the part phase has weights");
+                    let positions = (surface.mesh.positions.iter().zip(weights))
+                        .map(|(&x, &w)| motion.blended(x, w))
+                        .collect::<Vec<_>>();
+                    (positions, energy)
+                })
+            } else {
+                affine_fit(&points).map(|(m, b)| {
+                    let energy = energy_of(&|_, q| m * q.rest + b);
+                    (rest.iter().map(|&x0| m * x0 + b).collect(), energy)
+                })
+            };
+            let accepted = fitted.filter(|(_, energy)| !energy.is_nan() && *energy <= energy_start);
+            let Some((positions, energy)) = accepted else {
+                break;
+            };
+            surface.set_positions(positions);
+            states.push(FitState {
+                stage: Stage::Affine,
+                iteration,
+                energy_start,
+                energy,
+                rms: energy.sqrt(),
+                correspondences: pairs.len(),
+                target_from_template: *target_from_template,
             });
-        }
-        for p in &pairs.backward {
-            let f = surface.mesh.faces[p.triangle as usize];
-            points.push(AffinePair {
-                rest: (0..3).map(|k| p.barycentric[k] * rest[f[k] as usize]).sum(),
-                current: p.template,
-                target: p.target,
-                normal: surface.face_normals[p.triangle as usize],
-                weight: p.weight,
-            });
-        }
-        let Some((m, b)) = affine_fit(&points) else {
-            break;
-        };
-        let total: f64 = points.iter().map(|q| q.weight).sum();
-        let energy_of = |x: &dyn Fn(&AffinePair) -> DVec3| {
-            points
-                .iter()
-                .map(|q| q.weight * q.metric_squared(x(q) - q.target))
-                .sum::<f64>()
-                / total
-        };
-        let energy_start = energy_of(&|q| q.current);
-        let energy = energy_of(&|q| m * q.rest + b);
-        if energy.is_nan() || energy > energy_start {
-            break;
-        }
-        surface.set_positions(rest.iter().map(|&x0| m * x0 + b).collect());
-        states.push(FitState {
-            stage: Stage::Affine,
-            iteration,
-            energy_start,
-            energy,
-            rms: energy.sqrt(),
-            correspondences: pairs.len(),
-            target_from_template: *target_from_template,
-        });
-        if energy_start - energy <= 1e-3 * energy_start {
-            break;
+            iteration += 1;
+            if energy_start - energy <= 1e-3 * energy_start {
+                break;
+            }
         }
     }
     states
+}
+
+/// A rigid motion `x ↦ R (x − c) + c + t` of a template part, applied blended by the part
+/// weights.
+#[derive(Clone, Copy, Debug)]
+struct PartMotion {
+    rotation: glam::DMat3,
+    centre: DVec3,
+    translation: DVec3,
+}
+
+impl PartMotion {
+    /// `x + w (R (x − c) + c + t − x)`.
+    fn blended(&self, x: DVec3, w: f64) -> DVec3 {
+        if w <= 0.0 {
+            return x;
+        }
+        let moved = self.rotation * (x - self.centre) + self.centre + self.translation;
+        x + w * (moved - x)
+    }
+}
+
+/// Largest rotation of one part fit (radians, 20°): a larger one means the part's pairs do
+/// not constrain it.
+const MAX_PART_ROTATION: f64 = 0.35;
+
+/// The rigid motion of the part (pair weights `part`, from its vertices' weights) that best
+/// moves the pairs' current template points `x` towards their scan points under the affine fit's
+/// point-to-plane metric, each point moved by its part weight: the linearised problem
+/// `min Σ w_q (x + p (ω × (x − c) + t) − y)ᵀ Q (…)` (6 unknowns; `c` the part's weighted centroid),
+/// then the exact rotation by `ω`. `None` when fewer than 6 pairs touch the part, the system is
+/// singular, or the rotation exceeds [`MAX_PART_ROTATION`].
+fn part_fit(points: &[AffinePair], part: &[f64]) -> Option<PartMotion> {
+    use faer::linalg::solvers::Solve;
+    let touching = part.iter().filter(|&&p| p > 0.0).count();
+    let total: f64 = points.iter().zip(part).map(|(q, &p)| q.weight * p).sum();
+    if touching < 6 || total.is_nan() || total <= 0.0 {
+        return None;
+    }
+    let centre = points
+        .iter()
+        .zip(part)
+        .map(|(q, &p)| q.weight * p * q.current)
+        .sum::<DVec3>()
+        / total;
+    let mu = AFFINE_TANGENTIAL_WEIGHT;
+    let mut normal = faer::Mat::<f64>::zeros(6, 6);
+    let mut rhs = faer::Mat::<f64>::zeros(6, 1);
+    for (q, &p) in points.iter().zip(part) {
+        if p <= 0.0 {
+            continue;
+        }
+        let x = q.current;
+        let d = x - centre;
+        let n = q.normal;
+        // J = p [−[d]× | I] (3×6): ω × d = −[d]× ω.
+        let j = [
+            [0.0, d.z, -d.y, 1.0, 0.0, 0.0],
+            [-d.z, 0.0, d.x, 0.0, 1.0, 0.0],
+            [d.y, -d.x, 0.0, 0.0, 0.0, 1.0],
+        ]
+        .map(|row| row.map(|e| p * e));
+        let r = q.target - x;
+        let metric = |k: usize, l: usize| (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 };
+        for k in 0..3 {
+            for l in 0..3 {
+                let qkl = q.weight * metric(k, l);
+                for a in 0..6 {
+                    rhs[(a, 0)] += j[k][a] * qkl * r[l];
+                    for b in 0..6 {
+                        normal[(a, b)] += j[k][a] * qkl * j[l][b];
+                    }
+                }
+            }
+        }
+    }
+    let theta = normal.llt(faer::Side::Lower).ok()?.solve(&rhs);
+    let omega = DVec3::new(theta[(0, 0)], theta[(1, 0)], theta[(2, 0)]);
+    let translation = DVec3::new(theta[(3, 0)], theta[(4, 0)], theta[(5, 0)]);
+    let angle = omega.length();
+    if !angle.is_finite() || !translation.is_finite() || angle > MAX_PART_ROTATION {
+        return None;
+    }
+    let rotation = if angle > 0.0 {
+        glam::DMat3::from_axis_angle(omega / angle, angle)
+    } else {
+        glam::DMat3::IDENTITY
+    };
+    Some(PartMotion {
+        rotation,
+        centre,
+        translation,
+    })
 }
 
 /// Tangential weight `μ` of the affine fit's point-to-plane metric `n nᵀ + μ (I − n nᵀ)`.

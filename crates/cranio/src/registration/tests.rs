@@ -529,3 +529,110 @@ fn background_refactorisation_matches_set_weights() {
     assert_eq!(pipelined.factorizations, 5);
     assert!(after != before);
 }
+
+/// The articulated part ([`super::NonrigidOptions::part_weights`]): a template of two bumpy
+/// spheres (a body and a smaller part beside it, like a cranium and its mandible) seen through
+/// an affine map and a similarity of scale 1/16, the part turned by 6° about a hinge between
+/// them. The affine iterations alone leave the part's vertices 1.48 mm RMS from their images;
+/// with the part's weights its rigid motion follows, each iteration lowering its pairs' energy,
+/// and the part ends within 0.3 mm RMS (0.21 mm; the body no farther than before).
+#[test]
+fn the_part_fit_recovers_a_rotated_part() {
+    use super::{nonrigid_deform, NonrigidOptions, Stage, TargetSurface, TemplateSurface};
+    use crate::mesh::TriMesh;
+    use crate::procrustes::Similarity;
+    let body = bumpy_sphere(3);
+    let small = bumpy_sphere(3).map_positions(|p| 0.5 * p + DVec3::new(85.0, 0.0, 0.0));
+    let offset = body.vertex_count() as u32;
+    let template = TriMesh {
+        positions: body
+            .positions
+            .iter()
+            .chain(&small.positions)
+            .copied()
+            .collect(),
+        faces: body
+            .faces
+            .iter()
+            .copied()
+            .chain(small.faces.iter().map(|f| f.map(|v| v + offset)))
+            .collect(),
+        colors: None,
+    };
+    let weights: Vec<f64> = (0..template.vertex_count())
+        .map(|v| if v < offset as usize { 0.0 } else { 1.0 })
+        .collect();
+    let hinge = DVec3::new(55.0, 0.0, 0.0);
+    let turn = DMat3::from_axis_angle(DVec3::new(0.2, 1.0, 0.3).normalize(), 6f64.to_radians());
+    let m = DMat3::from_cols(
+        DVec3::new(1.05, 0.02, 0.0),
+        DVec3::new(0.0, 0.96, -0.02),
+        DVec3::new(0.01, 0.0, 1.02),
+    );
+    let b = DVec3::new(1.0, -2.0, 0.5);
+    let pose = Similarity {
+        scale: 1.0 / 16.0,
+        rotation: DMat3::from_axis_angle(DVec3::new(3.0, 1.0, -2.0).normalize(), 1.1),
+        translation: DVec3::new(-4.0, 2.0, 7.0),
+    };
+    let truth: Vec<DVec3> = (template.positions.iter().zip(&weights))
+        .map(|(&p, &w)| {
+            m * if w > 0.0 {
+                hinge + turn * (p - hinge)
+            } else {
+                p
+            } + b
+        })
+        .collect();
+    let scan = TriMesh {
+        positions: truth.iter().map(|&p| pose.apply(p)).collect(),
+        ..template.clone()
+    };
+    let run = |part_weights: Option<Vec<f64>>, states: &mut Vec<super::FitState>| {
+        let options = NonrigidOptions {
+            stiffness: Vec::new(),
+            affine_iterations: 30,
+            part_weights,
+            ..Default::default()
+        };
+        nonrigid_deform(
+            &TemplateSurface::new(template.clone(), None),
+            &TargetSurface::new(scan.clone()),
+            &pose,
+            &[],
+            &options,
+            &mut |s| states.push(*s),
+        )
+        .unwrap()
+        .positions
+    };
+    let rms = |x: &[DVec3], range: std::ops::Range<usize>| {
+        let n = range.len() as f64;
+        (range.map(|i| x[i].distance_squared(truth[i])).sum::<f64>() / n).sqrt()
+    };
+    let (body_range, part_range) = (0..offset as usize, offset as usize..template.vertex_count());
+    let mut affine_states = Vec::new();
+    let affine_only = run(None, &mut affine_states);
+    let mut states = Vec::new();
+    let with_part = run(Some(weights), &mut states);
+    assert!(states.len() > affine_states.len());
+    for s in &states {
+        assert!(
+            s.stage == Stage::Affine && s.energy <= s.energy_start,
+            "{s:?}"
+        );
+    }
+    let (part_before, part_after) = (
+        rms(&affine_only, part_range.clone()),
+        rms(&with_part, part_range),
+    );
+    assert!(
+        part_before > 1.0 && part_after < 0.3,
+        "part vertex RMS {part_before} → {part_after} mm"
+    );
+    let body_after = rms(&with_part, body_range.clone());
+    assert!(
+        body_after <= rms(&affine_only, body_range) + 0.05,
+        "body vertex RMS {body_after} mm"
+    );
+}
