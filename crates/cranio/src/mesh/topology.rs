@@ -1,5 +1,5 @@
 //! Combinatorial queries on a [`TriMesh`]: boundary vertices and loops, connected components,
-//! edge-manifoldness.
+//! edge-manifoldness, vertex neighbourhoods (and the neighbour averaging of vertex values).
 
 use super::TriMesh;
 use rayon::prelude::*;
@@ -170,6 +170,45 @@ pub fn euler_characteristic(mesh: &TriMesh) -> i64 {
     mesh.positions.len() as i64 - edges as i64 + mesh.faces.len() as i64
 }
 
+/// Vertex adjacency as CSR: `neighbours[offsets[v]..offsets[v + 1]]`, sorted, unique.
+pub fn vertex_neighbours(mesh: &TriMesh) -> (Vec<usize>, Vec<u32>) {
+    let n = mesh.vertex_count();
+    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.faces.len() * 6);
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            pairs.push((a, b));
+            pairs.push((b, a));
+        }
+    }
+    pairs.sort_unstable();
+    pairs.dedup();
+    let mut offsets = vec![0usize; n + 1];
+    for &(a, _) in &pairs {
+        offsets[a as usize + 1] += 1;
+    }
+    for v in 0..n {
+        offsets[v + 1] += offsets[v];
+    }
+    (offsets, pairs.into_iter().map(|(_, b)| b).collect())
+}
+
+/// `passes` rounds of replacing each value by the mean of itself and its neighbours.
+pub fn smooth_vertex_values(mesh: &TriMesh, values: &[f64], passes: usize) -> Vec<f64> {
+    let (offsets, neighbours) = vertex_neighbours(mesh);
+    let mut current = values.to_vec();
+    for _ in 0..passes {
+        current = (0..current.len())
+            .map(|v| {
+                let ring = &neighbours[offsets[v]..offsets[v + 1]];
+                (current[v] + ring.iter().map(|&u| current[u as usize]).sum::<f64>())
+                    / (ring.len() + 1) as f64
+            })
+            .collect();
+    }
+    current
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -240,5 +279,41 @@ mod tests {
         let is_boundary = boundary_vertices(&g);
         assert!(is_boundary[a] && is_boundary[c] && is_boundary[apex as usize]);
         assert_eq!(is_boundary.iter().filter(|&&b| b).count(), 5);
+    }
+
+    /// Neighbour averaging keeps a constant, and values on two separate components never mix.
+    #[test]
+    fn smoothing_stays_within_components() {
+        let a = crate::shapes::icosphere(DVec3::ZERO, 1.0, 2);
+        let b = crate::shapes::icosphere(DVec3::new(3.0, 0.0, 0.0), 1.0, 2);
+        let offset = a.vertex_count() as u32;
+        let mesh = TriMesh {
+            positions: a.positions.iter().chain(&b.positions).copied().collect(),
+            faces: (a.faces.iter().copied())
+                .chain(b.faces.iter().map(|f| f.map(|v| v + offset)))
+                .collect(),
+            colors: None,
+        };
+        let values: Vec<f64> = (0..mesh.vertex_count())
+            .map(|v| if v < offset as usize { 0.0 } else { 1.0 })
+            .collect();
+        assert_eq!(super::smooth_vertex_values(&mesh, &values, 15), values);
+        let (offsets, neighbours) = super::vertex_neighbours(&mesh);
+        assert_eq!(offsets.len(), mesh.vertex_count() + 1);
+        for v in 0..mesh.vertex_count() {
+            let ring = &neighbours[offsets[v]..offsets[v + 1]];
+            assert!(ring.len() >= 5 && ring.windows(2).all(|w| w[0] < w[1]));
+            assert!(ring.iter().all(|&u| (u < offset) == (v < offset as usize)));
+        }
+        let bumpy: Vec<f64> = (0..a.vertex_count()).map(|v| (v % 7) as f64).collect();
+        let smoothed = super::smooth_vertex_values(&a, &bumpy, 30);
+        let spread = |x: &[f64]| {
+            x.iter().copied().fold(f64::MIN, f64::max) - x.iter().copied().fold(f64::MAX, f64::min)
+        };
+        assert!(
+            spread(&smoothed) < 0.1 * spread(&bumpy),
+            "{}",
+            spread(&smoothed)
+        );
     }
 }

@@ -4,6 +4,7 @@
 //! Newton projection of every vertex back onto the zero set.
 
 use crate::marching_cubes::{marching_cubes, Grid};
+use crate::mesh::topology::vertex_neighbours;
 use crate::mesh::{clean, topology, Aabb, TriMesh};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -120,29 +121,6 @@ pub fn drop_small_components(mesh: &TriMesh, min_fraction: f64) -> TriMesh {
     let min = (min_fraction * mesh.vertex_count() as f64).ceil() as usize;
     let keep: Vec<bool> = ids.iter().map(|&c| sizes[c as usize] >= min).collect();
     clean::submesh(mesh, &keep).0
-}
-
-/// Vertex adjacency as CSR: `neighbours[offsets[v]..offsets[v + 1]]`, sorted, unique.
-pub fn vertex_neighbours(mesh: &TriMesh) -> (Vec<usize>, Vec<u32>) {
-    let n = mesh.vertex_count();
-    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.faces.len() * 6);
-    for f in &mesh.faces {
-        for k in 0..3 {
-            let (a, b) = (f[k], f[(k + 1) % 3]);
-            pairs.push((a, b));
-            pairs.push((b, a));
-        }
-    }
-    pairs.sort_unstable();
-    pairs.dedup();
-    let mut offsets = vec![0usize; n + 1];
-    for &(a, _) in &pairs {
-        offsets[a as usize + 1] += 1;
-    }
-    for v in 0..n {
-        offsets[v + 1] += offsets[v];
-    }
-    (offsets, pairs.into_iter().map(|(_, b)| b).collect())
 }
 
 /// Taubin λ|μ smoothing with uniform weights: `iterations` pairs of steps

@@ -235,7 +235,7 @@ fn cut_calvaria(mesh: &TriMesh, rng: &mut Rng) -> TriMesh {
 fn front_of_head(mesh: &TriMesh, noisy: &TriMesh, cone_degrees: f64, z_min: f64) -> TriMesh {
     let cos = cone_degrees.to_radians().cos();
     let normals = mesh.vertex_normals();
-    let smooth = |values: Vec<f64>| super::population::smooth_vertex_values(mesh, &values, 4);
+    let smooth = |values: Vec<f64>| crate::mesh::topology::smooth_vertex_values(mesh, &values, 4);
     let nz = smooth(normals.iter().map(|n| n.z).collect());
     let ny = smooth(normals.iter().map(|n| n.y).collect());
     let keep: Vec<bool> = (0..mesh.vertex_count())

@@ -20,8 +20,8 @@
 //! `NaN` elsewhere.
 
 use super::field::{ScalarField, VectorField};
-use super::meshing::vertex_neighbours;
 use super::TemplatePair;
+use crate::mesh::topology::smooth_vertex_values;
 use crate::mesh::{Aabb, TriMesh};
 use crate::rng::Rng;
 use crate::spatial::Bvh;
@@ -116,13 +116,7 @@ const WEIGHT_SMOOTHING_PASSES: usize = 15;
 
 impl<'a> Population<'a> {
     pub fn new(template: &'a TemplatePair, options: &PopulationOptions) -> Self {
-        let skull_bvh = Bvh::new(&template.skull);
-        let hits: Vec<_> = template
-            .skin
-            .positions
-            .par_iter()
-            .map(|&p| skull_bvh.closest_point(p))
-            .collect();
+        let hits = closest_skull_points(template);
         let skin_thickness = hits.iter().map(|h| h.map_or(0.0, |h| h.distance)).collect();
         let skin_mandible_weights = skin_mandible_weights(template, &hits).unwrap_or_default();
         let mut is_outer = vec![false; template.skull.vertex_count()];
@@ -253,15 +247,19 @@ impl TemplatePair {
     /// fit the same motion, [`crate::registration::NonrigidOptions::part_weights`]). `None`
     /// without a mandible.
     pub fn skin_mandible_weights(&self) -> Option<Vec<f64>> {
-        let skull_bvh = Bvh::new(&self.skull);
-        let hits: Vec<_> = self
-            .skin
-            .positions
-            .par_iter()
-            .map(|&p| skull_bvh.closest_point(p))
-            .collect();
-        skin_mandible_weights(self, &hits)
+        skin_mandible_weights(self, &closest_skull_points(self))
     }
+}
+
+/// Per skin vertex, the closest point of the template's skull.
+fn closest_skull_points(template: &TemplatePair) -> Vec<Option<crate::spatial::ClosestHit>> {
+    let skull_bvh = Bvh::new(&template.skull);
+    template
+        .skin
+        .positions
+        .par_iter()
+        .map(|&p| skull_bvh.closest_point(p))
+        .collect()
 }
 
 /// [`TemplatePair::skin_mandible_weights`] from each skin vertex's closest skull point.
@@ -314,20 +312,4 @@ pub fn true_thickness(skull: &TriMesh, skin: &TriMesh, is_outer: &[bool]) -> Vec
             }
         })
         .collect()
-}
-
-/// `passes` rounds of replacing each value by the mean of itself and its neighbours.
-pub fn smooth_vertex_values(mesh: &TriMesh, values: &[f64], passes: usize) -> Vec<f64> {
-    let (offsets, neighbours) = vertex_neighbours(mesh);
-    let mut current = values.to_vec();
-    for _ in 0..passes {
-        current = (0..current.len())
-            .map(|v| {
-                let ring = &neighbours[offsets[v]..offsets[v + 1]];
-                (current[v] + ring.iter().map(|&u| current[u as usize]).sum::<f64>())
-                    / (ring.len() + 1) as f64
-            })
-            .collect();
-    }
-    current
 }
