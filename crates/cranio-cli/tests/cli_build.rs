@@ -166,6 +166,11 @@ fn bad_datasets_give_one_line_errors() {
     assert!(!dir.path().join("m.cranio").exists());
 }
 
+/// The `&str`s of owned arguments.
+fn as_strs(args: &[String]) -> Vec<&str> {
+    args.iter().map(String::as_str).collect()
+}
+
 fn run_ok(args: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_cranio"))
         .args(args)
@@ -317,22 +322,34 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
     // Registration of the template skull with the model's skull PCA, from landmarks: the model
     // fit and the affine iterations appear as stages of their own.
     let registered = dir.path().join("registered.ply");
-    let summary = run_ok(&[
+    let (template_skull, scan_skull) = (
+        s(&d.join("template/skull.ply")),
+        s(&d.join("pairs/p001/skull.ply")),
+    );
+    let from_landmarks = [
         "register",
         "--template",
-        &s(&d.join("template/skull.ply")),
+        &template_skull,
         "--target",
-        &s(&d.join("pairs/p001/skull.ply")),
+        &scan_skull,
         "--landmarks",
         &s(&d.join("pairs/p001/skull.landmarks.json")),
         "--template-landmarks",
         &s(&d.join("template/skull.landmarks.json")),
+    ]
+    .map(str::to_owned);
+    let register_args = |extra: &[&str]| -> Vec<String> {
+        (from_landmarks.iter().cloned())
+            .chain(extra.iter().map(|a| a.to_string()))
+            .collect()
+    };
+    let summary = run_ok(&as_strs(&register_args(&[
         "--model",
         &m,
         "--out",
         &s(&registered),
         "--json",
-    ]);
+    ])));
     let stages: Vec<&str> = summary["stages"]
         .as_array()
         .unwrap()
@@ -363,19 +380,43 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &never,
     );
 
+    // The template's mandible as an articulated part (its weights ≥ ½ as the mask): the part's
+    // iterations follow the affine ones (stage "affine"), and the fit ends on the scan.
+    let template = built_in_template(&TemplateOptions::coarse());
+    let mandible: String = (template.mandible.as_ref().unwrap().skull_weights.iter())
+        .enumerate()
+        .filter(|(_, &w)| w >= 0.5)
+        .map(|(v, _)| format!("{v}\n"))
+        .collect();
+    let part = dir.path().join("mandible.txt");
+    std::fs::write(&part, mandible).unwrap();
+    let with_part = dir.path().join("with_part.ply");
+    let summary = run_ok(&as_strs(&register_args(&[
+        "--part",
+        &s(&part),
+        "--out",
+        &s(&with_part),
+        "--json",
+    ])));
+    let part_rms = summary["distances_mm"]["registered_to_target_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        part_rms < 1.0,
+        "with the part: registered → scan RMS {part_rms} mm"
+    );
+    // Bad input: an empty part mask is one line naming it, and nothing is written.
+    let empty = dir.path().join("empty.txt");
+    std::fs::write(&empty, "").unwrap();
+    fails_in_one_line(
+        &as_strs(&register_args(&["--part", &s(&empty), "--out", &s(&never)])),
+        "empty.txt",
+        &never,
+    );
+
     // Bad input: a reach that is not a positive distance is one line, and nothing is written.
     fails_in_one_line(
-        &[
-            "register",
-            "--template",
-            &s(&d.join("template/skull.ply")),
-            "--target",
-            &s(&d.join("pairs/p001/skull.ply")),
-            "--reach",
-            "0",
-            "--out",
-            &s(&never),
-        ],
+        &as_strs(&register_args(&["--reach", "0", "--out", &s(&never)])),
         "--reach",
         &never,
     );

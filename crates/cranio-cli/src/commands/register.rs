@@ -1,5 +1,5 @@
 //! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
-//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM]`: fits the template to a scan (§3, §4.3) and writes R (template
+//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM] [--part P]`: fits the template to a scan (§3, §4.3) and writes R (template
 //! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
 
 use crate::report;
@@ -47,6 +47,12 @@ pub struct RegisterArgs {
     /// head template (under the chin and at the throat a subject's skin can lie 5–10 mm away).
     #[arg(long, value_name = "MM", conflicts_with = "similarity_only")]
     pub reach: Option<f64>,
+    /// Text file of template vertex indices (one per line) of a part that moves rigidly relative
+    /// to the rest, such as the mandible: its rigid motion is fitted after the affine
+    /// iterations. The weights are the mask smoothed by 15 neighbour-averaging passes over the
+    /// template (a separate component, such as a mandible of its own, stays rigid).
+    #[arg(long, value_name = "P", conflicts_with_all = ["similarity_only", "no_affine"])]
+    pub part: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -71,6 +77,9 @@ fn shape_model(path: &Path, vertices: usize) -> Result<LinearShapeModel> {
         )
     })
 }
+
+/// Neighbour-averaging passes that soften a `--part` mask into weights.
+const PART_SMOOTHING_PASSES: usize = 15;
 
 /// `R.transform.json` beside `R`.
 fn transform_path(out: &Path) -> PathBuf {
@@ -103,6 +112,21 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
             *m |= e;
         }
     }
+    let part_weights = match &args.part {
+        Some(path) => {
+            let flags = cranio::io::dataset::read_mask_flags(path, template.vertex_count())?;
+            if !flags.iter().any(|&f| f) {
+                bail!("{}: the part mask holds no vertex", path.display());
+            }
+            let weights: Vec<f64> = flags.iter().map(|&f| f64::from(u8::from(f))).collect();
+            Some(cranio::mesh::topology::smooth_vertex_values(
+                &template,
+                &weights,
+                PART_SMOOTHING_PASSES,
+            ))
+        }
+        None => None,
+    };
     let initial = match (&args.landmarks, &args.template_landmarks) {
         (Some(target_path), Some(template_path)) => {
             let on_target = read_landmarks(target_path)?;
@@ -134,6 +158,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
                     None => n,
                 };
                 NonrigidOptions {
+                    part_weights: part_weights.clone(),
                     affine_iterations: if args.no_affine {
                         0
                     } else {
