@@ -78,9 +78,6 @@ fn shape_model(path: &Path, vertices: usize) -> Result<LinearShapeModel> {
     })
 }
 
-/// Neighbour-averaging passes that soften a `--part` mask into weights.
-const PART_SMOOTHING_PASSES: usize = 15;
-
 /// `R.transform.json` beside `R`.
 fn transform_path(out: &Path) -> PathBuf {
     let mut name = out.as_os_str().to_owned();
@@ -118,12 +115,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
             if !flags.iter().any(|&f| f) {
                 bail!("{}: the part mask holds no vertex", path.display());
             }
-            let weights: Vec<f64> = flags.iter().map(|&f| f64::from(u8::from(f))).collect();
-            Some(cranio::mesh::topology::smooth_vertex_values(
-                &template,
-                &weights,
-                PART_SMOOTHING_PASSES,
-            ))
+            Some(registration::smoothed_part_weights(&template, &flags))
         }
         None => None,
     };

@@ -21,8 +21,8 @@
 
 use super::field::{ScalarField, VectorField};
 use super::TemplatePair;
-use crate::mesh::topology::smooth_vertex_values;
 use crate::mesh::{Aabb, TriMesh};
+use crate::registration::transferred_part_weights;
 use crate::rng::Rng;
 use crate::spatial::Bvh;
 use glam::{DQuat, DVec3};
@@ -111,14 +111,13 @@ pub struct Population<'a> {
     is_outer: Vec<bool>,
 }
 
-/// Smoothing passes of the skin's mandible weights (neighbour averaging).
-const WEIGHT_SMOOTHING_PASSES: usize = 15;
-
 impl<'a> Population<'a> {
     pub fn new(template: &'a TemplatePair, options: &PopulationOptions) -> Self {
-        let hits = closest_skull_points(template);
-        let skin_thickness = hits.iter().map(|h| h.map_or(0.0, |h| h.distance)).collect();
-        let skin_mandible_weights = skin_mandible_weights(template, &hits).unwrap_or_default();
+        let skull_bvh = Bvh::new(&template.skull);
+        let skin_thickness = (template.skin.positions.par_iter())
+            .map(|&p| skull_bvh.closest_point(p).map_or(0.0, |h| h.distance))
+            .collect();
+        let skin_mandible_weights = template.skin_mandible_weights().unwrap_or_default();
         let mut is_outer = vec![false; template.skull.vertex_count()];
         for &v in template
             .masks
@@ -241,49 +240,19 @@ impl<'a> Population<'a> {
 }
 
 impl TemplatePair {
-    /// Per skin vertex, the mandible weight of its nearest skull point (barycentric blend of the
-    /// corners' weights), smoothed over the skin: how much the skin moves with the mandible
-    /// (the subjects' skin follows their mandible rotation by these weights; a registration can
-    /// fit the same motion, [`crate::registration::NonrigidOptions::part_weights`]). `None`
+    /// Per skin vertex, how much it moves with the mandible: the mandible weight of its nearest
+    /// skull point, smoothed over the skin ([`crate::registration::transferred_part_weights`]).
+    /// The subjects' skin follows their mandible rotation by these weights; a registration can
+    /// fit the same motion ([`crate::registration::NonrigidOptions::part_weights`]). `None`
     /// without a mandible.
     pub fn skin_mandible_weights(&self) -> Option<Vec<f64>> {
-        skin_mandible_weights(self, &closest_skull_points(self))
+        let mandible = self.mandible.as_ref()?;
+        Some(transferred_part_weights(
+            &self.skull,
+            &mandible.skull_weights,
+            &self.skin,
+        ))
     }
-}
-
-/// Per skin vertex, the closest point of the template's skull.
-fn closest_skull_points(template: &TemplatePair) -> Vec<Option<crate::spatial::ClosestHit>> {
-    let skull_bvh = Bvh::new(&template.skull);
-    template
-        .skin
-        .positions
-        .par_iter()
-        .map(|&p| skull_bvh.closest_point(p))
-        .collect()
-}
-
-/// [`TemplatePair::skin_mandible_weights`] from each skin vertex's closest skull point.
-fn skin_mandible_weights(
-    template: &TemplatePair,
-    hits: &[Option<crate::spatial::ClosestHit>],
-) -> Option<Vec<f64>> {
-    let mandible = template.mandible.as_ref()?;
-    let nearest: Vec<f64> = hits
-        .iter()
-        .map(|h| {
-            h.map_or(0.0, |h| {
-                let face = template.skull.faces[h.triangle as usize];
-                (0..3)
-                    .map(|k| h.barycentric[k] * mandible.skull_weights[face[k] as usize])
-                    .sum()
-            })
-        })
-        .collect();
-    Some(smooth_vertex_values(
-        &template.skin,
-        &nearest,
-        WEIGHT_SMOOTHING_PASSES,
-    ))
 }
 
 /// Subject `index` of the population `(template, options, seed)` (one-off form of

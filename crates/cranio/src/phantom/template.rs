@@ -93,11 +93,21 @@ pub fn built_in_template(options: &TemplateOptions) -> TemplatePair {
     );
     let mut masks = skull_masks(&skull, &skull_shape, &skin_shape);
     masks.extend(skin_masks(&skin, &skin_shape));
-    let skull_weights = skull
+    let skull_weights: Vec<f64> = skull
         .positions
         .par_iter()
         .map(|&p| skull_shape.mandible_weight(p))
         .collect();
+    // The mandible as a mask too (weights ≥ ½): a dataset carries it to model building, whose
+    // registrations fit it as an articulated part.
+    masks.insert(
+        "skull_mandible".to_string(),
+        (0u32..)
+            .zip(&skull_weights)
+            .filter(|(_, &w)| w >= 0.5)
+            .map(|(v, _)| v)
+            .collect(),
+    );
     let mandible = Mandible {
         skull_weights,
         // The condyles sit at (±50, −41, −8); the hinge axis runs through both.

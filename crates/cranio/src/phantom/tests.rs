@@ -50,6 +50,7 @@ fn masks_are_non_empty_and_disjoint_where_they_should_be() {
         "skull_teeth",
         "skull_inner",
         "skull_eval",
+        "skull_mandible",
         "skin_eyes",
         "skin_ears",
         "skin_hair",

@@ -12,6 +12,7 @@
 //! - Mandible: if the skull has two or more components, the component with the lowest centroid
 //!   that holds at least 5 % of the vertices; its hinge axis runs through the mean of the top 2 %
 //!   (highest y) of its vertices on each side (x < 0 and x > 0). One component: no mandible motion.
+//! - `skull_mandible`: that component's vertices (unless given).
 //! - Other masks are empty unless given.
 
 use super::{Landmark, Mandible, TemplatePair};
@@ -57,8 +58,12 @@ impl TemplatePair {
                 .collect();
             derived.insert("skull_eval".to_string(), eval);
         }
-        derived.extend(masks);
         let mandible = mandible_by_components(&skull);
+        if let Some(m) = &mandible {
+            let jaw = (0u32..).zip(&m.skull_weights).filter(|(_, &w)| w >= 0.5);
+            derived.insert("skull_mandible".to_string(), jaw.map(|(v, _)| v).collect());
+        }
+        derived.extend(masks);
         TemplatePair {
             skull,
             skin,

@@ -24,6 +24,7 @@ pub mod correspondence;
 pub mod icp;
 pub mod model_fit;
 pub mod nonrigid;
+pub mod part;
 pub mod surface;
 #[cfg(test)]
 mod tests;
@@ -35,6 +36,7 @@ pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOption
 pub use nonrigid::{
     nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark, SKIN_REACH,
 };
+pub use part::{smoothed_part_weights, transferred_part_weights, PART_SMOOTHING_PASSES};
 pub use surface::{TargetSurface, TemplateSurface};
 
 use crate::mesh::TriMesh;
