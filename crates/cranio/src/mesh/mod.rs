@@ -220,6 +220,28 @@ impl TriMesh {
         }
     }
 
+    /// Both meshes as one (`other`'s vertices after `self`'s, its faces renumbered); colours
+    /// only if both have them.
+    pub fn disjoint_union(&self, other: &Self) -> Self {
+        let offset = self.vertex_count() as u32;
+        let colors = match (&self.colors, &other.colors) {
+            (Some(a), Some(b)) => Some(a.iter().chain(b).copied().collect()),
+            _ => None,
+        };
+        Self {
+            positions: self
+                .positions
+                .iter()
+                .chain(&other.positions)
+                .copied()
+                .collect(),
+            faces: (self.faces.iter().copied())
+                .chain(other.faces.iter().map(|f| f.map(|v| v + offset)))
+                .collect(),
+            colors,
+        }
+    }
+
     /// A copy mapped by the affine transform `transform`. If its linear part has a negative
     /// determinant (a reflection), triangle orientation is flipped so normals keep pointing out.
     pub fn transformed(&self, transform: &glam::DAffine3) -> Self {

@@ -287,13 +287,7 @@ mod tests {
         let a = crate::shapes::icosphere(DVec3::ZERO, 1.0, 2);
         let b = crate::shapes::icosphere(DVec3::new(3.0, 0.0, 0.0), 1.0, 2);
         let offset = a.vertex_count() as u32;
-        let mesh = TriMesh {
-            positions: a.positions.iter().chain(&b.positions).copied().collect(),
-            faces: (a.faces.iter().copied())
-                .chain(b.faces.iter().map(|f| f.map(|v| v + offset)))
-                .collect(),
-            colors: None,
-        };
+        let mesh = a.disjoint_union(&b);
         let values: Vec<f64> = (0..mesh.vertex_count())
             .map(|v| if v < offset as usize { 0.0 } else { 1.0 })
             .collect();

@@ -71,18 +71,7 @@ mod tests {
         }
         let other = crate::shapes::icosphere(DVec3::new(200.0, 0.0, 0.0), 50.0, 3);
         let offset = inner.vertex_count();
-        let both = TriMesh {
-            positions: inner
-                .positions
-                .iter()
-                .chain(&other.positions)
-                .copied()
-                .collect(),
-            faces: (inner.faces.iter().copied())
-                .chain(other.faces.iter().map(|f| f.map(|v| v + offset as u32)))
-                .collect(),
-            colors: None,
-        };
+        let both = inner.disjoint_union(&other);
         let component: Vec<bool> = (0..both.vertex_count()).map(|v| v >= offset).collect();
         let rigid = smoothed_part_weights(&both, &component);
         assert!(rigid

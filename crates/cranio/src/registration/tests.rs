@@ -544,21 +544,7 @@ fn the_part_fit_recovers_a_rotated_part() {
     let body = bumpy_sphere(3);
     let small = bumpy_sphere(3).map_positions(|p| 0.5 * p + DVec3::new(85.0, 0.0, 0.0));
     let offset = body.vertex_count() as u32;
-    let template = TriMesh {
-        positions: body
-            .positions
-            .iter()
-            .chain(&small.positions)
-            .copied()
-            .collect(),
-        faces: body
-            .faces
-            .iter()
-            .copied()
-            .chain(small.faces.iter().map(|f| f.map(|v| v + offset)))
-            .collect(),
-        colors: None,
-    };
+    let template = body.disjoint_union(&small);
     let weights: Vec<f64> = (0..template.vertex_count())
         .map(|v| if v < offset as usize { 0.0 } else { 1.0 })
         .collect();
