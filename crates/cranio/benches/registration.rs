@@ -8,7 +8,8 @@
 //! correspondence search (and on the deformed template, unbounded beside bounded by the closest
 //! points of an earlier search, as the nonrigid iterations do), the template BVH build beside
 //! its refit to the deformed template (and the scan → template queries on the refitted tree
-//! beside a fresh build of the deformed one).
+//! beside a fresh build of the deformed one). The skin also with its preset
+//! ([`NonrigidOptions::skin`]: template → scan pairs up to 5 mm).
 
 use cranio::registration::correspondence::{
     find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
@@ -28,7 +29,7 @@ use cranio_testkit::{median_seconds, shared_data};
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-fn case(name: &str, template: &str, target: &str) {
+fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions>) {
     let (Some(template_path), Some(target_path)) = (shared_data(template), shared_data(target))
     else {
         return;
@@ -90,6 +91,15 @@ fn case(name: &str, template: &str, target: &str) {
     };
     let plain = distances_of(plain_positions);
     let exact = distances_of(exact_positions);
+    let preset = preset.map(|options| {
+        let (timing, _, positions) = nonrigid(options);
+        let d = distances_of(positions);
+        format!(
+            "\n  with the {name} preset: {timing}; RMS scan→registered {:.3} mm, registered→scan \
+             {:.3} mm",
+            d.target_to_registered_rms, d.registered_to_target_rms
+        )
+    });
     let mut deformed_mesh = template.clone();
     deformed_mesh.positions = sequential_positions;
     let stages = stage_timings(&surface, &target_surface, &pose, &deformed_mesh);
@@ -113,7 +123,7 @@ fn case(name: &str, template: &str, target: &str) {
          registered→scan {:.3} mm (template-frame mm)\n  baseline, the previous default \
          (no Anderson acceleration): {plain_timing}; RMS scan→registered {:.3} mm, registered→scan {:.3} mm\n  \
          baseline, exact searches (no caps): {exact_timing}; RMS scan→registered {:.3} mm, \
-         registered→scan {:.3} mm\n  {stages}",
+         registered→scan {:.3} mm{}\n  {stages}",
         template.vertex_count(),
         target.vertex_count(),
         pose.scale,
@@ -127,6 +137,7 @@ fn case(name: &str, template: &str, target: &str) {
         plain.registered_to_target_rms,
         exact.target_to_registered_rms,
         exact.registered_to_target_rms,
+        preset.unwrap_or_default(),
     );
 }
 
@@ -237,10 +248,16 @@ fn stage_timings(
 }
 
 fn main() {
-    case("skull", "bielefeld-mean/skull.off", "yahoo-skull/skull.obj");
+    case(
+        "skull",
+        "bielefeld-mean/skull.off",
+        "yahoo-skull/skull.obj",
+        None,
+    );
     case(
         "skin",
         "bielefeld-mean/skin.off",
         "lee-perry-smith/LeePerrySmith.obj",
+        Some(NonrigidOptions::skin()),
     );
 }
