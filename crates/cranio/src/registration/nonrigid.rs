@@ -66,7 +66,11 @@
 //! better on 7 subjects, worse on 2: 0.231 → 0.258 and 0.262 → 0.300 mm, where the rigid
 //! motion takes up some of the smooth deformation of the jaw), surface RMS 0.092 → 0.090 mm; the
 //! skin (with [`crate::phantom::TemplatePair::skin_mandible_weights`] and
-//! [`NonrigidOptions::skin`]) 1.422 → 1.415 mm (subject 0: 0.988 → 0.905 mm).
+//! [`NonrigidOptions::skin`]) 1.422 → 1.415 mm (subject 0: 0.988 → 0.905 mm). `cranio build`
+//! does not use it: with the templates' mandible as the part of its skull and skin
+//! registrations the demo's reconstructions did not change beyond their noise (face → skull MLM
+//! 0.920 → 0.926 mm, skull → face 2.190 → 2.198 mm), and the build test's affine `c → w` map
+//! reproduced its corner samples less well (0.282 → 0.324 mm RMS).
 //!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
 //! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
