@@ -150,7 +150,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
                     None => n,
                 };
                 NonrigidOptions {
-                    part_weights: part_weights.clone(),
+                    part_weights,
                     affine_iterations: if args.no_affine {
                         0
                     } else {

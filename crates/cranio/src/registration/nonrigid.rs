@@ -982,8 +982,8 @@ fn affine_iterations(
                 hints,
             );
             let mut points = Vec::with_capacity(pairs.len());
-            // The part weight of each pair's template point.
-            let mut point_weights = Vec::with_capacity(pairs.len());
+            // The part weight of each pair's template point (the part phase only).
+            let mut point_weights = Vec::new();
             let weight_of = |v: u32| part.map_or(0.0, |w| w[v as usize]);
             for p in &pairs.forward {
                 let v = p.vertex as usize;
@@ -994,7 +994,9 @@ fn affine_iterations(
                     normal: surface.vertex_normals[v],
                     weight: 1.0,
                 });
-                point_weights.push(weight_of(p.vertex));
+                if is_part_phase {
+                    point_weights.push(weight_of(p.vertex));
+                }
             }
             for p in &pairs.backward {
                 let f = surface.mesh.faces[p.triangle as usize];
@@ -1005,7 +1007,9 @@ fn affine_iterations(
                     normal: surface.face_normals[p.triangle as usize],
                     weight: p.weight,
                 });
-                point_weights.push((0..3).map(|k| p.barycentric[k] * weight_of(f[k])).sum());
+                if is_part_phase {
+                    point_weights.push((0..3).map(|k| p.barycentric[k] * weight_of(f[k])).sum());
+                }
             }
             let total: f64 = points.iter().map(|q| q.weight).sum();
             let energy_of = |x: &dyn Fn(usize, &AffinePair) -> DVec3| {
@@ -1098,7 +1102,6 @@ fn part_fit(points: &[AffinePair], part: &[f64]) -> Option<PartMotion> {
         .map(|(q, &p)| q.weight * p * q.current)
         .sum::<DVec3>()
         / total;
-    let mu = AFFINE_TANGENTIAL_WEIGHT;
     let mut normal = faer::Mat::<f64>::zeros(6, 6);
     let mut rhs = faer::Mat::<f64>::zeros(6, 1);
     for (q, &p) in points.iter().zip(part) {
@@ -1107,7 +1110,6 @@ fn part_fit(points: &[AffinePair], part: &[f64]) -> Option<PartMotion> {
         }
         let x = q.current;
         let d = x - centre;
-        let n = q.normal;
         // J = p [−[d]× | I] (3×6): ω × d = −[d]× ω.
         let j = [
             [0.0, d.z, -d.y, 1.0, 0.0, 0.0],
@@ -1116,10 +1118,9 @@ fn part_fit(points: &[AffinePair], part: &[f64]) -> Option<PartMotion> {
         ]
         .map(|row| row.map(|e| p * e));
         let r = q.target - x;
-        let metric = |k: usize, l: usize| (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 };
         for k in 0..3 {
             for l in 0..3 {
-                let qkl = q.weight * metric(k, l);
+                let qkl = q.weight * q.metric(k, l);
                 for a in 0..6 {
                     rhs[(a, 0)] += j[k][a] * qkl * r[l];
                     for b in 0..6 {
@@ -1162,6 +1163,12 @@ struct AffinePair {
 }
 
 impl AffinePair {
+    /// Entry `(k, l)` of the metric `Q = (1 − μ) n nᵀ + μ I`.
+    fn metric(&self, k: usize, l: usize) -> f64 {
+        let (n, mu) = (self.normal, AFFINE_TANGENTIAL_WEIGHT);
+        (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 }
+    }
+
     /// `rᵀ (n nᵀ + μ (I − n nᵀ)) r`.
     fn metric_squared(&self, r: DVec3) -> f64 {
         let normal = r.dot(self.normal);
@@ -1181,12 +1188,10 @@ fn affine_fit(points: &[AffinePair]) -> Option<(glam::DMat3, DVec3)> {
         return None;
     }
     let centre = points.iter().map(|q| q.weight * q.rest).sum::<DVec3>() / total;
-    let mu = AFFINE_TANGENTIAL_WEIGHT;
     let mut normal = faer::Mat::<f64>::zeros(12, 12);
     let mut rhs = faer::Mat::<f64>::zeros(12, 1);
     for q in points {
         let d = q.rest - centre;
-        let n = q.normal;
         // Residual component k is row k of J θ − y, J (3×12): d in columns 3k..3k+3, 1 in 9+k.
         let mut j = [[0.0; 12]; 3];
         for k in 0..3 {
@@ -1199,20 +1204,14 @@ fn affine_fit(points: &[AffinePair]) -> Option<(glam::DMat3, DVec3)> {
         let mut qj = [[0.0; 12]; 3];
         for (k, row) in qj.iter_mut().enumerate() {
             for (l, jl) in j.iter().enumerate() {
-                let qkl = (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 };
+                let qkl = q.metric(k, l);
                 for a in 0..12 {
                     row[a] += qkl * jl[a];
                 }
             }
         }
         let qy: Vec<f64> = (0..3)
-            .map(|k| {
-                (0..3)
-                    .map(|l| {
-                        ((1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 }) * q.target[l]
-                    })
-                    .sum()
-            })
+            .map(|k| (0..3).map(|l| q.metric(k, l) * q.target[l]).sum())
             .collect();
         for k in 0..3 {
             for a in 0..12 {
