@@ -360,32 +360,29 @@ pub fn find_correspondences_near(
 }
 
 /// The closest points of `count` queries, and how many of them were beyond `cap`: with `hints`
-/// (updated to the answers), by `near` — bounded by them and the cap (hints of another sample
-/// set are dropped) — or by the batched unbounded `full` search while there are neither
-/// matching hints nor a cap; without hints by `full`.
+/// (updated to the answers) of these queries, by `near` — bounded by them and the cap; with
+/// hints of another sample set (or none yet), which are dropped, or without hints, by the
+/// batched search `full` within the cap (unbounded without one). `full` takes the cap in
+/// template units.
 fn hinted_search<H: Clone, R>(
     count: usize,
     hints: Option<&mut Vec<Option<H>>>,
     cap: Option<f64>,
     near: impl FnOnce(&[Option<H>]) -> Vec<Option<R>>,
-    full: impl FnOnce() -> Vec<Option<R>>,
+    full: impl FnOnce(Option<f64>) -> Vec<Option<R>>,
     hint_of: impl Fn(&R) -> H,
 ) -> (Vec<Option<R>>, usize) {
     let hits = match hints {
         Some(hints) => {
-            let hits = if hints.len() == count || cap.is_some() {
-                if hints.len() != count {
-                    // Another sample set's points: valid bounds but far from these queries.
-                    *hints = vec![None; count];
-                }
+            let hits = if hints.len() == count {
                 near(hints)
             } else {
-                full()
+                full(cap)
             };
             *hints = hits.iter().map(|h| h.as_ref().map(&hint_of)).collect();
             hits
         }
-        None => full(),
+        None => full(cap),
     };
     let beyond = if cap.is_some() {
         hits.iter().filter(|h| h.is_none()).count()
@@ -430,7 +427,7 @@ fn forward_pairs(
         hints,
         cap,
         |hints| target.closest_points_near(&queries, hints, scan_cap),
-        || target.closest_points(&queries),
+        |cap| target.closest_points(&queries, cap.map(|c| c * target_from_template.scale)),
         |h| h.point,
     );
     let mut forward = Vec::with_capacity(vertices.len());
@@ -489,7 +486,7 @@ fn backward_pairs(
         hints,
         cap,
         |hints| template.closest_points_near(&queries, hints, cap),
-        || template.bvh.closest_points(&queries, None),
+        |cap| template.bvh.closest_points(&queries, cap),
         |h| (h.triangle, h.barycentric),
     );
     let mut backward = Vec::with_capacity(queries.len());

@@ -368,7 +368,7 @@ pub fn surface_distances(
         .map(|&p| target_from_template.apply(p))
         .collect();
     let to_target: Vec<f64> = target
-        .closest_points(&queries)
+        .closest_points(&queries, None)
         .into_iter()
         .zip(&queries)
         .map(|(h, q)| h.map_or(0.0, |h| h.point.distance(*q) / target_from_template.scale))

@@ -96,7 +96,11 @@
 //! bench, same run: skull 3.04 s vs 3.21 s with exact searches, and closer to the scan (RMS
 //! scan → registered 1.301 vs 1.509 mm, registered → scan 6.221 vs 6.840 mm); skin 0.84 vs
 //! 0.88 s, 1.964 vs 2.069 mm registered → scan. The phantom registration test: within 0.002 mm
-//! (skull vertex-to-truth RMS 0.524 → 0.522 mm).
+//! (skull vertex-to-truth RMS 0.524 → 0.522 mm). A search without hints of its samples (the
+//! schedule's first, after the affine iterations' fewer samples) is the batched search within
+//! the cap, each query seeded by its Morton neighbour's answer, not one capped query each from
+//! the root: the same pairs; registration bench, skull nonrigid median 3.10 / 2.97 s before,
+//! 2.94 / 2.83 s after (two pairs of interleaved runs of the two builds).
 //!
 //! **Anderson acceleration** ([`NonrigidOptions::acceleration`], a deviation from the paper):
 //! within a step, new pairs then a solve is a fixed-point iteration `X ← G(X)` that converges

@@ -150,17 +150,31 @@ impl TargetSurface {
         }
     }
 
-    /// The closest scan point to each of `points` (scan frame), in parallel, deterministic.
-    pub fn closest_points(&self, points: &[DVec3]) -> Vec<Option<TargetHit>> {
+    /// The closest scan point to each of `points` (scan frame), in parallel, deterministic; with
+    /// `max_distance` (scan units) only points within it (`None` beyond). On a mesh the batched
+    /// search ([`crate::spatial::Bvh::closest_points`]: each query seeded by its Morton
+    /// neighbour's answer).
+    pub fn closest_points(
+        &self,
+        points: &[DVec3],
+        max_distance: Option<f64>,
+    ) -> Vec<Option<TargetHit>> {
         if let Some(bvh) = &self.bvh {
-            bvh.closest_points(points, None)
+            bvh.closest_points(points, max_distance)
                 .into_iter()
                 .map(|hit| hit.map(|h| self.mesh_hit(&h)))
                 .collect()
         } else {
             let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
-            tree.nearest_batch(points)
-                .into_iter()
+            let hits = match max_distance {
+                None => tree.nearest_batch(points),
+                Some(r) => points
+                    .par_iter()
+                    .with_min_len(256)
+                    .map(|&p| tree.nearest_within(p, r))
+                    .collect(),
+            };
+            hits.into_iter()
                 .map(|hit| hit.map(|(i, _)| self.cloud_hit(i)))
                 .collect()
         }

@@ -420,27 +420,22 @@ fn capped_correspondence_searches_skip_far_queries() {
     let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
     let scan_samples = target_samples(&target, options.max_samples);
     let pose = Similarity::identity();
-    let search = |template: &TemplateSurface, hints: Option<&mut CorrespondenceHints>| match hints {
+    let search = |template: &TemplateSurface,
+                  samples: &[u32],
+                  hints: Option<&mut CorrespondenceHints>| match hints {
         Some(hints) => find_correspondences_near(
             template,
             &target,
             &pose,
-            &template_samples,
+            samples,
             &scan_samples,
             &options,
             hints,
         ),
-        None => find_correspondences(
-            template,
-            &target,
-            &pose,
-            &template_samples,
-            &scan_samples,
-            &options,
-        ),
+        None => find_correspondences(template, &target, &pose, samples, &scan_samples, &options),
     };
     let mut hints = CorrespondenceHints::capped(2.0);
-    search(&template, Some(&mut hints));
+    search(&template, &template_samples, Some(&mut hints));
     template.set_positions(
         template_mesh
             .positions
@@ -448,13 +443,21 @@ fn capped_correspondence_searches_skip_far_queries() {
             .map(|p| *p + 0.1 * DVec3::Z)
             .collect(),
     );
-    let capped = search(&template, Some(&mut hints));
-    let exact = search(&template, None);
+    let capped = search(&template, &template_samples, Some(&mut hints));
+    let exact = search(&template, &template_samples, None);
     assert_eq!(capped.forward, exact.forward);
     assert_eq!(capped.backward, exact.backward);
     // The far sphere's samples were searched and dropped.
     assert!(exact.backward.len() + far.vertex_count() <= scan_samples.len());
     assert!(exact.backward.len() > template_mesh.vertex_count() / 2);
+    // Hints of other template samples are dropped: that direction is searched by the batched
+    // search within the cap, with the same pairs.
+    let half = &template_samples[..template_samples.len() / 2];
+    let capped = search(&template, half, Some(&mut hints));
+    let exact = search(&template, half, None);
+    assert_eq!(capped.forward, exact.forward);
+    assert_eq!(capped.backward, exact.backward);
+    assert!(capped.forward.len() > half.len() / 2);
 }
 
 /// The median of a capped search counts the queries beyond the cap as infinitely far.
