@@ -420,6 +420,16 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         "--reach",
         &never,
     );
+    fails_in_one_line(
+        &as_strs(&register_args(&[
+            "--first-step-iterations",
+            "0",
+            "--out",
+            &s(&never),
+        ])),
+        "--first-step-iterations",
+        &never,
+    );
 
     // Bad input: a corrupt model is one line naming it, and nothing is written.
     let bad = dir.path().join("bad.cranio");

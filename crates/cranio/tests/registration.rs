@@ -385,11 +385,12 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// subject's surface skull scan and CT skin (re-meshed, noisy, posed); the truth meshes are in
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
-/// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 5 mm), the
-/// skull with the defaults; both with the template's mandible as an articulated part
-/// ([`registration::NonrigidOptions::part_weights`]: the skull's mandible weights, the skin's
-/// [`phantom::TemplatePair::skin_mandible_weights`]). Achieved (issue targets: surface ≤ 0.3 mm,
-/// correspondence ≤ 1 mm): skull 0.090 / 0.212 mm, skin 0.108 / 0.905 mm. Without the part:
+/// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 5 mm, 10
+/// iterations of the first step), the skull with the defaults; both with the template's
+/// mandible as an articulated part ([`registration::NonrigidOptions::part_weights`]: the
+/// skull's mandible weights, the skin's [`phantom::TemplatePair::skin_mandible_weights`]).
+/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.090 / 0.212 mm,
+/// skin 0.108 / 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part:
 /// 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible
 /// vertices were 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
 /// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
@@ -398,7 +399,8 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// iterations, the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 /
 /// 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity
 /// cannot take, made the vertices slide). Other subjects of this population are harder for the
-/// skin (subjects 1, 2, 9 with the part: 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm).
+/// skin (subjects 1, 2, 9 with the part: 0.784 / 3.338, 0.168 / 1.279, 0.166 / 1.378 mm; with
+/// 3 first-step iterations 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm).
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};

@@ -1,5 +1,6 @@
 //! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
-//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM] [--part P]`: fits the template to a scan (§3, §4.3) and writes R (template
+//! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM] [--part P]
+//! [--first-step-iterations N]`: fits the template to a scan (§3, §4.3) and writes R (template
 //! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
 
 use crate::report;
@@ -53,6 +54,12 @@ pub struct RegisterArgs {
     /// template (a separate component, such as a mandible of its own, stays rigid).
     #[arg(long, value_name = "P", conflicts_with_all = ["similarity_only", "no_affine"])]
     pub part: Option<PathBuf>,
+    /// Iterations of the stiffest nonrigid step (default 3), where the template slides along
+    /// the scan as a whole, a fraction of the remaining way per iteration; 10 suits a head
+    /// template, whose cheeks, cranium and neck leave the later steps nothing to place the
+    /// vertices by (closer vertex correspondence, 7 more iterations).
+    #[arg(long, value_name = "N", conflicts_with = "similarity_only")]
+    pub first_step_iterations: Option<usize>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -90,6 +97,9 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         if !(reach.is_finite() && reach > 0.0) {
             bail!("--reach {reach}: the reach must be a positive distance in mm");
         }
+    }
+    if args.first_step_iterations == Some(0) {
+        bail!("--first-step-iterations 0: the first step needs at least one iteration");
     }
     let template = cranio::io::read_mesh(&args.template)?;
     let shape_model = match &args.model {
@@ -151,6 +161,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
                 };
                 NonrigidOptions {
                     part_weights,
+                    first_step_iterations: args.first_step_iterations,
                     affine_iterations: if args.no_affine {
                         0
                     } else {

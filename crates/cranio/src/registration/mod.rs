@@ -34,7 +34,8 @@ pub use correspondence::{CorrespondenceOptions, Directions};
 pub use icp::{similarity_icp, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
 pub use nonrigid::{
-    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark, SKIN_REACH,
+    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark,
+    SKIN_FIRST_STEP_ITERATIONS, SKIN_REACH,
 };
 pub use part::{smoothed_part_weights, transferred_part_weights, PART_SMOOTHING_PASSES};
 pub use surface::{TargetSurface, TemplateSurface};

@@ -72,8 +72,9 @@
 //! 0.920 → 0.926 mm, skull → face 2.190 → 2.198 mm), and the build test's affine `c → w` map
 //! reproduced its corner samples less well (0.282 → 0.324 mm RMS).
 //!
-//! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each; a
-//! step may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
+//! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each,
+//! the first step's count settable apart: [`NonrigidOptions::first_step_iterations`]; a step
+//! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
 //! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
 //! correspondence search when there are none). After each solve the template's BVH (for the
 //! scan → template queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]:
@@ -145,9 +146,13 @@ pub struct NonrigidOptions {
     pub stiffness: Vec<f64>,
     /// ICP iterations (correspondences + solve) per stiffness step.
     pub iterations_per_step: usize,
+    /// Iterations of the first (stiffest) step instead (`None`: `iterations_per_step`). There
+    /// the template slides along the scan as a whole, a fraction of the remaining way per
+    /// iteration, and where it ends is where the vertices stay (see [`NonrigidOptions::skin`]).
+    pub first_step_iterations: Option<usize>,
     /// Fit coefficient of vertices without correspondences in a step (`ε`).
     pub min_confidence: f64,
-    /// A step ends before `iterations_per_step` once an iteration's solve lowers the energy of
+    /// A step ends before its iterations are done once an iteration's solve lowers the energy of
     /// its pairs by at most this fraction (0: always run every iteration).
     pub step_tolerance: f64,
     pub correspondences: CorrespondenceOptions,
@@ -181,6 +186,7 @@ impl Default for NonrigidOptions {
         Self {
             stiffness: vec![100.0, 20.0, 5.0, 1.0, 0.2],
             iterations_per_step: 3,
+            first_step_iterations: None,
             min_confidence: 0.05,
             step_tolerance: 0.0,
             // No trimming: the trimmed pairs would be the regions not yet reached, which then
@@ -202,6 +208,14 @@ impl Default for NonrigidOptions {
 }
 
 impl NonrigidOptions {
+    /// The iterations of stiffness step `step`.
+    pub fn step_iterations(&self, step: usize) -> usize {
+        match self.first_step_iterations {
+            Some(first) if step == 0 => first,
+            _ => self.iterations_per_step,
+        }
+    }
+
     /// Keeps template → scan pairs up to `mm` (template frame) whatever the median rule's
     /// bound ([`CorrespondenceOptions::forward_min_distance`]): a region of the template that
     /// starts farther from the scan than the bound of the others is still pulled. Scan →
@@ -226,8 +240,25 @@ impl NonrigidOptions {
     /// `cranio build` keeps the defaults for its skins too: registering the demo's skins with
     /// this reach changed its reconstructions by no more than their noise (face → skull MLM
     /// 0.920 → 0.931 mm, LM 1.000 → 0.988 mm; skull → face MLM 2.190 → 2.226 mm).
+    ///
+    /// It also runs [`SKIN_FIRST_STEP_ITERATIONS`] iterations at the first stiffness
+    /// ([`NonrigidOptions::first_step_iterations`]) instead of 3: there the stiff template
+    /// slides along the scan as a whole, a fraction of the remaining way per iteration, and
+    /// the smooth cheeks, cranium and neck give the later, softer steps nothing to correct the
+    /// vertices' places by. Phantom population (coarse template, landmark start, with the
+    /// mandible part), skin vertex-to-truth RMS mean over subjects 0–9: 1.415 → 1.193 mm
+    /// (seed 21; ≤ 1 mm on 6 instead of 3 subjects; subject 0 0.905 → 0.687 mm) and 1.612 →
+    /// 1.366 mm (seed 5), the surface RMS within 0.01 mm (0.187 / 0.268 → 0.187 / 0.274 mm);
+    /// with 9 / 12 / 15 / 20 iterations 1.207 / 1.178 / 1.165 / 1.156 mm (seed 21). The skull
+    /// gains too (0.227 → 0.197 mm with 9) but keeps 3: its registration time is the
+    /// constraint (module docs). Cost: 7 more searches and solves; registration bench, Lee
+    /// Perry-Smith: 0.79 s (defaults) → 1.07 s, registered → scan RMS 1.964 → 0.542 mm (0.633 mm
+    /// with 3 first-step iterations).
     pub fn skin() -> Self {
-        Self::default().with_reach(SKIN_REACH)
+        Self {
+            first_step_iterations: Some(SKIN_FIRST_STEP_ITERATIONS),
+            ..Self::default().with_reach(SKIN_REACH)
+        }
     }
 
     /// Options for fitting a head template to an FSTT offset surface (§4.3) with the regions the
@@ -252,6 +283,9 @@ impl NonrigidOptions {
 
 /// The reach of [`NonrigidOptions::skin`] (mm).
 pub const SKIN_REACH: f64 = 5.0;
+
+/// The first step's iterations of [`NonrigidOptions::skin`].
+pub const SKIN_FIRST_STEP_ITERATIONS: usize = 10;
 
 /// The prepared bending + fit system of one template (see the module docs): the normal matrix
 /// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
@@ -806,7 +840,8 @@ pub fn nonrigid_deform(
         let mut coefficients: Option<Vec<f64>> = None;
         // The step's previous solve and its change (Anderson acceleration, module docs).
         let mut previous: Option<(Vec<DVec3>, Vec<DVec3>)> = None;
-        for inner in 0..options.iterations_per_step {
+        let iterations = options.step_iterations(step);
+        for inner in 0..iterations {
             let (landmark_coefficients, landmark_deltas) =
                 landmark_offsets(&surface, landmarks, &template_from_target, landmark_weight);
             let pairs = match first_pairs.take() {
@@ -845,7 +880,7 @@ pub fn nonrigid_deform(
             // The next step's factorisation, from these confidences, beside this solve and the
             // next search (a step that ends early factors its successor after its search).
             if let Some(&next) = options.stiffness.get(step + 1) {
-                if inner + 1 == options.iterations_per_step {
+                if inner + 1 == iterations {
                     let (next_landmarks, _) = landmark_offsets(
                         &surface,
                         landmarks,
@@ -869,8 +904,7 @@ pub fn nonrigid_deform(
                 .collect();
             let (solved, energy_start, energy) = solver.solve(current, &targets)?;
             let change: Vec<DVec3> = solved.iter().zip(current).map(|(g, x)| *g - *x).collect();
-            let is_last =
-                inner + 1 == options.iterations_per_step && step + 1 == options.stiffness.len();
+            let is_last = inner + 1 == iterations && step + 1 == options.stiffness.len();
             let positions = match &previous {
                 Some(previous) if options.acceleration && !is_last => {
                     anderson_step(&solved, &change, previous)

@@ -113,44 +113,59 @@ fn affine_iterations_recover_an_affine_deformation() {
     assert_eq!(unchanged.positions, template.positions);
 }
 
-/// Anderson acceleration ([`super::NonrigidOptions::acceleration`]): on a bumpy sphere stretched
-/// by different factors along its axes (without the affine iterations the bending fights the
-/// stretch and the template must slide into it), the same
-/// schedule with the same number of iterations ends nearer the true correspondence with it than
-/// without it (vertex RMS 1.139 vs 1.262 mm), and as close to the surface (pairs 0.037 vs 0.039).
-#[test]
-fn anderson_acceleration_slides_further_in_the_same_iterations() {
-    use super::{nonrigid_deform, NonrigidOptions, TargetSurface, TemplateSurface};
+/// The schedule on a bumpy sphere stretched by different factors along its axes, without the
+/// affine iterations (the bending fights the stretch and the template must slide into it):
+/// `(vertex RMS to the true stretched positions, final pair RMS, iterations per step)`.
+fn stretched_sphere_fit(options: super::NonrigidOptions) -> (f64, f64, Vec<usize>) {
+    use super::{nonrigid_deform, NonrigidOptions, Stage, TargetSurface, TemplateSurface};
     use crate::procrustes::Similarity;
     let template = bumpy_sphere(4);
     let stretch = |p: DVec3| p * DVec3::new(1.08, 0.94, 1.03);
     let truth: Vec<DVec3> = template.positions.iter().map(|&p| stretch(p)).collect();
     let scan = TargetSurface::new(template.map_positions(stretch));
     let surface = TemplateSurface::new(template.clone(), None);
+    let options = NonrigidOptions {
+        affine_iterations: 0,
+        ..options
+    };
+    let mut per_step = vec![0; options.stiffness.len()];
+    let result = nonrigid_deform(
+        &surface,
+        &scan,
+        &Similarity::identity(),
+        &[],
+        &options,
+        &mut |s| {
+            if let Stage::Nonrigid { step, .. } = s.stage {
+                per_step[step] += 1;
+            }
+        },
+    )
+    .unwrap();
+    let vertex_rms = (result
+        .positions
+        .iter()
+        .zip(&truth)
+        .map(|(p, t)| p.distance_squared(*t))
+        .sum::<f64>()
+        / truth.len() as f64)
+        .sqrt();
+    (vertex_rms, result.rms, per_step)
+}
+
+/// Anderson acceleration ([`super::NonrigidOptions::acceleration`]): on the stretched sphere
+/// ([`stretched_sphere_fit`]) the same schedule with the same number of iterations ends nearer
+/// the true correspondence with it than without it (vertex RMS 1.139 vs 1.262 mm), and as close
+/// to the surface (pairs 0.037 vs 0.039).
+#[test]
+fn anderson_acceleration_slides_further_in_the_same_iterations() {
+    use super::NonrigidOptions;
     let run = |acceleration: bool| {
-        let options = NonrigidOptions {
-            affine_iterations: 0,
+        let (vertex, pairs, _) = stretched_sphere_fit(NonrigidOptions {
             acceleration,
             ..Default::default()
-        };
-        let result = nonrigid_deform(
-            &surface,
-            &scan,
-            &Similarity::identity(),
-            &[],
-            &options,
-            &mut |_| {},
-        )
-        .unwrap();
-        let vertex_rms = (result
-            .positions
-            .iter()
-            .zip(&truth)
-            .map(|(p, t)| p.distance_squared(*t))
-            .sum::<f64>()
-            / truth.len() as f64)
-            .sqrt();
-        (vertex_rms, result.rms)
+        });
+        (vertex, pairs)
     };
     let (plain, plain_pairs) = run(false);
     let (accelerated, accelerated_pairs) = run(true);
@@ -161,6 +176,31 @@ fn anderson_acceleration_slides_further_in_the_same_iterations() {
     assert!(
         accelerated_pairs <= 1.1 * plain_pairs + 0.01,
         "pairs {plain_pairs} → {accelerated_pairs} mm"
+    );
+}
+
+/// [`super::NonrigidOptions::first_step_iterations`]: the first step runs that many iterations
+/// (the others `iterations_per_step`), and on the stretched sphere the stiff template slides
+/// nearer the true correspondence in them (vertex RMS 1.139 → 0.253 mm with 10) and closer to
+/// the surface (pairs 0.037 → 0.012 mm).
+#[test]
+fn more_first_step_iterations_slide_further() {
+    use super::NonrigidOptions;
+    let (three, three_pairs, three_steps) = stretched_sphere_fit(NonrigidOptions::default());
+    let (ten, ten_pairs, ten_steps) = stretched_sphere_fit(NonrigidOptions {
+        first_step_iterations: Some(10),
+        ..Default::default()
+    });
+    eprintln!(
+        "first step 3 → 10 iterations: vertex RMS {three:.3} → {ten:.3} mm, pairs \
+         {three_pairs:.3} → {ten_pairs:.3} mm"
+    );
+    assert_eq!(three_steps, vec![3; 5]);
+    assert_eq!(ten_steps, vec![10, 3, 3, 3, 3]);
+    assert!(ten < 0.5 * three, "vertex RMS {three} → {ten} mm");
+    assert!(
+        ten_pairs <= 1.1 * three_pairs + 0.01,
+        "pairs {three_pairs} → {ten_pairs} mm"
     );
 }
 
