@@ -66,7 +66,8 @@
 //! better on 7 subjects, worse on 2: 0.231 → 0.258 and 0.262 → 0.300 mm, where the rigid
 //! motion takes up some of the smooth deformation of the jaw), surface RMS 0.092 → 0.090 mm; the
 //! skin (with [`crate::phantom::TemplatePair::skin_mandible_weights`] and
-//! [`NonrigidOptions::skin`]) 1.422 → 1.415 mm (subject 0: 0.988 → 0.905 mm). `cranio build`
+//! [`NonrigidOptions::skin`], then with 3 first-step iterations) 1.422 → 1.415 mm (subject 0:
+//! 0.988 → 0.905 mm). `cranio build`
 //! does not use it: with the templates' mandible as the part of its skull and skin
 //! registrations the demo's reconstructions did not change beyond their noise (face → skull MLM
 //! 0.920 → 0.926 mm, skull → face 2.190 → 2.198 mm), and the build test's affine `c → w` map
