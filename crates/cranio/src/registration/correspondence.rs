@@ -362,14 +362,13 @@ pub fn find_correspondences_near(
 /// The closest points of `count` queries, and how many of them were beyond `cap`: with `hints`
 /// (updated to the answers) of these queries, by `near` — bounded by them and the cap; with
 /// hints of another sample set (or none yet), which are dropped, or without hints, by the
-/// batched search `full` within the cap (unbounded without one). `full` takes the cap in
-/// template units.
+/// batched search `full`, which must apply the same cap (unbounded without one).
 fn hinted_search<H: Clone, R>(
     count: usize,
     hints: Option<&mut Vec<Option<H>>>,
     cap: Option<f64>,
     near: impl FnOnce(&[Option<H>]) -> Vec<Option<R>>,
-    full: impl FnOnce(Option<f64>) -> Vec<Option<R>>,
+    full: impl FnOnce() -> Vec<Option<R>>,
     hint_of: impl Fn(&R) -> H,
 ) -> (Vec<Option<R>>, usize) {
     let hits = match hints {
@@ -377,12 +376,12 @@ fn hinted_search<H: Clone, R>(
             let hits = if hints.len() == count {
                 near(hints)
             } else {
-                full(cap)
+                full()
             };
             *hints = hits.iter().map(|h| h.as_ref().map(&hint_of)).collect();
             hits
         }
-        None => full(cap),
+        None => full(),
     };
     let beyond = if cap.is_some() {
         hits.iter().filter(|h| h.is_none()).count()
@@ -427,7 +426,7 @@ fn forward_pairs(
         hints,
         cap,
         |hints| target.closest_points_near(&queries, hints, scan_cap),
-        |cap| target.closest_points(&queries, cap.map(|c| c * target_from_template.scale)),
+        || target.closest_points(&queries, scan_cap),
         |h| h.point,
     );
     let mut forward = Vec::with_capacity(vertices.len());
@@ -486,7 +485,7 @@ fn backward_pairs(
         hints,
         cap,
         |hints| template.closest_points_near(&queries, hints, cap),
-        |cap| template.bvh.closest_points(&queries, cap),
+        || template.bvh.closest_points(&queries, cap),
         |h| (h.triangle, h.barycentric),
     );
     let mut backward = Vec::with_capacity(queries.len());
