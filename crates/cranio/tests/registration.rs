@@ -485,35 +485,34 @@ fn phantom_template_registers_to_a_phantom_subject() {
 
 /// §4.3: the phantom head template fitted (similarity, then nonrigid with
 /// [`registration::NonrigidOptions::offset_fit`]) to the sphere-mesh FSTT offset of phantom
-/// subjects' skulls with their true radii; nose, lips, eyes, ears (and the neck, > 25 mm from
-/// the skull) are left out of the correspondences.
+/// subjects' skulls with their true radii. Left out of the correspondences: what the offset
+/// cannot represent — nose, lips, eyes, ears (the template's masks) and the skin without bone
+/// beneath it ([`cranio::fstt::bone_beneath`], 25 mm: the neck and the floor of the mouth under
+/// the chin, where the offset is a rounded cap of the mandible's spheres, not the skin).
 ///
-/// Two regions are measured: all kept vertices (the whole head but those masks and the neck),
-/// and the face where an offset can represent the skin ([`cranio::fstt::face_region`]: front,
-/// bone beneath, no nose, lips or ears). With the true radii (the minimum distance to the skin)
-/// the offset itself is 1.3–1.6 mm RMS from the true skin on the kept vertices — the cheeks over
-/// the mouth, under the chin, the back of the head — but 0.33–0.49 mm on the face region.
-/// Subjects 0, 1, 2 (seed 1; these three are run): RMS to the offset 0.450 / 0.357 / 0.370 mm on
-/// the kept vertices (subject 5: 0.501 mm), 0.116 / 0.094 / 0.095 mm on the face region (subject
-/// 5: 0.174 mm); to the true skin 0.68–1.31 mm on the kept vertices, 0.39–0.48 mm on the face
-/// region. Issue targets: to the offset ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (asserted
-/// on the face region; the kept-vertex figures are printed and bounded to catch a failed fit).
+/// Two regions are measured: all kept vertices, and the face ([`cranio::fstt::face_region`]:
+/// front, bone beneath, no nose, lips or ears). Subjects 0, 1, 2 (seed 1; these three are run):
+/// RMS to the offset 0.088 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
+/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.23–0.40 mm on the
+/// kept vertices, 0.25–0.46 mm on the face. When only the skin more than 25 mm from the skull
+/// was left out (the neck's lower part), the 929 vertices under the chin and at the nape were
+/// fitted to the mandible's cap: 0.448 / 0.355 / 0.369 / 0.497 mm to the offset on the kept
+/// vertices, and 0.38–0.48 mm to the true skin on the face. Issue targets: to the offset
+/// ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (both asserted).
 #[test]
 fn head_template_fits_the_fstt_offset_of_a_phantom_skull() {
     use cranio::eval::{surface_distances, DistanceStats};
     use cranio::phantom;
     use cranio::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh};
     let pair = phantom::built_in_template(&phantom::TemplateOptions::default());
-    let n = pair.skin.vertex_count();
-    let mut excluded = vec![false; n];
+    let mut excluded: Vec<bool> = cranio::fstt::bone_beneath(&pair.skin, &pair.skull, 25.0)
+        .iter()
+        .map(|b| !b)
+        .collect();
     for name in ["skin_nose", "skin_lips", "skin_eyes", "skin_ears"] {
         for &v in &pair.masks[name] {
             excluded[v as usize] = true;
         }
-    }
-    let to_skull = surface_distances(&pair.skull, &pair.skin.positions);
-    for (e, d) in excluded.iter_mut().zip(to_skull) {
-        *e |= d > 25.0;
     }
     let kept: Vec<bool> = excluded.iter().map(|e| !e).collect();
     let face: Vec<bool> = cranio::fstt::face_region(&pair.skin, &pair.skull, &Default::default())
@@ -558,19 +557,15 @@ fn head_template_fits_the_fstt_offset_of_a_phantom_skull() {
             face.iter().filter(|&&k| k).count(),
         );
         assert!(
-            offset_face <= 0.4,
-            "subject {index}: RMS to the offset {offset_face}"
+            offset_kept <= 0.4 && offset_face <= 0.4,
+            "subject {index}: RMS to the offset {offset_kept} (kept), {offset_face} (face)"
         );
         assert!(
             skin_face <= 1.0,
             "subject {index}: RMS to the true skin {skin_face}"
         );
         assert!(
-            offset_kept <= 0.5,
-            "subject {index}: kept vertices {offset_kept}"
-        );
-        assert!(
-            skin_kept <= 1.5,
+            skin_kept <= 1.0,
             "subject {index}: kept vertices {skin_kept}"
         );
     }

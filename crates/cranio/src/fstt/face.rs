@@ -1,6 +1,7 @@
 //! The face region of a skin without masks, where an FSTT offset (§4.1) can represent the skin:
 //! the evaluation region of the paper's Fig. 1 story (initial vs optimised radii vs union of
-//! spheres). Entry points: [`face_region`], [`face_rms`], [`outer_sheet_rms`].
+//! spheres). Entry points: [`face_region`], [`bone_beneath`] (rules 2 and 3 alone: where any
+//! offset of the skull can represent the skin), [`face_rms`], [`outer_sheet_rms`].
 //!
 //! A skin vertex `p` (normal `n`) is in the face region when all of these hold (skin and skull
 //! in one frame, mm, +y up, +z anterior, outward-oriented faces):
@@ -57,6 +58,23 @@ pub fn face_region(skin: &TriMesh, skull: &TriMesh, options: &FaceRegionOptions)
         let lips = dx < 30.0 && (-55.0..-18.0).contains(&dy);
         nose || lips || dx > 75.0
     };
+    let beneath = bone_beneath(skin, skull, options.max_depth);
+    skin.positions
+        .iter()
+        .zip(beneath)
+        .map(|(&p, is_beneath)| {
+            is_beneath && p.z > centre.z && !(options.is_excluding_features && is_feature(p))
+        })
+        .collect()
+}
+
+/// `#V(skin)` flags: the skin vertices with bone beneath them — the skull surface within
+/// `max_depth` of the vertex (rule 2 of the module docs) and met by the ray along the inward
+/// normal within `max_depth` (rule 3). An offset of the skull (§4.1) can only represent the skin
+/// there: where the flag is false (the neck, the floor of the mouth under the chin, the skin
+/// over the orbits and the nasal aperture) the offset is a rounded cap of the nearest bone's
+/// spheres, not the skin. A vertex without a normal (isolated, degenerate faces) is false.
+pub fn bone_beneath(skin: &TriMesh, skull: &TriMesh, max_depth: f64) -> Vec<bool> {
     let (bone, rays) = (Bvh::new(skull), RayMesh::new(skull));
     let normals = skin.vertex_normals();
     skin.positions
@@ -66,10 +84,8 @@ pub fn face_region(skin: &TriMesh, skull: &TriMesh, options: &FaceRegionOptions)
             let Some(n) = n.try_normalize() else {
                 return false;
             };
-            p.z > centre.z
-                && !(options.is_excluding_features && is_feature(p))
-                && bone.closest_point_within(p, options.max_depth).is_some()
-                && rays.first_hit(p, -n, options.max_depth).is_some()
+            bone.closest_point_within(p, max_depth).is_some()
+                && rays.first_hit(p, -n, max_depth).is_some()
         })
         .collect()
 }

@@ -20,7 +20,7 @@ pub mod outer;
 #[cfg(test)]
 mod tests;
 
-pub use face::{face_region, face_rms, outer_sheet_rms, FaceRegionOptions};
+pub use face::{bone_beneath, face_region, face_rms, outer_sheet_rms, FaceRegionOptions};
 pub use initial::{initial_radii, InitialOptions, InitialRadii};
 pub use optimize::{optimize_radii, FitState, OptimizeOptions, OptimizedRadii, PruningRules};
 pub use outer::{outer_region, OuterRegionOptions};

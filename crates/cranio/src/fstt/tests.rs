@@ -74,6 +74,34 @@ fn outer_region_excludes_an_inner_wall_facing_inward() {
     assert!(outer_region(&skull, &skin, &far).iter().all(|&b| !b));
 }
 
+/// A skull cap (the upper half of a sphere) inside a head: the skin above it has bone beneath,
+/// the skin below does not — also where the cap's rim is nearby (rule 3 alone decides there) —
+/// and a shallower depth drops the thick skin.
+#[test]
+fn bone_beneath_needs_the_bone_along_the_inward_normal() {
+    let sphere = icosphere(CENTRE, 50.0, 3);
+    let upper: Vec<bool> = sphere.positions.iter().map(|p| p.y >= CENTRE.y).collect();
+    let (cap, _) = submesh(&sphere, &upper);
+    let skin = icosphere(CENTRE, 60.0, 3);
+    let beneath = bone_beneath(&skin, &cap, 25.0);
+    let rim = crate::spatial::Bvh::new(&cap);
+    let (mut above, mut below, mut below_near_rim) = (0, 0, 0);
+    for (p, &b) in skin.positions.iter().zip(&beneath) {
+        let height = (*p - CENTRE).y / 60.0;
+        if height > 0.15 {
+            assert!(b, "skin over the cap at {p}");
+            above += 1;
+        } else if height < -0.15 {
+            assert!(!b, "skin below the cap at {p}");
+            below += 1;
+            below_near_rim += usize::from(rim.closest_point_within(*p, 25.0).is_some());
+        }
+    }
+    assert!(above > 100 && below > 100 && below_near_rim > 10);
+    // 10 mm of skin everywhere: nothing within 5 mm.
+    assert!(bone_beneath(&skin, &cap, 5.0).iter().all(|&b| !b));
+}
+
 #[test]
 fn initial_radii_are_min_distances_and_fill_a_missing_calvaria() {
     let (skull, skin, truth) = pair(0);

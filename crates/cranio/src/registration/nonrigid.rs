@@ -267,12 +267,13 @@ impl NonrigidOptions {
     /// ([`NonrigidOptions::with_reach`]; vertices beside the masks start far from the offset and
     /// would otherwise never be pulled), and a sixth, softer step (`k = 0.05`) lets the fit
     /// follow the smooth offset.
-    /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears masked;
-    /// `tests/registration.rs`) the RMS to the offset is 0.450 / 0.357 / 0.370 / 0.501 mm on the
-    /// kept vertices, 0.116 / 0.094 / 0.095 / 0.174 mm on the face region an offset can represent
-    /// ([`crate::fstt::face_region`]), and to the true skin 0.387 / 0.479 / 0.424 / 0.383 mm there.
-    /// Before the affine iterations and the `k = 100` step: 0.446 / 0.352 / 0.385 / 0.590 mm,
-    /// 0.112 / 0.096 / 0.100 / 0.307 mm and 0.308 / 0.486 / 0.523 / 0.453 mm.
+    /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears and the skin without
+    /// bone beneath masked, [`crate::fstt::bone_beneath`]; `tests/registration.rs`) the RMS to
+    /// the offset is 0.088 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
+    /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
+    /// 0.249 / 0.460 / 0.395 / 0.262 mm there. With only the neck's lower part masked (the skin
+    /// farther than 25 mm from the skull), the skin under the chin was pulled onto the mandible's
+    /// cap: 0.448 / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.
     pub fn offset_fit() -> Self {
         let default = Self::default().with_reach(10.0);
         Self {

@@ -199,7 +199,12 @@ impl<'a> Generator<'a> {
         head_template.positions = head_model.mean.clone();
         head_template.colors = None;
         // What the offset cannot represent: nose, lips, eyes, ears (§4.3), and skin with no bone
-        // within NO_BONE_DISTANCE beneath it (the neck).
+        // within NO_BONE_DISTANCE (the neck). The skin under the chin and at the nape, with bone
+        // nearby but not beneath (`fstt::bone_beneath`), stays in: it follows the mandible's cap
+        // of the offset, which is not the skin, yet carries the mandible's shape into the samples
+        // — leaving it out (as the §4.3 registration test does) made the demo's face → skull
+        // worse (MLM 0.920 → 1.004 mm, LM 1.000 → 1.027 mm; skull → face 2.190 → 2.176, 2.200 →
+        // 2.123 mm).
         let mut head_excluded = template.flags(
             &["skin_nose", "skin_lips", "skin_eyes", "skin_ears"],
             n_skin,
