@@ -400,7 +400,14 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity
 /// cannot take, made the vertices slide). Other subjects of this population are harder for the
 /// skin (subjects 1, 2, 9 with the part: 0.784 / 3.338, 0.168 / 1.279, 0.166 / 1.378 mm; with
-/// 3 first-step iterations 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm).
+/// 3 first-step iterations 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm). What makes them
+/// hard is the phantom's tissue-thickness change (the body-weight factor and the regional field,
+/// `Δt ∝ min(t₀, 20 mm)` along the normals: several mm on the neck, little on the face): with
+/// it switched off (`weight_sigma = regional_sigma = 0`, the same skulls and displacements)
+/// every one of subjects 0–9 registers within 0.39 mm of the truth vertices (mean 0.340 vs
+/// 1.193 mm); without the displacement field or the scale and jaw instead, the mean stays at
+/// 1.19 / 1.17 mm. The bending of such an uneven inflation of a curved surface is lower when the
+/// vertices slide, and nothing on the smooth neck holds them.
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
