@@ -419,7 +419,12 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// every one of subjects 0–9 registers within 0.39 mm of the truth vertices (mean 0.340 vs
 /// 1.193 mm); without the displacement field or the scale and jaw instead, the mean stays at
 /// 1.19 / 1.17 mm. The bending of such an uneven inflation of a curved surface is lower when the
-/// vertices slide, and nothing on the smooth neck holds them.
+/// vertices slide, and nothing on the smooth neck holds them: on the skin with bone beneath it
+/// ([`cranio::fstt::bone_beneath`], the face and cranium) subjects 2, 8, 9 are 0.96 / 0.85 /
+/// 0.89 mm from the truth. Subject 1 (weight factor 1.24) is not a fair case: the thickness
+/// change folds its truth skin at the mouth and chin, so its own CT observation is 1.33 mm RMS
+/// from it (795 observation vertices more than 2 mm away, up to 12 mm; 0.16–0.44 mm for the
+/// other subjects).
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom::{self, Landmark};
