@@ -427,7 +427,7 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// other subjects).
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
-    use cranio::phantom::{self, Landmark};
+    use cranio::phantom;
     let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
     let subject = phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), 21, 0);
     let observation_options = phantom::ObservationOptions {
@@ -437,19 +437,6 @@ fn phantom_template_registers_to_a_phantom_subject() {
     };
     let landmark_vertices = phantom::LandmarkVertices::new(&pair);
     let observations = phantom::observe(&subject, &landmark_vertices, &observation_options, 21, 0);
-    let matched = |template: &[Landmark], scan: &[Landmark]| -> InitialAlignment {
-        let (t, s): (Vec<DVec3>, Vec<DVec3>) = template
-            .iter()
-            .filter_map(|l| {
-                let m = scan.iter().find(|m| m.name == l.name)?;
-                Some((l.position, m.position))
-            })
-            .unzip();
-        InitialAlignment::Landmarks {
-            template: t,
-            target: s,
-        }
-    };
     let cases = [
         (
             "skull",
@@ -476,7 +463,7 @@ fn phantom_template_registers_to_a_phantom_subject() {
     ];
     for (name, template, truth, scan, template_landmarks, nonrigid) in cases {
         let options = RegisterOptions {
-            initial: matched(template_landmarks, &scan.landmarks),
+            initial: matched_landmarks(template_landmarks, &scan.landmarks),
             nonrigid: Some(nonrigid),
             ..fast()
         };

@@ -1,4 +1,4 @@
-//! Synthetic registration fixtures (shared by tests/registration.rs and benches/registration.rs
+//! Synthetic registration fixtures (shared by tests/registration.rs and the registration benches
 //! through `#[path]`): a star-shaped, skull-sized bumpy ellipsoid template; a "subject" made by a
 //! smooth random radial displacement field (truth in template topology); and an observation of
 //! the subject re-meshed by marching cubes (different topology), with noise and a random
@@ -7,7 +7,9 @@
 #![allow(dead_code)]
 
 use cranio::marching_cubes::{marching_cubes, Grid};
+use cranio::phantom::Landmark;
 use cranio::procrustes::Similarity;
+use cranio::registration::InitialAlignment;
 use cranio::rng::Rng;
 use cranio::{shapes, DVec3, TriMesh};
 
@@ -147,4 +149,19 @@ pub fn surface_rms(points: &[DVec3], mesh: &TriMesh) -> f64 {
 pub fn vertex_rms(a: &[DVec3], b: &[DVec3]) -> f64 {
     let sum: f64 = a.iter().zip(b).map(|(p, q)| p.distance_squared(*q)).sum();
     (sum / a.len() as f64).sqrt()
+}
+
+/// The landmark start from the `template` landmarks that `scan` has too (matched by name).
+pub fn matched_landmarks(template: &[Landmark], scan: &[Landmark]) -> InitialAlignment {
+    let (t, s): (Vec<DVec3>, Vec<DVec3>) = template
+        .iter()
+        .filter_map(|l| {
+            let m = scan.iter().find(|m| m.name == l.name)?;
+            Some((l.position, m.position))
+        })
+        .unzip();
+    InitialAlignment::Landmarks {
+        template: t,
+        target: s,
+    }
 }

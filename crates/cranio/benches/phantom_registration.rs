@@ -1,0 +1,178 @@
+//! Registration accuracy on a phantom population (issue: registration, "on phantom
+//! observations … surface RMS to the truth ≤ 0.3 mm and vertex-to-truth-vertex RMS ≤ 1 mm, for
+//! skull and skin"): the coarse built-in template pair registered from its landmarks to the
+//! surface skull scan and the CT skin of subjects 0–9 of two population seeds (re-meshed, noisy,
+//! posed), as `tests/registration.rs` does for one subject. The skull with the defaults, the skin
+//! with [`NonrigidOptions::skin`] beside the defaults (baseline, same run); both with the
+//! template's mandible as an articulated part.
+//!
+//! Per subject: surface RMS / vertex-to-truth RMS (truth mm), the latter also on the skin with
+//! bone beneath it ([`cranio::fstt::bone_beneath`]: the face and cranium, not the neck), and how
+//! far the subject's CT observation is from its truth skin (RMS, observation → truth): where the
+//! phantom's tissue-thickness change folds the truth skin (mouth, chin) the observation is the
+//! surface of the filled volume, not the truth, and the vertex figures are not a fair measure —
+//! such subjects (observation ≥ 0.5 mm from the truth) are marked and counted apart.
+//!
+//! `cargo bench -p cranio --bench phantom_registration`
+
+#[path = "../tests/common/registration_fixture.rs"]
+mod fixture;
+
+use cranio::phantom;
+use cranio::registration::{self, NonrigidOptions, RegisterOptions};
+use cranio::{DVec3, TriMesh};
+use fixture::{matched_landmarks, surface_rms, vertex_rms};
+
+/// An observation this far (RMS, mm) from its truth skin has a folded truth.
+const FOLDED: f64 = 0.5;
+
+/// (surface RMS, vertex-to-truth RMS, the same on `region`) of `positions` (truth frame).
+fn errors(positions: &[DVec3], truth: &TriMesh, region: &[bool]) -> (f64, f64, f64) {
+    let (a, b): (Vec<DVec3>, Vec<DVec3>) = (positions.iter().zip(&truth.positions))
+        .zip(region)
+        .filter(|(_, &k)| k)
+        .map(|((p, t), _)| (*p, *t))
+        .unzip();
+    (
+        surface_rms(positions, truth),
+        vertex_rms(positions, &truth.positions),
+        vertex_rms(&a, &b),
+    )
+}
+
+#[derive(Default)]
+struct Tally {
+    correspondence: Vec<f64>,
+    surface: Vec<f64>,
+    within: usize,
+    fair: usize,
+    fair_within: usize,
+    seconds: Vec<f64>,
+}
+
+impl Tally {
+    fn add(&mut self, surface: f64, correspondence: f64, is_fair: bool, seconds: f64) {
+        self.surface.push(surface);
+        self.correspondence.push(correspondence);
+        self.within += usize::from(surface <= 0.3 && correspondence <= 1.0);
+        self.fair += usize::from(is_fair);
+        self.fair_within += usize::from(is_fair && surface <= 0.3 && correspondence <= 1.0);
+        self.seconds.push(seconds);
+    }
+
+    fn line(&self, name: &str) -> String {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let mut seconds = self.seconds.clone();
+        seconds.sort_by(f64::total_cmp);
+        format!(
+            "{name}: surface / vertex-to-truth RMS mean {:.3} / {:.3} mm; both targets met on \
+             {}/{} subjects, on {}/{} with an unfolded truth; registration median {:.2} s",
+            mean(&self.surface),
+            mean(&self.correspondence),
+            self.within,
+            self.surface.len(),
+            self.fair_within,
+            self.fair,
+            seconds[seconds.len() / 2]
+        )
+    }
+}
+
+fn main() {
+    let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
+    let landmark_vertices = phantom::LandmarkVertices::new(&pair);
+    let observation_options = phantom::ObservationOptions {
+        skull_voxel: 3.5,
+        skin_voxel: 4.0,
+        ..Default::default()
+    };
+    let beneath = cranio::fstt::bone_beneath(&pair.skin, &pair.skull, 25.0);
+    let everywhere = vec![true; pair.skull.vertex_count()];
+    let skull_part = pair.mandible.as_ref().map(|m| m.skull_weights.clone());
+    let skin_part = pair.skin_mandible_weights();
+    let cases = [
+        (
+            "skull, defaults",
+            NonrigidOptions {
+                part_weights: skull_part,
+                ..Default::default()
+            },
+        ),
+        (
+            "skin, skin preset",
+            NonrigidOptions {
+                part_weights: skin_part.clone(),
+                ..NonrigidOptions::skin()
+            },
+        ),
+        (
+            "skin, defaults (baseline)",
+            NonrigidOptions {
+                part_weights: skin_part,
+                ..Default::default()
+            },
+        ),
+    ];
+    for seed in [21u64, 5] {
+        let mut tallies: Vec<Tally> = cases.iter().map(|_| Tally::default()).collect();
+        for id in 0..10 {
+            let subject =
+                phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), seed, id);
+            let observations =
+                phantom::observe(&subject, &landmark_vertices, &observation_options, seed, id);
+            let skin_scan = &observations.pair_skin;
+            let truth_from_skin_scan = skin_scan.scan_from_truth.inverse();
+            let observed: Vec<DVec3> = (skin_scan.mesh.positions.iter())
+                .map(|&p| truth_from_skin_scan.apply(p))
+                .collect();
+            let folding = surface_rms(&observed, &subject.skin);
+            let is_fair = folding < FOLDED;
+            let mut line = format!(
+                "seed {seed} subject {id}: observation → truth skin {folding:.3} mm{}",
+                if is_fair { "" } else { " (folded truth)" }
+            );
+            for ((name, nonrigid), tally) in cases.iter().zip(&mut tallies) {
+                let is_skull = name.starts_with("skull");
+                let (template, truth, scan, template_landmarks, region) = if is_skull {
+                    (
+                        &pair.skull,
+                        &subject.skull,
+                        &observations.skull,
+                        &pair.skull_landmarks,
+                        &everywhere,
+                    )
+                } else {
+                    (
+                        &pair.skin,
+                        &subject.skin,
+                        skin_scan,
+                        &pair.skin_landmarks,
+                        &beneath,
+                    )
+                };
+                let mut options = RegisterOptions::default();
+                options.icp.iterations = 20;
+                options.initial = matched_landmarks(template_landmarks, &scan.landmarks);
+                options.nonrigid = Some(nonrigid.clone());
+                let started = std::time::Instant::now();
+                let r =
+                    registration::register(template, &scan.mesh, None, None, &options, &mut |_| {})
+                        .unwrap();
+                let seconds = started.elapsed().as_secs_f64();
+                let back = scan.scan_from_truth.inverse();
+                let registered: Vec<DVec3> =
+                    r.mesh.positions.iter().map(|&p| back.apply(p)).collect();
+                let (surface, correspondence, on_region) = errors(&registered, truth, region);
+                tally.add(surface, correspondence, is_skull || is_fair, seconds);
+                line += &format!("\n  {name}: {surface:.3} / {correspondence:.3} mm");
+                if !is_skull {
+                    line += &format!(" (bone beneath: {on_region:.3} mm)");
+                }
+            }
+            println!("{line}");
+        }
+        for ((name, _), tally) in cases.iter().zip(&tallies) {
+            println!("seed {seed}, {}", tally.line(name));
+        }
+    }
+}
