@@ -8,10 +8,11 @@
 //!
 //! Per subject: surface RMS / vertex-to-truth RMS (truth mm), the latter also on the skin with
 //! bone beneath it ([`cranio::fstt::bone_beneath`]: the face and cranium, not the neck), and how
-//! far the subject's CT observation is from its truth skin (RMS, observation → truth): where the
-//! phantom's tissue-thickness change folds the truth skin (mouth, chin) the observation is the
-//! surface of the filled volume, not the truth, and the vertex figures are not a fair measure —
-//! such subjects (observation ≥ 0.5 mm from the truth) are marked and counted apart.
+//! far the subject's CT observation is from its truth skin (RMS, observation → truth; 0.16 mm
+//! for most subjects: the noise and the marching cubes). Where a heavy subject's lips swell into
+//! a slit deeper than the CT resolves, the observation bridges it (up to 10 mm from the truth)
+//! and the vertex figures are not a fair measure — such subjects (observation ≥ 0.5 mm from the
+//! truth) are marked "off the truth" and counted apart.
 //!
 //! `cargo bench -p cranio --bench phantom_registration`
 
@@ -23,7 +24,7 @@ use cranio::registration::{self, NonrigidOptions, RegisterOptions};
 use cranio::{DVec3, TriMesh};
 use fixture::{matched_landmarks, surface_rms, vertex_rms};
 
-/// An observation this far (RMS, mm) from its truth skin has a folded truth.
+/// An observation this far (RMS, mm) from its truth skin does not show the truth.
 const FOLDED: f64 = 0.5;
 
 /// (surface RMS, vertex-to-truth RMS, the same on `region`) of `positions` (truth frame).
@@ -66,7 +67,7 @@ impl Tally {
         seconds.sort_by(f64::total_cmp);
         format!(
             "{name}: surface / vertex-to-truth RMS mean {:.3} / {:.3} mm; both targets met on \
-             {}/{} subjects, on {}/{} with an unfolded truth; registration median {:.2} s",
+             {}/{} subjects, on {}/{} with an observation on the truth; registration median {:.2} s",
             mean(&self.surface),
             mean(&self.correspondence),
             self.within,
@@ -129,7 +130,7 @@ fn main() {
             let is_fair = folding < FOLDED;
             let mut line = format!(
                 "seed {seed} subject {id}: observation → truth skin {folding:.3} mm{}",
-                if is_fair { "" } else { " (folded truth)" }
+                if is_fair { "" } else { " (off the truth)" }
             );
             for ((name, nonrigid), tally) in cases.iter().zip(&mut tallies) {
                 let is_skull = name.starts_with("skull");

@@ -401,8 +401,18 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// iterations of the first step), the skull with the defaults; both with the template's
 /// mandible as an articulated part ([`registration::NonrigidOptions::part_weights`]: the
 /// skull's mandible weights, the skin's [`phantom::TemplatePair::skin_mandible_weights`]).
-/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.090 / 0.212 mm,
-/// skin 0.108 / 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part:
+/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.091 / 0.215 mm,
+/// skin 0.099 / 0.695 mm. The population, subjects 0–9 of this seed and of seed 5, is the
+/// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.228 /
+/// 0.229 mm to the truth vertices); skin 6 / 10 on both (mean 1.222 / 1.406 mm), where subject
+/// 1 here and subject 5 of seed 5 (weight factors 1.24 and 1.50) are not fair cases: their CT
+/// observations are 0.64 and 0.81 mm RMS from their truth skins (the slit between swollen lips
+/// is deeper than the CT resolves; the others 0.16–0.44 mm). On the skin with bone beneath it
+/// ([`cranio::fstt::bone_beneath`], the face and cranium) subjects 2, 8, 9 here are 0.95 /
+/// 0.86 / 0.88 mm from the truth (1.27 / 1.43 / 1.36 mm on the whole skin): what slides is the
+/// neck. The rest was measured before the phantom's limits on the thickness change
+/// ([`cranio::phantom`] population docs), with the skin at 0.108 / 0.687 mm (0.108 / 0.905 mm
+/// with 3 first-step iterations). Without the part:
 /// 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible
 /// vertices were 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
 /// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
@@ -410,21 +420,14 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// (before the reach and the part) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine
 /// iterations, the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 /
 /// 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity
-/// cannot take, made the vertices slide). Other subjects of this population are harder for the
-/// skin (subjects 1, 2, 9 with the part: 0.784 / 3.338, 0.168 / 1.279, 0.166 / 1.378 mm; with
-/// 3 first-step iterations 0.775 / 3.740, 0.172 / 1.516, 0.168 / 1.506 mm). What makes them
-/// hard is the phantom's tissue-thickness change (the body-weight factor and the regional field,
+/// cannot take, made the vertices slide). What makes the other subjects hard for the skin is
+/// the phantom's tissue-thickness change (the body-weight factor and the regional field,
 /// `Δt ∝ min(t₀, 20 mm)` along the normals: several mm on the neck, little on the face): with
 /// it switched off (`weight_sigma = regional_sigma = 0`, the same skulls and displacements)
 /// every one of subjects 0–9 registers within 0.39 mm of the truth vertices (mean 0.340 vs
 /// 1.193 mm); without the displacement field or the scale and jaw instead, the mean stays at
 /// 1.19 / 1.17 mm. The bending of such an uneven inflation of a curved surface is lower when the
-/// vertices slide, and nothing on the smooth neck holds them: on the skin with bone beneath it
-/// ([`cranio::fstt::bone_beneath`], the face and cranium) subjects 2, 8, 9 are 0.96 / 0.85 /
-/// 0.89 mm from the truth. Subject 1 (weight factor 1.24) is not a fair case: the thickness
-/// change folds its truth skin at the mouth and chin, so its own CT observation is 1.33 mm RMS
-/// from it (795 observation vertices more than 2 mm away, up to 12 mm; 0.16–0.44 mm for the
-/// other subjects).
+/// vertices slide, and nothing on the smooth neck holds them.
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom;
@@ -503,10 +506,10 @@ fn phantom_template_registers_to_a_phantom_subject() {
 ///
 /// Two regions are measured: all kept vertices, and the face ([`cranio::fstt::face_region`]:
 /// front, bone beneath, no nose, lips or ears). Subjects 0, 1, 2 (seed 1; these three are run):
-/// RMS to the offset 0.088 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
+/// RMS to the offset 0.089 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
 /// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.23–0.40 mm on the
 /// kept vertices, 0.25–0.46 mm on the face. When only the skin more than 25 mm from the skull
-/// was left out (the neck's lower part), the 929 vertices under the chin and at the nape were
+/// was left out (the neck's lower part; measured before the phantom's fold limits), the 929 vertices under the chin and at the nape were
 /// fitted to the mandible's cap: 0.448 / 0.355 / 0.369 / 0.497 mm to the offset on the kept
 /// vertices, and 0.38–0.48 mm to the true skin on the face. Issue targets: to the offset
 /// ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (both asserted).

@@ -12,8 +12,17 @@
 //! and a tissue-thickness change along the deformed skin's normals:
 //! `Δt(x) = (f · exp(g(x)) − 1) · min(t₀(x), cap)`, with `f` lognormal (the "body weight"
 //! factor), `g` a smooth regional RBF field, `t₀` the template skin's distance to the template
-//! skull; `Δt` is limited so that thickness never drops below the floor. Skull and skin share
-//! `φ`, so they stay consistent.
+//! skull; `Δt` is limited so that thickness never drops below the floor, and a thickening to
+//! [`CLEARANCE_FRACTION`] of the clearance (the distance to the deformed skin ahead along the
+//! normal), so that two sheets growing towards each other never meet; and where the change
+//! still turns a triangle by more than 60° against the deformed skin (a crease folding over:
+//! the mouth, under the chin), the change at its corners shrinks by 0.7 until none does.
+//! Without these limits the truth skins of heavy and thin subjects had turned-over triangles
+//! (coarse template, population seeds 21 / 5: 116, 159 and 86 of 8952 for subjects 1 / 5 / 9,
+//! none after) and their CT observations were 1.31 / 1.64 / 0.77 mm RMS from them (now 0.64 /
+//! 0.81 / 0.17 mm; most subjects 0.16 mm: the noise and the marching cubes; what remains is the
+//! slit between swollen lips, deeper than the CT resolves; bench `phantom_registration`).
+//! Skull and skin share `φ`, so they stay consistent.
 //!
 //! The true tissue thickness of a subject (its `radii`) is, per `skull_outer` vertex, the exact
 //! minimum distance from the truth skull vertex to the truth skin surface (BVH closest point),
@@ -21,12 +30,21 @@
 
 use super::field::{ScalarField, VectorField};
 use super::TemplatePair;
+use crate::fstt::outer::RayMesh;
 use crate::mesh::{Aabb, TriMesh};
 use crate::registration::transferred_part_weights;
 use crate::rng::Rng;
 use crate::spatial::Bvh;
 use glam::{DQuat, DVec3};
 use rayon::prelude::*;
+
+/// A thickening moves the skin at most this fraction of its clearance (module docs).
+pub const CLEARANCE_FRACTION: f64 = 0.45;
+
+/// Rounds of shrinking the thickness change at the corners of turned triangles (module docs);
+/// after them the change there is below 10⁻⁴ of what it was.
+const MAX_UNFOLD_ROUNDS: usize = 30;
+const UNFOLD_SHRINK: f64 = 0.7;
 
 /// Spread of the population (standard deviations unless said otherwise).
 #[derive(Clone, Debug)]
@@ -202,7 +220,8 @@ impl<'a> Population<'a> {
             colors: None,
         };
         let normals = deformed_skin.vertex_normals();
-        let skin_positions: Vec<DVec3> = (0..deformed_skin.vertex_count())
+        let ahead = RayMesh::new(&deformed_skin);
+        let mut changes: Vec<f64> = (0..deformed_skin.vertex_count())
             .into_par_iter()
             .map(|v| {
                 let p0 = self.template.skin.positions[v];
@@ -210,9 +229,49 @@ impl<'a> Population<'a> {
                 let factor = weight_factor * regional.at(p0).exp();
                 let change = (factor - 1.0) * t0.min(o.thickness_cap);
                 let lowest = t0.min(o.thickness_floor) - t0;
-                deformed_skin.positions[v] + normals[v] * change.max(lowest)
+                let (p, n) = (deformed_skin.positions[v], normals[v]);
+                let change = change.max(lowest);
+                if change <= 0.0 {
+                    return change;
+                }
+                // The clearance: how far the skin ahead is along the normal.
+                match ahead.first_hit(p + 1e-4 * n, n, change / CLEARANCE_FRACTION) {
+                    Some(gap) => change.min(CLEARANCE_FRACTION * gap),
+                    None => change,
+                }
             })
             .collect();
+        let offset = |changes: &[f64]| -> Vec<DVec3> {
+            (deformed_skin.positions.iter().zip(&normals))
+                .zip(changes)
+                .map(|((&p, &n), &c)| p + n * c)
+                .collect()
+        };
+        // Where the change turns a triangle by more than 60° (a crease folds: the mouth, under
+        // the chin), its corners change less, until none does.
+        let reference = deformed_skin.face_normals();
+        for _ in 0..MAX_UNFOLD_ROUNDS {
+            let candidate = TriMesh {
+                positions: offset(&changes),
+                faces: deformed_skin.faces.clone(),
+                colors: None,
+            };
+            let mut is_folding = vec![false; changes.len()];
+            for (face, (now, before)) in
+                (candidate.faces.iter()).zip(candidate.face_normals().iter().zip(&reference))
+            {
+                if now.dot(*before) < 0.5 {
+                    face.iter().for_each(|&v| is_folding[v as usize] = true);
+                }
+            }
+            if !is_folding.contains(&true) {
+                break;
+            }
+            for (c, _) in changes.iter_mut().zip(&is_folding).filter(|(_, &f)| f) {
+                *c *= UNFOLD_SHRINK;
+            }
+        }
+        let skin_positions = offset(&changes);
 
         let skull = TriMesh {
             positions: skull_positions,

@@ -130,6 +130,46 @@ fn truth_tissue_thickness_stays_above_the_floor_and_varies() {
     );
 }
 
+/// The subject's tissue thicknesses where they are defined (the outer skull vertices).
+fn finite_radii(subject: &Subject) -> Vec<f64> {
+    subject
+        .radii
+        .iter()
+        .copied()
+        .filter(|r| r.is_finite())
+        .collect()
+}
+
+/// The thickness change never turns the truth skin over: no triangle of a heavy (weight factor
+/// 1.24, 1.50) or thin (0.72) subject faces against the template's (before the limits of the
+/// module docs: 116, 159 and 86 of them), and the limits leave the change itself: the heaviest
+/// subject's tissue stays much thicker than the thinnest's.
+#[test]
+fn heavy_and_thin_subjects_keep_an_unfolded_skin() {
+    let pair = coarse();
+    let population = Population::new(pair, &PopulationOptions::default());
+    let template_normals = pair.skin.face_normals();
+    let mut mean_thickness = Vec::new();
+    for (seed, index, weight) in [(21, 1, 1.24), (5, 5, 1.50), (5, 9, 0.72)] {
+        let subject = population.subject(seed, index);
+        assert!((subject.parameters.weight_factor - weight).abs() < 0.01);
+        let turned = (subject.skin.face_normals().iter())
+            .zip(&template_normals)
+            .filter(|(a, b)| a.dot(**b) <= 0.0)
+            .count();
+        assert_eq!(
+            turned, 0,
+            "seed {seed} subject {index}: turned-over triangles"
+        );
+        let radii = finite_radii(&subject);
+        mean_thickness.push(radii.iter().sum::<f64>() / radii.len() as f64);
+    }
+    assert!(
+        mean_thickness[1] > 1.3 * mean_thickness[2],
+        "mean tissue thickness {mean_thickness:?}"
+    );
+}
+
 #[test]
 fn subjects_are_determined_by_seed_and_index() {
     let pair = coarse();
@@ -266,12 +306,7 @@ fn a_user_template_pair_of_spheres_gives_consistent_subjects() {
     );
     assert!(!pair.masks["skull_eval"].is_empty());
     let subject = generate_subject(&pair, &PopulationOptions::default(), 1, 0);
-    let radii: Vec<f64> = subject
-        .radii
-        .iter()
-        .copied()
-        .filter(|r| r.is_finite())
-        .collect();
+    let radii = finite_radii(&subject);
     let mean = radii.iter().sum::<f64>() / radii.len() as f64;
     assert!(
         radii.iter().all(|&r| r > 1.5) && (4.0..14.0).contains(&mean),

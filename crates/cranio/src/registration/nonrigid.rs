@@ -269,11 +269,12 @@ impl NonrigidOptions {
     /// follow the smooth offset.
     /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears and the skin without
     /// bone beneath masked, [`crate::fstt::bone_beneath`]; `tests/registration.rs`) the RMS to
-    /// the offset is 0.088 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
+    /// the offset is 0.089 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
     /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
-    /// 0.249 / 0.460 / 0.395 / 0.262 mm there. With only the neck's lower part masked (the skin
-    /// farther than 25 mm from the skull), the skin under the chin was pulled onto the mandible's
-    /// cap: 0.448 / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.
+    /// 0.254 / 0.461 / 0.397 / 0.263 mm there. With only the neck's lower part masked (the skin
+    /// farther than 25 mm from the skull; before the phantom's fold limits), the skin under the
+    /// chin was pulled onto the mandible's cap: 0.448 / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094
+    /// / 0.095 / 0.176 mm and 0.38–0.48 mm.
     pub fn offset_fit() -> Self {
         let default = Self::default().with_reach(10.0);
         Self {

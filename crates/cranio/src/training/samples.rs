@@ -204,7 +204,7 @@ impl<'a> Generator<'a> {
         // of the offset, which is not the skin, yet carries the mandible's shape into the samples
         // — leaving it out (as the §4.3 registration test does) made the demo's face → skull
         // worse (MLM 0.920 → 1.004 mm, LM 1.000 → 1.027 mm; skull → face 2.190 → 2.176, 2.200 →
-        // 2.123 mm).
+        // 2.123 mm; measured before the phantom's fold limits).
         let mut head_excluded = template.flags(
             &["skin_nose", "skin_lips", "skin_eyes", "skin_ears"],
             n_skin,
