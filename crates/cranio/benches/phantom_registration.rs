@@ -25,7 +25,7 @@ use cranio::{DVec3, TriMesh};
 use fixture::{matched_landmarks, surface_rms, vertex_rms};
 
 /// An observation this far (RMS, mm) from its truth skin does not show the truth.
-const FOLDED: f64 = 0.5;
+const OFF_THE_TRUTH: f64 = 0.5;
 
 /// (surface RMS, vertex-to-truth RMS, the same on `region`) of `positions` (truth frame).
 fn errors(positions: &[DVec3], truth: &TriMesh, region: &[bool]) -> (f64, f64, f64) {
@@ -126,10 +126,10 @@ fn main() {
             let observed: Vec<DVec3> = (skin_scan.mesh.positions.iter())
                 .map(|&p| truth_from_skin_scan.apply(p))
                 .collect();
-            let folding = surface_rms(&observed, &subject.skin);
-            let is_fair = folding < FOLDED;
+            let off = surface_rms(&observed, &subject.skin);
+            let is_fair = off < OFF_THE_TRUTH;
             let mut line = format!(
-                "seed {seed} subject {id}: observation → truth skin {folding:.3} mm{}",
+                "seed {seed} subject {id}: observation → truth skin {off:.3} mm{}",
                 if is_fair { "" } else { " (off the truth)" }
             );
             for ((name, nonrigid), tally) in cases.iter().zip(&mut tallies) {
