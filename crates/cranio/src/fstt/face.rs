@@ -21,6 +21,7 @@
 use super::outer::RayMesh;
 use crate::mesh::TriMesh;
 use crate::spatial::Bvh;
+use glam::DVec3;
 use rayon::prelude::*;
 
 /// Options of [`face_region`].
@@ -52,20 +53,15 @@ pub fn face_region(skin: &TriMesh, skull: &TriMesh, options: &FaceRegionOptions)
         .max_by(|a, b| a.z.total_cmp(&b.z))
         .copied()
         .unwrap_or(centre);
-    let is_feature = |p: glam::DVec3| {
+    let is_feature = |p: DVec3| {
         let (dx, dy) = ((p.x - pronasale.x).abs(), p.y - pronasale.y);
         let nose = dx < 24.0 && (-18.0..=45.0).contains(&dy);
         let lips = dx < 30.0 && (-55.0..-18.0).contains(&dy);
         nose || lips || dx > 75.0
     };
-    let beneath = bone_beneath(skin, skull, options.max_depth);
-    skin.positions
-        .iter()
-        .zip(beneath)
-        .map(|(&p, is_beneath)| {
-            is_beneath && p.z > centre.z && !(options.is_excluding_features && is_feature(p))
-        })
-        .collect()
+    bone_beneath_where(skin, skull, options.max_depth, |p| {
+        p.z > centre.z && !(options.is_excluding_features && is_feature(p))
+    })
 }
 
 /// `#V(skin)` flags: the skin vertices with bone beneath them — the skull surface within
@@ -75,6 +71,17 @@ pub fn face_region(skin: &TriMesh, skull: &TriMesh, options: &FaceRegionOptions)
 /// over the orbits and the nasal aperture) the offset is a rounded cap of the nearest bone's
 /// spheres, not the skin. A vertex without a normal (isolated, degenerate faces) is false.
 pub fn bone_beneath(skin: &TriMesh, skull: &TriMesh, max_depth: f64) -> Vec<bool> {
+    bone_beneath_where(skin, skull, max_depth, |_| true)
+}
+
+/// [`bone_beneath`] for the vertices at positions where `keep` holds (false elsewhere; `keep`
+/// is asked first, so the searches run only for those).
+fn bone_beneath_where(
+    skin: &TriMesh,
+    skull: &TriMesh,
+    max_depth: f64,
+    keep: impl Fn(DVec3) -> bool + Sync,
+) -> Vec<bool> {
     let (bone, rays) = (Bvh::new(skull), RayMesh::new(skull));
     let normals = skin.vertex_normals();
     skin.positions
@@ -84,7 +91,8 @@ pub fn bone_beneath(skin: &TriMesh, skull: &TriMesh, max_depth: f64) -> Vec<bool
             let Some(n) = n.try_normalize() else {
                 return false;
             };
-            bone.closest_point_within(p, max_depth).is_some()
+            keep(p)
+                && bone.closest_point_within(p, max_depth).is_some()
                 && rays.first_hit(p, -n, max_depth).is_some()
         })
         .collect()

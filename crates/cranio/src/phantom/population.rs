@@ -250,12 +250,9 @@ impl<'a> Population<'a> {
         // Where the change turns a triangle by more than 60° (a crease folds: the mouth, under
         // the chin), its corners change less, until none does.
         let reference = deformed_skin.face_normals();
+        let mut candidate = deformed_skin.clone();
         for _ in 0..MAX_UNFOLD_ROUNDS {
-            let candidate = TriMesh {
-                positions: offset(&changes),
-                faces: deformed_skin.faces.clone(),
-                colors: None,
-            };
+            candidate.positions = offset(&changes);
             let mut is_folding = vec![false; changes.len()];
             for (face, (now, before)) in
                 (candidate.faces.iter()).zip(candidate.face_normals().iter().zip(&reference))
