@@ -24,17 +24,30 @@
 //! slit between swollen lips, deeper than the CT resolves; bench `phantom_registration`).
 //! Skull and skin share `φ`, so they stay consistent.
 //!
+//! A skin closed by a flat cut at the bottom of the neck (the built-in template's: where a CT's
+//! field of view ends) keeps its cut in its plane: a heavier neck is not a longer one. Within
+//! [`CUT_HOLD`] + [`CUT_BLEND`] of the cut face ([`cut_face`]) the change loses its vertical
+//! part (all of it on the rim), and the cut face follows its rim by a harmonic fill of the rim's
+//! change. Before, the cut moved down by the full change along its normal (up to ~10 mm for heavy
+//! subjects) while the neck's sides moved sideways: a kink in the truth that no smooth
+//! deformation reproduces, so the registered necks slid along their length (bench
+//! `phantom_registration`).
+//!
 //! The true tissue thickness of a subject (its `radii`) is, per `skull_outer` vertex, the exact
 //! minimum distance from the truth skull vertex to the truth skin surface (BVH closest point),
 //! `NaN` elsewhere.
 
+use super::anatomy::smoothstep;
 use super::field::{ScalarField, VectorField};
 use super::TemplatePair;
 use crate::fstt::outer::RayMesh;
+use crate::laplace::cotangent_laplacian;
 use crate::mesh::{Aabb, TriMesh};
 use crate::registration::transferred_part_weights;
 use crate::rng::Rng;
-use crate::spatial::Bvh;
+use crate::solve::FixedQuadratic;
+use crate::spatial::{Bvh, KdTree};
+use faer::Mat;
 use glam::{DQuat, DVec3};
 use rayon::prelude::*;
 
@@ -45,6 +58,17 @@ pub const CLEARANCE_FRACTION: f64 = 0.45;
 /// after them the change there is below 10⁻⁴ of what it was.
 const MAX_UNFOLD_ROUNDS: usize = 30;
 const UNFOLD_SHRINK: f64 = 0.7;
+
+/// Distance (mm) from a flat neck cut's face within which the thickness change is horizontal
+/// (its rim: the rounded edge and a mesh spacing) …
+pub const CUT_HOLD: f64 = 6.0;
+/// … and over which it turns back to the normal (module docs).
+pub const CUT_BLEND: f64 = 20.0;
+
+/// A cut-face vertex lies within this height (mm) of the skin's lowest point …
+const CUT_HEIGHT_TOLERANCE: f64 = 0.5;
+/// … and its normal within ~32° of straight down (`−n_y ≥` this).
+const CUT_NORMAL_DOWN: f64 = 0.85;
 
 /// Spread of the population (standard deviations unless said otherwise).
 #[derive(Clone, Debug)]
@@ -127,6 +151,81 @@ pub struct Population<'a> {
     skin_mandible_weights: Vec<f64>,
     /// `#V_skull` membership of `skull_outer`.
     is_outer: Vec<bool>,
+    /// The skin's flat neck cut, when it has one (module docs).
+    cut: Option<NeckCut>,
+}
+
+/// The flat cut at the bottom of a closed skin's neck and the fill that carries its rim's
+/// thickness change over it.
+#[derive(Clone, Debug)]
+struct NeckCut {
+    /// Per skin vertex, how much of the change's vertical part goes: 1 within [`CUT_HOLD`] of
+    /// the cut face, 0 from [`CUT_HOLD`] + [`CUT_BLEND`] away (template frame, +y up).
+    horizontal: Vec<f64>,
+    /// Harmonic fill over the cut face, the rest of the skin fixed.
+    fill: FixedQuadratic,
+}
+
+/// The vertices of `skin` on a flat cut at the bottom (+y up, DESIGN.md): within 0.5 mm of the
+/// lowest vertex's height, with normals within ~32° of straight down. Empty for a skin open at
+/// the neck or rounded at the bottom.
+pub fn cut_face(skin: &TriMesh) -> Vec<bool> {
+    let lowest = (skin.positions.iter()).fold(f64::INFINITY, |m, p| m.min(p.y));
+    (skin.positions.iter().zip(skin.vertex_normals()))
+        .map(|(p, n)| p.y <= lowest + CUT_HEIGHT_TOLERANCE && -n.y >= CUT_NORMAL_DOWN)
+        .collect()
+}
+
+impl NeckCut {
+    /// `None` without a cut face, or when its fill cannot be set up (a cut face that reaches
+    /// no other vertex): the change then stays along the normals everywhere.
+    fn new(skin: &TriMesh) -> Option<Self> {
+        let is_cut = cut_face(skin);
+        if !is_cut.contains(&true) {
+            return None;
+        }
+        // By the distance to the cut face, not the height above it: the skin under the chin
+        // may hang lower than CUT_BLEND above the cut, yet is far from it.
+        let cut_points: Vec<DVec3> = (skin.positions.iter().zip(&is_cut))
+            .filter(|(_, &c)| c)
+            .map(|(p, _)| *p)
+            .collect();
+        let tree = KdTree::new(&cut_points);
+        let horizontal = (skin.positions.par_iter())
+            .map(|&p| {
+                tree.nearest_within(p, CUT_HOLD + CUT_BLEND)
+                    .map_or(0.0, |(_, d)| {
+                        1.0 - smoothstep(CUT_HOLD, CUT_HOLD + CUT_BLEND, d)
+                    })
+            })
+            .collect();
+        let is_fixed: Vec<bool> = is_cut.iter().map(|c| !c).collect();
+        let fill = FixedQuadratic::harmonic(
+            cotangent_laplacian(skin).as_ref(),
+            &is_fixed,
+            "neck cut fill",
+        )
+        .ok()?;
+        Some(Self { horizontal, fill })
+    }
+
+    /// The direction a thickening moves skin vertex `v` with normal `n`: `n` without its
+    /// vertical part at the cut, `n` away from it.
+    fn direction(&self, v: usize, n: DVec3) -> DVec3 {
+        n - self.horizontal[v] * n.y * DVec3::Y
+    }
+
+    /// `moves` with the cut face's rows replaced by the harmonic fill of the others.
+    fn fill(&self, moves: Vec<DVec3>) -> Vec<DVec3> {
+        let values = Mat::from_fn(moves.len(), 3, |i, j| moves[i][j]);
+        match self.fill.solve(None, values.as_ref()) {
+            Ok(x) => (0..moves.len())
+                .map(|i| DVec3::new(x[(i, 0)], x[(i, 1)], x[(i, 2)]))
+                .collect(),
+            // Non-finite changes: leave them to the caller's checks.
+            Err(_) => moves,
+        }
+    }
 }
 
 impl<'a> Population<'a> {
@@ -154,6 +253,7 @@ impl<'a> Population<'a> {
             skin_thickness,
             skin_mandible_weights,
             is_outer,
+            cut: NeckCut::new(&template.skin),
         }
     }
 
@@ -220,6 +320,13 @@ impl<'a> Population<'a> {
             colors: None,
         };
         let normals = deformed_skin.vertex_normals();
+        // Where a thickening moves each vertex: along the normal, horizontal near a neck cut.
+        let directions: Vec<DVec3> = match &self.cut {
+            Some(cut) => (normals.iter().enumerate())
+                .map(|(v, &n)| cut.direction(v, n))
+                .collect(),
+            None => normals.clone(),
+        };
         let ahead = RayMesh::new(&deformed_skin);
         let mut changes: Vec<f64> = (0..deformed_skin.vertex_count())
             .into_par_iter()
@@ -242,9 +349,15 @@ impl<'a> Population<'a> {
             })
             .collect();
         let offset = |changes: &[f64]| -> Vec<DVec3> {
-            (deformed_skin.positions.iter().zip(&normals))
-                .zip(changes)
-                .map(|((&p, &n), &c)| p + n * c)
+            let moves: Vec<DVec3> = (directions.iter().zip(changes))
+                .map(|(&d, &c)| d * c)
+                .collect();
+            let moves = match &self.cut {
+                Some(cut) => cut.fill(moves),
+                None => moves,
+            };
+            (deformed_skin.positions.iter().zip(moves))
+                .map(|(&p, m)| p + m)
                 .collect()
         };
         // Where the change turns a triangle by more than 60° (a crease folds: the mouth, under

@@ -171,6 +171,73 @@ fn heavy_and_thin_subjects_keep_an_unfolded_skin() {
 }
 
 #[test]
+fn a_heavier_neck_is_not_a_longer_one() {
+    // The same subjects without any tissue change (f = 1, g = 0; the other random draws are
+    // the same) are the deformed template: against them, the change keeps the neck's cut face
+    // in its plane, widens it with its rim for a heavy subject and narrows it for a thin one,
+    // and still thickens the neck along its normals higher up.
+    let pair = coarse();
+    let is_cut = population::cut_face(&pair.skin);
+    let cut_count = is_cut.iter().filter(|&&c| c).count();
+    assert!(cut_count > 50, "{cut_count} cut-face vertices");
+    assert!((pair.skin.positions.iter().zip(&is_cut))
+        .filter(|(_, &c)| c)
+        .all(|(p, _)| (p.y - super::anatomy::NECK_CUT_Y).abs() < 1.0));
+    let changing = Population::new(pair, &PopulationOptions::default());
+    let unchanged = Population::new(
+        pair,
+        &PopulationOptions {
+            weight_sigma: 0.0,
+            regional_sigma: 0.0,
+            ..PopulationOptions::default()
+        },
+    );
+    let spread = |mesh: &crate::mesh::TriMesh| -> f64 {
+        let cut: Vec<DVec3> = (mesh.positions.iter().zip(&is_cut))
+            .filter(|(_, &c)| c)
+            .map(|(p, _)| *p)
+            .collect();
+        let centre = cut.iter().sum::<DVec3>() / cut.len() as f64;
+        cut.iter().map(|p| p.distance(centre)).sum::<f64>() / cut.len() as f64
+    };
+    for (seed, index, weight) in [(5, 5, 1.50), (5, 9, 0.72)] {
+        let (subject, base) = (
+            changing.subject(seed, index),
+            unchanged.subject(seed, index),
+        );
+        assert!((subject.parameters.weight_factor - weight).abs() < 0.01);
+        let vertical = (subject.skin.positions.iter().zip(&base.skin.positions))
+            .zip(&is_cut)
+            .filter(|(_, &c)| c)
+            .map(|((a, b), _)| (a.y - b.y).abs())
+            .fold(0.0, f64::max);
+        // (Along the normal, the cut of subject 5 moved down ~10 mm.)
+        assert!(
+            vertical < 0.1,
+            "seed {seed} subject {index}: cut moved {vertical} mm"
+        );
+        let (wide, narrow) = (spread(&subject.skin), spread(&base.skin));
+        if weight > 1.0 {
+            assert!(wide > narrow + 1.0, "{wide} vs {narrow} mm");
+        } else {
+            assert!(wide < narrow - 0.5, "{wide} vs {narrow} mm");
+        }
+        // 40 mm above the cut the neck's change is along its normals.
+        let normals = base.skin.vertex_normals();
+        let (mut along, mut total) = (0.0, 0.0);
+        for ((a, b), (n, p0)) in (subject.skin.positions.iter().zip(&base.skin.positions))
+            .zip(normals.iter().zip(&pair.skin.positions))
+        {
+            if (p0.y - (super::anatomy::NECK_CUT_Y + 40.0)).abs() < 10.0 {
+                along += (*a - *b).dot(*n).abs();
+                total += a.distance(*b);
+            }
+        }
+        assert!(along > 0.95 * total, "{along} of {total}");
+    }
+}
+
+#[test]
 fn subjects_are_determined_by_seed_and_index() {
     let pair = coarse();
     let population = Population::new(pair, &PopulationOptions::default());

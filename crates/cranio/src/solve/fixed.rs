@@ -82,6 +82,28 @@ impl FixedQuadratic {
         })
     }
 
+    /// The prepared harmonic fill of [`harmonic_fill_columns`] (`Q = −L`, the rows with
+    /// `is_known` fixed), for filling many data with one factorisation.
+    ///
+    /// # Errors
+    /// As [`harmonic_fill_columns`].
+    #[track_caller]
+    pub fn harmonic(
+        laplacian: SparseColMatRef<'_, usize, f64>,
+        is_known: &[bool],
+        what: &'static str,
+    ) -> Result<Self, SolveError> {
+        let (symbolic, v) = laplacian.parts();
+        let negated = SparseColMat::new(
+            symbolic.to_owned().map_err(|e| SolveError::Faer {
+                what,
+                cause: format!("{e:?}"),
+            })?,
+            v.iter().map(|x| -x).collect(),
+        );
+        Self::new(negated.as_ref(), is_known, CholeskyOptions::default(), what)
+    }
+
     /// Number of free unknowns.
     pub fn free_count(&self) -> usize {
         self.free.len()
@@ -179,23 +201,7 @@ pub fn harmonic_fill_columns(
     is_known: &[bool],
     values: MatRef<'_, f64>,
 ) -> Result<Mat<f64>, SolveError> {
-    let negated = {
-        let (symbolic, v) = laplacian.parts();
-        SparseColMat::new(
-            symbolic.to_owned().map_err(|e| SolveError::Faer {
-                what: "harmonic fill",
-                cause: format!("{e:?}"),
-            })?,
-            v.iter().map(|x| -x).collect(),
-        )
-    };
-    FixedQuadratic::new(
-        negated.as_ref(),
-        is_known,
-        CholeskyOptions::default(),
-        "harmonic fill",
-    )?
-    .solve(None, values)
+    FixedQuadratic::harmonic(laplacian, is_known, "harmonic fill")?.solve(None, values)
 }
 
 /// Harmonic fill of one scalar per vertex: `known[i] = Some(v)` is kept, `None` is filled so that
