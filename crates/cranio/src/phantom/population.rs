@@ -31,7 +31,8 @@
 //! change. Before, the cut moved down by the full change along its normal (up to ~10 mm for heavy
 //! subjects) while the neck's sides moved sideways: a kink in the truth that no smooth
 //! deformation reproduces, so the registered necks slid along their length (bench
-//! `phantom_registration`).
+//! `phantom_registration`, coarse template, skin preset, subjects 0–9 of seeds 21 / 5:
+//! vertex-to-truth RMS mean 1.222 / 1.406 → 1.053 / 1.266 mm).
 //!
 //! The true tissue thickness of a subject (its `radii`) is, per `skull_outer` vertex, the exact
 //! minimum distance from the truth skull vertex to the truth skin surface (BVH closest point),
