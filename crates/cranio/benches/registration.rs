@@ -9,7 +9,7 @@
 //! points of an earlier search, as the nonrigid iterations do), the template BVH build beside
 //! its refit to the deformed template (and the scan → template queries on the refitted tree
 //! beside a fresh build of the deformed one). The skin also with its preset
-//! ([`NonrigidOptions::skin`]: template → scan pairs up to 5 mm, 10 iterations of the first
+//! ([`NonrigidOptions::skin`]: template → scan pairs up to 10 mm, 10 iterations of the first
 //! step).
 
 use cranio::registration::correspondence::{

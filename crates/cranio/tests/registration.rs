@@ -397,27 +397,28 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// subject's surface skull scan and CT skin (re-meshed, noisy, posed); the truth meshes are in
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
-/// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 5 mm, 10
+/// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 10 mm, 10
 /// iterations of the first step), the skull with the defaults; both with the template's
 /// mandible as an articulated part ([`registration::NonrigidOptions::part_weights`]: the
 /// skull's mandible weights, the skin's [`phantom::TemplatePair::skin_mandible_weights`]).
 /// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.090 / 0.215 mm,
 /// skin 0.101 / 0.689 mm. The population, subjects 0–9 of this seed and of seed 5, is the
 /// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.228 /
-/// 0.230 mm to the truth vertices); skin 7 / 10 and 6 / 10 (mean 1.053 / 1.266 mm; 1.222 / 1.406
-/// mm before the phantom kept its neck cut in its plane), where subject 1 here and subject 5 of
-/// seed 5 (weight factors 1.24 and 1.50) are not fair cases: their CT observations are 0.66 and
-/// 0.77 mm RMS from their truth skins (the slit between swollen lips is deeper than the CT
-/// resolves; the others 0.16–0.45 mm). Subjects 8 and 9 here miss on the neck: 1.24 / 1.09 mm on
-/// the whole skin, 0.93 / 0.85 mm on the skin with bone beneath it
-/// ([`cranio::fstt::bone_beneath`], the face and cranium); subjects 6, 7, 9 of seed 5 1.74 /
-/// 1.21 / 1.90 mm (1.39 / 1.03 / 1.39 mm), where 6 and 9 also miss the surface (0.29 / 0.49 mm:
-/// under the chin; 9 reaches 0.23 mm with a 10 mm reach). With the cut moving, subjects 2, 8, 9
+/// 0.230 mm to the truth vertices); skin 7 / 10 and 6 / 10 (mean 0.998 / 1.324 mm; 1.222 / 1.406
+/// mm before the phantom kept its neck cut in its plane and the preset's reach went from 5 to
+/// 10 mm), where subject 1 here and subject 5 of seed 5 (weight factors 1.24 and 1.50) are not
+/// fair cases: their CT observations are 0.66 and 0.77 mm RMS from their truth skins (the slit
+/// between swollen lips is deeper than the CT resolves; the others 0.16–0.45 mm). Subjects 8 and
+/// 9 here miss on the neck: 1.19 / 1.09 mm on the whole skin, 0.91 / 0.85 mm on the skin with
+/// bone beneath it ([`cranio::fstt::bone_beneath`], the face and cranium); subjects 6, 7, 9 of
+/// seed 5 1.66 / 1.20 / 1.57 mm (1.35 / 1.02 / 1.30 mm), where 6 also misses the surface
+/// (0.29 mm; its observation is 0.45 mm from its truth). With the cut moving, subjects 2, 8, 9
 /// here were 0.95 / 0.86 / 0.88 mm from the truth with bone beneath (1.27 / 1.43 / 1.36 mm on
 /// the whole skin): what slid was the neck. The rest was measured before the phantom's limits
 /// on the thickness change ([`cranio::phantom`] population docs), with the skin at 0.108 /
-/// 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part: 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible
-/// vertices were 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
+/// 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part: 0.106 / 0.522
+/// and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible vertices were
+/// 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
 /// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
 /// skin after the affine iterations, were never pulled). Without the Anderson acceleration
 /// (before the reach and the part) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine

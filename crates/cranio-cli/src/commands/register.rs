@@ -44,7 +44,7 @@ pub struct RegisterArgs {
     #[arg(long, conflicts_with = "similarity_only")]
     pub no_affine: bool,
     /// Keep template → scan pairs up to MM (template frame, mm) whatever the median rule's
-    /// bound, so that a template region starting far from the scan is still pulled; 5 suits a
+    /// bound, so that a template region starting far from the scan is still pulled; 10 suits a
     /// head template (under the chin and at the throat a subject's skin can lie 5–10 mm away).
     #[arg(long, value_name = "MM", conflicts_with = "similarity_only")]
     pub reach: Option<f64>,

@@ -238,6 +238,13 @@ impl NonrigidOptions {
     /// the same reach lowers subject 0's vertex-to-truth RMS (0.522 → 0.383 mm) but raises
     /// subjects 1, 2, 9's (0.216 / 0.305 / 0.262 → 0.304 / 0.341 / 0.307 mm) and the surface RMS
     /// (0.09 → 0.11 mm): inner and outer tables, arches and teeth give pairs to the wrong sheet.
+    /// (Those figures are for 5 mm, the reach until the phantom kept its neck cut in its plane;
+    /// 10 mm since: Lee Perry-Smith registered → scan RMS 0.542 → 0.455 mm (registration bench:
+    /// the nonrigid stage 1.053 → 1.155 s); phantom population, skin preset, subjects 0–9 of
+    /// seeds 21 / 5: surface RMS mean 0.215 / 0.266 → 0.152 / 0.204 mm, vertex-to-truth 1.053
+    /// / 1.266 → 0.998 / 1.324 mm — the fair subjects of seed 5 (observation on the truth) 0.918
+    /// → 0.877 mm, its subject 9's surface 0.491 → 0.228 mm: its throat was farther than 5 mm;
+    /// subject 0 of seed 21 0.101 / 0.689 mm either way.)
     /// `cranio build` keeps the defaults for its skins too: registering the demo's skins with
     /// this reach changed its reconstructions by no more than their noise (face → skull MLM
     /// 0.920 → 0.931 mm, LM 1.000 → 0.988 mm; skull → face MLM 2.190 → 2.226 mm).
@@ -285,7 +292,7 @@ impl NonrigidOptions {
 }
 
 /// The reach of [`NonrigidOptions::skin`] (mm).
-pub const SKIN_REACH: f64 = 5.0;
+pub const SKIN_REACH: f64 = 10.0;
 
 /// The first step's iterations of [`NonrigidOptions::skin`].
 pub const SKIN_FIRST_STEP_ITERATIONS: usize = 10;
