@@ -405,6 +405,37 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         part_rms < 1.0,
         "with the part: registered → scan RMS {part_rms} mm"
     );
+    // The normal offset: its iterations are a stage of their own between the affine and the
+    // nonrigid ones, and the fit ends on the scan.
+    let with_offset = dir.path().join("with_offset.ply");
+    let summary = run_ok(&as_strs(&register_args(&[
+        "--normal-offset",
+        "3",
+        "--out",
+        &s(&with_offset),
+        "--json",
+    ])));
+    let names: Vec<&str> = (summary["stages"].as_array().unwrap().iter())
+        .map(|stage| stage["stage"].as_str().unwrap())
+        .collect();
+    let at = |name: &str| names.iter().position(|n| *n == name);
+    assert!(
+        at("affine").is_some()
+            && at("affine") < at("normal offset")
+            && at("normal offset") < at("nonrigid"),
+        "stages {names:?}"
+    );
+    let offset_iterations = summary["stages"][at("normal offset").unwrap()]["iterations"]
+        .as_u64()
+        .unwrap();
+    assert!((1..=3).contains(&offset_iterations), "{offset_iterations}");
+    let offset_rms = summary["distances_mm"]["registered_to_target_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        offset_rms < 1.0,
+        "with the normal offset: registered → scan RMS {offset_rms} mm"
+    );
     // Bad input: an empty part mask is one line naming it, and nothing is written.
     let empty = dir.path().join("empty.txt");
     std::fs::write(&empty, "").unwrap();

@@ -10,7 +10,7 @@
 //! its refit to the deformed template (and the scan → template queries on the refitted tree
 //! beside a fresh build of the deformed one). The skin also with its preset
 //! ([`NonrigidOptions::skin`]: template → scan pairs up to 10 mm, 10 iterations of the first
-//! step).
+//! step, up to 5 normal-offset iterations; beside it the preset without them).
 
 use cranio::registration::correspondence::{
     find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
@@ -93,12 +93,21 @@ fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions
     let plain = distances_of(plain_positions);
     let exact = distances_of(exact_positions);
     let preset = preset.map(|options| {
-        let (timing, _, positions) = nonrigid(options);
-        let d = distances_of(positions);
+        let (timing, _, positions) = nonrigid(options.clone());
+        // Baseline: the preset without its normal-offset iterations.
+        let (plain_timing, _, plain_positions) = nonrigid(NonrigidOptions {
+            normal_offset_iterations: 0,
+            ..options
+        });
+        let (d, plain) = (distances_of(positions), distances_of(plain_positions));
         format!(
             "\n  with the {name} preset: {timing}; RMS scan→registered {:.3} mm, registered→scan \
-             {:.3} mm",
-            d.target_to_registered_rms, d.registered_to_target_rms
+             {:.3} mm\n  baseline, the preset without its normal-offset iterations: \
+             {plain_timing}; {:.3} / {:.3} mm",
+            d.target_to_registered_rms,
+            d.registered_to_target_rms,
+            plain.target_to_registered_rms,
+            plain.registered_to_target_rms
         )
     });
     let mut deformed_mesh = template.clone();

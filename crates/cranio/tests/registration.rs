@@ -398,23 +398,24 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// template topology, so both the surface RMS and the vertex-to-truth-vertex RMS are measured.
 ///
 /// The skin with [`registration::NonrigidOptions::skin`] (template → scan pairs up to 10 mm, 10
-/// iterations of the first step), the skull with the defaults; both with the template's
-/// mandible as an articulated part ([`registration::NonrigidOptions::part_weights`]: the
-/// skull's mandible weights, the skin's [`phantom::TemplatePair::skin_mandible_weights`]).
+/// iterations of the first step, up to 5 normal-offset iterations), the skull with the
+/// defaults; both with the template's mandible as an articulated part
+/// ([`registration::NonrigidOptions::part_weights`]: the skull's mandible weights, the skin's
+/// [`phantom::TemplatePair::skin_mandible_weights`]).
 /// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.090 / 0.215 mm,
-/// skin 0.101 / 0.689 mm. The population, subjects 0–9 of this seed and of seed 5, is the
+/// skin 0.096 / 0.643 mm. The population, subjects 0–9 of this seed and of seed 5, is the
 /// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.228 /
-/// 0.230 mm to the truth vertices); skin 7 / 10 and 6 / 10 (mean 0.998 / 1.324 mm; 1.222 / 1.406
-/// mm before the phantom kept its neck cut in its plane and the preset's reach went from 5 to
-/// 10 mm), where subject 1 here and subject 5 of seed 5 (weight factors 1.24 and 1.50) are not
-/// fair cases: their CT observations are 0.66 and 0.77 mm RMS from their truth skins (the slit
-/// between swollen lips is deeper than the CT resolves; the others 0.16–0.45 mm). Subjects 8 and
-/// 9 here miss on the neck: 1.19 / 1.09 mm on the whole skin, 0.91 / 0.85 mm on the skin with
-/// bone beneath it ([`cranio::fstt::bone_beneath`], the face and cranium); subjects 6, 7, 9 of
-/// seed 5 1.66 / 1.20 / 1.57 mm (1.35 / 1.02 / 1.30 mm), where 6 also misses the surface
-/// (0.29 mm; its observation is 0.45 mm from its truth). With the cut moving, subjects 2, 8, 9
-/// here were 0.95 / 0.86 / 0.88 mm from the truth with bone beneath (1.27 / 1.43 / 1.36 mm on
-/// the whole skin): what slid was the neck. The rest was measured before the phantom's limits
+/// 0.230 mm to the truth vertices); skin 8 / 10 and 6 / 10 (mean 0.883 / 1.202 mm; 1.222 / 1.406
+/// mm before the phantom kept its neck cut in its plane, the preset's reach went from 5 to 10 mm
+/// and it took the normal offset), where subject 1 here and subject 5 of seed 5 (weight factors
+/// 1.24 and 1.50) are not fair cases: their CT observations are 0.66 and 0.77 mm RMS from their
+/// truth skins (the slit between swollen lips is deeper than the CT resolves; the others
+/// 0.16–0.45 mm). Subject 8 here misses on the neck: 1.08 mm on the whole skin, 0.86 mm on the
+/// skin with bone beneath it ([`cranio::fstt::bone_beneath`], the face and cranium); subjects
+/// 6, 7, 9 of seed 5 1.42 / 1.14 / 1.28 mm (1.21 / 1.02 / 1.11 mm), with surface RMS 0.21 /
+/// 0.12 / 0.20 mm (subject 6's observation is 0.45 mm from its truth). With the cut moving (and
+/// the 5 mm reach, no offset), subjects 2, 8, 9 here were 0.95 / 0.86 / 0.88 mm from the truth
+/// with bone beneath (1.27 / 1.43 / 1.36 mm on the whole skin): what slid was the neck. The rest was measured before the phantom's limits
 /// on the thickness change ([`cranio::phantom`] population docs), with the skin at 0.108 /
 /// 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part: 0.106 / 0.522
 /// and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible vertices were

@@ -60,6 +60,13 @@ pub struct RegisterArgs {
     /// vertices by (closer vertex correspondence, 7 more iterations).
     #[arg(long, value_name = "N", conflicts_with = "similarity_only")]
     pub first_step_iterations: Option<usize>,
+    /// Up to N normal-offset iterations before the nonrigid schedule (default 0: none): the
+    /// template first moves along its normals by a smooth, nearly even offset (soft tissue
+    /// thicker or thinner than the template's), and its bending is measured from there; 5 suits
+    /// a head template (phantom skins: vertex correspondence 0.998 → 0.883 mm RMS; Lee
+    /// Perry-Smith's registered → scan RMS unchanged, 0.455 / 0.459 mm; 0.2 s).
+    #[arg(long, value_name = "N", conflicts_with = "similarity_only")]
+    pub normal_offset: Option<usize>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -162,6 +169,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
                 NonrigidOptions {
                     part_weights,
                     first_step_iterations: args.first_step_iterations,
+                    normal_offset_iterations: args.normal_offset.unwrap_or(0),
                     affine_iterations: if args.no_affine {
                         0
                     } else {
@@ -182,6 +190,7 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
             Stage::Similarity => "similarity".to_owned(),
             Stage::Model => "model".to_owned(),
             Stage::Affine => "affine".to_owned(),
+            Stage::NormalOffset => "normal offset".to_owned(),
             Stage::Nonrigid { stiffness, .. } => format!("nonrigid k={stiffness}"),
         };
         progress.set_message(format!(

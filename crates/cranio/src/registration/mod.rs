@@ -35,7 +35,7 @@ pub use icp::{similarity_icp, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
 pub use nonrigid::{
     nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark,
-    SKIN_FIRST_STEP_ITERATIONS, SKIN_REACH,
+    SKIN_FIRST_STEP_ITERATIONS, SKIN_NORMAL_OFFSET_ITERATIONS, SKIN_REACH,
 };
 pub use part::{smoothed_part_weights, transferred_part_weights, PART_SMOOTHING_PASSES};
 pub use surface::{TargetSurface, TemplateSurface};
@@ -57,6 +57,8 @@ pub enum Stage {
     Model,
     /// Affine fit of the template before the nonrigid stiffness schedule.
     Affine,
+    /// Smooth offset of the template along its normals before the nonrigid stiffness schedule.
+    NormalOffset,
     /// Nonrigid deformation at stiffness step `step` with relative stiffness `stiffness`.
     Nonrigid { step: usize, stiffness: f64 },
 }
@@ -292,11 +294,19 @@ pub fn register(
     }
 
     if let Some(nonrigid) = &options.nonrigid {
-        // The affine iterations come first and are summarised as a stage of their own.
+        // The affine and the normal-offset iterations come first and are summarised as
+        // stages of their own (the normal offset's clock starts at the last affine iteration).
         let mut affine = StageRecorder::default();
-        let mut affine_summary = None;
+        let mut offset = StageRecorder::default();
+        let mut before: Vec<StageSummary> = Vec::new();
         affine.start("affine");
+        offset.start("normal offset");
         recorder.start("nonrigid");
+        let finish = |r: &mut StageRecorder, before: &mut Vec<StageSummary>| {
+            if !r.energies.is_empty() {
+                before.push(r.finish());
+            }
+        };
         let result = nonrigid_deform(
             &surface,
             &target,
@@ -304,21 +314,27 @@ pub fn register(
             &landmarks,
             nonrigid,
             &mut |s| {
-                if s.stage == Stage::Affine {
-                    affine.record(s);
-                } else {
-                    if affine_summary.is_none() && !affine.energies.is_empty() {
-                        affine_summary = Some(affine.finish());
+                match s.stage {
+                    Stage::Affine => {
+                        affine.record(s);
+                        offset.start("normal offset");
                     }
-                    recorder.record(s);
+                    Stage::NormalOffset => {
+                        finish(&mut affine, &mut before);
+                        offset.record(s);
+                    }
+                    _ => {
+                        finish(&mut affine, &mut before);
+                        finish(&mut offset, &mut before);
+                        recorder.record(s);
+                    }
                 }
                 on_state(s)
             },
         )?;
-        if affine_summary.is_none() && !affine.energies.is_empty() {
-            affine_summary = Some(affine.finish());
-        }
-        stages.extend(affine_summary);
+        finish(&mut affine, &mut before);
+        finish(&mut offset, &mut before);
+        stages.extend(before);
         stages.push(recorder.finish());
         surface.set_positions(result.positions);
     }

@@ -73,6 +73,19 @@
 //! 0.920 → 0.926 mm, skull → face 2.190 → 2.198 mm), and the build test's affine `c → w` map
 //! reproduced its corner samples less well (0.282 → 0.324 mm RMS).
 //!
+//! **Normal offset** (a deviation from the paper, with
+//! [`NonrigidOptions::normal_offset_iterations`]; [`NonrigidOptions::skin`] runs up to 5): after
+//! the affine (and part) iterations, the template moves along its unit normals by a smooth
+//! scalar field `a` (`Σ c_i (a_i − τ_i)² + k ‖A a‖²`, `k` = 1000, on the schedule's factor;
+//! `τ_i` the normal part of the vertex's pair offset), and the bending is then measured from
+//! that offset shape. Soft tissue thicker or thinner than the template's moves a skin along its
+//! normals; measured from the template, such an uneven inflation of a curved surface bends, and
+//! the vertices slid to where it bends less (the neck). Phantom population (skin preset,
+//! subjects 0–9 of seeds 21 / 5): vertex-to-truth RMS mean 0.998 / 1.324 → 0.883 / 1.202 mm;
+//! Lee Perry-Smith 0.455 → 0.459 mm registered → scan; 1.20 → 1.40 s (registration bench).
+//! It cannot undo a slide the affine iterations made: on a bumpy sphere inflated unevenly
+//! (unit test) it gains without them (0.729 → 0.410 mm) and nothing after them.
+//!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each,
 //! the first step's count settable apart: [`NonrigidOptions::first_step_iterations`]; a step
 //! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
@@ -175,6 +188,16 @@ pub struct NonrigidOptions {
     /// iterations ([`nonrigid_deform`], "articulated part"); `None`: no part motion. Must have
     /// one weight per template vertex.
     pub part_weights: Option<Vec<f64>>,
+    /// Normal-offset iterations after the affine (and part) iterations, before the stiffness
+    /// schedule (at most; 0: none): the template moves along its normals by a smooth scalar
+    /// field, and the bending is then measured from that offset shape ([`nonrigid_deform`],
+    /// "normal offset"; `cranio register --normal-offset N`).
+    pub normal_offset_iterations: usize,
+    /// Relative stiffness `k` of the normal-offset field's bending `k ‖A a‖²` (default 1000: a
+    /// smooth, nearly even offset; a softer field carries the template's features, still
+    /// misplaced along the surface, into the offset — phantom skin vertex-to-truth mean 1.04 /
+    /// 1.07 / 1.16 / 1.31 mm at `k` = 1000 / 100 / 10 / 1, 1.19 mm without the offset).
+    pub normal_offset_stiffness: f64,
     /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
     pub acceleration: bool,
     /// The correspondence searches look for pairs within this factor of the previous search's
@@ -202,6 +225,8 @@ impl Default for NonrigidOptions {
             affine_iterations: 10,
             affine_samples: 5_000,
             part_weights: None,
+            normal_offset_iterations: 0,
+            normal_offset_stiffness: 1000.0,
             acceleration: true,
             search_cap: Some(2.0),
         }
@@ -262,9 +287,19 @@ impl NonrigidOptions {
     /// constraint (module docs). Cost: 7 more searches and solves; registration bench, Lee
     /// Perry-Smith: 0.79 s (defaults) → 1.07 s, registered → scan RMS 1.964 → 0.542 mm (0.633 mm
     /// with 3 first-step iterations).
+    ///
+    /// And up to [`SKIN_NORMAL_OFFSET_ITERATIONS`] normal-offset iterations before the schedule
+    /// ([`NonrigidOptions::normal_offset_iterations`]): a thicker or thinner soft tissue moves
+    /// the skin along its normals, and measured from the template that uneven inflation of a
+    /// curved surface bends, so the vertices slid to where it bends less (the neck). Phantom
+    /// population (as above, reach 10 mm), subjects 0–9 of seeds 21 / 5: vertex-to-truth RMS
+    /// mean 0.998 / 1.324 → 0.883 / 1.202 mm (≤ 1 mm on 7 → 8 and 6 → 6 subjects), surface RMS
+    /// 0.152 / 0.204 → 0.138 / 0.176 mm; Lee Perry-Smith registered → scan 0.455 → 0.459 mm
+    /// (with a 5 mm reach it had cost 0.542 → 0.669 mm).
     pub fn skin() -> Self {
         Self {
             first_step_iterations: Some(SKIN_FIRST_STEP_ITERATIONS),
+            normal_offset_iterations: SKIN_NORMAL_OFFSET_ITERATIONS,
             ..Self::default().with_reach(SKIN_REACH)
         }
     }
@@ -296,6 +331,9 @@ pub const SKIN_REACH: f64 = 10.0;
 
 /// The first step's iterations of [`NonrigidOptions::skin`].
 pub const SKIN_FIRST_STEP_ITERATIONS: usize = 10;
+
+/// The normal-offset iterations of [`NonrigidOptions::skin`] (at most).
+pub const SKIN_NORMAL_OFFSET_ITERATIONS: usize = 5;
 
 /// The prepared bending + fit system of one template (see the module docs): the normal matrix
 /// `diag(c) + k·G` with the Gram matrix `G = AᵀA` of `A = ē·M^{-½}L` assembled once (upper
@@ -655,6 +693,59 @@ impl NonrigidSolver {
         let energy = self.energy(&x, targets);
         Ok((x, energy_start, energy))
     }
+
+    /// Minimises `Σ c_i (a_i − τ_i)² + k ‖A a‖²` over a scalar field `a` (`#V`) with the current
+    /// factor (the bending of `a` is measured from 0); returns `(a, energy at current, energy at
+    /// a)`.
+    ///
+    /// # Errors
+    /// [`RegistrationError::Solve`].
+    ///
+    /// # Panics
+    /// If `current` or `targets` is not `#V` long.
+    #[track_caller]
+    pub fn solve_scalar(
+        &mut self,
+        current: &[f64],
+        targets: &[f64],
+    ) -> Result<(Vec<f64>, f64, f64), RegistrationError> {
+        let n = self.rest.len();
+        assert!(
+            current.len() == n && targets.len() == n,
+            "#V values expected"
+        );
+        if self.is_stale {
+            self.refactor()?;
+        }
+        let mut rhs = Mat::from_fn(n, 1, |i, _| self.coefficients[i] * targets[i]);
+        if !(0..n).all(|i| rhs[(i, 0)].is_finite()) {
+            return Err(SolveError::NonFinite {
+                what: "normal-offset normal equations",
+                location: "right-hand side",
+            }
+            .into());
+        }
+        self.cholesky.solve_in_place(rhs.as_mut());
+        let a: Vec<f64> = (0..n).map(|i| rhs[(i, 0)]).collect();
+        let energy = |a: &[f64]| {
+            let fit: f64 = a
+                .iter()
+                .zip(targets)
+                .zip(&self.coefficients)
+                .map(|((a, t), c)| c * (a - t) * (a - t))
+                .sum();
+            let mut bending = vec![0.0; n];
+            for (j, &aj) in a.iter().enumerate() {
+                let rows = self.bending.symbolic().row_idx_of_col_raw(j);
+                for (&i, &v) in rows.iter().zip(self.bending.val_of_col(j)) {
+                    bending[i] += v * aj;
+                }
+            }
+            fit + self.stiffness * bending.iter().map(|b| b * b).sum::<f64>()
+        };
+        let (energy_start, energy_end) = (energy(current), energy(&a));
+        Ok((a, energy_start, energy_end))
+    }
 }
 
 /// A step's coefficients `c_i = max(W_i, ε) + L_i` from confidences `W` and landmark
@@ -837,13 +928,31 @@ pub fn nonrigid_deform(
         solver.set_rest(surface.mesh.positions.clone());
     }
     let mut first_pairs = Some(first_pairs);
-    let mut rms = f64::NAN;
-    let mut iteration = 0;
-    let template_from_target = target_from_template.inverse();
     // The confidences `W` of the previous iteration's pairs: a step's coefficients come from
     // them (the last iteration of the previous step), so its factorisation runs beside that
     // iteration's solve and the step's first correspondence search.
     let mut previous_confidence: Option<Vec<f64>> = None;
+    if options.normal_offset_iterations > 0 {
+        let pairs = first_pairs
+            .take()
+            .expect("the first pairs are not used yet");
+        let (states, confidence) = normal_offset_iterations(
+            &mut surface,
+            &mut solver,
+            pairs,
+            &mut |surface: &TemplateSurface| pairs_of(surface, &mut hints),
+            target_from_template,
+            options,
+        )?;
+        for state in &states {
+            on_state(state);
+        }
+        solver.set_rest(surface.mesh.positions.clone());
+        previous_confidence = Some(confidence);
+    }
+    let mut rms = f64::NAN;
+    let mut iteration = 0;
+    let template_from_target = target_from_template.inverse();
     let mut pending: Option<PendingWeights> = None;
     for (step, &stiffness) in options.stiffness.iter().enumerate() {
         let landmark_weight = options.landmark_weight * stiffness;
@@ -947,6 +1056,81 @@ pub fn nonrigid_deform(
         rms,
         factorizations: solver.factorizations,
     })
+}
+
+/// The normal-offset iterations of [`nonrigid_deform`] (module docs): from the rest shape `X_r`
+/// (the template's current positions, unit normals `n_r`), `X = X_r + a n_r` with the scalar
+/// field `a` minimising `Σ c_i (a_i − τ_i)² + k ‖A a‖²` ([`NonrigidSolver::solve_scalar`]),
+/// `τ_i` the current `a_i` plus the normal part of the vertex's mean pair offset (weighted like
+/// the schedule's targets), re-paired each iteration (`pairs` first, then `pairs_of`). Stops
+/// after [`NonrigidOptions::normal_offset_iterations`] or once an iteration lowers the energy
+/// of its pairs by less than 10⁻³ of it. Returns one [`FitState`] per iteration (stage
+/// [`Stage::NormalOffset`]) and the last pairs' confidences; the positions of `surface` are
+/// updated and the solver holds the factor of `k` and the first pairs' coefficients.
+fn normal_offset_iterations(
+    surface: &mut TemplateSurface,
+    solver: &mut NonrigidSolver,
+    pairs: super::correspondence::Correspondences,
+    pairs_of: &mut dyn FnMut(&TemplateSurface) -> super::correspondence::Correspondences,
+    target_from_template: &Similarity,
+    options: &NonrigidOptions,
+) -> Result<(Vec<FitState>, Vec<f64>), RegistrationError> {
+    let n = surface.mesh.vertex_count();
+    let rest = surface.mesh.positions.clone();
+    let normals = surface.vertex_normals.clone();
+    let stiffness = options.normal_offset_stiffness;
+    let mut offset = vec![0.0; n];
+    let mut pairs = Some(pairs);
+    let mut coefficients: Option<Vec<f64>> = None;
+    let mut states = Vec::new();
+    let mut confidence = Vec::new();
+    for iteration in 0..options.normal_offset_iterations {
+        let pairs = match pairs.take() {
+            Some(pairs) => pairs,
+            None => pairs_of(surface),
+        };
+        if pairs.len() < 3 {
+            return Err(RegistrationError::NoCorrespondences {
+                stage: Stage::NormalOffset,
+                count: pairs.len(),
+            });
+        }
+        let (offsets, pair_confidence) = vertex_offsets(surface, &pairs);
+        confidence = pair_confidence;
+        let c = match &coefficients {
+            Some(c) => c,
+            None => {
+                let c = step_coefficients(&confidence, &vec![0.0; n], options.min_confidence);
+                solver.set_weights(stiffness, &c)?;
+                coefficients.insert(c)
+            }
+        };
+        let targets: Vec<f64> = (0..n)
+            .map(|i| offset[i] + confidence[i].min(c[i]) * normals[i].dot(offsets[i]) / c[i])
+            .collect();
+        let (solved, energy_start, energy) = solver.solve_scalar(&offset, &targets)?;
+        offset = solved;
+        surface.set_positions(
+            rest.iter()
+                .zip(&normals)
+                .zip(&offset)
+                .map(|((&x, &m), &a)| x + a * m)
+                .collect(),
+        );
+        states.push(FitState {
+            stage: Stage::NormalOffset,
+            iteration,
+            energy_start: energy_start / n as f64,
+            energy: energy / n as f64,
+            rms: pairs_rms(surface, &pairs),
+            correspondences: pairs.len(),
+            target_from_template: *target_from_template,
+        });
+        if energy_start - energy <= 1e-3 * energy_start {
+            break;
+        }
+    }
+    Ok((states, confidence))
 }
 
 /// Anderson acceleration with one step of memory of the fixed-point iteration `X ← G(X)` (new

@@ -113,33 +113,33 @@ fn affine_iterations_recover_an_affine_deformation() {
     assert_eq!(unchanged.positions, template.positions);
 }
 
-/// The schedule on a bumpy sphere stretched by different factors along its axes, without the
-/// affine iterations (the bending fights the stretch and the template must slide into it):
-/// `(vertex RMS to the true stretched positions, final pair RMS, iterations per step)`.
-fn stretched_sphere_fit(options: super::NonrigidOptions) -> (f64, f64, Vec<usize>) {
-    use super::{nonrigid_deform, NonrigidOptions, Stage, TargetSurface, TemplateSurface};
+/// The schedule on a bumpy sphere deformed by `deform` (a vertex's position and unit normal to
+/// its true position; the scan is the deformed sphere): `(vertex RMS to the true positions,
+/// final pair RMS, the states)`.
+fn deformed_sphere_fit(
+    options: &super::NonrigidOptions,
+    deform: &dyn Fn(DVec3, DVec3) -> DVec3,
+) -> (f64, f64, Vec<super::FitState>) {
+    use super::{nonrigid_deform, TargetSurface, TemplateSurface};
     use crate::procrustes::Similarity;
     let template = bumpy_sphere(4);
-    let stretch = |p: DVec3| p * DVec3::new(1.08, 0.94, 1.03);
-    let truth: Vec<DVec3> = template.positions.iter().map(|&p| stretch(p)).collect();
-    let scan = TargetSurface::new(template.map_positions(stretch));
-    let surface = TemplateSurface::new(template.clone(), None);
-    let options = NonrigidOptions {
-        affine_iterations: 0,
-        ..options
-    };
-    let mut per_step = vec![0; options.stiffness.len()];
+    let truth: Vec<DVec3> = (template.positions.iter())
+        .zip(template.vertex_normals())
+        .map(|(&p, n)| deform(p, n))
+        .collect();
+    let scan = TargetSurface::new(crate::mesh::TriMesh {
+        positions: truth.clone(),
+        ..template.clone()
+    });
+    let surface = TemplateSurface::new(template, None);
+    let mut states = Vec::new();
     let result = nonrigid_deform(
         &surface,
         &scan,
         &Similarity::identity(),
         &[],
-        &options,
-        &mut |s| {
-            if let Stage::Nonrigid { step, .. } = s.stage {
-                per_step[step] += 1;
-            }
-        },
+        options,
+        &mut |s| states.push(*s),
     )
     .unwrap();
     let vertex_rms = (result
@@ -150,7 +150,82 @@ fn stretched_sphere_fit(options: super::NonrigidOptions) -> (f64, f64, Vec<usize
         .sum::<f64>()
         / truth.len() as f64)
         .sqrt();
-    (vertex_rms, result.rms, per_step)
+    (vertex_rms, result.rms, states)
+}
+
+/// The schedule on a bumpy sphere stretched by different factors along its axes, without the
+/// affine iterations (the bending fights the stretch and the template must slide into it):
+/// `(vertex RMS to the true stretched positions, final pair RMS, iterations per step)`.
+fn stretched_sphere_fit(options: super::NonrigidOptions) -> (f64, f64, Vec<usize>) {
+    let options = super::NonrigidOptions {
+        affine_iterations: 0,
+        ..options
+    };
+    let stretch = |p: DVec3, _| p * DVec3::new(1.08, 0.94, 1.03);
+    let (vertex_rms, pair_rms, states) = deformed_sphere_fit(&options, &stretch);
+    let mut per_step = vec![0; options.stiffness.len()];
+    for s in states {
+        if let super::Stage::Nonrigid { step, .. } = s.stage {
+            per_step[step] += 1;
+        }
+    }
+    (vertex_rms, pair_rms, per_step)
+}
+
+/// The normal offset ([`super::NonrigidOptions::normal_offset_iterations`]): a bumpy sphere
+/// inflated unevenly along its normals (1 mm at the bottom to 5 mm at the top, as soft tissue
+/// thickens more where it is thick) is registered nearer the true correspondence with it than
+/// without it — the bending of an even inflation of a curved surface is not zero, so without
+/// the offset the vertices slide to where the bending is lower — and as close to the surface;
+/// each normal-offset iteration lowers its energy. Without the affine iterations (vertex RMS
+/// 0.729 → 0.410 mm): with them (the default) both runs end 1.92 mm from the truth, as the
+/// affine fit takes the uneven inflation as a shift and stretch that slides the vertices along
+/// the surface, which the offset after it cannot undo. On the phantom's heads, whose skull
+/// scale needs the affine fit, the offset still gains (`NonrigidOptions::skin`).
+#[test]
+fn the_normal_offset_follows_an_uneven_inflation() {
+    use super::{NonrigidOptions, Stage};
+    let inflate = |p: DVec3, n: DVec3| {
+        let u = p / 50.0;
+        p + n * (1.0 + 4.0 * (u.z * u.z - u.x * u.y).abs())
+    };
+    let run = |iterations: usize| {
+        deformed_sphere_fit(
+            &NonrigidOptions {
+                normal_offset_iterations: iterations,
+                affine_iterations: 0,
+                ..NonrigidOptions::default()
+            },
+            &inflate,
+        )
+    };
+    let (plain, plain_pairs, plain_states) = run(0);
+    let (offset, offset_pairs, states) = run(5);
+    eprintln!(
+        "normal offset: vertex RMS {plain:.3} → {offset:.3} mm, pairs {plain_pairs:.3} → \
+         {offset_pairs:.3} mm"
+    );
+    assert!(plain_states.iter().all(|s| s.stage != Stage::NormalOffset));
+    let offset_states: Vec<_> = states
+        .iter()
+        .filter(|s| s.stage == Stage::NormalOffset)
+        .collect();
+    assert!(!offset_states.is_empty() && offset_states.len() <= 5);
+    assert!(offset_states
+        .iter()
+        .all(|s| s.energy <= s.energy_start && s.energy.is_finite()));
+    // They come first (no affine iterations here) and before the schedule.
+    let first = states.iter().position(|s| s.stage == Stage::NormalOffset);
+    let first_step = states
+        .iter()
+        .position(|s| matches!(s.stage, Stage::Nonrigid { .. }));
+    assert!(states.iter().all(|s| s.stage != Stage::Affine));
+    assert!(first == Some(0) && first < first_step);
+    assert!(offset < 0.7 * plain, "vertex RMS {plain} → {offset} mm");
+    assert!(
+        offset_pairs <= 1.1 * plain_pairs + 0.01,
+        "pairs {plain_pairs} → {offset_pairs} mm"
+    );
 }
 
 /// Anderson acceleration ([`super::NonrigidOptions::acceleration`]): on the stretched sphere
