@@ -196,7 +196,8 @@ pub struct NonrigidOptions {
     /// Relative stiffness `k` of the normal-offset field's bending `k ‖A a‖²` (default 1000: a
     /// smooth, nearly even offset; a softer field carries the template's features, still
     /// misplaced along the surface, into the offset — phantom skin vertex-to-truth mean 1.04 /
-    /// 1.07 / 1.16 / 1.31 mm at `k` = 1000 / 100 / 10 / 1, 1.19 mm without the offset).
+    /// 1.07 / 1.16 / 1.31 mm at `k` = 1000 / 100 / 10 / 1, 1.19 mm without the offset; seed 21,
+    /// measured with the 5 mm reach and before the phantom kept its neck cut in its plane).
     pub normal_offset_stiffness: f64,
     /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
     pub acceleration: bool,
