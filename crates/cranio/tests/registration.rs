@@ -512,8 +512,9 @@ fn phantom_template_registers_to_a_phantom_subject() {
 /// Two regions are measured: all kept vertices, and the face ([`cranio::fstt::face_region`]:
 /// front, bone beneath, no nose, lips or ears). Subjects 0, 1, 2 (seed 1; these three are run):
 /// RMS to the offset 0.089 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
-/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.23–0.40 mm on the
-/// kept vertices, 0.25–0.46 mm on the face. When only the skin more than 25 mm from the skull
+/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.272 / 0.353 / 0.347
+/// mm on the kept vertices, 0.309 / 0.410 / 0.398 mm on the face (0.23–0.40 and 0.25–0.46 mm
+/// before the phantom kept its neck cut in its plane). When only the skin more than 25 mm from the skull
 /// was left out (the neck's lower part; measured before the phantom's fold limits), the 929
 /// vertices under the chin and at the nape were fitted to the mandible's cap: 0.448 / 0.355 /
 /// 0.369 / 0.497 mm to the offset on the kept vertices, and 0.38–0.48 mm to the true skin on

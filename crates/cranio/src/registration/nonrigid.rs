@@ -314,7 +314,8 @@ impl NonrigidOptions {
     /// bone beneath masked, [`crate::fstt::bone_beneath`]; `tests/registration.rs`) the RMS to
     /// the offset is 0.089 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
     /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
-    /// 0.254 / 0.461 / 0.397 / 0.263 mm there. With only the neck's lower part masked (the skin
+    /// 0.254 / 0.461 / 0.397 / 0.263 mm there (subjects 0, 1, 2 since the phantom keeps its
+    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same). With only the neck's lower part masked (the skin
     /// farther than 25 mm from the skull; before the phantom's fold limits), the skin under the
     /// chin was pulled onto the mandible's cap: 0.448 / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094
     /// / 0.095 / 0.176 mm and 0.38–0.48 mm.
