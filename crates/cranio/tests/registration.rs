@@ -415,11 +415,12 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// 6, 7, 9 of seed 5 1.42 / 1.14 / 1.28 mm (1.21 / 1.02 / 1.11 mm), with surface RMS 0.21 /
 /// 0.12 / 0.20 mm (subject 6's observation is 0.45 mm from its truth). With the cut moving (and
 /// the 5 mm reach, no offset), subjects 2, 8, 9 here were 0.95 / 0.86 / 0.88 mm from the truth
-/// with bone beneath (1.27 / 1.43 / 1.36 mm on the whole skin): what slid was the neck. The rest was measured before the phantom's limits
-/// on the thickness change ([`cranio::phantom`] population docs), with the skin at 0.108 /
-/// 0.687 mm (0.108 / 0.905 mm with 3 first-step iterations). Without the part: 0.106 / 0.522
-/// and 0.111 / 0.988 mm (this subject opens its jaw by 2.5°: the skull's mandible vertices were
-/// 1.46 mm RMS from the truth, 0.32 mm with the part); without the skin's reach
+/// with bone beneath (1.27 / 1.43 / 1.36 mm on the whole skin): what slid was the neck. The
+/// rest was measured before the phantom's limits on the thickness change ([`cranio::phantom`]
+/// population docs), with the skin at 0.108 / 0.687 mm (0.108 / 0.905 mm with 3 first-step
+/// iterations). Without the part: 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its
+/// jaw by 2.5°: the skull's mandible vertices were 1.46 mm RMS from the truth, 0.32 mm with the
+/// part); without the skin's reach
 /// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
 /// skin after the affine iterations, were never pulled). Without the Anderson acceleration
 /// (before the reach and the part) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine
@@ -514,12 +515,12 @@ fn phantom_template_registers_to_a_phantom_subject() {
 /// RMS to the offset 0.089 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
 /// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.272 / 0.353 / 0.347
 /// mm on the kept vertices, 0.309 / 0.410 / 0.398 mm on the face (0.23–0.40 and 0.25–0.46 mm
-/// before the phantom kept its neck cut in its plane). When only the skin more than 25 mm from the skull
-/// was left out (the neck's lower part; measured before the phantom's fold limits), the 929
-/// vertices under the chin and at the nape were fitted to the mandible's cap: 0.448 / 0.355 /
-/// 0.369 / 0.497 mm to the offset on the kept vertices, and 0.38–0.48 mm to the true skin on
-/// the face. Issue targets: to the offset
-/// ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (both asserted).
+/// before the phantom kept its neck cut in its plane). When only the skin more than 25 mm from
+/// the skull was left out (the neck's lower part; measured before the phantom's fold limits),
+/// the 929 vertices under the chin and at the nape were fitted to the mandible's cap: 0.448 /
+/// 0.355 / 0.369 / 0.497 mm to the offset on the kept vertices, and 0.38–0.48 mm to the true
+/// skin on the face. Issue targets: to the offset ≤ 0.4 mm, to the true skin on the face ≤ 1 mm
+/// (both asserted).
 #[test]
 fn head_template_fits_the_fstt_offset_of_a_phantom_skull() {
     use cranio::eval::{surface_distances, DistanceStats};

@@ -315,10 +315,10 @@ impl NonrigidOptions {
     /// the offset is 0.089 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
     /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
     /// 0.254 / 0.461 / 0.397 / 0.263 mm there (subjects 0, 1, 2 since the phantom keeps its
-    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same). With only the neck's lower part masked (the skin
-    /// farther than 25 mm from the skull; before the phantom's fold limits), the skin under the
-    /// chin was pulled onto the mandible's cap: 0.448 / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094
-    /// / 0.095 / 0.176 mm and 0.38–0.48 mm.
+    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same). With only
+    /// the neck's lower part masked (the skin farther than 25 mm from the skull; before the
+    /// phantom's fold limits), the skin under the chin was pulled onto the mandible's cap: 0.448
+    /// / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.
     pub fn offset_fit() -> Self {
         let default = Self::default().with_reach(10.0);
         Self {
@@ -411,13 +411,16 @@ fn from_mat(m: &Mat<f64>) -> Vec<DVec3> {
         .collect()
 }
 
-/// `A·X` for `A` (CSC) and `X` `#V` points.
-fn sparse_times_points(a: &SparseColMat<usize, f64>, x: &[DVec3]) -> Vec<DVec3> {
-    let mut out = vec![DVec3::ZERO; a.nrows()];
+/// `A·X` for `A` (CSC) and `X` `#V` points (or scalars).
+fn sparse_times_points<T>(a: &SparseColMat<usize, f64>, x: &[T]) -> Vec<T>
+where
+    T: Copy + Default + std::ops::AddAssign + std::ops::Mul<f64, Output = T>,
+{
+    let mut out = vec![T::default(); a.nrows()];
     for (j, &xj) in x.iter().enumerate() {
         let rows = a.symbolic().row_idx_of_col_raw(j);
         for (&i, &v) in rows.iter().zip(a.val_of_col(j)) {
-            out[i] += v * xj;
+            out[i] += xj * v;
         }
     }
     out
@@ -675,22 +678,11 @@ impl NonrigidSolver {
             current.len() == n && targets.len() == n,
             "#V points expected"
         );
-        if self.is_stale {
-            self.refactor()?;
-        }
         let k = self.stiffness;
-        let mut rhs = Mat::from_fn(n, 3, |i, j| {
+        let rhs = Mat::from_fn(n, 3, |i, j| {
             k * self.bending_rhs[(i, j)] + self.coefficients[i] * targets[i][j]
         });
-        if !(0..3).all(|j| (0..n).all(|i| rhs[(i, j)].is_finite())) {
-            return Err(SolveError::NonFinite {
-                what: "nonrigid normal equations",
-                location: "right-hand side",
-            }
-            .into());
-        }
-        self.cholesky.solve_in_place(rhs.as_mut());
-        let x = from_mat(&rhs);
+        let x = from_mat(&self.solve_normal_equations(rhs, "nonrigid normal equations")?);
         let energy_start = self.energy(current, targets);
         let energy = self.energy(&x, targets);
         Ok((x, energy_start, energy))
@@ -716,37 +708,42 @@ impl NonrigidSolver {
             current.len() == n && targets.len() == n,
             "#V values expected"
         );
+        let rhs = Mat::from_fn(n, 1, |i, _| self.coefficients[i] * targets[i]);
+        let x = self.solve_normal_equations(rhs, "normal-offset normal equations")?;
+        let a: Vec<f64> = (0..n).map(|i| x[(i, 0)]).collect();
+        let energy = |a: &[f64]| {
+            let fit: f64 = (a.iter().zip(targets))
+                .zip(&self.coefficients)
+                .map(|((a, t), c)| c * (a - t) * (a - t))
+                .sum();
+            let bending: f64 = (sparse_times_points(&self.bending, a).iter())
+                .map(|b| b * b)
+                .sum();
+            fit + self.stiffness * bending
+        };
+        let (energy_start, energy_end) = (energy(current), energy(&a));
+        Ok((a, energy_start, energy_end))
+    }
+
+    /// `rhs` (`#V×k`) solved with the normal matrix, refactored first if stale; `what` names
+    /// the system when `rhs` is not finite.
+    fn solve_normal_equations(
+        &mut self,
+        mut rhs: Mat<f64>,
+        what: &'static str,
+    ) -> Result<Mat<f64>, RegistrationError> {
         if self.is_stale {
             self.refactor()?;
         }
-        let mut rhs = Mat::from_fn(n, 1, |i, _| self.coefficients[i] * targets[i]);
-        if !(0..n).all(|i| rhs[(i, 0)].is_finite()) {
+        if !(0..rhs.ncols()).all(|j| (0..rhs.nrows()).all(|i| rhs[(i, j)].is_finite())) {
             return Err(SolveError::NonFinite {
-                what: "normal-offset normal equations",
+                what,
                 location: "right-hand side",
             }
             .into());
         }
         self.cholesky.solve_in_place(rhs.as_mut());
-        let a: Vec<f64> = (0..n).map(|i| rhs[(i, 0)]).collect();
-        let energy = |a: &[f64]| {
-            let fit: f64 = a
-                .iter()
-                .zip(targets)
-                .zip(&self.coefficients)
-                .map(|((a, t), c)| c * (a - t) * (a - t))
-                .sum();
-            let mut bending = vec![0.0; n];
-            for (j, &aj) in a.iter().enumerate() {
-                let rows = self.bending.symbolic().row_idx_of_col_raw(j);
-                for (&i, &v) in rows.iter().zip(self.bending.val_of_col(j)) {
-                    bending[i] += v * aj;
-                }
-            }
-            fit + self.stiffness * bending.iter().map(|b| b * b).sum::<f64>()
-        };
-        let (energy_start, energy_end) = (energy(current), energy(&a));
-        Ok((a, energy_start, energy_end))
+        Ok(rhs)
     }
 }
 
