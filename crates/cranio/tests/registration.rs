@@ -232,7 +232,7 @@ fn a_scan_in_metres_gets_the_same_fit_as_in_millimetres() {
 /// 1/16 units) registers from the automatic alignment (its part hypotheses) onto the surface
 /// (≤ 0.3 mm on the covered part) and as close to the true vertices as the same registration
 /// started from the true pose (the issue's criterion for automatic alignment: within 2× of a
-/// known start). Measured: surface 0.085 mm, vertex-to-truth RMS 1.544 mm vs 1.317 mm from the
+/// known start). Measured: surface 0.085 mm, vertex-to-truth RMS 1.543 mm vs 1.317 mm from the
 /// true pose. The issue's 1 mm is missed here, but not for want of the back: the full scan of
 /// the same subject from the automatic start ends 1.521 mm from the truth on the same part
 /// (fixture seeds 1–8, front-only vs full scan: 0.78–3.10 vs 1.32–3.64 mm) — the fixture's truth
@@ -402,18 +402,20 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// defaults; both with the template's mandible as an articulated part
 /// ([`registration::NonrigidOptions::part_weights`]: the skull's mandible weights, the skin's
 /// [`phantom::TemplatePair::skin_mandible_weights`]).
-/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.090 / 0.215 mm,
-/// skin 0.096 / 0.643 mm. The population, subjects 0–9 of this seed and of seed 5, is the
-/// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.228 /
-/// 0.230 mm to the truth vertices); skin 8 / 10 and 6 / 10 (mean 0.883 / 1.202 mm; 1.222 / 1.406
-/// mm before the phantom kept its neck cut in its plane, the preset's reach went from 5 to 10 mm
-/// and it took the normal offset), where subject 1 here and subject 5 of seed 5 (weight factors
+/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.089 / 0.212 mm,
+/// skin 0.096 / 0.569 mm (0.090 / 0.215 and 0.096 / 0.643 mm before the Anderson clamp went
+/// from −½ to −1). The population, subjects 0–9 of this seed and of seed 5, is the
+/// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.224 /
+/// 0.228 mm to the truth vertices); skin 9 / 10 and 6 / 10 (mean 0.820 / 1.128 mm; 0.883 /
+/// 1.202 mm with the clamp at −½, 1.222 / 1.406 mm before the phantom kept its neck cut in its
+/// plane, the preset's reach went from 5 to 10 mm and it took the normal offset), where subject 1 here and subject 5 of seed 5 (weight factors
 /// 1.24 and 1.50) are not fair cases: their CT observations are 0.66 and 0.77 mm RMS from their
 /// truth skins (the slit between swollen lips is deeper than the CT resolves; the others
-/// 0.16–0.45 mm). Subject 8 here misses on the neck: 1.08 mm on the whole skin, 0.86 mm on the
-/// skin with bone beneath it ([`cranio::fstt::bone_beneath`], the face and cranium); subjects
-/// 6, 7, 9 of seed 5 1.42 / 1.14 / 1.28 mm (1.21 / 1.02 / 1.11 mm), with surface RMS 0.21 /
-/// 0.12 / 0.20 mm (subject 6's observation is 0.45 mm from its truth). With the cut moving (and
+/// 0.16–0.45 mm). Subjects 6, 7, 9 of seed 5 miss: 1.29 / 1.01 / 1.24 mm (1.03 / 0.88 / 1.08
+/// mm on the skin with bone beneath it, [`cranio::fstt::bone_beneath`]: the face and cranium),
+/// with surface RMS 0.21 / 0.12 / 0.19 mm (subject 6's observation is 0.45 mm from its truth);
+/// the error is a slide along the neck and under the chin. Subject 8 here missed on the neck
+/// with the clamp at −½: 1.08 mm (0.86 mm with bone beneath; now 0.96 / 0.74 mm). With the cut moving (and
 /// the 5 mm reach, no offset), subjects 2, 8, 9 here were 0.95 / 0.86 / 0.88 mm from the truth
 /// with bone beneath (1.27 / 1.43 / 1.36 mm on the whole skin): what slid was the neck. The
 /// rest was measured before the phantom's limits on the thickness change ([`cranio::phantom`]
@@ -513,8 +515,8 @@ fn phantom_template_registers_to_a_phantom_subject() {
 /// Two regions are measured: all kept vertices, and the face ([`cranio::fstt::face_region`]:
 /// front, bone beneath, no nose, lips or ears). Subjects 0, 1, 2 (seed 1; these three are run):
 /// RMS to the offset 0.089 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
-/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.272 / 0.353 / 0.347
-/// mm on the kept vertices, 0.309 / 0.410 / 0.398 mm on the face (0.23–0.40 and 0.25–0.46 mm
+/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.271 / 0.355 / 0.348
+/// mm on the kept vertices, 0.308 / 0.413 / 0.399 mm on the face (0.23–0.40 and 0.25–0.46 mm
 /// before the phantom kept its neck cut in its plane). When only the skin more than 25 mm from
 /// the skull was left out (the neck's lower part; measured before the phantom's fold limits),
 /// the 929 vertices under the chin and at the nape were fitted to the mandible's cap: 0.448 /

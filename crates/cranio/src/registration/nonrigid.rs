@@ -84,7 +84,11 @@
 //! subjects 0–9 of seeds 21 / 5): vertex-to-truth RMS mean 0.998 / 1.324 → 0.883 / 1.202 mm;
 //! Lee Perry-Smith 0.455 → 0.459 mm registered → scan; 1.20 → 1.40 s (registration bench).
 //! It cannot undo a slide the affine iterations made: on a bumpy sphere inflated unevenly
-//! (unit test) it gains without them (0.729 → 0.410 mm) and nothing after them.
+//! (unit test) it gains without them (0.796 → 0.441 mm) and nothing after them (a joint fit
+//! of the affine map and the field, `X = M X_r + b + a n_r` with the affine part eliminated by
+//! its Schur complement, was tried: it gained nothing there either, 1.92 mm, as an affine
+//! stretch explains a smooth inflation at no bending cost, and on the phantom population it
+//! slid the back of the neck up by 2–4 mm on some subjects; not kept).
 //!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each,
 //! the first step's count settable apart: [`NonrigidOptions::first_step_iterations`]; a step
@@ -126,7 +130,9 @@
 //! (`anderson_step`; as in Zhang, Yao & Deng, *Fast and Robust Iterative Closest Point*, 2021),
 //! which moves on along the last change at no extra cost; the schedule's very last solve is
 //! kept as it is. On the phantom registration test the vertex-to-truth RMS goes from 1.23 to
-//! 1.15 mm (skin) and from 0.60 to 0.52 mm (skull; surface RMS 0.118 → 0.104 mm).
+//! 1.15 mm (skin) and from 0.60 to 0.52 mm (skull; surface RMS 0.118 → 0.104 mm). The
+//! coefficient is clamped to `[−1, ½]` ([`ANDERSON_MIN_GAMMA`]; it was `[−½, ½]`, which bounded
+//! the slow slides of the stiff step).
 //!
 //! The numeric factorisations and solves run on one thread by default
 //! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
@@ -315,7 +321,8 @@ impl NonrigidOptions {
     /// the offset is 0.089 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
     /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
     /// 0.254 / 0.461 / 0.397 / 0.263 mm there (subjects 0, 1, 2 since the phantom keeps its
-    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same). With only
+    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same; with the
+    /// Anderson clamp at −1, [`ANDERSON_MIN_GAMMA`]: 0.308 / 0.413 / 0.399 mm). With only
     /// the neck's lower part masked (the skin farther than 25 mm from the skull; before the
     /// phantom's fold limits), the skin under the chin was pulled onto the mandible's cap: 0.448
     /// / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.
@@ -1132,12 +1139,25 @@ fn normal_offset_iterations(
     Ok((states, confidence))
 }
 
+/// The lower clamp of the Anderson coefficient `γ` ([`anderson_step`]): at −1 the next start
+/// moves on by at most the last change again (an iteration that converges at a rate `ρ ≤ ½`
+/// is extrapolated to its limit). The stiff step's slide along the scan converges slowly
+/// (`ρ > ⅓`, where the earlier clamp −½ bound it), and the slide is where the phantom skins'
+/// correspondences were lost: phantom population (skin preset, subjects 0–9 of seeds 21 / 5),
+/// vertex-to-truth RMS mean 0.883 / 1.202 → 0.820 / 1.128 mm (≤ 1 mm on 8 → 9 and 6 → 6
+/// subjects), the surface RMS the same (0.138 / 0.176 → 0.138 / 0.177 mm); the skull 0.228 /
+/// 0.230 → 0.224 / 0.228 mm. A clamp of −2 or −4 gave the same within 0.003 mm, and a memory
+/// of 2 or 3 steps (least squares over the last differences) no more. Registration bench: Lee
+/// Perry-Smith with the skin preset 0.459 → 0.452 mm registered → scan; the Yahoo skull and
+/// the demo's registrations (3 iterations per step) unchanged to the printed digits.
+const ANDERSON_MIN_GAMMA: f64 = -1.0;
+
 /// Anderson acceleration with one step of memory of the fixed-point iteration `X ← G(X)` (new
 /// pairs, then the solve) within a stiffness step: from `g = G(X)`, `f = g − X` and the step's
 /// previous `(g', f')`, `X_next = g − γ (g − g')` with `γ = ⟨f − f', f⟩ / ‖f − f'‖²` (the
-/// combination of the last two residuals of least norm), clamped to `[−½, ½]`. For a
-/// linearly converging iteration (`f ≈ ρ f'`) `γ = ρ / (ρ − 1) < 0`: the next start moves on
-/// along the last change.
+/// combination of the last two residuals of least norm), clamped to `[γ_min, ½]`
+/// ([`ANDERSON_MIN_GAMMA`]). For a linearly converging iteration (`f ≈ ρ f'`)
+/// `γ = ρ / (ρ − 1) < 0`: the next start moves on along the last change.
 fn anderson_step(
     solved: &[DVec3],
     change: &[DVec3],
@@ -1151,7 +1171,7 @@ fn anderson_step(
         denominator += difference.length_squared();
     }
     let gamma = if denominator > 0.0 {
-        (numerator / denominator).clamp(-0.5, 0.5)
+        (numerator / denominator).clamp(ANDERSON_MIN_GAMMA, 0.5)
     } else {
         0.0
     };
