@@ -1,10 +1,13 @@
 //! Registration accuracy on a phantom population (issue: registration, "on phantom
 //! observations … surface RMS to the truth ≤ 0.3 mm and vertex-to-truth-vertex RMS ≤ 1 mm, for
-//! skull and skin"): the coarse built-in template pair registered from its landmarks to the
-//! surface skull scan and the CT skin of subjects 0–9 of two population seeds (re-meshed, noisy,
-//! posed), as `tests/registration.rs` does for one subject. The skull with the defaults, the skin
-//! with [`NonrigidOptions::skin`] beside the defaults (baseline, same run); both with the
-//! template's mandible as an articulated part.
+//! skull and skin"): the coarse built-in template pair registered to the surface skull scan, the
+//! CT skull and the CT skin of subjects 0–9 of two population seeds (re-meshed, noisy, posed),
+//! as `tests/registration.rs` does for one subject. The skulls with the defaults from their
+//! landmarks; the skin with [`NonrigidOptions::skin`] from the guided start of the CT skull's
+//! registration ([`registration::guided_start`], [`registration::InitialAlignment::Guided`]),
+//! beside the same preset and the defaults from the skin's landmarks (baselines, same run); all
+//! with the template's mandible as an articulated part (the guided skin skips it with the
+//! affine iterations).
 //!
 //! Per subject: surface RMS / vertex-to-truth RMS (truth mm), the latter also on the skin with
 //! bone beneath it ([`cranio::fstt::bone_beneath`]: the face and cranium, not the neck), and how
@@ -91,23 +94,51 @@ fn main() {
     let everywhere = vec![true; pair.skull.vertex_count()];
     let skull_part = pair.mandible.as_ref().map(|m| m.skull_weights.clone());
     let skin_part = pair.skin_mandible_weights();
+    // Which scan a case registers to, and how it starts.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Scan {
+        /// The surface skull scan, from its landmarks.
+        Skull,
+        /// The CT's skull, from its landmarks.
+        PairSkull,
+        /// The CT's skin, from the guided start of the `PairSkull` case's registration.
+        GuidedSkin,
+        /// The CT's skin, from its landmarks.
+        Skin,
+    }
     let cases = [
         (
             "skull, defaults",
+            Scan::Skull,
+            NonrigidOptions {
+                part_weights: skull_part.clone(),
+                ..Default::default()
+            },
+        ),
+        (
+            "CT skull, defaults",
+            Scan::PairSkull,
             NonrigidOptions {
                 part_weights: skull_part,
                 ..Default::default()
             },
         ),
         (
-            "skin, skin preset",
+            "skin, skin preset, guided by the CT skull",
+            Scan::GuidedSkin,
+            NonrigidOptions::skin(),
+        ),
+        (
+            "skin, skin preset from landmarks (baseline)",
+            Scan::Skin,
             NonrigidOptions {
                 part_weights: skin_part.clone(),
                 ..NonrigidOptions::skin()
             },
         ),
         (
-            "skin, defaults (baseline)",
+            "skin, defaults from landmarks (baseline)",
+            Scan::Skin,
             NonrigidOptions {
                 part_weights: skin_part,
                 ..Default::default()
@@ -132,34 +163,58 @@ fn main() {
                 "seed {seed} subject {id}: observation → truth skin {off:.3} mm{}",
                 if is_fair { "" } else { " (off the truth)" }
             );
-            for ((name, nonrigid), tally) in cases.iter().zip(&mut tallies) {
-                let is_skull = name.starts_with("skull");
-                let (template, truth, scan, template_landmarks, region) = if is_skull {
-                    (
+            // The CT skull's registration (scan frame), for the guided skin.
+            let mut pair_skull: Option<Vec<DVec3>> = None;
+            for ((name, kind, nonrigid), tally) in cases.iter().zip(&mut tallies) {
+                let is_skull = matches!(kind, Scan::Skull | Scan::PairSkull);
+                let (template, truth, scan, template_landmarks, region) = match kind {
+                    Scan::Skull => (
                         &pair.skull,
                         &subject.skull,
                         &observations.skull,
                         &pair.skull_landmarks,
                         &everywhere,
-                    )
-                } else {
-                    (
+                    ),
+                    Scan::PairSkull => (
+                        &pair.skull,
+                        &subject.skull,
+                        &observations.pair_skull,
+                        &pair.skull_landmarks,
+                        &everywhere,
+                    ),
+                    Scan::GuidedSkin | Scan::Skin => (
                         &pair.skin,
                         &subject.skin,
                         skin_scan,
                         &pair.skin_landmarks,
                         &beneath,
-                    )
+                    ),
                 };
+                let started = std::time::Instant::now();
                 let mut options = RegisterOptions::default();
                 options.icp.iterations = 20;
-                options.initial = matched_landmarks(template_landmarks, &scan.landmarks);
+                options.initial = if *kind == Scan::GuidedSkin {
+                    let guide = pair_skull.as_ref().expect("the CT skull comes first");
+                    registration::InitialAlignment::Guided(
+                        registration::guided_start(
+                            &pair.skull,
+                            guide,
+                            &pair.skin,
+                            &Default::default(),
+                        )
+                        .unwrap(),
+                    )
+                } else {
+                    matched_landmarks(template_landmarks, &scan.landmarks)
+                };
                 options.nonrigid = Some(nonrigid.clone());
-                let started = std::time::Instant::now();
                 let r =
                     registration::register(template, &scan.mesh, None, None, &options, &mut |_| {})
                         .unwrap();
                 let seconds = started.elapsed().as_secs_f64();
+                if *kind == Scan::PairSkull {
+                    pair_skull = Some(r.mesh.positions.clone());
+                }
                 let back = scan.scan_from_truth.inverse();
                 let registered: Vec<DVec3> =
                     r.mesh.positions.iter().map(|&p| back.apply(p)).collect();
@@ -172,7 +227,7 @@ fn main() {
             }
             println!("{line}");
         }
-        for ((name, _), tally) in cases.iter().zip(&tallies) {
+        for ((name, _, _), tally) in cases.iter().zip(&tallies) {
             println!("seed {seed}, {}", tally.line(name));
         }
     }

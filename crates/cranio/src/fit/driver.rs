@@ -266,6 +266,18 @@ fn fit_blocks(
             landmark_alignment(template, target).map_err(|e| FitError::Alignment(e.to_string()))?
         }
         InitialAlignment::Given(s) => *s,
+        // The pose of a deformed start (the fit's own shape comes from the model).
+        InitialAlignment::Guided(start) => {
+            if start.len() != surface.mesh.vertex_count() {
+                return Err(FitError::Alignment(format!(
+                    "the guided start has {} vertices but the model part {}",
+                    start.len(),
+                    surface.mesh.vertex_count()
+                )));
+            }
+            crate::procrustes::fit_similarity(&surface.mesh.positions, start, None)
+                .map_err(|e| FitError::Alignment(e.to_string()))?
+        }
     };
     let mut correspondence_options = options.correspondences;
     if scan.is_point_cloud() && correspondence_options.directions == Directions::Both {

@@ -4,7 +4,9 @@
 //! Pipeline of [`register`]:
 //! 1. initial alignment — [`align::landmark_alignment`] from ≥ 3 named landmarks, or
 //!    [`align::automatic_alignment`] (principal axes × 24 orientation hypotheses, scale from RMS
-//!    radii, each refined by ICP);
+//!    radii, each refined by ICP), or a deformed start ([`InitialAlignment::Guided`]: the skin
+//!    placed by the smooth extension of the same CT's skull registration, [`guide`]; it skips
+//!    the similarity ICP and the affine iterations);
 //! 2. [`icp::similarity_icp`]: bidirectional closest points pruned by distance, normal angle, scan
 //!    boundary and template masks ([`correspondence`]), weighted Umeyama per iteration;
 //! 3. optionally [`model_fit::fit_linear_model`]: similarity + Tikhonov-regularised PCA weights,
@@ -21,6 +23,7 @@
 
 pub mod align;
 pub mod correspondence;
+pub mod guide;
 pub mod icp;
 pub mod model_fit;
 pub mod nonrigid;
@@ -31,6 +34,7 @@ mod tests;
 
 pub use align::{automatic_alignment, landmark_alignment, AlignmentResult, AutoAlignOptions};
 pub use correspondence::{CorrespondenceOptions, Directions};
+pub use guide::{guided_start, GuideOptions, SmoothField};
 pub use icp::{similarity_icp, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
 pub use nonrigid::{
@@ -100,6 +104,8 @@ pub enum RegistrationError {
     ModelNotPositiveDefinite,
     #[error("the model has {model} vertices but the template {template}")]
     ModelMismatch { model: usize, template: usize },
+    #[error("guide: {0}")]
+    Guide(String),
 }
 
 /// How the first alignment is found.
@@ -115,6 +121,11 @@ pub enum InitialAlignment {
     },
     /// A given `target_from_template`.
     Given(Similarity),
+    /// The template's `#V` vertices at these positions (scan frame): a deformed start, such as
+    /// [`guided_start`] from the registration of the same CT's skull. The similarity is fitted
+    /// to them (no similarity ICP), the template starts there, and the nonrigid stage skips
+    /// its affine (and part) iterations: the start replaces them.
+    Guided(Vec<DVec3>),
 }
 
 impl InitialAlignment {
@@ -259,19 +270,51 @@ pub fn register(
             target: ls,
         } => landmark_alignment(lt, ls)?,
         InitialAlignment::Given(s) => *s,
+        InitialAlignment::Guided(start) => {
+            if start.len() != template.vertex_count() {
+                return Err(RegistrationError::Guide(format!(
+                    "the start has {} vertices but the template {}",
+                    start.len(),
+                    template.vertex_count()
+                )));
+            }
+            if model.is_some() {
+                return Err(RegistrationError::Guide(
+                    "a guided start replaces the model fit; give one of them".to_owned(),
+                ));
+            }
+            crate::procrustes::fit_similarity(&template.positions, start, None)
+                .map_err(RegistrationError::Procrustes)?
+        }
     };
 
-    recorder.start("similarity");
-    let mut icp_options = options.icp;
-    if icp_options.tangential_weight.is_none() && options.initial != InitialAlignment::Automatic {
-        icp_options.tangential_weight = Some(1.0);
+    let mut similarity = initial;
+    let mut nonrigid_options = options.nonrigid.clone();
+    if let InitialAlignment::Guided(start) = &options.initial {
+        let template_from_target = initial.inverse();
+        surface.set_positions(
+            start
+                .iter()
+                .map(|&p| template_from_target.apply(p))
+                .collect(),
+        );
+        if let Some(nonrigid) = nonrigid_options.as_mut() {
+            nonrigid.affine_iterations = 0;
+        }
+    } else {
+        recorder.start("similarity");
+        let mut icp_options = options.icp;
+        if icp_options.tangential_weight.is_none() && options.initial != InitialAlignment::Automatic
+        {
+            icp_options.tangential_weight = Some(1.0);
+        }
+        let icp = similarity_icp(&surface, &target, initial, &icp_options, &mut |s| {
+            recorder.record(s);
+            on_state(s)
+        })?;
+        stages.push(recorder.finish());
+        similarity = icp.target_from_template;
     }
-    let icp = similarity_icp(&surface, &target, initial, &icp_options, &mut |s| {
-        recorder.record(s);
-        on_state(s)
-    })?;
-    stages.push(recorder.finish());
-    let mut similarity = icp.target_from_template;
 
     let mut model_weights = None;
     if let Some(model) = model {
@@ -293,7 +336,7 @@ pub fn register(
         model_weights = Some(fit.weights);
     }
 
-    if let Some(nonrigid) = &options.nonrigid {
+    if let Some(nonrigid) = &nonrigid_options {
         // The affine and the normal-offset iterations come first and are summarised as
         // stages of their own (the normal offset's clock starts at the last affine iteration).
         let mut affine = StageRecorder::default();
