@@ -436,6 +436,51 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         offset_rms < 1.0,
         "with the normal offset: registered → scan RMS {offset_rms} mm"
     );
+    // The pair's skin guided by its skull's registration: no similarity or affine stage, the
+    // normal offset before the nonrigid one, and the fit ends on the scan.
+    let guided = dir.path().join("guided.ply");
+    let guide_args = |template_skull: &str, extra: &[&str]| -> Vec<String> {
+        [
+            "register",
+            "--template",
+            &s(&d.join("template/skin.ply")),
+            "--target",
+            &s(&d.join("pairs/p001/skin.ply")),
+            "--guide-template",
+            template_skull,
+            "--guide",
+            &s(&with_part),
+        ]
+        .iter()
+        .chain(extra)
+        .map(|a| a.to_string())
+        .collect()
+    };
+    let summary = run_ok(&as_strs(&guide_args(
+        &template_skull,
+        &["--normal-offset", "3", "--out", &s(&guided), "--json"],
+    )));
+    let names: Vec<&str> = (summary["stages"].as_array().unwrap().iter())
+        .map(|stage| stage["stage"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["normal offset", "nonrigid"]);
+    let guided_rms = summary["distances_mm"]["registered_to_target_rms"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        guided_rms < 1.0,
+        "guided: registered → scan RMS {guided_rms} mm"
+    );
+    // Bad input: a guide that is not a registration of its template is one line naming it.
+    fails_in_one_line(
+        &as_strs(&guide_args(
+            &s(&d.join("template/skin.ply")),
+            &["--out", &s(&never)],
+        )),
+        "with_part.ply",
+        &never,
+    );
+
     // Bad input: an empty part mask is one line naming it, and nothing is written.
     let empty = dir.path().join("empty.txt");
     std::fs::write(&empty, "").unwrap();

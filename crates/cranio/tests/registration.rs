@@ -505,6 +505,105 @@ fn phantom_template_registers_to_a_phantom_subject() {
     }
 }
 
+/// The skin guided by its CT's skull ([`registration::guided_start`],
+/// [`registration::InitialAlignment::Guided`]): seed 5's subject 9, whose skin misses the issue's
+/// 1 mm from its landmarks (the preset: 0.194 / 1.237 mm, surface / vertex-to-truth RMS; the
+/// error a slide along the neck and under the chin), registers within both targets from the start
+/// the registration of the CT's own skull gives (0.173 / 0.972 mm; the skull 0.111 / 0.257 mm).
+/// The start alone is 2.84 / 3.03 mm from the truth (the tissue's thickness is what the skin's own
+/// registration adds). Population: the `phantom_registration` bench.
+#[test]
+fn a_skin_guided_by_its_skull_registers_in_correspondence() {
+    use cranio::phantom;
+    let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
+    let (seed, id) = (5, 9);
+    let subject =
+        phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), seed, id);
+    let observation_options = phantom::ObservationOptions {
+        skull_voxel: 3.5,
+        skin_voxel: 4.0,
+        ..Default::default()
+    };
+    let landmark_vertices = phantom::LandmarkVertices::new(&pair);
+    let observations =
+        phantom::observe(&subject, &landmark_vertices, &observation_options, seed, id);
+    let (skull_scan, skin_scan) = (&observations.pair_skull, &observations.pair_skin);
+    let truth_from_scan = skin_scan.scan_from_truth.inverse();
+    let errors = |positions: &[DVec3], truth: &cranio::TriMesh| {
+        let p: Vec<DVec3> = positions
+            .iter()
+            .map(|&p| truth_from_scan.apply(p))
+            .collect();
+        (surface_rms(&p, truth), vertex_rms(&p, &truth.positions))
+    };
+    let skull_options = RegisterOptions {
+        initial: matched_landmarks(&pair.skull_landmarks, &skull_scan.landmarks),
+        nonrigid: Some(registration::NonrigidOptions {
+            part_weights: pair.mandible.as_ref().map(|m| m.skull_weights.clone()),
+            ..Default::default()
+        }),
+        ..fast()
+    };
+    let skull = registration::register(
+        &pair.skull,
+        &skull_scan.mesh,
+        None,
+        None,
+        &skull_options,
+        &mut |_| {},
+    )
+    .unwrap();
+    let start = registration::guided_start(
+        &pair.skull,
+        &skull.mesh.positions,
+        &pair.skin,
+        &Default::default(),
+    )
+    .unwrap();
+    let register_skin = |initial: InitialAlignment, part_weights: Option<Vec<f64>>| {
+        let options = RegisterOptions {
+            initial,
+            nonrigid: Some(registration::NonrigidOptions {
+                part_weights,
+                ..registration::NonrigidOptions::skin()
+            }),
+            ..fast()
+        };
+        let mut stages = Vec::new();
+        let r = registration::register(
+            &pair.skin,
+            &skin_scan.mesh,
+            None,
+            None,
+            &options,
+            &mut |s| stages.push(s.stage),
+        )
+        .unwrap();
+        (errors(&r.mesh.positions, &subject.skin), stages)
+    };
+    let ((surface, correspondence), stages) =
+        register_skin(InitialAlignment::Guided(start.clone()), None);
+    let ((plain_surface, plain_correspondence), _) = register_skin(
+        matched_landmarks(&pair.skin_landmarks, &skin_scan.landmarks),
+        pair.skin_mandible_weights(),
+    );
+    let (start_surface, start_correspondence) = errors(&start, &subject.skin);
+    let (skull_surface, skull_correspondence) = errors(&skull.mesh.positions, &subject.skull);
+    eprintln!(
+        "guided skin: {surface:.3} / {correspondence:.3} mm (from landmarks {plain_surface:.3} / \
+         {plain_correspondence:.3} mm; the start {start_surface:.3} / {start_correspondence:.3} \
+         mm; the CT skull {skull_surface:.3} / {skull_correspondence:.3} mm)"
+    );
+    // The guided start skips the similarity ICP and the affine iterations.
+    assert!(stages
+        .iter()
+        .all(|s| !matches!(s, Stage::Similarity | Stage::Affine)));
+    assert!(stages.contains(&Stage::NormalOffset));
+    assert!(surface <= 0.3 && correspondence <= 1.0);
+    assert!(correspondence < 0.9 * plain_correspondence);
+    assert!(start_correspondence > 1.5 * correspondence);
+}
+
 /// §4.3: the phantom head template fitted (similarity, then nonrigid with
 /// [`registration::NonrigidOptions::offset_fit`]) to the sphere-mesh FSTT offset of phantom
 /// subjects' skulls with their true radii. Left out of the correspondences: what the offset

@@ -1,7 +1,8 @@
 //! `cranio register --template T --target S --out R [--landmarks L --template-landmarks TL]
 //! [--exclude M] [--model MODEL] [--similarity-only | --no-affine] [--reach MM] [--part P]
-//! [--first-step-iterations N]`: fits the template to a scan (§3, §4.3) and writes R (template
-//! topology, the scan's frame) and `R.transform.json` (target_from_template, DESIGN.md).
+//! [--first-step-iterations N] [--normal-offset N] [--guide G --guide-template GT]`: fits the
+//! template to a scan (§3, §4.3) and writes R (template topology, the scan's frame) and
+//! `R.transform.json` (target_from_template, DESIGN.md).
 
 use crate::report;
 use anyhow::{bail, Context, Result};
@@ -67,6 +68,23 @@ pub struct RegisterArgs {
     /// Perry-Smith's registered → scan RMS unchanged, 0.455 / 0.459 mm; 0.2 s).
     #[arg(long, value_name = "N", conflicts_with = "similarity_only")]
     pub normal_offset: Option<usize>,
+    /// The registration of the same CT's skull (template topology, the scan's frame: `cranio
+    /// register --template GT` output) that places a head template: the template starts where
+    /// the smooth extension of that skull's deformation takes it, with the subject's
+    /// proportions, jaw and skull shape in correspondence, and the similarity ICP and the affine
+    /// iterations are skipped (phantom skins with `--reach 10 --first-step-iterations 10
+    /// --normal-offset 5`: vertex correspondence 0.820 → 0.682 and 1.128 → 0.951 mm RMS over two
+    /// populations). The template and GT must share their frame (a template pair).
+    #[arg(
+        long,
+        value_name = "G",
+        requires = "guide_template",
+        conflicts_with_all = ["landmarks", "model", "part", "no_affine"]
+    )]
+    pub guide: Option<PathBuf>,
+    /// The template of --guide (the skull of the template pair).
+    #[arg(long, value_name = "GT", requires = "guide")]
+    pub guide_template: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -154,7 +172,30 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
                 target: target_points,
             }
         }
-        _ => InitialAlignment::Automatic,
+        _ => match (&args.guide, &args.guide_template) {
+            (Some(guide_path), Some(guide_template_path)) => {
+                let guide_template = cranio::io::read_mesh(guide_template_path)?;
+                let guide = cranio::io::read_mesh(guide_path)?;
+                if guide.vertex_count() != guide_template.vertex_count() {
+                    bail!(
+                        "{}: {} vertices, but its template {} has {}: not a registration of it",
+                        guide_path.display(),
+                        guide.vertex_count(),
+                        guide_template_path.display(),
+                        guide_template.vertex_count()
+                    );
+                }
+                let start = registration::guided_start(
+                    &guide_template,
+                    &guide.positions,
+                    &template,
+                    &Default::default(),
+                )
+                .with_context(|| format!("{}: no guided start", guide_path.display()))?;
+                InitialAlignment::Guided(start)
+            }
+            _ => InitialAlignment::Automatic,
+        },
     };
     let options = RegisterOptions {
         initial,
