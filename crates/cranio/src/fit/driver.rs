@@ -266,17 +266,8 @@ fn fit_blocks(
             landmark_alignment(template, target).map_err(|e| FitError::Alignment(e.to_string()))?
         }
         InitialAlignment::Given(s) => *s,
-        // The pose of a deformed start (the fit's own shape comes from the model).
-        InitialAlignment::Guided(start) => {
-            if start.len() != surface.mesh.vertex_count() {
-                return Err(FitError::Alignment(format!(
-                    "the guided start has {} vertices but the model part {}",
-                    start.len(),
-                    surface.mesh.vertex_count()
-                )));
-            }
-            crate::procrustes::fit_similarity(&surface.mesh.positions, start, None)
-                .map_err(|e| FitError::Alignment(e.to_string()))?
+        InitialAlignment::Guided(_) => {
+            unreachable!("fit_stages turns a guided start into its similarity")
         }
     };
     let mut correspondence_options = options.correspondences;
@@ -501,6 +492,29 @@ fn fit_stages(
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<StagesResult, FitError> {
     check_scan(scan)?;
+    // A deformed start gives the fit its pose only (the shape comes from the model): the
+    // similarity of the part's mean shape to it, for the coarse stage's subset too.
+    let guided;
+    let options = match &options.initial {
+        InitialAlignment::Guided(start) => {
+            if start.len() != part.vertex_count {
+                return Err(FitError::Alignment(format!(
+                    "the guided start has {} vertices but the model part {}",
+                    start.len(),
+                    part.vertex_count
+                )));
+            }
+            let mean = to_points(&model.mean(part.rows()));
+            let pose = crate::procrustes::fit_similarity(&mean, start, None)
+                .map_err(|e| FitError::Alignment(e.to_string()))?;
+            guided = FitOptions {
+                initial: InitialAlignment::Given(pose),
+                ..options.clone()
+            };
+            &guided
+        }
+        _ => options,
+    };
     let coarse = options
         .coarse
         .filter(|c| c.vertices > 0 && part.vertex_count >= c.min_part_vertices.max(2 * c.vertices));

@@ -225,6 +225,43 @@ fn skin_scan_at_random_pose_estimates_the_skull() {
     );
 }
 
+/// A guided start ([`InitialAlignment::Guided`]: a deformed template in the scan's frame) gives
+/// the fit its pose only: the model's mean skin placed by a pose fits the scan as the same
+/// pose given directly does, and a start of the wrong length is an error naming the counts.
+#[test]
+fn a_guided_start_fits_as_its_pose() {
+    let (model, skin, _) = fixture(35);
+    let (_, scan, pose) = skin_instance_scan(&model, &skin, 36, 1.0);
+    let mlm = &model.multilinear;
+    let mean = points(&mlm.evaluate(&mlm.w_mean_skull, &mlm.w_mean_fstt));
+    let start: Vec<DVec3> = mean[..skin.vertex_count()]
+        .iter()
+        .map(|&p| pose.apply(p))
+        .collect();
+    let fit_from = |initial: InitialAlignment| {
+        let options = FitOptions {
+            initial,
+            ..Default::default()
+        };
+        fit_multilinear(&model, &scan, &options, &mut |_| {})
+    };
+    let given = fit_from(InitialAlignment::Given(pose)).unwrap();
+    let guided = fit_from(InitialAlignment::Guided(start.clone())).unwrap();
+    let worst = (given.model_positions.iter().zip(&guided.model_positions))
+        .map(|(a, b)| a.distance(*b))
+        .fold(0.0, f64::max);
+    // The mean skin is not the model's mean term exactly, so the start's pose differs a
+    // little and the two fits stop a little apart (within the fit's tolerance).
+    assert!(worst < 0.05, "the fits differ by up to {worst} mm");
+    assert!((guided.rms_mm - given.rms_mm).abs() <= 0.01 * given.rms_mm + 1e-6);
+    let short = fit_from(InitialAlignment::Guided(start[1..].to_vec()));
+    assert!(
+        matches!(&short, Err(FitError::Alignment(why)) if why.contains("vertices")),
+        "{:?}",
+        short.err()
+    );
+}
+
 /// (c) For the fixed pairs of an iteration, each step (similarity, w_skull, w_fstt) does not
 /// increase `E` (prior on, skin scan with an offset start and noise).
 #[test]

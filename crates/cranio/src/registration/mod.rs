@@ -124,7 +124,8 @@ pub enum InitialAlignment {
     /// The template's `#V` vertices at these positions (scan frame): a deformed start, such as
     /// [`guided_start`] from the registration of the same CT's skull. The similarity is fitted
     /// to them (no similarity ICP), the template starts there, and the nonrigid stage skips
-    /// its affine (and part) iterations: the start replaces them.
+    /// its affine (and part) iterations: the start replaces them. The model fit of §5.3 takes
+    /// only its pose from it (the similarity of the model's mean to it).
     Guided(Vec<DVec3>),
 }
 
