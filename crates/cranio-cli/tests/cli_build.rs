@@ -185,6 +185,20 @@ fn run_ok(args: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null)
 }
 
+/// The stage names of a `cranio register --json` summary, in order.
+fn stage_names(summary: &serde_json::Value) -> Vec<&str> {
+    (summary["stages"].as_array().unwrap().iter())
+        .map(|stage| stage["stage"].as_str().unwrap())
+        .collect()
+}
+
+/// The registered → scan RMS of a `cranio register --json` summary (mm).
+fn registered_to_scan_rms(summary: &serde_json::Value) -> f64 {
+    summary["distances_mm"]["registered_to_target_rms"]
+        .as_f64()
+        .unwrap()
+}
+
 #[test]
 fn reconstruction_commands_write_their_files_in_the_scan_frame() {
     let dir = tempfile::tempdir().unwrap();
@@ -350,16 +364,9 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &s(&registered),
         "--json",
     ])));
-    let stages: Vec<&str> = summary["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|stage| stage["stage"].as_str().unwrap())
-        .collect();
+    let stages = stage_names(&summary);
     assert_eq!(stages, ["similarity", "model", "affine", "nonrigid"]);
-    let rms = summary["distances_mm"]["registered_to_target_rms"]
-        .as_f64()
-        .unwrap();
+    let rms = registered_to_scan_rms(&summary);
     assert!(rms < 1.0, "registered → scan RMS {rms} mm");
     assert!(registered.exists() && dir.path().join("registered.ply.transform.json").exists());
     // A template none of the model's PCAs fits (another vertex count): one line, no output.
@@ -398,9 +405,7 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &s(&with_part),
         "--json",
     ])));
-    let part_rms = summary["distances_mm"]["registered_to_target_rms"]
-        .as_f64()
-        .unwrap();
+    let part_rms = registered_to_scan_rms(&summary);
     assert!(
         part_rms < 1.0,
         "with the part: registered → scan RMS {part_rms} mm"
@@ -415,9 +420,7 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &s(&with_offset),
         "--json",
     ])));
-    let names: Vec<&str> = (summary["stages"].as_array().unwrap().iter())
-        .map(|stage| stage["stage"].as_str().unwrap())
-        .collect();
+    let names = stage_names(&summary);
     let at = |name: &str| names.iter().position(|n| *n == name);
     assert!(
         at("affine").is_some()
@@ -429,9 +432,7 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         .as_u64()
         .unwrap();
     assert!((1..=3).contains(&offset_iterations), "{offset_iterations}");
-    let offset_rms = summary["distances_mm"]["registered_to_target_rms"]
-        .as_f64()
-        .unwrap();
+    let offset_rms = registered_to_scan_rms(&summary);
     assert!(
         offset_rms < 1.0,
         "with the normal offset: registered → scan RMS {offset_rms} mm"
@@ -460,13 +461,9 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &template_skull,
         &["--normal-offset", "3", "--out", &s(&guided), "--json"],
     )));
-    let names: Vec<&str> = (summary["stages"].as_array().unwrap().iter())
-        .map(|stage| stage["stage"].as_str().unwrap())
-        .collect();
+    let names = stage_names(&summary);
     assert_eq!(names, ["normal offset", "nonrigid"]);
-    let guided_rms = summary["distances_mm"]["registered_to_target_rms"]
-        .as_f64()
-        .unwrap();
+    let guided_rms = registered_to_scan_rms(&summary);
     assert!(
         guided_rms < 1.0,
         "guided: registered → scan RMS {guided_rms} mm"

@@ -25,7 +25,7 @@ mod fixture;
 use cranio::phantom;
 use cranio::registration::{self, NonrigidOptions, RegisterOptions};
 use cranio::{DVec3, TriMesh};
-use fixture::{matched_landmarks, surface_rms, vertex_rms};
+use fixture::{matched_landmarks, phantom_subject, surface_rms, vertex_rms};
 
 /// An observation this far (RMS, mm) from its truth skin does not show the truth.
 const OFF_THE_TRUTH: f64 = 0.5;
@@ -85,11 +85,6 @@ impl Tally {
 fn main() {
     let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
     let landmark_vertices = phantom::LandmarkVertices::new(&pair);
-    let observation_options = phantom::ObservationOptions {
-        skull_voxel: 3.5,
-        skin_voxel: 4.0,
-        ..Default::default()
-    };
     let beneath = cranio::fstt::bone_beneath(&pair.skin, &pair.skull, 25.0);
     let everywhere = vec![true; pair.skull.vertex_count()];
     let skull_part = pair.mandible.as_ref().map(|m| m.skull_weights.clone());
@@ -148,10 +143,7 @@ fn main() {
     for seed in [21u64, 5] {
         let mut tallies: Vec<Tally> = cases.iter().map(|_| Tally::default()).collect();
         for id in 0..10 {
-            let subject =
-                phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), seed, id);
-            let observations =
-                phantom::observe(&subject, &landmark_vertices, &observation_options, seed, id);
+            let (subject, observations) = phantom_subject(&pair, &landmark_vertices, seed, id);
             let skin_scan = &observations.pair_skin;
             let truth_from_skin_scan = skin_scan.scan_from_truth.inverse();
             let observed: Vec<DVec3> = (skin_scan.mesh.positions.iter())

@@ -440,14 +440,8 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom;
     let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
-    let subject = phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), 21, 0);
-    let observation_options = phantom::ObservationOptions {
-        skull_voxel: 3.5,
-        skin_voxel: 4.0,
-        ..Default::default()
-    };
-    let landmark_vertices = phantom::LandmarkVertices::new(&pair);
-    let observations = phantom::observe(&subject, &landmark_vertices, &observation_options, 21, 0);
+    let (subject, observations) =
+        phantom_subject(&pair, &phantom::LandmarkVertices::new(&pair), 21, 0);
     let cases = [
         (
             "skull",
@@ -516,17 +510,8 @@ fn phantom_template_registers_to_a_phantom_subject() {
 fn a_skin_guided_by_its_skull_registers_in_correspondence() {
     use cranio::phantom;
     let pair = phantom::built_in_template(&phantom::TemplateOptions::coarse());
-    let (seed, id) = (5, 9);
-    let subject =
-        phantom::generate_subject(&pair, &phantom::PopulationOptions::default(), seed, id);
-    let observation_options = phantom::ObservationOptions {
-        skull_voxel: 3.5,
-        skin_voxel: 4.0,
-        ..Default::default()
-    };
-    let landmark_vertices = phantom::LandmarkVertices::new(&pair);
-    let observations =
-        phantom::observe(&subject, &landmark_vertices, &observation_options, seed, id);
+    let (subject, observations) =
+        phantom_subject(&pair, &phantom::LandmarkVertices::new(&pair), 5, 9);
     let (skull_scan, skin_scan) = (&observations.pair_skull, &observations.pair_skin);
     let truth_from_scan = skin_scan.scan_from_truth.inverse();
     let errors = |positions: &[DVec3], truth: &cranio::TriMesh| {

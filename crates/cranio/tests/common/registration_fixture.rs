@@ -165,3 +165,22 @@ pub fn matched_landmarks(template: &[Landmark], scan: &[Landmark]) -> InitialAli
         target: s,
     }
 }
+
+/// Subject `id` of population `seed` made from `pair` and its observations at the voxel sizes
+/// the phantom registration tests and bench use (surface skull scan 3.5 mm, CT 4 mm).
+pub fn phantom_subject(
+    pair: &cranio::phantom::TemplatePair,
+    landmark_vertices: &cranio::phantom::LandmarkVertices,
+    seed: u64,
+    id: usize,
+) -> (cranio::phantom::Subject, cranio::phantom::Observations) {
+    use cranio::phantom;
+    let subject = phantom::generate_subject(pair, &phantom::PopulationOptions::default(), seed, id);
+    let options = phantom::ObservationOptions {
+        skull_voxel: 3.5,
+        skin_voxel: 4.0,
+        ..Default::default()
+    };
+    let observations = phantom::observe(&subject, landmark_vertices, &options, seed, id);
+    (subject, observations)
+}
