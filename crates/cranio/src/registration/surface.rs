@@ -3,7 +3,7 @@
 
 use crate::mesh::topology::boundary_vertices;
 use crate::mesh::TriMesh;
-use crate::spatial::{Bvh, ClosestHit, KdTree};
+use crate::spatial::{par_map_along_morton, Bvh, ClosestHit, KdTree};
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -185,6 +185,10 @@ impl TargetSurface {
     /// gives the same closest point faster when the queries moved little. `None`: unbounded.
     /// With a `cap` (scan units), only points within it are looked for: a query whose closest
     /// point is farther gets `None` (a hint within the cap still finds its closest point).
+    /// The queries run along their Morton curve ([`par_map_along_morton`]; the same answers):
+    /// nonrigid registration of the skull (Bielefeld mean → Yahoo skull, four-wide BVH either
+    /// way; interleaved runs of the two builds), median 3.08 → 2.85 s with the template's
+    /// vertices and the scan's samples in Morton order instead of their mesh order.
     ///
     /// # Panics
     /// If `on_scan` is not as long as `points`.
@@ -197,27 +201,23 @@ impl TargetSurface {
     ) -> Vec<Option<TargetHit>> {
         assert_eq!(points.len(), on_scan.len(), "one hint per query");
         let cap = cap.unwrap_or(f64::INFINITY);
-        points
-            .par_iter()
-            .zip(on_scan)
-            .with_min_len(256)
-            .map(|(&p, hint)| {
-                let (bound, is_capped) = capped_bound(hint.map(|q| search_bound(p, q)), cap);
-                // A miss within a hint's bound (rounding) falls back to the capped query.
-                if let Some(bvh) = &self.bvh {
-                    bound
-                        .and_then(|r| bvh.closest_point_within(p, r))
-                        .or_else(|| within(cap, is_capped, |r| bvh.closest_point_within(p, r)))
-                        .map(|h| self.mesh_hit(&h))
-                } else {
-                    let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
-                    bound
-                        .and_then(|r| tree.nearest_within(p, r))
-                        .or_else(|| within(cap, is_capped, |r| tree.nearest_within(p, r)))
-                        .map(|(i, _)| self.cloud_hit(i))
-                }
-            })
-            .collect()
+        par_map_along_morton(points, |i| {
+            let (p, hint) = (points[i], on_scan[i]);
+            let (bound, is_capped) = capped_bound(hint.map(|q| search_bound(p, q)), cap);
+            // A miss within a hint's bound (rounding) falls back to the capped query.
+            if let Some(bvh) = &self.bvh {
+                bound
+                    .and_then(|r| bvh.closest_point_within(p, r))
+                    .or_else(|| within(cap, is_capped, |r| bvh.closest_point_within(p, r)))
+                    .map(|h| self.mesh_hit(&h))
+            } else {
+                let tree = self.kdtree.as_ref().expect("a point cloud has a kd-tree");
+                bound
+                    .and_then(|r| tree.nearest_within(p, r))
+                    .or_else(|| within(cap, is_capped, |r| tree.nearest_within(p, r)))
+                    .map(|(i, _)| self.cloud_hit(i))
+            }
+        })
     }
 
     fn mesh_hit(&self, h: &ClosestHit) -> TargetHit {
@@ -278,7 +278,8 @@ impl TemplateSurface {
     /// closest point as an unbounded search, faster when the template moved little since.
     /// `None` hints and misses fall back to the unbounded query — or, with a `cap` (template
     /// frame), to the query within the cap: a point whose closest template point is farther gets
-    /// `None`.
+    /// `None`. The queries run along their Morton curve, as in
+    /// [`TargetSurface::closest_points_near`].
     ///
     /// # Panics
     /// If `hints` is not as long as `points`.
@@ -292,24 +293,20 @@ impl TemplateSurface {
         assert_eq!(points.len(), hints.len(), "one hint per query");
         let x = &self.mesh.positions;
         let cap = cap.unwrap_or(f64::INFINITY);
-        points
-            .par_iter()
-            .zip(hints)
-            .with_min_len(256)
-            .map(|(&p, hint)| {
-                let hint_bound = hint.and_then(|(triangle, b)| {
-                    let f = self.mesh.faces.get(triangle as usize)?;
-                    Some(search_bound(
-                        p,
-                        (0..3).map(|k| b[k] * x[f[k] as usize]).sum(),
-                    ))
-                });
-                let (bound, is_capped) = capped_bound(hint_bound, cap);
-                bound
-                    .and_then(|r| self.bvh.closest_point_within(p, r))
-                    .or_else(|| within(cap, is_capped, |r| self.bvh.closest_point_within(p, r)))
-            })
-            .collect()
+        par_map_along_morton(points, |i| {
+            let (p, hint) = (points[i], hints[i]);
+            let hint_bound = hint.and_then(|(triangle, b)| {
+                let f = self.mesh.faces.get(triangle as usize)?;
+                Some(search_bound(
+                    p,
+                    (0..3).map(|k| b[k] * x[f[k] as usize]).sum(),
+                ))
+            });
+            let (bound, is_capped) = capped_bound(hint_bound, cap);
+            bound
+                .and_then(|r| self.bvh.closest_point_within(p, r))
+                .or_else(|| within(cap, is_capped, |r| self.bvh.closest_point_within(p, r)))
+        })
     }
 
     /// Moves the vertices to `positions` (`#V`, same faces) and updates the normals and the BVH

@@ -1,9 +1,14 @@
 //! Bounding-volume hierarchy over a mesh's triangles for exact closest-point queries.
 //!
-//! [`Bvh::new`] builds a binned-SAH hierarchy ([`super::bvh_build`]) of two-wide nodes, each one
-//! 64-byte cache line holding both children's boxes in f32 (rounded outwards and padded, so a box
-//! distance never exceeds the true one) and the children's references. The triangles' corners are
-//! copied in leaf order (f64) so that a leaf is one contiguous read.
+//! [`Bvh::new`] builds a binned-SAH binary hierarchy ([`super::bvh_build`]) and collapses it
+//! into four-wide nodes (each node takes its children's children), each two 64-byte cache lines
+//! holding the four children's boxes in f32 (rounded outwards and padded, so a box distance never
+//! exceeds the true one) and their references; a query tests the four boxes in one pass. The
+//! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read.
+//! Four-wide instead of the binary tree: `closest_point` bench (138k-triangle skull, 100k
+//! queries within 5 mm, 1 thread) 149 → 140 ms, and the nonrigid registration of the skull
+//! (Bielefeld mean → Yahoo skull, where ~1.8M queries are most of the work; interleaved runs
+//! of the two builds) median 3.51 → 3.08 s.
 //!
 //! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
 //! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
@@ -11,8 +16,9 @@
 //! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build.
 //!
 //! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
-//! [`Bvh::closest_points`]) descend nearest child first, keep the farther child on a stack with its
-//! box distance, and prune every box farther than the best triangle so far. The answer is exact
+//! [`Bvh::closest_points`]) visit a node's children nearest first: the leaves are tested at once,
+//! the nearest inner child is descended into and the farther ones wait on a stack with their box
+//! distances; every box farther than the best triangle so far is pruned. The answer is exact
 //! and independent of the tree: the minimum of `(distance², triangle index)` over all triangles,
 //! i.e. among equally close triangles the lowest index wins. Batches are sorted along a Morton
 //! curve and each query is seeded with the previous query's triangle, which only tightens the
@@ -27,38 +33,49 @@ use rayon::prelude::*;
 
 /// Marks a child reference as a leaf (`start | LEAF_BIT`, count in `counts`).
 pub(super) const LEAF_BIT: u32 = 1 << 31;
-/// Traversal stack depth (the builder bounds the tree depth below this).
-pub(super) const STACK_SIZE: usize = 72;
+/// Most levels of the builder's binary tree (the builder bounds its depth below this).
+pub(super) const MAX_DEPTH: usize = 72;
+/// Traversal stack depth of the four-wide tree: at most three pushes per level, and a level
+/// per two binary levels.
+const STACK_SIZE: usize = 3 * (MAX_DEPTH / 2 + 1);
 /// Queries per parallel task of a batch (consecutive along the Morton curve).
 const BATCH_CHUNK: usize = 256;
 
-/// A two-wide node: both children's boxes (structure-of-arrays, f32) and references.
+/// A node of `W` children: their boxes (structure-of-arrays, f32) and references. The builder
+/// makes a binary tree ([`BinaryNode`]), which [`super::bvh_build::widen`] collapses into the
+/// four-wide tree the queries traverse ([`WideNode`]: two cache lines, the four box distances
+/// in one vector pass).
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
-pub(super) struct Node {
-    min_x: [f32; 2],
-    min_y: [f32; 2],
-    min_z: [f32; 2],
-    max_x: [f32; 2],
-    max_y: [f32; 2],
-    max_z: [f32; 2],
+pub(super) struct Node<const W: usize> {
+    pub(super) min_x: [f32; W],
+    pub(super) min_y: [f32; W],
+    pub(super) min_z: [f32; W],
+    pub(super) max_x: [f32; W],
+    pub(super) max_y: [f32; W],
+    pub(super) max_z: [f32; W],
     /// Inner node index, or `leaf start | LEAF_BIT`.
-    children: [u32; 2],
+    pub(super) children: [u32; W],
     /// Leaf triangle count (0 for inner nodes and for an empty leaf).
-    counts: [u32; 2],
+    pub(super) counts: [u32; W],
 }
 
-impl Node {
-    /// Two empty leaves (boxes at infinity).
-    pub(super) const EMPTY: Node = Node {
-        min_x: [f32::INFINITY; 2],
-        min_y: [f32::INFINITY; 2],
-        min_z: [f32::INFINITY; 2],
-        max_x: [f32::NEG_INFINITY; 2],
-        max_y: [f32::NEG_INFINITY; 2],
-        max_z: [f32::NEG_INFINITY; 2],
-        children: [LEAF_BIT; 2],
-        counts: [0; 2],
+/// The builder's two-wide node.
+pub(super) type BinaryNode = Node<2>;
+/// The queried four-wide node.
+pub(super) type WideNode = Node<4>;
+
+impl<const W: usize> Node<W> {
+    /// Empty leaves only (boxes at infinity).
+    pub(super) const EMPTY: Self = Node {
+        min_x: [f32::INFINITY; W],
+        min_y: [f32::INFINITY; W],
+        min_z: [f32::INFINITY; W],
+        max_x: [f32::NEG_INFINITY; W],
+        max_y: [f32::NEG_INFINITY; W],
+        max_z: [f32::NEG_INFINITY; W],
+        children: [LEAF_BIT; W],
+        counts: [0; W],
     };
 
     /// Stores child `slot`: reference `(child, count)` and its f64 box, rounded outwards to f32
@@ -72,8 +89,25 @@ impl Node {
         [self.max_x[slot], self.max_y[slot], self.max_z[slot]] = hi;
     }
 
+    /// Copies child `from` of `other` (box and reference) into slot `slot`.
+    pub(super) fn copy_child<const V: usize>(&mut self, slot: usize, other: &Node<V>, from: usize) {
+        self.children[slot] = other.children[from];
+        self.counts[slot] = other.counts[from];
+        self.min_x[slot] = other.min_x[from];
+        self.min_y[slot] = other.min_y[from];
+        self.min_z[slot] = other.min_z[from];
+        self.max_x[slot] = other.max_x[from];
+        self.max_y[slot] = other.max_y[from];
+        self.max_z[slot] = other.max_z[from];
+    }
+
+    /// Whether child `slot` is an inner node.
+    pub(super) fn is_inner(&self, slot: usize) -> bool {
+        self.children[slot] & LEAF_BIT == 0
+    }
+
     /// The node of a subtree built with its root at 0, moved to start at index `base`.
-    pub(super) fn relocated(mut self, base: u32) -> Node {
+    pub(super) fn relocated(mut self, base: u32) -> Self {
         for child in &mut self.children {
             if *child & LEAF_BIT == 0 {
                 *child += base;
@@ -82,10 +116,11 @@ impl Node {
         self
     }
 
-    /// Squared distances from `q` to both children's boxes (a lower bound of the true ones).
+    /// Squared distances from `q` to all children's boxes (a lower bound of the true ones;
+    /// infinite for an empty slot).
     #[inline(always)]
-    fn child_distances(&self, q: Vec3) -> [f32; 2] {
-        let mut d = [0.0f32; 2];
+    fn child_distances(&self, q: Vec3) -> [f32; W] {
+        let mut d = [0.0f32; W];
         for (s, d) in d.iter_mut().enumerate() {
             let dx = (self.min_x[s] - q.x).max(q.x - self.max_x[s]).max(0.0);
             let dy = (self.min_y[s] - q.y).max(q.y - self.max_y[s]).max(0.0);
@@ -163,7 +198,7 @@ struct Best {
 /// Bounding-volume hierarchy over the `#F` triangles of a [`TriMesh`] for closest-point queries.
 #[derive(Clone, Debug)]
 pub struct Bvh {
-    nodes: Vec<Node>,
+    nodes: Vec<WideNode>,
     triangles: Vec<LeafTriangle>,
     /// `#F` of the mesh it was built from (faces with non-finite corners included).
     face_count: usize,
@@ -187,10 +222,10 @@ pub const REFIT_MAX_COST_RATIO: f64 = 1.5;
 
 /// Sum of the half surface areas of all non-empty child boxes: proportional to the expected
 /// number of boxes a query near the surface visits (the SAH cost without the triangle term).
-fn box_cost(nodes: &[Node]) -> f64 {
+fn box_cost(nodes: &[WideNode]) -> f64 {
     let mut cost = 0.0;
     for n in nodes {
-        for s in 0..2 {
+        for s in 0..4 {
             let e = [
                 n.max_x[s] - n.min_x[s],
                 n.max_y[s] - n.min_y[s],
@@ -246,9 +281,10 @@ impl Bvh {
             .iter()
             .map(|&k| leaf_triangle(mesh, kept[k as usize]))
             .collect();
+        let nodes = bvh_build::widen(&built.nodes);
         Bvh {
-            built_cost: box_cost(&built.nodes),
-            nodes: built.nodes,
+            built_cost: box_cost(&nodes),
+            nodes,
             triangles,
             face_count: mesh.faces.len(),
         }
@@ -309,7 +345,7 @@ impl Bvh {
         for i in (0..self.nodes.len()).rev() {
             let mut node = self.nodes[i];
             let mut total = Aabb::EMPTY;
-            for slot in 0..2 {
+            for slot in 0..4 {
                 let (child, count) = (node.children[slot], node.counts[slot]);
                 let b = if child & LEAF_BIT != 0 {
                     let start = (child & !LEAF_BIT) as usize;
@@ -437,11 +473,24 @@ impl Bvh {
         loop {
             let n = &self.nodes[node as usize];
             let d = n.child_distances(q);
-            let near = usize::from(d[1] < d[0]);
+            // The children nearest first (an insertion sort of four; empty slots are infinitely
+            // far and come last).
+            let mut order = [0usize, 1, 2, 3];
+            for i in 1..4 {
+                let mut j = i;
+                while j > 0 && d[order[j]] < d[order[j - 1]] {
+                    order.swap(j, j - 1);
+                    j -= 1;
+                }
+            }
+            // Leaves are tested at once (tightening the bound); the nearest inner child is
+            // descended into, the farther ones are pushed farthest first.
             let mut next = None;
-            for s in [near, 1 - near] {
+            let mut later = [0usize; 3];
+            let mut later_count = 0;
+            for &s in &order {
                 if d[s] > prune_bound(bound) {
-                    continue;
+                    break;
                 }
                 let child = n.children[s];
                 if child & LEAF_BIT != 0 {
@@ -452,9 +501,13 @@ impl Bvh {
                 } else if next.is_none() {
                     next = Some(child);
                 } else {
-                    stack[top] = (child, d[s]);
-                    top += 1;
+                    later[later_count] = s;
+                    later_count += 1;
                 }
+            }
+            for &s in later[..later_count].iter().rev() {
+                stack[top] = (n.children[s], d[s]);
+                top += 1;
             }
             if let Some(child) = next {
                 node = child;
@@ -512,7 +565,7 @@ mod tests {
         for i in (0..bvh.nodes.len()).rev() {
             let n = &bvh.nodes[i];
             let mut whole = (u32::MAX, 0u32);
-            for s in 0..2 {
+            for s in 0..4 {
                 let (start, end) = if n.children[s] & LEAF_BIT != 0 {
                     let start = n.children[s] & !LEAF_BIT;
                     (start, start + n.counts[s])
@@ -534,20 +587,34 @@ mod tests {
             }
             ranges[i] = whole;
         }
+        // Every triangle is in exactly one leaf.
+        let mut seen = vec![0u32; bvh.triangles.len()];
+        for n in &bvh.nodes {
+            for s in 0..4 {
+                if n.children[s] & LEAF_BIT != 0 {
+                    let start = (n.children[s] & !LEAF_BIT) as usize;
+                    for count in &mut seen[start..start + n.counts[s] as usize] {
+                        *count += 1;
+                    }
+                }
+            }
+        }
+        assert!(seen.iter().all(|&c| c == 1));
     }
 
-    fn node_bits(bvh: &Bvh) -> Vec<[u32; 16]> {
+    fn node_bits(bvh: &Bvh) -> Vec<[u32; 32]> {
         bvh.nodes
             .iter()
             .map(|n| {
-                let mut bits = [0u32; 16];
+                let mut bits = [0u32; 32];
                 let boxes = [n.min_x, n.min_y, n.min_z, n.max_x, n.max_y, n.max_z];
                 for (k, b) in boxes.iter().enumerate() {
-                    bits[2 * k] = b[0].to_bits();
-                    bits[2 * k + 1] = b[1].to_bits();
+                    for s in 0..4 {
+                        bits[4 * k + s] = b[s].to_bits();
+                    }
                 }
-                bits[12..14].copy_from_slice(&n.children);
-                bits[14..16].copy_from_slice(&n.counts);
+                bits[24..28].copy_from_slice(&n.children);
+                bits[28..32].copy_from_slice(&n.counts);
                 bits
             })
             .collect()

@@ -1,5 +1,6 @@
 //! Construction of the [`Bvh`](super::Bvh): binned surface-area heuristic (SAH) on triangle
-//! centroids, flattened depth-first into two-wide nodes that hold both children's boxes.
+//! centroids, flattened depth-first into two-wide nodes that hold both children's boxes, then
+//! collapsed into the four-wide nodes the queries traverse ([`widen`]).
 //!
 //! Every split tries all three axes with [`BINS`] bins ([`SMALL_BINS`] for ranges of at most
 //! `2 · BINS` triangles, where sweeping empty bins cost more than the binning: 12 % of the build
@@ -9,7 +10,7 @@
 //! falls back to the median of the widest centroid axis, which bounds the depth (and so the query
 //! stack) by `SAH_DEPTH + 32`.
 
-use super::bvh::{Node, LEAF_BIT, STACK_SIZE};
+use super::bvh::{BinaryNode as Node, WideNode, LEAF_BIT, MAX_DEPTH};
 use crate::mesh::Aabb;
 use glam::DVec3;
 
@@ -26,7 +27,7 @@ const PARALLEL_MIN: usize = 4096;
 /// Cost of visiting a node relative to testing one triangle.
 const TRAVERSAL_COST: f64 = 1.0;
 
-const _: () = assert!(SAH_DEPTH + 33 <= STACK_SIZE);
+const _: () = assert!(SAH_DEPTH + 33 <= MAX_DEPTH);
 
 /// One triangle's bounds, centroid and index during the build (the builder partitions the
 /// items themselves, so its passes read memory in order).
@@ -323,4 +324,45 @@ fn partition_in_place(items: &mut [Item], is_left: impl Fn(&Item) -> bool) -> us
         }
     }
     mid
+}
+
+/// The four-wide tree of a binary one (root at 0, children after their parents): each node
+/// takes its binary node's children, an inner child replaced by its own two children, so a
+/// wide level spans two binary levels; empty leaves are dropped. The boxes are copied, so a
+/// refit (which recomputes them from the triangles) reproduces them bit for bit.
+pub(super) fn widen(binary: &[Node]) -> Vec<WideNode> {
+    let mut wide = Vec::with_capacity(binary.len() / 2 + 1);
+    wide.push(WideNode::EMPTY);
+    widen_into(binary, 0, 0, &mut wide);
+    wide
+}
+
+fn widen_into(binary: &[Node], from: usize, to: usize, wide: &mut Vec<WideNode>) {
+    let node = &binary[from];
+    let mut built = WideNode::EMPTY;
+    let mut slots = 0;
+    let mut take = |source: &Node, s: usize| {
+        if source.is_inner(s) || source.counts[s] > 0 {
+            built.copy_child(slots, source, s);
+            slots += 1;
+        }
+    };
+    for s in 0..2 {
+        if node.is_inner(s) {
+            let inner = &binary[node.children[s] as usize];
+            take(inner, 0);
+            take(inner, 1);
+        } else {
+            take(node, s);
+        }
+    }
+    for slot in 0..4 {
+        if built.is_inner(slot) {
+            let child = wide.len();
+            wide.push(WideNode::EMPTY);
+            widen_into(binary, built.children[slot] as usize, child, wide);
+            built.children[slot] = child as u32;
+        }
+    }
+    wide[to] = built;
 }

@@ -22,4 +22,5 @@ mod triangle;
 
 pub use bvh::{Bvh, ClosestHit, Refit, REFIT_MAX_COST_RATIO};
 pub use kdtree::KdTree;
+pub use morton::par_map_along_morton;
 pub use triangle::{closest_point_on_segment, closest_point_on_triangle};

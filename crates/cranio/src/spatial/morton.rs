@@ -3,6 +3,33 @@
 
 use crate::mesh::Aabb;
 use glam::DVec3;
+use rayon::prelude::*;
+
+/// Queries per parallel task of [`par_map_along_morton`].
+const CHUNK: usize = 256;
+
+/// `query(i)` for every index `i` of `points`, evaluated in parallel along their Morton curve
+/// (each task a run of consecutive queries, which touch the same tree nodes and triangles:
+/// queries in a mesh's vertex order jump about and miss the caches), returned in index order.
+/// The results are those of any other evaluation order.
+pub fn par_map_along_morton<T: Send>(
+    points: &[DVec3],
+    query: impl Fn(usize) -> T + Sync + Send,
+) -> Vec<T> {
+    let order = morton_order(points);
+    let chunks: Vec<Vec<(u32, T)>> = order
+        .par_chunks(CHUNK)
+        .map(|chunk| chunk.iter().map(|&i| (i, query(i as usize))).collect())
+        .collect();
+    let mut results: Vec<Option<T>> = (0..points.len()).map(|_| None).collect();
+    for (i, result) in chunks.into_iter().flatten() {
+        results[i as usize] = Some(result);
+    }
+    results
+        .into_iter()
+        .map(|r| r.expect("the Morton order visits every index once"))
+        .collect()
+}
 
 /// Indices `0..#P` of `points` sorted by their 63-bit Morton code in the points' bounding box
 /// (ties, including non-finite points, by index).
@@ -62,5 +89,18 @@ mod tests {
         order.sort_unstable();
         assert_eq!(order, (0..64).collect::<Vec<u32>>());
         assert!(morton_order(&[]).is_empty());
+    }
+
+    #[test]
+    fn map_along_the_curve_returns_results_in_index_order() {
+        let mut rng = crate::rng::Rng::new(3);
+        let mut points: Vec<DVec3> = (0..2000).map(|_| 50.0 * rng.normal_vec3()).collect();
+        points[7] = DVec3::new(f64::NAN, 0.0, 0.0);
+        let mapped = par_map_along_morton(&points, |i| (i, points[i].x.to_bits()));
+        let expected: Vec<(usize, u64)> = (0..points.len())
+            .map(|i| (i, points[i].x.to_bits()))
+            .collect();
+        assert_eq!(mapped, expected);
+        assert!(par_map_along_morton(&[], |i| i).is_empty());
     }
 }
