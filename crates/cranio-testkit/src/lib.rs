@@ -40,6 +40,20 @@ pub struct Timing {
     pub runs: usize,
 }
 
+impl Timing {
+    /// The statistics of `times` (seconds; at least one).
+    fn of(mut times: Vec<f64>) -> Self {
+        times.sort_by(f64::total_cmp);
+        let runs = times.len();
+        Timing {
+            median: times[runs / 2],
+            min: times[0],
+            max: times[runs - 1],
+            runs,
+        }
+    }
+}
+
 impl std::fmt::Display for Timing {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
@@ -58,20 +72,39 @@ impl std::fmt::Display for Timing {
 pub fn median_seconds<T>(runs: usize, mut f: impl FnMut() -> T) -> Timing {
     assert!(runs > 0, "median_seconds needs at least one run");
     std::hint::black_box(f());
-    let mut times: Vec<f64> = (0..runs)
+    let times: Vec<f64> = (0..runs)
         .map(|_| {
             let start = Instant::now();
             std::hint::black_box(f());
             start.elapsed().as_secs_f64()
         })
         .collect();
-    times.sort_by(f64::total_cmp);
-    Timing {
-        median: times[runs / 2],
-        min: times[0],
-        max: times[runs - 1],
-        runs,
+    Timing::of(times)
+}
+
+/// [`median_seconds`] of `variants` variants measured in turns (`run(k)` runs variant `k`):
+/// after one untimed warm-up run of each, `runs` rounds each run every variant once, so that a
+/// noisy machine's slow and fast phases fall on all of them alike (the ratios between them are
+/// then fair). Returns one [`Timing`] per variant, in order.
+pub fn interleaved_median_seconds(
+    runs: usize,
+    variants: usize,
+    mut run: impl FnMut(usize),
+) -> Vec<Timing> {
+    assert!(
+        runs > 0,
+        "interleaved_median_seconds needs at least one run"
+    );
+    (0..variants).for_each(&mut run);
+    let mut times = vec![Vec::with_capacity(runs); variants];
+    for _ in 0..runs {
+        for (k, times) in times.iter_mut().enumerate() {
+            let start = Instant::now();
+            run(k);
+            times.push(start.elapsed().as_secs_f64());
+        }
     }
+    times.into_iter().map(Timing::of).collect()
 }
 
 /// `1.23 ms`, `4.56 s`, …

@@ -18,12 +18,15 @@ use cranio::registration::correspondence::{
 use cranio::registration::surface::strided_indices;
 use cranio::registration::{
     nonrigid_deform, register, surface_distances, InitialAlignment, NonrigidOptions,
-    NonrigidSolver, RegisterOptions, TargetSurface, TemplateSurface,
+    NonrigidResult, NonrigidSolver, RegisterOptions, TargetSurface, TemplateSurface,
 };
 use cranio::solve::Parallelism;
 use cranio::spatial::Bvh;
 use cranio::{DVec3, TriMesh};
-use cranio_testkit::{median_seconds, shared_data};
+use cranio_testkit::{interleaved_median_seconds, median_seconds, shared_data};
+
+/// Rounds of the nonrigid registration and its baselines, in turns.
+const NONRIGID_RUNS: usize = 5;
 
 /// The allocator of the `cranio` binary (`crates/cranio-cli/src/main.rs`), so that the timings
 /// are those of the tool.
@@ -66,25 +69,48 @@ fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions
         let last = last.unwrap();
         (timing, last.factorizations, last.positions)
     };
-    let (timing, factorizations, sequential_positions) = nonrigid(NonrigidOptions::default());
-    let (global_timing, _, global_positions) = nonrigid(NonrigidOptions {
-        parallelism: Parallelism::Global,
-        ..Default::default()
+    // The default and its baselines in turns (the machine's speed drifts): the default, faer's
+    // global parallelism, the previous default without the Anderson acceleration, exact
+    // correspondence searches (no caps).
+    let variants = [
+        NonrigidOptions::default(),
+        NonrigidOptions {
+            parallelism: Parallelism::Global,
+            ..Default::default()
+        },
+        NonrigidOptions {
+            acceleration: false,
+            ..Default::default()
+        },
+        NonrigidOptions {
+            search_cap: None,
+            ..Default::default()
+        },
+    ];
+    let mut results: Vec<Option<NonrigidResult>> = variants.iter().map(|_| None).collect();
+    let timings = interleaved_median_seconds(NONRIGID_RUNS, variants.len(), |k| {
+        let result = nonrigid_deform(
+            &surface,
+            &target_surface,
+            &pose,
+            &[],
+            &variants[k],
+            &mut |_| {},
+        );
+        results[k] = Some(result.unwrap());
     });
+    let mut results = results.into_iter().map(|r| r.expect("every variant ran"));
+    let mut next = || results.next().expect("four variants");
+    let (sequential, global, plain, exact) = (next(), next(), next(), next());
+    let (timing, global_timing, plain_timing, exact_timing) =
+        (timings[0], timings[1], timings[2], timings[3]);
+    let factorizations = sequential.factorizations;
+    let sequential_positions = sequential.positions;
     assert!(
-        global_positions == sequential_positions,
+        global.positions == sequential_positions,
         "the result depends on the parallelism"
     );
-    // Baseline: the previous default, without the Anderson acceleration.
-    let (plain_timing, _, plain_positions) = nonrigid(NonrigidOptions {
-        acceleration: false,
-        ..Default::default()
-    });
-    // Baseline: exact correspondence searches (no caps).
-    let (exact_timing, _, exact_positions) = nonrigid(NonrigidOptions {
-        search_cap: None,
-        ..Default::default()
-    });
+    let (plain_positions, exact_positions) = (plain.positions, exact.positions);
     let distances_of = |positions: Vec<DVec3>| {
         let mut deformed = surface.clone();
         deformed.set_positions(positions);
