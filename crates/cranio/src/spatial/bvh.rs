@@ -6,9 +6,10 @@
 //! exceeds the true one) and their references; a query tests the four boxes in one pass. The
 //! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read.
 //! Four-wide instead of the binary tree: `closest_point` bench (138k-triangle skull, 100k
-//! queries within 5 mm, 1 thread) 149 → 140 ms, and the nonrigid registration of the skull
-//! (Bielefeld mean → Yahoo skull, where ~1.8M queries are most of the work; interleaved runs
-//! of the two builds) median 3.51 → 3.08 s.
+//! queries within 5 mm, 1 thread) 149 → 140 ms in two runs of the two builds, in which parry3d
+//! took 2.10× and 2.28× our time; the nonrigid registration of the skull (Bielefeld mean →
+//! Yahoo skull, where ~1.8M queries are most of the work; interleaved runs of the two builds)
+//! median 3.51 → 3.08 s.
 //!
 //! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
 //! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
