@@ -11,7 +11,7 @@
 //! same pairs, found faster).
 
 use super::surface::{
-    strided_indices, TargetSurface, TemplateSurface, TrianglePoint, DEFAULT_MAX_SAMPLES,
+    strided_indices, ScanHint, TargetSurface, TemplateSurface, TrianglePoint, DEFAULT_MAX_SAMPLES,
 };
 use crate::procrustes::Similarity;
 use glam::DVec3;
@@ -304,15 +304,17 @@ fn pruned_direction<P, H>(
 }
 
 /// The closest points of a previous correspondence search, which bound the next one with the
-/// same samples and options ([`find_correspondences_near`]): per template sample its point on
-/// the scan (scan frame), per scan sample its point on the template (triangle, barycentric; read
-/// at the template's positions of the next search). Any point on a surface bounds the distance
-/// to it, so the answers are those of an unbounded search whatever moved in between (the
-/// template, its positions, the similarity); the bound only makes them faster to find when
-/// little did — ICP iterations.
+/// same samples, options and scan ([`find_correspondences_near`]): per template sample its
+/// point on the scan (scan frame) or, for a query a capped search did not reach, the ball
+/// around it that holds no scan point ([`ScanHint`]); per scan sample its point on the template
+/// (triangle, barycentric; read at the template's positions of the next search). Any point on
+/// a surface bounds the distance to it, so the answers are those of an unbounded search
+/// whatever moved in between (the template, its positions, the similarity); the bound only
+/// makes them faster to find when little did — ICP iterations. A ball without scan points
+/// skips the capped searches that could not reach the scan either (the same answers).
 #[derive(Clone, Debug, Default)]
 pub struct CorrespondenceHints {
-    forward: Vec<Option<DVec3>>,
+    forward: Vec<Option<ScanHint>>,
     backward: Vec<Option<TrianglePoint>>,
     /// See [`CorrespondenceHints::capped`].
     cap_factor: Option<f64>,
@@ -360,25 +362,31 @@ pub fn find_correspondences_near(
 }
 
 /// The closest points of `count` queries, and how many of them were beyond `cap`: with `hints`
-/// (updated to the answers) of these queries, by `near` — bounded by them and the cap; with
-/// hints of another sample set (or none yet), which are dropped, or without hints, by the
-/// batched search `full`, which must apply the same cap (unbounded without one).
+/// of these queries, by `near` — bounded by them and the cap; with hints of another sample set
+/// (or none yet), which are dropped, or without hints, by the batched search `full`, which must
+/// apply the same cap (unbounded without one). The hints become `hint_of(query, answer, its
+/// hint before)`.
 fn hinted_search<H: Clone, R>(
     count: usize,
     hints: Option<&mut Vec<Option<H>>>,
     cap: Option<f64>,
     near: impl FnOnce(&[Option<H>]) -> Vec<Option<R>>,
     full: impl FnOnce() -> Vec<Option<R>>,
-    hint_of: impl Fn(&R) -> H,
+    hint_of: impl Fn(usize, Option<&R>, Option<H>) -> Option<H>,
 ) -> (Vec<Option<R>>, usize) {
     let hits = match hints {
         Some(hints) => {
             let hits = if hints.len() == count {
                 near(hints)
             } else {
+                hints.clear();
                 full()
             };
-            *hints = hits.iter().map(|h| h.as_ref().map(&hint_of)).collect();
+            let before = |i: usize| hints.get(i).cloned().flatten();
+            let updated = (hits.iter().enumerate())
+                .map(|(i, h)| hint_of(i, h.as_ref(), before(i)))
+                .collect();
+            *hints = updated;
             hits
         }
         None => full(),
@@ -392,16 +400,16 @@ fn hinted_search<H: Clone, R>(
 }
 
 /// The template → scan pairs of [`find_correspondences`] before the distance pruning. Reads the
-/// template's positions, vertex normals and mask only (not its BVH). `hints`: the closest scan
-/// points (scan frame) of the previous call with the same samples and mask (empty at first),
-/// which bound the searches ([`TargetSurface::closest_points_near`]); updated in place.
+/// template's positions, vertex normals and mask only (not its BVH). `hints`: what the
+/// previous call with the same samples and mask found per query (empty at first), which bounds
+/// the searches ([`TargetSurface::closest_points_near`]); updated in place.
 fn forward_pairs(
     template: &TemplateSurface,
     target: &TargetSurface,
     target_from_template: &Similarity,
     template_samples: &[u32],
     options: &CorrespondenceOptions,
-    hints: Option<&mut Vec<Option<DVec3>>>,
+    hints: Option<&mut Vec<Option<ScanHint>>>,
     cap: Option<f64>,
 ) -> (Vec<ForwardPair>, usize) {
     if options.directions == Directions::TargetToTemplate {
@@ -427,7 +435,10 @@ fn forward_pairs(
         cap,
         |hints| target.closest_points_near(&queries, hints, scan_cap),
         || target.closest_points(&queries, scan_cap),
-        |h| h.point,
+        |i, hit, before| {
+            let cap = scan_cap.unwrap_or(f64::INFINITY);
+            ScanHint::after(queries[i], cap, hit.map(|h| h.point), before)
+        },
     );
     let mut forward = Vec::with_capacity(vertices.len());
     for (&v, hit) in vertices.iter().zip(hits) {
@@ -486,7 +497,7 @@ fn backward_pairs(
         cap,
         |hints| template.closest_points_near(&queries, hints, cap),
         || template.bvh.closest_points(&queries, cap),
-        |h| (h.triangle, h.barycentric),
+        |_, hit, _| hit.map(|h| (h.triangle, h.barycentric)),
     );
     let mut backward = Vec::with_capacity(queries.len());
     for ((&i, y), hit) in scan_samples.iter().zip(&queries).zip(hits) {

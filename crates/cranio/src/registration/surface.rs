@@ -66,6 +66,50 @@ fn within<T>(cap: f64, is_capped: bool, query: impl FnOnce(f64) -> Option<T>) ->
 /// A point on a mesh: its triangle and barycentric coordinates.
 pub type TrianglePoint = (u32, [f64; 3]);
 
+/// What an earlier search found out about a query's closest scan point (scan frame), which
+/// bounds the next search of a query nearby ([`TargetSurface::closest_points_near`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ScanHint {
+    /// A point on the scan (the query's previous closest point): the distance is at most the
+    /// distance to it.
+    On(DVec3),
+    /// No scan point lies within `radius` of `query` (a capped search missed): a query `p` is
+    /// at least `radius − |p − query|` from the scan.
+    Beyond { query: DVec3, radius: f64 },
+}
+
+impl ScanHint {
+    /// The hint after a search from `p` within `cap` (scan units; infinite: unbounded) that
+    /// found `hit` (`None`: nothing within the cap), given the hint the search started from:
+    /// the hit's point, or the stronger of the two lower bounds; `None` when nothing is known.
+    pub fn after(p: DVec3, cap: f64, hit: Option<DVec3>, before: Option<ScanHint>) -> Option<Self> {
+        if let Some(point) = hit {
+            return Some(ScanHint::On(point));
+        }
+        let inherited = match before {
+            Some(ScanHint::Beyond { query, radius }) => radius - p.distance(query),
+            _ => f64::NEG_INFINITY,
+        };
+        let radius = if cap.is_finite() {
+            cap.max(inherited)
+        } else {
+            inherited
+        };
+        (radius > 0.0).then_some(ScanHint::Beyond { query: p, radius })
+    }
+
+    /// Whether the hint shows that `p` has no scan point within `cap`: its lower bound exceeds
+    /// the cap by more than a relative 10⁻⁹ (the rounding of the distances).
+    fn excludes(self, p: DVec3, cap: f64) -> bool {
+        match self {
+            ScanHint::On(_) => false,
+            ScanHint::Beyond { query, radius } => {
+                (radius - p.distance(query)) > cap * (1.0 + 1e-9) + 1e-12 * radius
+            }
+        }
+    }
+}
+
 /// A closest point on the scan, in the scan frame.
 #[derive(Clone, Copy, Debug)]
 pub struct TargetHit {
@@ -180,11 +224,17 @@ impl TargetSurface {
         }
     }
 
-    /// [`TargetSurface::closest_points`] given, per query, a point known to lie on the scan (e.g.
-    /// the query's previous closest point): the search is bounded by the distance to it, which
-    /// gives the same closest point faster when the queries moved little. `None`: unbounded.
-    /// With a `cap` (scan units), only points within it are looked for: a query whose closest
-    /// point is farther gets `None` (a hint within the cap still finds its closest point).
+    /// [`TargetSurface::closest_points`] given, per query, what an earlier search found
+    /// ([`ScanHint`]): a point known to lie on the scan (the query's previous closest point)
+    /// bounds the search by the distance to it, which gives the same closest point faster when
+    /// the queries moved little; `None`: unbounded. With a `cap` (scan units), only points
+    /// within it are looked for: a query whose closest point is farther gets `None` (a hint
+    /// within the cap still finds its closest point), and a query that a
+    /// [`ScanHint::Beyond`] shows to be beyond the cap is not searched at all: the template's
+    /// parts that the scan lacks miss the cap in every iteration (Bielefeld mean skull → Yahoo
+    /// skull: 2–27k of the 69k template vertices per nonrigid iteration, of which 2–25k were
+    /// skipped as the caps shrank), and the template → scan searches of one registration took
+    /// 603 / 619 / 635 ms in all instead of 656 / 684 / 737 ms (three runs each, alternating).
     /// The queries run along their Morton curve ([`par_map_along_morton`]; the same answers):
     /// nonrigid registration of the skull (Bielefeld mean → Yahoo skull, four-wide BVH either
     /// way; interleaved runs of the two builds), median 3.08 → 2.85 s with the template's
@@ -196,14 +246,19 @@ impl TargetSurface {
     pub fn closest_points_near(
         &self,
         points: &[DVec3],
-        on_scan: &[Option<DVec3>],
+        hints: &[Option<ScanHint>],
         cap: Option<f64>,
     ) -> Vec<Option<TargetHit>> {
-        assert_eq!(points.len(), on_scan.len(), "one hint per query");
+        assert_eq!(points.len(), hints.len(), "one hint per query");
         let cap = cap.unwrap_or(f64::INFINITY);
         par_map_along_morton(points, |i| {
-            let (p, hint) = (points[i], on_scan[i]);
-            let (bound, is_capped) = capped_bound(hint.map(|q| search_bound(p, q)), cap);
+            let p = points[i];
+            let on_scan = match hints[i] {
+                Some(hint) if hint.excludes(p, cap) => return None,
+                Some(ScanHint::On(q)) => Some(q),
+                _ => None,
+            };
+            let (bound, is_capped) = capped_bound(on_scan.map(|q| search_bound(p, q)), cap);
             // A miss within a hint's bound (rounding) falls back to the capped query.
             if let Some(bvh) = &self.bvh {
                 bound

@@ -514,6 +514,19 @@ fn check_bounded_searches(mut hints: super::correspondence::CorrespondenceHints,
     check(&template, &similarity, fewer, &mut hints);
 }
 
+/// `mesh` with a second part, a small sphere 100 mm away (its vertices after `mesh`'s), and
+/// that sphere.
+fn with_far_sphere(mesh: &crate::mesh::TriMesh) -> (crate::mesh::TriMesh, crate::mesh::TriMesh) {
+    let mut joined = mesh.clone();
+    let far = crate::shapes::icosphere(DVec3::new(100.0, 0.0, 0.0), 5.0, 2);
+    let offset = joined.vertex_count() as u32;
+    joined.positions.extend(&far.positions);
+    joined
+        .faces
+        .extend(far.faces.iter().map(|f| f.map(|v| v + offset)));
+    (joined, far)
+}
+
 /// Capped searches skip the far queries: a scan with a far second part (a small sphere 40 mm
 /// beside an exact copy of the template), the template moved by 0.1 mm after a first search.
 /// The far part's samples are beyond the cap (2 × the 1 mm bound) and count as infinitely far,
@@ -527,12 +540,7 @@ fn capped_correspondence_searches_skip_far_queries() {
     use super::surface::{strided_indices, TargetSurface, TemplateSurface};
     use crate::procrustes::Similarity;
     let template_mesh = bumpy_sphere(3);
-    let mut scan = template_mesh.clone();
-    let far = crate::shapes::icosphere(DVec3::new(100.0, 0.0, 0.0), 5.0, 2);
-    let offset = scan.vertex_count() as u32;
-    scan.positions.extend(&far.positions);
-    scan.faces
-        .extend(far.faces.iter().map(|f| f.map(|v| v + offset)));
+    let (scan, far) = with_far_sphere(&template_mesh);
     let target = TargetSurface::new(scan);
     let mut template = TemplateSurface::new(template_mesh.clone(), None);
     let options = CorrespondenceOptions::default();
@@ -577,6 +585,105 @@ fn capped_correspondence_searches_skip_far_queries() {
     assert_eq!(capped.forward, exact.forward);
     assert_eq!(capped.backward, exact.backward);
     assert!(capped.forward.len() > half.len() / 2);
+}
+
+/// A template part the scan lacks (a small sphere 100 mm beside the template, whose copy is the
+/// scan) misses the cap in every search. The template starts 3 mm off the scan and comes back
+/// in steps, so the bounds and caps shrink and the far queries' [`ScanHint::Beyond`] balls of
+/// one search exclude the next cap: those queries are not searched again, and the pairs stay
+/// those of an unbounded search. A ball is trusted as it is (a query it excludes gets no
+/// answer, even from a lying hint), one that does not exclude the cap is searched.
+#[test]
+fn queries_known_to_be_beyond_the_cap_are_not_searched_again() {
+    use super::correspondence::{
+        find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
+        CorrespondenceOptions,
+    };
+    use super::surface::{strided_indices, ScanHint, TargetSurface, TemplateSurface};
+    use crate::procrustes::Similarity;
+    let scan_mesh = bumpy_sphere(3);
+    let offset = scan_mesh.vertex_count() as u32;
+    let (template_mesh, _) = with_far_sphere(&scan_mesh);
+    let target = TargetSurface::new(scan_mesh);
+    let mut template = TemplateSurface::new(template_mesh.clone(), None);
+    let options = CorrespondenceOptions::default();
+    let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
+    let scan_samples = target_samples(&target, options.max_samples);
+    let pose = Similarity::identity();
+    let mut hints = CorrespondenceHints::capped(2.0);
+    let mut near = |template: &TemplateSurface| {
+        find_correspondences_near(
+            template,
+            &target,
+            &pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+            &mut hints,
+        )
+    };
+    let shifted = |offset: f64| {
+        (template_mesh.positions.iter())
+            .map(|p| *p + offset * DVec3::new(0.0, 0.6, 0.8))
+            .collect::<Vec<_>>()
+    };
+    template.set_positions(shifted(3.0));
+    near(&template);
+    for (step, shift) in [2.0, 1.0, 0.5, 0.4].into_iter().enumerate() {
+        template.set_positions(shifted(shift));
+        let capped = near(&template);
+        let exact = find_correspondences(
+            &template,
+            &target,
+            &pose,
+            &template_samples,
+            &scan_samples,
+            &options,
+        );
+        assert_eq!(capped.forward, exact.forward, "step {step}");
+        assert_eq!(capped.backward, exact.backward, "step {step}");
+        assert!(capped.forward.iter().all(|p| p.vertex < offset));
+        assert!(capped.forward.len() > offset as usize / 2);
+    }
+    let query = [DVec3::new(0.0, 0.0, 1.0) * 60.0];
+    let lying = [Some(ScanHint::Beyond {
+        query: query[0],
+        radius: 1e3,
+    })];
+    assert!(target.closest_points_near(&query, &lying, Some(100.0))[0].is_none());
+    let small = [Some(ScanHint::Beyond {
+        query: query[0],
+        radius: 1.0,
+    })];
+    assert!(target.closest_points_near(&query, &small, Some(100.0))[0].is_some());
+    // The hints' bookkeeping: a hit is remembered as its point, a miss as the ball of the cap
+    // or the ball it inherits, whichever reaches farther; nothing is known after an unbounded
+    // miss (an empty scan).
+    let p = DVec3::new(1.0, 2.0, 3.0);
+    let q = DVec3::new(1.0, 2.0, 5.0);
+    assert_eq!(
+        ScanHint::after(p, 1.0, Some(q), None),
+        Some(ScanHint::On(q))
+    );
+    assert_eq!(
+        ScanHint::after(p, 1.0, None, None),
+        Some(ScanHint::Beyond {
+            query: p,
+            radius: 1.0
+        })
+    );
+    let inherited = ScanHint::Beyond {
+        query: q,
+        radius: 10.0,
+    };
+    assert_eq!(
+        ScanHint::after(p, 1.0, None, Some(inherited)),
+        Some(ScanHint::Beyond {
+            query: p,
+            radius: 8.0
+        })
+    );
+    assert_eq!(ScanHint::after(p, f64::INFINITY, None, None), None);
 }
 
 /// The median of a capped search counts the queries beyond the cap as infinitely far.
