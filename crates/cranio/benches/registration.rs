@@ -10,7 +10,9 @@
 //! its refit to the deformed template (and the scan → template queries on the refitted tree
 //! beside a fresh build of the deformed one). The skin also with its preset
 //! ([`NonrigidOptions::skin`]: template → scan pairs up to 10 mm, 10 iterations of the first
-//! step, up to 5 normal-offset iterations; beside it the preset without them).
+//! step, up to 5 normal-offset iterations; beside it the preset without them). The nonrigid
+//! variants compared with each other run in turns ([`NONRIGID_RUNS`] rounds), so that the
+//! machine's drifting speed falls on all of them alike.
 
 use cranio::registration::correspondence::{
     find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
@@ -57,21 +59,28 @@ fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions
     let surface = TemplateSurface::new(template.clone(), None);
     let target_surface = TargetSurface::new(target.clone());
     let pose = similarity.target_from_template;
-    // (timing, factorisations, deformed positions) of nonrigid_deform with `options`.
-    let nonrigid = |options: NonrigidOptions| {
-        let mut last = None;
-        let timing = median_seconds(3, || {
-            last = Some(
-                nonrigid_deform(&surface, &target_surface, &pose, &[], &options, &mut |_| {})
-                    .unwrap(),
+    // nonrigid_deform with each of `variants`, in turns (the machine's speed drifts): the
+    // timings and the results, in order.
+    let interleaved = |variants: &[NonrigidOptions]| {
+        let mut results: Vec<Option<NonrigidResult>> = variants.iter().map(|_| None).collect();
+        let timings = interleaved_median_seconds(NONRIGID_RUNS, variants.len(), |k| {
+            let result = nonrigid_deform(
+                &surface,
+                &target_surface,
+                &pose,
+                &[],
+                &variants[k],
+                &mut |_| {},
             );
+            results[k] = Some(result.unwrap());
         });
-        let last = last.unwrap();
-        (timing, last.factorizations, last.positions)
+        let results: Vec<NonrigidResult> = (results.into_iter())
+            .map(|r| r.expect("every variant ran"))
+            .collect();
+        (timings, results)
     };
-    // The default and its baselines in turns (the machine's speed drifts): the default, faer's
-    // global parallelism, the previous default without the Anderson acceleration, exact
-    // correspondence searches (no caps).
+    // The default and its baselines: faer's global parallelism, the previous default without
+    // the Anderson acceleration, exact correspondence searches (no caps).
     let variants = [
         NonrigidOptions::default(),
         NonrigidOptions {
@@ -87,19 +96,8 @@ fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions
             ..Default::default()
         },
     ];
-    let mut results: Vec<Option<NonrigidResult>> = variants.iter().map(|_| None).collect();
-    let timings = interleaved_median_seconds(NONRIGID_RUNS, variants.len(), |k| {
-        let result = nonrigid_deform(
-            &surface,
-            &target_surface,
-            &pose,
-            &[],
-            &variants[k],
-            &mut |_| {},
-        );
-        results[k] = Some(result.unwrap());
-    });
-    let mut results = results.into_iter().map(|r| r.expect("every variant ran"));
+    let (timings, results) = interleaved(&variants);
+    let mut results = results.into_iter();
     let mut next = || results.next().expect("four variants");
     let (sequential, global, plain, exact) = (next(), next(), next(), next());
     let (timing, global_timing, plain_timing, exact_timing) =
@@ -119,12 +117,16 @@ fn case(name: &str, template: &str, target: &str, preset: Option<NonrigidOptions
     let plain = distances_of(plain_positions);
     let exact = distances_of(exact_positions);
     let preset = preset.map(|options| {
-        let (timing, _, positions) = nonrigid(options.clone());
-        // Baseline: the preset without its normal-offset iterations.
-        let (plain_timing, _, plain_positions) = nonrigid(NonrigidOptions {
+        // Beside it, in turns: the preset without its normal-offset iterations.
+        let plain = NonrigidOptions {
             normal_offset_iterations: 0,
-            ..options
-        });
+            ..options.clone()
+        };
+        let (timings, results) = interleaved(&[options, plain]);
+        let (timing, plain_timing) = (timings[0], timings[1]);
+        let mut results = results.into_iter();
+        let positions = results.next().expect("two variants").positions;
+        let plain_positions = results.next().expect("two variants").positions;
         let (d, plain) = (distances_of(positions), distances_of(plain_positions));
         format!(
             "\n  with the {name} preset: {timing}; RMS scan→registered {:.3} mm, registered→scan \
