@@ -26,7 +26,7 @@
 //! initial bound and so does not change any result.
 
 use super::bvh_build::{self, MAX_LEAF};
-use super::morton::morton_order;
+use super::morton::par_map_along_morton_with;
 use super::triangle::{closest_point_on_triangle_flagged, is_collinear};
 use crate::mesh::{Aabb, TriMesh};
 use glam::{DVec3, Vec3};
@@ -39,8 +39,6 @@ pub(super) const MAX_DEPTH: usize = 72;
 /// Traversal stack depth of the four-wide tree: at most three pushes per level, and a level
 /// per two binary levels.
 const STACK_SIZE: usize = 3 * (MAX_DEPTH / 2 + 1);
-/// Queries per parallel task of a batch (consecutive along the Morton curve).
-const BATCH_CHUNK: usize = 256;
 
 /// A node of `W` children: their boxes (structure-of-arrays, f32) and references. The builder
 /// makes a binary tree ([`BinaryNode`]), which [`super::bvh_build::widen`] collapses into the
@@ -401,28 +399,13 @@ impl Bvh {
             },
             None => (f64::INFINITY, f64::INFINITY),
         };
-        let order = morton_order(points);
-        let chunks: Vec<Vec<(u32, Option<ClosestHit>)>> = order
-            .par_chunks(BATCH_CHUNK)
-            .map(|chunk| {
-                let mut seed = None;
-                chunk
-                    .iter()
-                    .map(|&i| {
-                        let p = points[i as usize];
-                        let best = self.query(p, bound, seed);
-                        seed = best.map(|b| b.slot).or(seed);
-                        let hit = best.map(|b| self.hit(p, b));
-                        (i, hit.filter(|hit| hit.distance <= max_distance))
-                    })
-                    .collect()
-            })
-            .collect();
-        let mut results = vec![None; points.len()];
-        for (i, hit) in chunks.into_iter().flatten() {
-            results[i as usize] = hit;
-        }
-        results
+        par_map_along_morton_with(points, |seed: &mut Option<u32>, i| {
+            let p = points[i];
+            let best = self.query(p, bound, *seed);
+            *seed = best.map(|b| b.slot).or(*seed);
+            let hit = best.map(|b| self.hit(p, b));
+            hit.filter(|hit| hit.distance <= max_distance)
+        })
     }
 
     fn hit(&self, p: DVec3, best: Best) -> ClosestHit {

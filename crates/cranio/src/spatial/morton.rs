@@ -16,10 +16,25 @@ pub fn par_map_along_morton<T: Send>(
     points: &[DVec3],
     query: impl Fn(usize) -> T + Sync + Send,
 ) -> Vec<T> {
+    par_map_along_morton_with(points, |_: &mut (), i| query(i))
+}
+
+/// [`par_map_along_morton`] with a state that each task's run of consecutive queries passes on
+/// (from `S::default()`; e.g. the previous query's answer as the next one's seed).
+pub(super) fn par_map_along_morton_with<S: Default, T: Send>(
+    points: &[DVec3],
+    query: impl Fn(&mut S, usize) -> T + Sync + Send,
+) -> Vec<T> {
     let order = morton_order(points);
     let chunks: Vec<Vec<(u32, T)>> = order
         .par_chunks(CHUNK)
-        .map(|chunk| chunk.iter().map(|&i| (i, query(i as usize))).collect())
+        .map(|chunk| {
+            let mut state = S::default();
+            chunk
+                .iter()
+                .map(|&i| (i, query(&mut state, i as usize)))
+                .collect()
+        })
         .collect();
     let mut results: Vec<Option<T>> = (0..points.len()).map(|_| None).collect();
     for (i, result) in chunks.into_iter().flatten() {
@@ -33,7 +48,7 @@ pub fn par_map_along_morton<T: Send>(
 
 /// Indices `0..#P` of `points` sorted by their 63-bit Morton code in the points' bounding box
 /// (ties, including non-finite points, by index).
-pub(super) fn morton_order(points: &[DVec3]) -> Vec<u32> {
+fn morton_order(points: &[DVec3]) -> Vec<u32> {
     let bounds = Aabb::from_points(points.iter().filter(|p| p.is_finite()));
     let scale =
         (DVec3::splat(((1u64 << 21) - 1) as f64) / bounds.extent()).min(DVec3::splat(1e300));
