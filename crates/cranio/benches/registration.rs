@@ -4,7 +4,8 @@
 //! nonrigid time with faer's global parallelism for the Cholesky factorisations and solves (the
 //! path before the sequential default), without the Anderson acceleration and with exact
 //! (uncapped) correspondence searches (baselines), and the nonrigid stages: assembly + symbolic
-//! analysis, one numeric factorisation, one solve (both also with global parallelism), one
+//! analysis, one numeric factorisation, one solve (both also with global parallelism; the
+//! solve also in turns with faer's sequential loop, the baseline of the two-way split), one
 //! correspondence search (and on the deformed template, unbounded beside bounded by the closest
 //! points of an earlier search, as the nonrigid iterations do), the template BVH build beside
 //! its refit to the deformed template (and the scan → template queries on the refitted tree
@@ -22,7 +23,7 @@ use cranio::registration::{
     nonrigid_deform, register, surface_distances, InitialAlignment, NonrigidOptions,
     NonrigidResult, NonrigidSolver, RegisterOptions, TargetSurface, TemplateSurface,
 };
-use cranio::solve::Parallelism;
+use cranio::solve::{CholeskyOptions, Parallelism};
 use cranio::spatial::Bvh;
 use cranio::{DVec3, TriMesh};
 use cranio_testkit::{interleaved_median_seconds, median_seconds, shared_data};
@@ -200,9 +201,26 @@ fn stage_timings(
         });
         (factor, solve)
     };
-    let (factor, solve) = factor_and_solve(&mut solver.unwrap());
+    let mut solver = solver.unwrap();
+    let (factor, solve) = factor_and_solve(&mut solver);
     let (global_factor, global_solve) =
         factor_and_solve(&mut NonrigidSolver::new(&surface.mesh, Parallelism::Global).unwrap());
+    // The two-way split solve against faer's sequential loop, in turns.
+    let mut unsplit = NonrigidSolver::with_options(
+        &surface.mesh,
+        CholeskyOptions {
+            parallelism: Parallelism::Sequential,
+            split_solves: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    unsplit.set_weights(1.0, &coefficients).unwrap();
+    let timings = interleaved_median_seconds(9, 2, |k| {
+        let solver = if k == 0 { &mut solver } else { &mut unsplit };
+        solver.solve(&rest, &rest).unwrap();
+    });
+    let (split_solve, unsplit_solve) = (timings[0], timings[1]);
     let options = NonrigidOptions::default().correspondences;
     let template_samples = strided_indices(n, options.max_samples);
     let scan_samples = target_samples(target, options.max_samples);
@@ -276,7 +294,8 @@ fn stage_timings(
     let on_fresh = median_seconds(3, || fresh.closest_points(&scan, None));
     format!(
         "stages: assembly + analysis {assembly}; factorisation {factor} (global parallelism \
-         {global_factor}); solve {solve} (global parallelism {global_solve}); \
+         {global_factor}); solve {solve} (global parallelism {global_solve}; in turns, the \
+         two-way split solve {split_solve} vs faer's sequential loop {unsplit_solve}); \
          correspondences {search}; on the deformed template {unbounded}, bounded by the \
          points of a search on the rest shape {from_rest} or on the deformed shape \
          {from_same} (same pairs); template BVH build {bvh}, refit to the deformed template \

@@ -140,7 +140,15 @@
 //! were busy (and the factorisations now run beside the searches). Registration bench, same
 //! run: the skull (69k v) nonrigid median 2.97 s sequential vs 4.15 s with faer's global
 //! parallelism (one factorisation 191 vs 202 ms, one solve 32 vs 57 ms); the skin (24.5k v)
-//! 0.78 vs 1.04 s. Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
+//! 0.78 vs 1.04 s. The solves still use both cores: the two independent halves of the factor's
+//! elimination tree run side by side ([`crate::solve`]'s split solve, whatever the
+//! parallelism; one skull solve 26.3 vs 35.1 ms for faer's loop, in turns). Yahoo skull
+//! probe, interleaved runs of the builds before and after: the whole deformation 3.05 → 2.86,
+//! 3.42 → 3.20, 2.97 → 2.99, 2.95 → 2.89 s (the surface distances 1.302 / 6.225 → 1.303 /
+//! 6.227 mm: rounding only, which the ICP's discrete pairs carry on; Lee Perry-Smith with the
+//! skin preset 0.452 → 0.458 mm registered → scan); registration bench nonrigid median 2.654 /
+//! 2.853 s in two runs (3.00–3.18 s in the runs before). Entry points: [`nonrigid_deform`],
+//! [`NonrigidSolver`].
 
 use super::correspondence::{
     find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
@@ -454,6 +462,21 @@ impl NonrigidSolver {
     /// # Errors
     /// [`RegistrationError::Solve`] if the pattern cannot be analysed.
     pub fn new(template: &TriMesh, parallelism: Parallelism) -> Result<Self, RegistrationError> {
+        let options = CholeskyOptions {
+            parallelism,
+            ..Default::default()
+        };
+        Self::with_options(template, options)
+    }
+
+    /// [`NonrigidSolver::new`] with all the options of its sparse Cholesky factor.
+    ///
+    /// # Errors
+    /// As [`NonrigidSolver::new`].
+    pub fn with_options(
+        template: &TriMesh,
+        options: CholeskyOptions,
+    ) -> Result<Self, RegistrationError> {
         const WHAT: &str = "nonrigid normal equations";
         let n = template.vertex_count();
         let areas = mixed_voronoi_areas(template);
@@ -522,10 +545,6 @@ impl NonrigidSolver {
             // Aᵀ(A X₀) = G X₀.
             sparse_times_points(&transposed, &ax0)
         });
-        let options = CholeskyOptions {
-            parallelism,
-            ..Default::default()
-        };
         let cholesky = SparseCholesky::analyze(normal.symbolic(), options, WHAT)?;
         let (pattern, gram) = normal.into_parts();
         Ok(Self {

@@ -1,6 +1,8 @@
 //! [`SparseCholesky`]: faer's sparse `LLᵀ` with the symbolic analysis (AMD ordering, elimination
-//! tree, supernodes) kept for refactoring matrices of the same sparsity pattern.
+//! tree, supernodes) kept for refactoring matrices of the same sparsity pattern; the solves of a
+//! large supernodal factor run its tree's two halves side by side ([`super::split_solve`]).
 
+use super::split_solve::{SolveSplit, MIN_SPLIT_VALUES};
 use super::SolveError;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
@@ -20,9 +22,14 @@ pub struct CholeskyOptions {
     /// is rejected as numerically singular ([`SolveError::Singular`]). Such a matrix has a
     /// condition number of at least `1 / singular_tolerance`, beyond what f64 solves reliably.
     pub singular_tolerance: f64,
-    /// Threads of the numeric factorisation and the solves (the symbolic analysis is
-    /// sequential). The results do not depend on it.
+    /// Threads of faer's kernels in the numeric factorisation and the solves (the symbolic
+    /// analysis is sequential). The results do not depend on it.
     pub parallelism: Parallelism,
+    /// The solves of a large supernodal factor run the two independent halves of its
+    /// elimination tree side by side on rayon's pool, whatever [`CholeskyOptions::parallelism`]
+    /// ([`super::split_solve`]; the results do not depend on the thread count, and differ from
+    /// faer's sequential loop only in rounding). `false`: faer's loop.
+    pub split_solves: bool,
 }
 
 impl Default for CholeskyOptions {
@@ -30,6 +37,7 @@ impl Default for CholeskyOptions {
         Self {
             singular_tolerance: 1e-12,
             parallelism: Parallelism::default(),
+            split_solves: true,
         }
     }
 }
@@ -40,9 +48,9 @@ pub enum Parallelism {
     /// faer's global setting (`faer::get_global_parallelism`: the rayon pool by default).
     #[default]
     Global,
-    /// One thread: for a caller whose factorisations and solves are too small to gain from
-    /// faer's parallel supernodal kernels on few cores (they lose to the synchronisation when the
-    /// cores are busy; see `registration::nonrigid`).
+    /// faer's kernels on one thread: for a caller whose factorisations and solves are too small
+    /// to gain from faer's parallel supernodal kernels on few cores (they lose to the
+    /// synchronisation when the cores are busy; see `registration::nonrigid`).
     Sequential,
 }
 
@@ -65,6 +73,8 @@ impl Parallelism {
 #[derive(Clone, Debug)]
 pub struct SparseCholesky {
     symbolic: Arc<SymbolicCholesky<usize>>,
+    /// The two-way parallel solve of a large supernodal factor ([`SolveSplit`]).
+    split: Option<Arc<SolveSplit>>,
     pattern: SymbolicSparseColMat<usize>,
     factor: Vec<f64>,
     is_factored: bool,
@@ -103,9 +113,18 @@ impl SparseCholesky {
             what,
             cause: format!("{e:?}"),
         })?;
+        let split = match symbolic.raw() {
+            SymbolicCholeskyRaw::Supernodal(s)
+                if options.split_solves && symbolic.len_val() >= MIN_SPLIT_VALUES =>
+            {
+                SolveSplit::new(s).map(Arc::new)
+            }
+            _ => None,
+        };
         Ok(Self {
             factor: vec![0.0; symbolic.len_val()],
             symbolic: Arc::new(symbolic),
+            split,
             pattern: pattern.to_owned().map_err(|e| SolveError::Faer {
                 what,
                 cause: format!("{e:?}"),
@@ -121,6 +140,7 @@ impl SparseCholesky {
     pub fn sibling(&self) -> Self {
         Self {
             symbolic: Arc::clone(&self.symbolic),
+            split: self.split.clone(),
             pattern: self.pattern.clone(),
             factor: vec![0.0; self.factor.len()],
             is_factored: false,
@@ -238,6 +258,20 @@ impl SparseCholesky {
         matches!(self.symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_))
     }
 
+    /// The split of the factor's solves and its supernodal structure, if it has one.
+    #[cfg(test)]
+    pub(super) fn split(
+        &self,
+    ) -> Option<(
+        &SolveSplit,
+        &faer::sparse::linalg::cholesky::supernodal::SymbolicSupernodalCholesky<usize>,
+    )> {
+        match (&self.split, self.symbolic.raw()) {
+            (Some(split), SymbolicCholeskyRaw::Supernodal(s)) => Some((split, s)),
+            _ => None,
+        }
+    }
+
     /// Number of stored entries of the Cholesky factor `L` (fill-in included).
     pub fn factor_nonzeros(&self) -> usize {
         self.factor.len()
@@ -267,6 +301,32 @@ impl SparseCholesky {
             rhs.nrows(),
             self.dimension()
         );
+        if let (Some(split), SymbolicCholeskyRaw::Supernodal(supernodal)) =
+            (&self.split, self.symbolic.raw())
+        {
+            let mut rhs = rhs;
+            let perm = self.symbolic.perm();
+            let mut x = match perm {
+                Some(perm) => {
+                    let fwd = perm.arrays().0;
+                    Mat::from_fn(rhs.nrows(), rhs.ncols(), |i, j| rhs[(fwd[i], j)])
+                }
+                None => rhs.to_owned(),
+            };
+            split.solve(SupernodalLltRef::new(supernodal, &self.factor), x.as_mut());
+            match perm {
+                Some(perm) => {
+                    let inv = perm.arrays().1;
+                    for j in 0..rhs.ncols() {
+                        for (i, &p) in inv.iter().enumerate() {
+                            rhs[(i, j)] = x[(p, j)];
+                        }
+                    }
+                }
+                None => rhs.copy_from(&x),
+            }
+            return;
+        }
         let par = self.options.parallelism.par();
         let scratch = self
             .symbolic

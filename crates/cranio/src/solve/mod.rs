@@ -7,8 +7,9 @@
 //! - [`SparseCholesky`]: sparse `LLᵀ` of a symmetric positive definite matrix with AMD ordering;
 //!   the symbolic analysis is kept, so [`SparseCholesky::factor`] on new values of the same
 //!   pattern only redoes the numeric part. [`CholeskyOptions`]: the singular-pivot tolerance
-//!   and the [`Parallelism`] of the factorisation and solves (faer's global setting, or one
-//!   thread).
+//!   and the [`Parallelism`] of faer's kernels (its global setting, or one thread). The solves
+//!   of a factor with at least 2²⁰ entries run the two independent halves of its elimination
+//!   tree side by side (`split_solve.rs`; same results on any thread count).
 //! - [`LeastSquares`] → [`PreparedLeastSquares`]: weighted stacked blocks
 //!   `Σ_k w_k ‖A_k X − B_k‖² + Σ_d w_d Σ_i c_i ‖X_i − T_i‖²` solved through the normal equations;
 //!   block weights, diagonal weights and right-hand sides can change between solves while the
@@ -27,6 +28,7 @@ mod assemble;
 mod cholesky;
 mod fixed;
 mod least_squares;
+mod split_solve;
 #[cfg(test)]
 mod tests;
 

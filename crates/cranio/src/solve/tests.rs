@@ -206,7 +206,7 @@ fn one_off_least_squares_matches_dense() {
 }
 
 /// A bending-type SPD system `LᵀL + diag(w)` on an icosphere: large enough for supernodes.
-fn bending_system(subdivisions: u32, seed: u64) -> SparseColMat<usize, f64> {
+pub(super) fn bending_system(subdivisions: u32, seed: u64) -> SparseColMat<usize, f64> {
     let mesh = shapes::icosphere(DVec3::ZERO, 10.0, subdivisions);
     let n = mesh.vertex_count();
     let mut rng = Rng::new(seed);
