@@ -14,7 +14,9 @@
 //! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
 //! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
 //! O(#F) instead of a SAH build; it rebuilds when the face set changed or the refitted boxes'
-//! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build.
+//! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build. The root's subtrees
+//! (contiguous in the depth-first node order) are refitted in parallel: the skull template
+//! (138k triangles) 10.5–12.0 → 7.8–8.7 ms per refit (three interleaved runs of the two builds).
 //!
 //! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
 //! [`Bvh::closest_points`]) visit a node's children nearest first: the leaves are tested at once,
@@ -247,6 +249,54 @@ fn box_margin(magnitude: f64) -> f64 {
     magnitude * 2f64.powi(-20)
 }
 
+/// Recomputes the child boxes of `node` (rounded outwards and padded by `margin`, as the build
+/// does) from its leaves' triangles and its inner children's bounds `inner_bound(child)`;
+/// returns the node's bound.
+fn refit_node(
+    node: &mut WideNode,
+    triangles: &[LeafTriangle],
+    inner_bound: impl Fn(usize) -> Aabb,
+    margin: f64,
+) -> Aabb {
+    let mut total = Aabb::EMPTY;
+    for slot in 0..4 {
+        let (child, count) = (node.children[slot], node.counts[slot]);
+        let b = if child & LEAF_BIT != 0 {
+            let start = (child & !LEAF_BIT) as usize;
+            triangles[start..start + count as usize]
+                .iter()
+                .fold(Aabb::EMPTY, |b, t| {
+                    b.including(t.a).including(t.b).including(t.c)
+                })
+        } else {
+            inner_bound(child as usize)
+        };
+        node.set_child(slot, (child, count), b, margin);
+        total = total.union(b);
+    }
+    total
+}
+
+/// Refits the subtree stored at `base..base + nodes.len()` (depth first) bottom-up;
+/// `bounds[i]` becomes the bound of node `base + i`.
+fn refit_subtree(
+    nodes: &mut [WideNode],
+    bounds: &mut [Aabb],
+    base: usize,
+    triangles: &[LeafTriangle],
+    margin: f64,
+) {
+    for i in (0..nodes.len()).rev() {
+        let bound = refit_node(
+            &mut nodes[i],
+            triangles,
+            |child| bounds[child - base],
+            margin,
+        );
+        bounds[i] = bound;
+    }
+}
+
 fn leaf_triangle(mesh: &TriMesh, index: u32) -> LeafTriangle {
     let [a, b, c] = mesh.triangle(index as usize);
     LeafTriangle {
@@ -339,29 +389,38 @@ impl Bvh {
             }
         }
         let margin = box_margin(magnitude);
-        // Children are stored after their parent, so one reverse sweep sees children first.
-        let mut bounds = vec![Aabb::EMPTY; self.nodes.len()];
-        for i in (0..self.nodes.len()).rev() {
-            let mut node = self.nodes[i];
-            let mut total = Aabb::EMPTY;
-            for slot in 0..4 {
-                let (child, count) = (node.children[slot], node.counts[slot]);
-                let b = if child & LEAF_BIT != 0 {
-                    let start = (child & !LEAF_BIT) as usize;
-                    self.triangles[start..start + count as usize]
-                        .iter()
-                        .fold(Aabb::EMPTY, |b, t| {
-                            b.including(t.a).including(t.b).including(t.c)
-                        })
-                } else {
-                    bounds[child as usize]
-                };
-                node.set_child(slot, (child, count), b, margin);
-                total = total.union(b);
-            }
-            self.nodes[i] = node;
-            bounds[i] = total;
+        // The tree is stored depth first (children after their parent), so the subtree of each
+        // inner child of the root is the range from that child to the next one (or the end):
+        // the subtrees are refitted in parallel, each bottom-up, then the root.
+        let len = self.nodes.len();
+        let mut bounds = vec![Aabb::EMPTY; len];
+        let root = self.nodes[0];
+        let mut starts: Vec<usize> = (0..4)
+            .filter(|&s| root.is_inner(s))
+            .map(|s| root.children[s] as usize)
+            .collect();
+        starts.sort_unstable();
+        let triangles = &self.triangles;
+        let mut nodes = &mut self.nodes[1..];
+        let mut node_bounds = &mut bounds[1..];
+        let mut subtrees = Vec::with_capacity(starts.len());
+        let mut at = 1;
+        for (k, &start) in starts.iter().enumerate() {
+            let end = starts.get(k + 1).copied().unwrap_or(len);
+            debug_assert_eq!(start, at, "depth-first layout");
+            let (own, after) = std::mem::take(&mut nodes).split_at_mut(end - start);
+            let (own_bounds, after_bounds) =
+                std::mem::take(&mut node_bounds).split_at_mut(end - start);
+            subtrees.push((start, own, own_bounds));
+            (nodes, node_bounds, at) = (after, after_bounds, end);
         }
+        debug_assert_eq!(at, len, "the root's subtrees cover the tree");
+        subtrees.into_par_iter().for_each(|(base, nodes, bounds)| {
+            refit_subtree(nodes, bounds, base, triangles, margin);
+        });
+        let mut root = self.nodes[0];
+        refit_node(&mut root, triangles, |child| bounds[child], margin);
+        self.nodes[0] = root;
         true
     }
 
