@@ -4,7 +4,10 @@
 //! into four-wide nodes (each node takes its children's children), each two 64-byte cache lines
 //! holding the four children's boxes in f32 (rounded outwards and padded, so a box distance never
 //! exceeds the true one) and their references; a query tests the four boxes in one pass. The
-//! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read.
+//! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read, each
+//! with its own f32 box, which a query tests before the exact distance (Yahoo skull, 1 thread,
+//! three interleaved runs of the two builds: its 69k template vertices' closest points on the
+//! scan within 2 mm 49.9 → 45.5 ms, the 50k scan vertices' on the template 47.5 → 44.9 ms).
 //! Four-wide instead of the binary tree: `closest_point` bench (138k-triangle skull, 100k
 //! queries within 5 mm, 1 thread) 149 → 140 ms in two runs of the two builds, in which parry3d
 //! took 2.10× and 2.28× our time; the nonrigid registration of the skull (Bielefeld mean →
@@ -163,7 +166,9 @@ fn next_up(y: f32) -> f32 {
     }
 }
 
-/// A triangle in leaf order: corners, original index, collinearity flag.
+/// A triangle in leaf order: corners, original index, collinearity flag, and its own box (f32,
+/// rounded outwards and padded like the child boxes; [`LeafTriangle::set_box`]), which a query
+/// tests before the exact distance.
 #[derive(Clone, Copy, Debug)]
 struct LeafTriangle {
     a: DVec3,
@@ -171,6 +176,30 @@ struct LeafTriangle {
     c: DVec3,
     index: u32,
     is_collinear: bool,
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl LeafTriangle {
+    /// Sets the box from the corners, rounded outwards to f32 and padded by `margin`.
+    fn set_box(&mut self, margin: f64) {
+        let pad = DVec3::splat(margin);
+        self.lo = (self.a.min(self.b).min(self.c) - pad)
+            .to_array()
+            .map(round_down);
+        self.hi = (self.a.max(self.b).max(self.c) + pad)
+            .to_array()
+            .map(round_up);
+    }
+
+    /// Squared distance from `q` to the box (a lower bound of the true one).
+    #[inline(always)]
+    fn box_distance_squared(&self, q: Vec3) -> f32 {
+        let dx = (self.lo[0] - q.x).max(q.x - self.hi[0]).max(0.0);
+        let dy = (self.lo[1] - q.y).max(q.y - self.hi[1]).max(0.0);
+        let dz = (self.lo[2] - q.z).max(q.z - self.hi[2]).max(0.0);
+        dx * dx + dy * dy + dz * dz
+    }
 }
 
 /// The closest surface point to a query.
@@ -297,6 +326,7 @@ fn refit_subtree(
     }
 }
 
+/// Triangle `index` of `mesh` (its box not set yet: [`LeafTriangle::set_box`]).
 fn leaf_triangle(mesh: &TriMesh, index: u32) -> LeafTriangle {
     let [a, b, c] = mesh.triangle(index as usize);
     LeafTriangle {
@@ -305,6 +335,8 @@ fn leaf_triangle(mesh: &TriMesh, index: u32) -> LeafTriangle {
         c,
         index,
         is_collinear: is_collinear(a, b, c),
+        lo: [f32::INFINITY; 3],
+        hi: [f32::NEG_INFINITY; 3],
     }
 }
 
@@ -324,11 +356,16 @@ impl Bvh {
                 boxes.push(b);
             }
         }
-        let built = bvh_build::build(&boxes, box_margin(magnitude));
+        let margin = box_margin(magnitude);
+        let built = bvh_build::build(&boxes, margin);
         let triangles = built
             .order
             .iter()
-            .map(|&k| leaf_triangle(mesh, kept[k as usize]))
+            .map(|&k| {
+                let mut t = leaf_triangle(mesh, kept[k as usize]);
+                t.set_box(margin);
+                t
+            })
             .collect();
         let nodes = bvh_build::widen(&built.nodes);
         Bvh {
@@ -389,6 +426,10 @@ impl Bvh {
             }
         }
         let margin = box_margin(magnitude);
+        self.triangles
+            .par_iter_mut()
+            .with_min_len(4096)
+            .for_each(|t| t.set_box(margin));
         // The tree is stored depth first (children after their parent), so the subtree of each
         // inner child of the root is the range from that child to the next one (or the end):
         // the subtrees are refitted in parallel, each bottom-up, then the root.
@@ -481,6 +522,9 @@ impl Bvh {
     #[inline(always)]
     fn test_triangle(&self, p: DVec3, slot: u32, best: &mut Option<Best>, bound: &mut f64) {
         let t = &self.triangles[slot as usize];
+        if t.box_distance_squared(p.as_vec3()) > prune_bound(*bound) {
+            return;
+        }
         let (point, barycentric) =
             closest_point_on_triangle_flagged(p, t.a, t.b, t.c, t.is_collinear);
         let d2 = p.distance_squared(point);
@@ -595,7 +639,7 @@ mod tests {
     use crate::shapes::icosphere;
 
     /// Every child box bounds, in f32 and padded by the margin, the corners of all triangles
-    /// below it.
+    /// below it, and so does every triangle's own box.
     fn assert_boxes_bound_triangles(bvh: &Bvh) {
         let magnitude = bvh
             .triangles
@@ -617,6 +661,10 @@ mod tests {
                 };
                 for t in &bvh.triangles[start as usize..end as usize] {
                     for c in [t.a, t.b, t.c] {
+                        let (lo, hi) = (t.lo.map(f64::from), t.hi.map(f64::from));
+                        for k in 0..3 {
+                            assert!(lo[k] <= c[k] - margin && c[k] + margin <= hi[k]);
+                        }
                         let lo = [n.min_x[s], n.min_y[s], n.min_z[s]].map(f64::from);
                         let hi = [n.max_x[s], n.max_y[s], n.max_z[s]].map(f64::from);
                         for k in 0..3 {
