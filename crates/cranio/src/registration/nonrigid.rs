@@ -147,8 +147,8 @@
 //! 3.42 → 3.20, 2.97 → 2.99, 2.95 → 2.89 s (the surface distances 1.302 / 6.225 → 1.303 /
 //! 6.227 mm: rounding only, which the ICP's discrete pairs carry on; Lee Perry-Smith with the
 //! skin preset 0.452 → 0.458 mm registered → scan); registration bench nonrigid median 2.654 /
-//! 2.853 / 2.809 s in three runs (3.00–3.18 s in the runs before). Entry points: [`nonrigid_deform`],
-//! [`NonrigidSolver`].
+//! 2.853 / 2.809 s in three runs (3.00–3.18 s in the runs before). Entry points:
+//! [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
