@@ -131,7 +131,7 @@
 //! which moves on along the last change at no extra cost; the schedule's very last solve is
 //! kept as it is. On the phantom registration test the vertex-to-truth RMS goes from 1.23 to
 //! 1.15 mm (skin) and from 0.60 to 0.52 mm (skull; surface RMS 0.118 → 0.104 mm). The
-//! coefficient is clamped to `[−1, ½]` ([`ANDERSON_MIN_GAMMA`]; it was `[−½, ½]`, which bounded
+//! coefficient is clamped to `[−1, ½]` (`ANDERSON_MIN_GAMMA`; it was `[−½, ½]`, which bounded
 //! the slow slides of the stiff step).
 //!
 //! The numeric factorisations and solves run on one thread by default
@@ -330,7 +330,7 @@ impl NonrigidOptions {
     /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
     /// 0.254 / 0.461 / 0.397 / 0.263 mm there (subjects 0, 1, 2 since the phantom keeps its
     /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same; with the
-    /// Anderson clamp at −1, [`ANDERSON_MIN_GAMMA`]: 0.308 / 0.413 / 0.399 mm). With only
+    /// Anderson clamp at −1, `ANDERSON_MIN_GAMMA`: 0.308 / 0.413 / 0.399 mm). With only
     /// the neck's lower part masked (the skin farther than 25 mm from the skull; before the
     /// phantom's fold limits), the skin under the chin was pulled onto the mandible's cap: 0.448
     /// / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.

@@ -27,7 +27,7 @@ pub struct CholeskyOptions {
     pub parallelism: Parallelism,
     /// The solves of a large supernodal factor run the two independent halves of its
     /// elimination tree side by side on rayon's pool, whatever [`CholeskyOptions::parallelism`]
-    /// ([`super::split_solve`]; the results do not depend on the thread count, and differ from
+    /// (`solve/split_solve.rs`; the results do not depend on the thread count, and differ from
     /// faer's sequential loop only in rounding). `false`: faer's loop.
     pub split_solves: bool,
 }
