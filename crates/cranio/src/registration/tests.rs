@@ -527,40 +527,68 @@ fn with_far_sphere(mesh: &crate::mesh::TriMesh) -> (crate::mesh::TriMesh, crate:
     (joined, far)
 }
 
+/// The correspondence search of the far-sphere tests: a scan, the default options and
+/// samples, the identity pose.
+struct IdentitySearch {
+    target: super::surface::TargetSurface,
+    options: super::correspondence::CorrespondenceOptions,
+    scan_samples: Vec<u32>,
+}
+
+impl IdentitySearch {
+    fn new(scan: crate::mesh::TriMesh) -> Self {
+        let target = super::surface::TargetSurface::new(scan);
+        let options = super::correspondence::CorrespondenceOptions::default();
+        let scan_samples = super::correspondence::target_samples(&target, options.max_samples);
+        Self {
+            target,
+            options,
+            scan_samples,
+        }
+    }
+
+    /// The default template samples of `template`.
+    fn template_samples(&self, template: &super::surface::TemplateSurface) -> Vec<u32> {
+        super::surface::strided_indices(template.mesh.vertex_count(), self.options.max_samples)
+    }
+
+    /// The pairs of `samples`, bounded by (and updating) `hints` when given.
+    fn search(
+        &self,
+        template: &super::surface::TemplateSurface,
+        samples: &[u32],
+        hints: Option<&mut super::correspondence::CorrespondenceHints>,
+    ) -> super::correspondence::Correspondences {
+        use super::correspondence::{find_correspondences, find_correspondences_near};
+        let pose = crate::procrustes::Similarity::identity();
+        let (target, options, scan) = (&self.target, &self.options, &self.scan_samples);
+        match hints {
+            Some(hints) => {
+                find_correspondences_near(template, target, &pose, samples, scan, options, hints)
+            }
+            None => find_correspondences(template, target, &pose, samples, scan, options),
+        }
+    }
+}
+
 /// Capped searches skip the far queries: a scan with a far second part (a small sphere 40 mm
 /// beside an exact copy of the template), the template moved by 0.1 mm after a first search.
 /// The far part's samples are beyond the cap (2 × the 1 mm bound) and count as infinitely far,
 /// and the pairs are still those of an unbounded search (the bound stays at its 1 mm floor).
 #[test]
 fn capped_correspondence_searches_skip_far_queries() {
-    use super::correspondence::{
-        find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
-        CorrespondenceOptions,
-    };
-    use super::surface::{strided_indices, TargetSurface, TemplateSurface};
-    use crate::procrustes::Similarity;
+    use super::correspondence::CorrespondenceHints;
+    use super::surface::TemplateSurface;
     let template_mesh = bumpy_sphere(3);
     let (scan, far) = with_far_sphere(&template_mesh);
-    let target = TargetSurface::new(scan);
+    let setup = IdentitySearch::new(scan);
     let mut template = TemplateSurface::new(template_mesh.clone(), None);
-    let options = CorrespondenceOptions::default();
-    let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
-    let scan_samples = target_samples(&target, options.max_samples);
-    let pose = Similarity::identity();
-    let search = |template: &TemplateSurface,
-                  samples: &[u32],
-                  hints: Option<&mut CorrespondenceHints>| match hints {
-        Some(hints) => find_correspondences_near(
-            template,
-            &target,
-            &pose,
-            samples,
-            &scan_samples,
-            &options,
-            hints,
-        ),
-        None => find_correspondences(template, &target, &pose, samples, &scan_samples, &options),
-    };
+    let template_samples = setup.template_samples(&template);
+    let scan_samples = &setup.scan_samples;
+    let search =
+        |template: &TemplateSurface, samples: &[u32], hints: Option<&mut CorrespondenceHints>| {
+            setup.search(template, samples, hints)
+        };
     let mut hints = CorrespondenceHints::capped(2.0);
     search(&template, &template_samples, Some(&mut hints));
     template.set_positions(
@@ -595,33 +623,18 @@ fn capped_correspondence_searches_skip_far_queries() {
 /// answer, even from a lying hint), one that does not exclude the cap is searched.
 #[test]
 fn queries_known_to_be_beyond_the_cap_are_not_searched_again() {
-    use super::correspondence::{
-        find_correspondences, find_correspondences_near, target_samples, CorrespondenceHints,
-        CorrespondenceOptions,
-    };
-    use super::surface::{strided_indices, ScanHint, TargetSurface, TemplateSurface};
-    use crate::procrustes::Similarity;
+    use super::correspondence::CorrespondenceHints;
+    use super::surface::{ScanHint, TemplateSurface};
     let scan_mesh = bumpy_sphere(3);
     let offset = scan_mesh.vertex_count() as u32;
     let (template_mesh, _) = with_far_sphere(&scan_mesh);
-    let target = TargetSurface::new(scan_mesh);
+    let setup = IdentitySearch::new(scan_mesh);
+    let target = &setup.target;
     let mut template = TemplateSurface::new(template_mesh.clone(), None);
-    let options = CorrespondenceOptions::default();
-    let template_samples = strided_indices(template.mesh.vertex_count(), options.max_samples);
-    let scan_samples = target_samples(&target, options.max_samples);
-    let pose = Similarity::identity();
+    let template_samples = setup.template_samples(&template);
     let mut hints = CorrespondenceHints::capped(2.0);
-    let mut near = |template: &TemplateSurface| {
-        find_correspondences_near(
-            template,
-            &target,
-            &pose,
-            &template_samples,
-            &scan_samples,
-            &options,
-            &mut hints,
-        )
-    };
+    let mut near =
+        |template: &TemplateSurface| setup.search(template, &template_samples, Some(&mut hints));
     let shifted = |offset: f64| {
         (template_mesh.positions.iter())
             .map(|p| *p + offset * DVec3::new(0.0, 0.6, 0.8))
@@ -632,14 +645,7 @@ fn queries_known_to_be_beyond_the_cap_are_not_searched_again() {
     for (step, shift) in [2.0, 1.0, 0.5, 0.4].into_iter().enumerate() {
         template.set_positions(shifted(shift));
         let capped = near(&template);
-        let exact = find_correspondences(
-            &template,
-            &target,
-            &pose,
-            &template_samples,
-            &scan_samples,
-            &options,
-        );
+        let exact = setup.search(&template, &template_samples, None);
         assert_eq!(capped.forward, exact.forward, "step {step}");
         assert_eq!(capped.backward, exact.backward, "step {step}");
         assert!(capped.forward.iter().all(|p| p.vertex < offset));

@@ -104,7 +104,7 @@ impl SolveSplit {
             if (loads[0] - loads[1]).abs() <= BALANCE * total && !bins[1].is_empty() {
                 break bins;
             }
-            let heaviest = frontier[0];
+            let &heaviest = frontier.first()?;
             if children[heaviest].is_empty() {
                 return None;
             }

@@ -518,11 +518,19 @@ impl Bvh {
     }
 
     /// Tests leaf slot `slot` against the running best (lexicographic `(d², index)`, accepting
-    /// `d² = bound` while nothing has been found so that `max_distance` is inclusive).
+    /// `d² = bound` while nothing has been found so that `max_distance` is inclusive); `q` is
+    /// `p` in f32, for the triangle's box.
     #[inline(always)]
-    fn test_triangle(&self, p: DVec3, slot: u32, best: &mut Option<Best>, bound: &mut f64) {
+    fn test_triangle(
+        &self,
+        p: DVec3,
+        q: Vec3,
+        slot: u32,
+        best: &mut Option<Best>,
+        bound: &mut f64,
+    ) {
         let t = &self.triangles[slot as usize];
-        if t.box_distance_squared(p.as_vec3()) > prune_bound(*bound) {
+        if t.box_distance_squared(q) > prune_bound(*bound) {
             return;
         }
         let (point, barycentric) =
@@ -550,10 +558,10 @@ impl Bvh {
             return None;
         }
         let mut best = None;
-        if let Some(slot) = seed {
-            self.test_triangle(p, slot, &mut best, &mut bound);
-        }
         let q = p.as_vec3();
+        if let Some(slot) = seed {
+            self.test_triangle(p, q, slot, &mut best, &mut bound);
+        }
         let mut stack = [(0u32, 0.0f32); STACK_SIZE];
         let mut top = 0usize;
         let mut node = 0u32;
@@ -583,7 +591,7 @@ impl Bvh {
                 if child & LEAF_BIT != 0 {
                     let start = child & !LEAF_BIT;
                     for slot in start..start + n.counts[s] {
-                        self.test_triangle(p, slot, &mut best, &mut bound);
+                        self.test_triangle(p, q, slot, &mut best, &mut bound);
                     }
                 } else if next.is_none() {
                     next = Some(child);
