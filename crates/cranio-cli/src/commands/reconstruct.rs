@@ -5,7 +5,9 @@
 
 use crate::report;
 use anyhow::{bail, Context, Result};
-use cranio::fit::{fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart};
+use cranio::fit::{
+    fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart, ScaleUpdate,
+};
 use cranio::io::landmarks::read_landmarks;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
@@ -33,9 +35,8 @@ pub struct SkullFromFaceArgs {
     /// Landmarks on the model's mean skin (template frame).
     #[arg(long, requires = "landmarks")]
     pub model_landmarks: Option<PathBuf>,
-    /// Regularisation weight λ of Eq. 8.
-    #[arg(long)]
-    pub regularization: Option<f64>,
+    #[command(flatten)]
+    pub fit: FitArgs,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -64,9 +65,8 @@ pub struct FaceFromSkullArgs {
     /// Landmarks on the model's mean skull (template frame).
     #[arg(long, requires = "landmarks")]
     pub model_landmarks: Option<PathBuf>,
-    /// Regularisation weight λ of Eq. 8.
-    #[arg(long)]
-    pub regularization: Option<f64>,
+    #[command(flatten)]
+    pub fit: FitArgs,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -91,18 +91,46 @@ pub fn initial_alignment(
     })
 }
 
-/// Fit options for a scan of `part`, with the CLI's `--regularization`.
+/// The fit's choices a user may change (`skull-from-face`, `face-from-skull`).
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct FitArgs {
+    /// Regularisation weight λ of Eq. 8.
+    #[arg(long)]
+    pub regularization: Option<f64>,
+    /// The similarity's scale: `free` (refined with the pose, §5.3, within a factor 1.25 of the
+    /// alignment's), `units` (the scan's length unit — mm, cm, m or inch — when the alignment is
+    /// within a factor 1.3 of one, else the alignment's scale, fixed) or `initial` (the
+    /// alignment's scale, fixed).
+    #[arg(long, value_enum, default_value_t = ScaleArg::Free)]
+    pub scale: ScaleArg,
+}
+
+/// `--scale` ([`ScaleUpdate`]).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ScaleArg {
+    #[default]
+    Free,
+    Units,
+    Initial,
+}
+
+/// Fit options for a scan of `part`, with the CLI's fit arguments.
 pub fn fit_options(
     part: ModelPart,
     initial: InitialAlignment,
-    regularization: Option<f64>,
+    args: &FitArgs,
 ) -> Result<FitOptions> {
     let mut options = FitOptions {
         part,
         initial,
+        scale: match args.scale {
+            ScaleArg::Units => ScaleUpdate::Units,
+            ScaleArg::Initial => ScaleUpdate::Initial,
+            ScaleArg::Free => ScaleUpdate::Free,
+        },
         ..FitOptions::default()
     };
-    if let Some(lambda) = regularization {
+    if let Some(lambda) = args.regularization {
         if !(lambda >= 0.0 && lambda.is_finite()) {
             bail!("--regularization: must be a non-negative number, got {lambda}");
         }
@@ -192,7 +220,7 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.face)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let options = fit_options(ModelPart::Skin, initial, args.regularization)?;
+    let options = fit_options(ModelPart::Skin, initial, &args.fit)?;
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
     create_dir(&args.out)?;
     cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
@@ -256,7 +284,7 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.skull)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let options = fit_options(ModelPart::Skull, initial, args.regularization)?;
+    let options = fit_options(ModelPart::Skull, initial, &args.fit)?;
     let fit = fit_scan(&model, &scan, &args.skull, &options, args.linear, args.json)?;
     let variants: Vec<(f64, TriMesh)> = variant_values(args.variants)
         .into_iter()
@@ -323,7 +351,7 @@ pub fn run_weight(args: &WeightArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let face = cranio::io::read_mesh(&args.face)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let options = fit_options(ModelPart::Skin, initial, None)?;
+    let options = fit_options(ModelPart::Skin, initial, &FitArgs::default())?;
     let fit = fit_scan(&model, &face, &args.face, &options, false, args.json)?;
     let (FitWeights::Multilinear { skull, fstt }, FitWeights::Multilinear { fstt: c_fstt, .. }) =
         (&fit.weights, &fit.coordinates)

@@ -2,13 +2,13 @@
 //! [`crate::fit`]), and the two public entry points.
 
 use super::blocks::{affine_rows, BlockModel, MultilinearSubset};
-use super::joint::{joint_step, JointInput};
+use super::joint::{joint_step, JointInput, JointTrust};
 use super::quadratic::VertexQuadratic;
 use super::sample::uniform_subsample;
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
-    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, Step,
-    StepEnergy,
+    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, ScaleUpdate,
+    Step, StepEnergy,
 };
 use crate::mesh::cluster::cluster_vertices;
 use crate::mesh::TriMesh;
@@ -166,6 +166,8 @@ struct LoopResult {
     /// The part's coordinates at `weights`.
     x: Vec<f64>,
     scan_from_model: Similarity,
+    /// The scale the trust region was centred on.
+    reference_scale: f64,
     energies: Vec<f64>,
     rms: f64,
 }
@@ -223,6 +225,93 @@ fn block_steps(
     Ok(())
 }
 
+/// Which loop of a fit runs, and the scale its trust region is centred on.
+#[derive(Clone, Copy, Debug)]
+struct LoopStage {
+    is_coarse: bool,
+    /// The initial alignment's scale (`None`: this loop's own initial similarity's).
+    reference_scale: Option<f64>,
+}
+
+/// The scale `s` of a point-to-point (Umeyama) target update `Γ` kept in `[lo, hi]`: refitted
+/// as the rigid motion of the targets scaled by the violated bound.
+fn bounded_similarity_step(
+    pairs: &Pairs,
+    model_points: &[DVec3],
+    (lo, hi): (f64, f64),
+) -> Result<Similarity, FitError> {
+    let gamma = procrustes::fit_similarity(&pairs.targets, model_points, Some(&pairs.weights))
+        .map_err(FitError::Procrustes)?;
+    if gamma.scale >= lo && gamma.scale <= hi {
+        return Ok(gamma);
+    }
+    let scale = gamma.scale.clamp(lo, hi);
+    let scaled: Vec<DVec3> = pairs.targets.iter().map(|&y| scale * y).collect();
+    let rigid = procrustes::fit_rigid(&scaled, model_points, Some(&pairs.weights))
+        .map_err(FitError::Procrustes)?;
+    Ok(Similarity {
+        scale,
+        rotation: rigid.rotation,
+        translation: rigid.translation,
+    })
+}
+
+/// The length units a scan may be in, as `scan_from_model` scales of the model's mm: mm, cm, m,
+/// inches.
+const UNIT_SCALES: [f64; 4] = [1.0, 0.1, 0.001, 1.0 / 25.4];
+
+/// An alignment's scale within this factor of a unit of [`UNIT_SCALES`] is taken as that unit.
+const UNIT_TOLERANCE: f64 = 1.3;
+
+/// The unit of [`UNIT_SCALES`] within [`UNIT_TOLERANCE`] of `scale`, if any.
+fn unit_scale(scale: f64) -> Option<f64> {
+    UNIT_SCALES
+        .into_iter()
+        .find(|&unit| scale >= unit / UNIT_TOLERANCE && scale <= unit * UNIT_TOLERANCE)
+}
+
+/// The mean of the `3 n` coordinates `x` as a point.
+fn centroid(x: &[f64]) -> DVec3 {
+    let n = (x.len() / 3).max(1) as f64;
+    to_points(x).iter().sum::<DVec3>() / n
+}
+
+/// `s` with its scale replaced by `scale`, mapping `center` (model frame) where `s` did.
+fn with_scale_about(s: &Similarity, scale: f64, center: DVec3) -> Similarity {
+    let image = s.apply(center);
+    Similarity {
+        scale,
+        rotation: s.rotation,
+        translation: image - scale * (s.rotation * center),
+    }
+}
+
+/// Whether the loop's state is finite (else the fit has diverged).
+fn check_finite(
+    iteration: usize,
+    weights: &[Vec<f64>],
+    similarity: &Similarity,
+    energy: f64,
+) -> Result<(), FitError> {
+    let is_finite = weights.iter().flatten().all(|w| w.is_finite())
+        && similarity.scale.is_finite()
+        && similarity.scale > 0.0
+        && similarity.translation.is_finite()
+        && similarity.rotation.is_finite()
+        && energy.is_finite();
+    if is_finite {
+        Ok(())
+    } else {
+        Err(FitError::Diverged {
+            iteration,
+            what: format!(
+                "non-finite weights or pose (scale {:e}, energy {energy:e})",
+                similarity.scale
+            ),
+        })
+    }
+}
+
 /// Block-coordinate descent (similarity, then each block) alternated with new pairs.
 fn fit_blocks(
     model: &dyn BlockModel,
@@ -230,9 +319,10 @@ fn fit_blocks(
     initial_weights: Vec<Vec<f64>>,
     target: &TargetSurface,
     options: &FitOptions,
-    is_coarse: bool,
+    stage: LoopStage,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<LoopResult, FitError> {
+    let is_coarse = stage.is_coarse;
     let scan = &target.mesh;
     let rows = part.rows();
     let priors: Vec<BlockPrior> = (0..model.block_count())
@@ -268,6 +358,25 @@ fn fit_blocks(
         InitialAlignment::Given(s) => *s,
         InitialAlignment::Guided(_) => {
             unreachable!("fit_stages turns a guided start into its similarity")
+        }
+    };
+    // The scale: fixed (the scan's units) or refined within the trust region about the initial
+    // alignment's.
+    let reference_scale = stage.reference_scale.unwrap_or(similarity.scale);
+    let fixed_scale = match options.scale {
+        _ if options.pose == PoseUpdate::Fixed => Some(similarity.scale),
+        ScaleUpdate::Free => None,
+        ScaleUpdate::Initial => Some(reference_scale),
+        ScaleUpdate::Units => Some(unit_scale(reference_scale).unwrap_or(reference_scale)),
+    };
+    let scale_range = match fixed_scale {
+        Some(fixed) => {
+            similarity = with_scale_about(&similarity, fixed, centroid(&x));
+            (fixed, fixed)
+        }
+        None => {
+            let ratio = options.trust.max_scale_ratio.max(1.0);
+            (reference_scale / ratio, reference_scale * ratio)
         }
     };
     let mut correspondence_options = options.correspondences;
@@ -322,9 +431,12 @@ fn fit_blocks(
 
         if options.pose == PoseUpdate::Similarity && plane.is_none() {
             let model_points = pairs.model_points(&x);
-            let gamma =
-                procrustes::fit_similarity(&pairs.targets, &model_points, Some(&pairs.weights))
-                    .map_err(FitError::Procrustes)?;
+            // Γ multiplies the targets' scale, so scan_from_model's scale s becomes s / s_Γ.
+            let gamma_range = (
+                similarity.scale / scale_range.1,
+                similarity.scale / scale_range.0,
+            );
+            let gamma = bounded_similarity_step(&pairs, &model_points, gamma_range)?;
             pairs.targets.iter_mut().for_each(|y| *y = gamma.apply(*y));
             similarity = similarity.compose(&gamma.inverse());
             steps.push(StepEnergy {
@@ -365,6 +477,14 @@ fn fit_blocks(
                 weights: &weights,
                 has_pose: options.pose == PoseUpdate::Similarity,
                 energy,
+                trust: JointTrust {
+                    // log s_new = log s − δs must stay in log(scale_range).
+                    log_scale_step: (
+                        (similarity.scale / scale_range.1).ln().min(0.0),
+                        (similarity.scale / scale_range.0).ln().max(0.0),
+                    ),
+                    max_step_sigma: options.trust.max_step_sigma,
+                },
             })?;
             match update {
                 Some(update) => {
@@ -404,6 +524,7 @@ fn fit_blocks(
         }
         let fit = pairs.fit_energy(&x);
         let energy = fit + regularization(&weights);
+        check_finite(iteration, &weights, &similarity, energy)?;
         let step_mm = motion_mm(&x_before, &similarity_before, &x, &similarity);
         rms = fit.sqrt();
         energies.push(energy);
@@ -439,6 +560,7 @@ fn fit_blocks(
         weights,
         x,
         scan_from_model: similarity,
+        reference_scale,
         energies,
         rms,
     })
@@ -530,7 +652,10 @@ fn fit_stages(
             initial_weights,
             &target,
             options,
-            false,
+            LoopStage {
+                is_coarse: false,
+                reference_scale: None,
+            },
             on_state,
         )?;
         return Ok(StagesResult {
@@ -551,7 +676,10 @@ fn fit_stages(
         initial_weights,
         &target,
         &coarse_options,
-        true,
+        LoopStage {
+            is_coarse: true,
+            reference_scale: None,
+        },
         on_state,
     )?;
     let full_options = FitOptions {
@@ -564,12 +692,33 @@ fn fit_stages(
         coarse_result.weights,
         &target,
         &full_options,
-        false,
+        LoopStage {
+            is_coarse: false,
+            reference_scale: Some(coarse_result.reference_scale),
+        },
         on_state,
     )?;
     Ok(StagesResult {
         full,
         coarse_iterations: coarse_result.energies.len(),
+    })
+}
+
+/// [`FitError::Unexplained`] when the fit ends farther from the scan than the trust region's
+/// `max_residual_mm`.
+fn check_explained(result: &LoopResult, options: &FitOptions) -> Result<(), FitError> {
+    let limit = options.trust.max_residual_mm;
+    if result.rms <= limit {
+        return Ok(());
+    }
+    Err(FitError::Unexplained {
+        rms_mm: result.rms,
+        limit_mm: limit,
+        part: match options.part {
+            ModelPart::Skin => "face",
+            ModelPart::Skull => "skull",
+            ModelPart::Both => "skin and skull",
+        },
     })
 }
 
@@ -640,6 +789,7 @@ pub fn fit_multilinear(
         full: result,
         coarse_iterations,
     } = fit_stages(mlm, &select, &part, initial, scan, options, on_state)?;
+    check_explained(&result, options)?;
     // The fitted part's rows from the loop, the others by the fast Eq. 5 (f32, ≪ 1 µm).
     let rows = part.rows();
     let rest = |range: Range<usize>| -> Vec<f64> {
@@ -714,6 +864,7 @@ pub fn fit_linear(
         options,
         on_state,
     )?;
+    check_explained(&result, options)?;
     let w = result.weights.into_iter().next().unwrap_or_default();
     let x: Vec<f64> = lm.evaluate(&w).iter().map(|&v| f64::from(v)).collect();
     let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);

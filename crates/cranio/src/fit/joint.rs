@@ -9,6 +9,12 @@
 //! stay put), and backtracks `t ∈ {1, ½, …, 1/64}` on the exact energy: Eq. 5 along the step is
 //! `X(w + tδ) = X + t Σ_b J_b δ_b + t² M ×_s δ_s ×_f δ_f` (exact, bilinear). The step is taken only
 //! if it lowers `E`, so `E` still never increases.
+//!
+//! Trust region (a deviation: §5.3 has none; see `docs/decisions.md`): the step's log-scale
+//! change is kept in the range [`JointTrust::log_scale_step`] (the solve is repeated with the
+//! scale pinned at the violated bound, an active-set step), and the step is shortened so that
+//! the weights move by at most [`JointTrust::max_step_sigma`] prior standard deviations
+//! (Euclidean norm over the free columns, `σ` units).
 
 use super::blocks::{affine_rows, BlockModel, StepTerms};
 use super::quadratic::{BlockColumns, VertexQuadratic};
@@ -51,6 +57,35 @@ pub(crate) struct JointInput<'a> {
     pub has_pose: bool,
     /// `E` at the current parameters.
     pub energy: f64,
+    pub trust: JointTrust,
+}
+
+/// The trust region of one joint step (module docs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct JointTrust {
+    /// Allowed range `[lo, hi]` (with `lo ≤ 0 ≤ hi`) of the target update's log-scale `δs`.
+    pub log_scale_step: (f64, f64),
+    /// Longest weight step, in prior `σ` (Euclidean norm over the free columns).
+    pub max_step_sigma: f64,
+}
+
+/// `system δ = rhs` with `δ_k` pinned at `value` (row and column `k` replaced by the unit vector).
+fn solve_pinned(
+    system: &faer::Mat<f64>,
+    rhs: &[f64],
+    k: usize,
+    value: f64,
+) -> Result<Vec<f64>, FitError> {
+    let mut pinned = system.clone();
+    let mut b = rhs.to_vec();
+    for (i, b_i) in b.iter_mut().enumerate() {
+        *b_i -= system[(i, k)] * value;
+        pinned[(i, k)] = 0.0;
+        pinned[(k, i)] = 0.0;
+    }
+    pinned[(k, k)] = 1.0;
+    b[k] = value;
+    minimum_norm_solve(&pinned, &b)
 }
 
 /// `Γ_t` of the module docs.
@@ -128,7 +163,18 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
             b[i] -= d * (input.weights[block][column] - prior.mean[column]);
         }
     }
-    let delta = minimum_norm_solve(&system, &b)?;
+    let mut delta = minimum_norm_solve(&system, &b)?;
+    if input.has_pose {
+        let k = n_weights + 6;
+        let (lo, hi) = input.trust.log_scale_step;
+        let bounded = delta[k].clamp(lo, hi);
+        if bounded != delta[k] {
+            delta = solve_pinned(&system, &b, k, bounded)?;
+        }
+    }
+    if delta.iter().any(|d| !d.is_finite()) {
+        return Err(FitError::Singular);
+    }
     let deltas: Vec<Vec<f64>> = free
         .iter()
         .enumerate()
@@ -149,7 +195,24 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
     let terms = input.model.step_terms(&deltas, input.rows.clone());
     let second = terms.as_ref().map(|t| &t.second);
     let pose = &delta[n_weights..];
-    for t in STEPS {
+    let step_sigma = free
+        .iter()
+        .enumerate()
+        .flat_map(|(block, columns)| {
+            let prior = &input.priors[block];
+            columns
+                .iter()
+                .map(move |&column| (block, column, prior.spread[column]))
+        })
+        .map(|(block, column, spread)| (deltas[block][column] / spread).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let longest = if step_sigma > input.trust.max_step_sigma {
+        input.trust.max_step_sigma / step_sigma
+    } else {
+        1.0
+    };
+    for t in STEPS.map(|t| t * longest) {
         let weights: Vec<Vec<f64>> = input
             .weights
             .iter()

@@ -142,6 +142,24 @@ pub enum PoseUpdate {
     Fixed,
 }
 
+/// How the similarity's scale is found. §5.3 refines it with the pose ([`ScaleUpdate::Free`], the
+/// default, bounded by the [`TrustRegion`]); a scan in known units can keep the scale of its unit
+/// instead, leaving size to the model's modes (DESIGN.md: registered meshes are aligned rigidly
+/// before PCA, so size is in the model).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ScaleUpdate {
+    /// The scale of the unit (mm, cm, m, inch) within a factor 1.3 of the initial alignment's
+    /// scale, fixed for the whole fit; the alignment's own scale (fixed) when it is near no unit
+    /// (arbitrary units).
+    Units,
+    /// The initial alignment's scale, fixed.
+    Initial,
+    /// The default: refined with the pose every iteration (§5.3), within
+    /// [`TrustRegion::max_scale_ratio`] of the initial alignment's.
+    #[default]
+    Free,
+}
+
 /// How the weights and the pose are updated for an iteration's fixed pairs (all lower `E`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum JointStep {
@@ -168,6 +186,8 @@ pub struct FitOptions {
     pub initial: InitialAlignment,
     /// Whether the similarity is refined each iteration or kept at `initial`.
     pub pose: PoseUpdate,
+    /// How the similarity's scale is found (with [`PoseUpdate::Similarity`]).
+    pub scale: ScaleUpdate,
     /// Whether a joint Gauss–Newton step follows the block steps (`joint.rs`).
     pub joint: JointStep,
     /// Used when `initial` is [`InitialAlignment::Automatic`].
@@ -200,6 +220,45 @@ pub struct FitOptions {
     /// Point-to-plane iterations first, with this tangential weight `μ` (module docs; `None`:
     /// point to point throughout, as §5.3). Needs the joint step (not [`JointStep::Off`]).
     pub point_to_plane: Option<f64>,
+    /// Bounds that keep a fit from diverging ([`TrustRegion`]).
+    pub trust: TrustRegion,
+}
+
+/// The trust region of a fit — a deviation from §5.3, whose fit has none: without it a scan whose
+/// scan → model pairs dominate (holes, a small face) can shrink into a point of the model, an
+/// energy that closest-point pairs keep lowering.
+///
+/// - The similarity's scale stays within `max_scale_ratio` (both ways) of the initial
+///   alignment's: a joint step that would leave the range is solved again with the scale pinned
+///   at the bound, and a point-to-point Umeyama step is refitted at the bound's scale.
+/// - A joint step moves the weights by at most `max_step_sigma` prior standard deviations.
+/// - A fit whose weights or pose become non-finite is [`FitError::Diverged`]; one whose final
+///   residual (Eq. 6, model frame) exceeds `max_residual_mm` is [`FitError::Unexplained`] — the
+///   scan is not something the model can explain.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrustRegion {
+    pub max_scale_ratio: f64,
+    pub max_step_sigma: f64,
+    pub max_residual_mm: f64,
+}
+
+impl Default for TrustRegion {
+    fn default() -> Self {
+        Self {
+            max_scale_ratio: 1.25,
+            max_step_sigma: 1.5,
+            max_residual_mm: 6.0,
+        }
+    }
+}
+
+impl TrustRegion {
+    /// No bounds (the fit of §5.3 as written).
+    pub const UNBOUNDED: TrustRegion = TrustRegion {
+        max_scale_ratio: f64::INFINITY,
+        max_step_sigma: f64::INFINITY,
+        max_residual_mm: f64::INFINITY,
+    };
 }
 
 /// The coarse stage of a fit — a deviation from §5.3, which iterates at full resolution
@@ -256,6 +315,7 @@ impl Default for FitOptions {
             part: ModelPart::Skin,
             initial: InitialAlignment::Automatic,
             pose: PoseUpdate::Similarity,
+            scale: ScaleUpdate::Free,
             joint: JointStep::Only,
             automatic: AutoAlignOptions::default(),
             regularization: DEFAULT_REGULARIZATION,
@@ -271,6 +331,7 @@ impl Default for FitOptions {
             fixed_spread: 1e-9,
             coarse: Some(CoarseStage::default()),
             point_to_plane: Some(DEFAULT_TANGENTIAL_WEIGHT),
+            trust: TrustRegion::default(),
         }
     }
 }
@@ -376,4 +437,15 @@ pub enum FitError {
     Procrustes(ProcrustesError),
     #[error("the weight system is singular (too few correspondences or no prior)")]
     Singular,
+    #[error("the fit diverged at iteration {iteration}: {what}")]
+    Diverged { iteration: usize, what: String },
+    #[error(
+        "the model cannot explain the scan: the fit ends {rms_mm:.2} mm from it (more than \
+         {limit_mm:.1} mm; is it a {part} scan, in one piece, in plausible units?)"
+    )]
+    Unexplained {
+        rms_mm: f64,
+        limit_mm: f64,
+        part: &'static str,
+    },
 }

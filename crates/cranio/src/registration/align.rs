@@ -155,6 +155,11 @@ pub const PART_SCREENING_DIVISOR: usize = 4;
 /// on a bust.
 pub const PART_HYPOTHESES: [(f64, f64); 2] = [(1.15, 0.87), (1.6, 0.6)];
 
+/// A refined alignment's scale stays within this factor (both ways) of the moments' radius ratio
+/// `r_scan / r_template`: beyond it the ICP has shrunk the scan into a patch of the template (or
+/// the template into one of the scan), where closest-point residuals vanish without a fit.
+pub const MAX_SCALE_FACTOR: f64 = 2.5;
+
 /// Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3×3 matrix (Jacobi).
 pub(super) fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], DMat3) {
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
@@ -284,10 +289,19 @@ pub fn automatic_alignment(
         ..options.icp
     };
     // A hypothesis after the coarse ICP, with its score (∞ when it cannot be scored).
+    let radius_ratio = r_s / r_t;
+    let is_plausible = |s: &Similarity| {
+        s.scale.is_finite()
+            && s.scale >= radius_ratio / MAX_SCALE_FACTOR
+            && s.scale <= radius_ratio * MAX_SCALE_FACTOR
+    };
     let coarse_refined = |initial: Similarity| -> (f64, Similarity) {
         let refined = similarity_icp(template, target, initial, &coarse, &mut |_| {})
             .map(|r| r.target_from_template)
             .unwrap_or(initial);
+        if !is_plausible(&refined) {
+            return (f64::INFINITY, refined);
+        }
         let score = alignment_score(
             template,
             target,
@@ -374,6 +388,9 @@ pub fn automatic_alignment(
         else {
             continue;
         };
+        if !is_plausible(&result.target_from_template) {
+            continue;
+        }
         let score = alignment_score(
             template,
             target,
@@ -386,7 +403,10 @@ pub fn automatic_alignment(
         }
     }
     let (score, target_from_template) = best.ok_or_else(|| {
-        RegistrationError::AlignmentFailed("no orientation hypothesis could be refined".into())
+        RegistrationError::AlignmentFailed(format!(
+            "no orientation hypothesis could be refined to a scale within {MAX_SCALE_FACTOR}× of \
+             the size ratio {radius_ratio:.3e}"
+        ))
     })?;
     Ok(AlignmentResult {
         target_from_template,
