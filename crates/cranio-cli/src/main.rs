@@ -44,7 +44,8 @@ enum Command {
     Register(commands::register::RegisterArgs),
     /// Build a model from a dataset: registration, PCA, §5.1 training set, HOSVD, linear model.
     Build(commands::build::BuildArgs),
-    /// The whole pipeline on the built-in phantom: population, model, both reconstructions, table.
+    /// The whole pipeline on a synthetic population (the built-in phantom, or one made on any
+    /// template pair): population, model, both reconstructions, table.
     Demo(commands::demo::DemoArgs),
     /// Estimate the skull from a face scan (§5.3): skull.ply, skin.ply, params.json.
     SkullFromFace(commands::reconstruct::SkullFromFaceArgs),

@@ -129,6 +129,7 @@ fn sample_benchmark() {
     let skin = cranio::io::read_mesh(&skin_path).unwrap();
     let pair = TemplatePair::from_meshes(skull, skin, BTreeMap::new(), Vec::new(), Vec::new());
     let template = Template {
+        derived_masks: Vec::new(),
         skull: pair.skull.clone(),
         skin: pair.skin.clone(),
         masks: pair.masks.clone(),

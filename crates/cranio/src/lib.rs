@@ -26,6 +26,7 @@
 //! Data:
 //! - [`phantom`]: built-in template pair, synthetic subjects with known truth, scanner-like
 //!   observations, the dataset folder (`cranio phantom`).
+//! - [`template_masks`]: the masks of a template that brings none, derived from geometry.
 //!
 //! FSTT (§4):
 //! - [`sphere_mesh`]: exact wedge distance (Eq. 1), sphere-mesh / union-of-spheres SDF and
@@ -63,6 +64,7 @@ pub mod shapes;
 pub mod solve;
 pub mod spatial;
 pub mod sphere_mesh;
+pub mod template_masks;
 pub mod training;
 
 pub use glam::DVec3;

@@ -6,7 +6,7 @@
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::io::dataset::Dataset;
-use cranio::training::{build_model, BuildEvent, BuildOptions, BuildReport};
+use cranio::training::{build_model, BuildEvent, BuildOptions, BuildReport, SkinCorrection};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -36,16 +36,45 @@ pub struct BuildArgs {
     /// Use only the dataset's `train` split (phantom datasets), leaving `test` out.
     #[arg(long)]
     pub train_split: bool,
-    /// How closely training heads follow the FSTT offset: `pruned` (best skull → face) or
-    /// `offset` (follows the offset as §4.3, best face → skull).
-    #[arg(long, value_enum, default_value_t = HeadFitArg::Pruned)]
-    pub head_fit: HeadFitArg,
+    #[command(flatten)]
+    pub training: TrainingArgs,
     /// Work folder for registered pairs and finished samples (default: MODEL.work).
     #[arg(long)]
     pub work_dir: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// How the training set's heads are made (`build`, `evaluate`, `demo`).
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct TrainingArgs {
+    /// How closely training heads follow the FSTT offset: `pruned` (best skull → face) or
+    /// `offset` (follows the offset as §4.3, best face → skull).
+    #[arg(long, value_enum, default_value_t = HeadFitArg::Pruned)]
+    pub head_fit: HeadFitArg,
+    /// Training skins corrected by the CT pairs' mean residual (`pair-mean`: real skin minus the
+    /// head fitted to the pair's own offset), or as §5.1 makes them (`off`).
+    #[arg(long, value_enum, default_value_t = SkinCorrectionArg::PairMean)]
+    pub skin_correction: SkinCorrectionArg,
+}
+
+impl TrainingArgs {
+    /// Sets the training-set choices of `options`.
+    pub fn apply(&self, options: &mut BuildOptions) {
+        options.samples.head_fit = self.head_fit.into();
+        options.skin_correction = match self.skin_correction {
+            SkinCorrectionArg::PairMean => SkinCorrection::PairMean,
+            SkinCorrectionArg::Off => SkinCorrection::Off,
+        };
+    }
+}
+
+/// `--skin-correction` ([`cranio::training::SkinCorrection`]).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SkinCorrectionArg {
+    PairMean,
+    Off,
 }
 
 /// `--head-fit` of `build` and `evaluate` ([`cranio::training::HeadFit`]).
@@ -86,11 +115,19 @@ impl BuildProgress {
     }
 
     pub fn event(&self, event: BuildEvent) {
+        if let BuildEvent::Warning(message) = &event {
+            match self.bar.lock().ok().and_then(|bar| bar.clone()) {
+                Some(bar) => bar.suspend(|| eprintln!("warning: {message}")),
+                None => eprintln!("warning: {message}"),
+            }
+            return;
+        }
         if self.quiet {
             return;
         }
         let Ok(mut bar) = self.bar.lock() else { return };
         match event {
+            BuildEvent::Warning(_) => {}
             BuildEvent::Stage { name, total } => {
                 if let Some(old) = bar.take() {
                     old.finish_and_clear();
@@ -163,7 +200,7 @@ pub fn run(args: &BuildArgs) -> Result<()> {
         BuildOptions::new(work_dir)
     };
     options.sigma = args.sigma;
-    options.samples.head_fit = args.head_fit.into();
+    args.training.apply(&mut options);
     if let Some(k) = args.skull_modes {
         options.skull_modes = k;
     }

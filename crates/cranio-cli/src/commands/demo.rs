@@ -1,10 +1,12 @@
-//! `cranio demo [--out DIR] [--quick]`: the whole pipeline on the built-in phantom — a population
+//! `cranio demo [--out DIR] [--quick] [--template-skull F --template-skin F]`: the whole pipeline on
+//! the built-in phantom (or a population made on any template pair) — a population
 //! with known truth, a model built from the training half (registration, PCA, §5.1 training set,
 //! HOSVD, linear model), then skull-from-face and face-from-skull for every held-out subject with
 //! the multilinear model, the linear model and the mean aligned by similarity; prints the accuracy
 //! table (RMS on the evaluation masks, paired 95 % intervals) and writes meshes and pictures.
 
-use super::build::BuildProgress;
+use super::build::{BuildProgress, TrainingArgs};
+use super::phantom::TemplatePairArgs;
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::eval::distance_colors;
@@ -14,7 +16,7 @@ use cranio::eval::reconstruction::{
 use cranio::io::dataset::Dataset;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
-use cranio::phantom::{built_in_template, write_dataset, DatasetOptions, TemplateOptions};
+use cranio::phantom::{write_dataset, DatasetOptions, TemplatePair};
 use cranio::render::{render, Image, RenderOptions};
 use cranio::training::{build_model, BuildOptions, Template};
 use rayon::prelude::*;
@@ -36,6 +38,10 @@ pub struct DemoArgs {
     /// Phantom seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    #[command(flatten)]
+    pub template: TemplatePairArgs,
+    #[command(flatten)]
+    pub training: TrainingArgs,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -88,9 +94,9 @@ fn mask_flags(model: &CranioModel, name: &str, n: usize) -> Option<Vec<bool>> {
     })
 }
 
-/// Whether `dir` already holds the phantom of this seed and size (a re-run reuses it, and with it
-/// the build's cached registrations and samples).
-fn same_phantom(dir: &Path, seed: u64, subjects: usize) -> bool {
+/// Whether `dir` already holds the phantom of this seed, size and template (a re-run reuses it, and
+/// with it the build's cached registrations and samples).
+fn same_phantom(dir: &Path, seed: u64, subjects: usize, template: &TemplatePair) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("dataset.json")) else {
         return false;
     };
@@ -101,7 +107,10 @@ fn same_phantom(dir: &Path, seed: u64, subjects: usize) -> bool {
     generator["name"] == "cranio phantom"
         && generator["seed"] == seed
         && generator["subjects"] == subjects
-        && Dataset::read(dir).is_ok()
+        && Dataset::read(dir).is_ok_and(|dataset| {
+            cranio::io::read_mesh(&dataset.template.skull)
+                .is_ok_and(|skull| skull.positions == template.skull.positions)
+        })
 }
 
 pub fn run(args: &DemoArgs) -> Result<()> {
@@ -125,10 +134,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         "[1/4] phantom: {subjects} subjects → {}",
         data_dir.display()
     );
-    if same_phantom(&data_dir, args.seed, subjects) {
-        eprintln!("      reusing the phantom already there (same seed and size)");
+    let template = args.template.read()?;
+    if same_phantom(&data_dir, args.seed, subjects, &template) {
+        eprintln!("      reusing the phantom already there (same seed, size and template)");
     } else {
-        let template = built_in_template(&TemplateOptions::default());
         let options = DatasetOptions {
             subjects,
             seed: args.seed,
@@ -153,6 +162,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         model_path.display()
     );
     let mut build = BuildOptions::quick(args.out.join("model.cranio.work"));
+    args.training.apply(&mut build);
     build.subjects = Some(dataset.train.clone());
     let progress = BuildProgress::new(args.json);
     let (model, build_report) = build_model(&dataset, &build, &|e| progress.event(e))

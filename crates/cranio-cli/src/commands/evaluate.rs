@@ -5,7 +5,7 @@
 //! against its skin on the face) with the MLM, the LM and the mean aligned by similarity; prints
 //! the table of [`cranio::eval::reconstruction`].
 
-use super::build::{default_work_dir, BuildProgress, HeadFitArg};
+use super::build::{default_work_dir, BuildProgress, TrainingArgs};
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::eval::reconstruction::{evaluate_pair, summarize, SubjectResult, TemplateLandmarks};
@@ -26,9 +26,8 @@ pub struct EvaluateArgs {
     /// Build each fold's model with --quick settings (3 × 2 modes).
     #[arg(long)]
     pub quick: bool,
-    /// How closely training heads follow the FSTT offset (see `cranio build --help`).
-    #[arg(long, value_enum, default_value_t = HeadFitArg::Pruned)]
-    pub head_fit: HeadFitArg,
+    #[command(flatten)]
+    pub training: TrainingArgs,
     /// Work folder (fold models and their caches; default: DATASET/evaluate.work).
     #[arg(long)]
     pub work_dir: Option<PathBuf>,
@@ -78,7 +77,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         } else {
             BuildOptions::new(work.join(format!("fold{fold}")))
         };
-        options.samples.head_fit = args.head_fit.into();
+        args.training.apply(&mut options);
         options.subjects = Some(kept.iter().map(|(_, p)| p.subject.clone()).collect());
         // Skull scans of held-out subjects must not leak into the skull PCA.
         options.use_skull_scans = false;

@@ -18,12 +18,8 @@ pub struct PhantomArgs {
     /// Random seed: the same seed gives byte-identical files.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Template skull mesh (instead of the built-in template); needs --template-skin.
-    #[arg(long, requires = "template_skin")]
-    pub template_skull: Option<PathBuf>,
-    /// Template skin mesh (same frame as the skull, mm); needs --template-skull.
-    #[arg(long, requires = "template_skull")]
-    pub template_skin: Option<PathBuf>,
+    #[command(flatten)]
+    pub template: TemplatePairArgs,
     /// Also write synthetic CT volumes ct/<id>.nii.gz (1 mm voxels).
     #[arg(long)]
     pub ct: bool,
@@ -35,6 +31,36 @@ pub struct PhantomArgs {
     pub json: bool,
 }
 
+/// A user's template pair for a synthetic population (`phantom`, `demo`).
+#[derive(clap::Args, Debug)]
+pub struct TemplatePairArgs {
+    /// Template skull mesh (instead of the built-in template, e.g. the authors' published mean
+    /// skull); needs --template-skin.
+    #[arg(long, requires = "template_skin")]
+    pub template_skull: Option<PathBuf>,
+    /// Template skin mesh (same frame as the skull, mm); needs --template-skull.
+    #[arg(long, requires = "template_skull")]
+    pub template_skin: Option<PathBuf>,
+}
+
+impl TemplatePairArgs {
+    /// The user's pair (same frame, mm; masks derived from geometry), else the built-in one.
+    pub fn read(&self) -> anyhow::Result<TemplatePair> {
+        let (Some(skull), Some(skin)) = (&self.template_skull, &self.template_skin) else {
+            return Ok(phantom::built_in_template(&TemplateOptions::default()));
+        };
+        let skull = cranio::io::read_mesh(skull)?;
+        let skin = cranio::io::read_mesh(skin)?;
+        Ok(TemplatePair::from_meshes(
+            skull,
+            skin,
+            BTreeMap::new(),
+            Vec::new(),
+            Vec::new(),
+        ))
+    }
+}
+
 pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
     if !(args.noise >= 0.0 && args.noise.is_finite()) {
         anyhow::bail!(
@@ -42,14 +68,7 @@ pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
             args.noise
         );
     }
-    let template = match (&args.template_skull, &args.template_skin) {
-        (Some(skull), Some(skin)) => {
-            let skull = cranio::io::read_mesh(skull)?;
-            let skin = cranio::io::read_mesh(skin)?;
-            TemplatePair::from_meshes(skull, skin, BTreeMap::new(), Vec::new(), Vec::new())
-        }
-        _ => phantom::built_in_template(&TemplateOptions::default()),
-    };
+    let template = args.template.read()?;
     let mut options = DatasetOptions {
         subjects: args.subjects,
         seed: args.seed,

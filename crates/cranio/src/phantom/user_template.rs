@@ -1,14 +1,8 @@
 //! A user's template pair (e.g. the Bielefeld mean skull and skin): masks derived from geometry
 //! where the pair brings none, and the mandible found by a documented rule.
 //!
-//! - `skull_outer`: [`crate::fstt::outer_region`] — the ray from the vertex along its normal
-//!   reaches the skin before any other bone (drops the inner table, orbit backs and teeth roots).
-//!   An earlier mutual-nearest rule (the skin point nearest to `v` must see `v` back within 2 mm)
-//!   kept only 14 % of the Bielefeld mean skull and missed the cheeks, maxilla and mandible, where
-//!   thick tissue over a concave bone maps many vertices to one skin point; the ray rule keeps 27 %
-//!   and covers the face.
-//! - `skull_eval`: `skull_outer` in the front half (`z >` the skull's bounding-box centre) below
-//!   the top fifth of the skull.
+//! - `skull_outer`, `skull_eval`: [`crate::template_masks`] (the rules every template without
+//!   masks gets).
 //! - Mandible: if the skull has two or more components, the component with the lowest centroid
 //!   that holds at least 5 % of the vertices; its hinge axis runs through the mean of the top 2 %
 //!   (highest y) of its vertices on each side (x < 0 and x > 0). One component: no mandible motion.
@@ -30,34 +24,7 @@ impl TemplatePair {
         skull_landmarks: Vec<Landmark>,
         skin_landmarks: Vec<Landmark>,
     ) -> TemplatePair {
-        let mut derived = BTreeMap::new();
-        if !masks.contains_key("skull_outer") {
-            let is_outer = crate::fstt::outer_region(&skull, &skin, &Default::default());
-            derived.insert(
-                "skull_outer".to_string(),
-                (0..skull.vertex_count() as u32)
-                    .filter(|&v| is_outer[v as usize])
-                    .collect(),
-            );
-        }
-        let outer = masks
-            .get("skull_outer")
-            .or(derived.get("skull_outer"))
-            .cloned()
-            .unwrap_or_default();
-        if !masks.contains_key("skull_eval") {
-            let b = skull.bounding_box();
-            let top = b.max.y - 0.2 * b.extent().y;
-            let eval = outer
-                .iter()
-                .copied()
-                .filter(|&v| {
-                    let p = skull.positions[v as usize];
-                    p.z > b.center().z && p.y < top
-                })
-                .collect();
-            derived.insert("skull_eval".to_string(), eval);
-        }
+        let mut derived = crate::template_masks::derive_missing(&skull, &skin, &masks);
         let mandible = mandible_by_components(&skull);
         if let Some(m) = &mandible {
             let jaw = (0u32..).zip(&m.skull_weights).filter(|(_, &w)| w >= 0.5);

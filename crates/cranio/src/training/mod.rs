@@ -24,6 +24,7 @@
 
 pub mod pairs;
 pub mod samples;
+pub mod skin_bias;
 #[cfg(test)]
 mod tests;
 
@@ -94,6 +95,19 @@ pub struct BuildOptions {
     pub hosvd: HosvdOptions,
     /// Faster, coarser registrations (fewer iterations): what `--quick` and the demo use.
     pub is_fast: bool,
+    pub skin_correction: SkinCorrection,
+}
+
+/// Whether the training skins are corrected by the pairs' mean residual ([`skin_bias`]; a
+/// deviation from §5.1).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SkinCorrection {
+    /// Every training skin `+ D`, the pairs' mean of real skin minus the head fitted to their own
+    /// offset.
+    #[default]
+    PairMean,
+    /// The head fits to the offsets as they come (§5.1 as written).
+    Off,
 }
 
 impl BuildOptions {
@@ -109,6 +123,7 @@ impl BuildOptions {
             samples: SampleOptions::default(),
             hosvd: HosvdOptions::default(),
             is_fast: false,
+            skin_correction: SkinCorrection::default(),
         }
     }
 
@@ -131,6 +146,8 @@ pub enum BuildEvent {
     Stage { name: &'static str, total: usize },
     /// One item of the current stage is done (`cached`: it was read from the work folder).
     Item { id: String, cached: bool },
+    /// Something the user should know that does not stop the build (one line).
+    Warning(String),
 }
 
 /// What [`build_model`] did, for `--json` and the closing notes.
@@ -167,10 +184,14 @@ pub struct Template {
     pub masks: BTreeMap<String, Vec<u32>>,
     pub skull_landmarks: Option<Vec<crate::io::landmarks::Landmark>>,
     pub skin_landmarks: Option<Vec<crate::io::landmarks::Landmark>>,
+    /// The masks the dataset lacked, derived from the pair's geometry
+    /// ([`crate::template_masks::derive_missing`]).
+    pub derived_masks: Vec<String>,
 }
 
 impl Template {
-    /// Reads the template meshes, masks (checked against the vertex counts) and landmarks.
+    /// Reads the template meshes, masks (checked against the vertex counts) and landmarks;
+    /// `skull_outer` and `skull_eval` are derived from geometry when the dataset has none.
     ///
     /// # Errors
     /// [`IoError`] naming the file.
@@ -192,12 +213,16 @@ impl Template {
                 .map(crate::io::landmarks::read_landmarks)
                 .transpose()
         };
+        let derived = crate::template_masks::derive_missing(&skull, &skin, &masks);
+        let derived_masks = derived.keys().cloned().collect();
+        masks.extend(derived);
         Ok(Self {
             skull_landmarks: landmarks(&t.skull_landmarks)?,
             skin_landmarks: landmarks(&t.skin_landmarks)?,
             skull,
             skin,
             masks,
+            derived_masks,
         })
     }
 
@@ -244,10 +269,20 @@ pub fn build_model(
         *clock = Instant::now();
     };
     let template = Template::read(dataset)?;
-    if !template.masks.contains_key("skull_outer") {
-        return Err(TrainingError::Data(format!(
-            "{}: the template has no skull_outer mask (the FSTT region)",
-            dataset.root.join("dataset.json").display()
+    let dataset_json = dataset.root.join("dataset.json");
+    if !template.derived_masks.is_empty() {
+        progress(BuildEvent::Warning(format!(
+            "{}: the template has no {} mask; derived from its geometry",
+            dataset_json.display(),
+            template.derived_masks.join(" / "),
+        )));
+    }
+    let missing = crate::template_masks::missing_pruning_masks(&template.masks);
+    if !missing.is_empty() {
+        progress(BuildEvent::Warning(format!(
+            "{}: the template has no {} mask; nothing is pruned there",
+            dataset_json.display(),
+            missing.join(" / "),
         )));
     }
     std::fs::create_dir_all(&options.work_dir).map_err(|e| {
@@ -346,8 +381,21 @@ pub fn build_model(
         &options.samples,
         options.is_fast,
     )?;
-    let generated = samples::generate(&generator, &design, &options.work_dir, progress)?;
+    let mut generated = samples::generate(&generator, &design, &options.work_dir, progress)?;
     lap("samples", &mut clock);
+    if options.skin_correction == SkinCorrection::PairMean {
+        let bias = skin_bias::pair_skin_bias(
+            &generator,
+            &registered,
+            &template.skull.faces,
+            &options.work_dir,
+            progress,
+        )?;
+        let d_vert = 3 * (template.skin.vertex_count() + template.skull.vertex_count());
+        skin_bias::add_to_skins(&mut generated.mean, d_vert, &bias);
+        skin_bias::add_to_skins(&mut generated.samples, d_vert, &bias);
+        lap("skin correction", &mut clock);
+    }
 
     // 4. Multilinear and linear models.
     let data = DataTensor {

@@ -254,6 +254,23 @@ impl<'a> Generator<'a> {
         })
     }
 
+    /// The folder `<prefix>-<key>` under `work_dir` (created) of this generator's finished work:
+    /// `samples` for the samples.
+    ///
+    /// # Errors
+    /// [`IoError`] when it cannot be created.
+    pub fn cache_dir(&self, work_dir: &Path, prefix: &str) -> Result<PathBuf, IoError> {
+        let dir = work_dir.join(format!("{prefix}-{:016x}", self.key));
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| IoError::new(dir.display().to_string(), IoErrorKind::Os(e)))?;
+        Ok(dir)
+    }
+
+    /// The FSTT region of the samples (template skull vertices).
+    pub fn outer(&self) -> &[u32] {
+        self.outer
+    }
+
     /// The skull mesh at skull-PCA coordinates `c` (σ units).
     pub fn skull(&self, c: &[f64]) -> TriMesh {
         let mut coordinates = vec![0.0; self.pca_skull.modes()];
@@ -332,7 +349,7 @@ pub struct Generated {
 }
 
 /// Sample file: head-fit RMS (f64 LE) then `d_vert` f32 LE values (skin then skull, mm).
-fn read_sample(path: &Path, d_vert: usize) -> Option<(Vec<f32>, f64)> {
+pub(crate) fn read_sample(path: &Path, d_vert: usize) -> Option<(Vec<f32>, f64)> {
     let bytes = std::fs::read(path).ok()?;
     if bytes.len() != 8 + 4 * d_vert {
         return None;
@@ -345,7 +362,7 @@ fn read_sample(path: &Path, d_vert: usize) -> Option<(Vec<f32>, f64)> {
     Some((values, rms))
 }
 
-fn write_sample(path: &Path, values: &[f32], rms: f64) -> Result<(), IoError> {
+pub(crate) fn write_sample(path: &Path, values: &[f32], rms: f64) -> Result<(), IoError> {
     let mut bytes = Vec::with_capacity(8 + 4 * values.len());
     bytes.extend_from_slice(&rms.to_le_bytes());
     for v in values {
@@ -367,9 +384,7 @@ pub fn generate(
     let n_skull = generator.pca_skull.dimension() / 3;
     let n_skin = generator.head_template.vertex_count();
     let d_vert = 3 * (n_skin + n_skull);
-    let dir: PathBuf = work_dir.join(format!("samples-{:016x}", generator.key));
-    std::fs::create_dir_all(&dir)
-        .map_err(|e| IoError::new(dir.display().to_string(), IoErrorKind::Os(e)))?;
+    let dir = generator.cache_dir(work_dir, "samples")?;
     // Job list: (file name, skull row or None for the mean, FSTT row).
     let (d_skull, d_fstt) = (design.skull.len(), design.fstt.len());
     let mut jobs: Vec<(String, Option<(usize, usize)>)> = vec![("mean".into(), None)];

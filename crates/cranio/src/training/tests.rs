@@ -149,15 +149,94 @@ fn build_reproduces_its_samples_and_a_rerun_reuses_every_finished_sample() {
 }
 
 #[test]
-fn too_few_pairs_and_a_missing_outer_mask_are_errors() {
+fn too_few_pairs_are_an_error() {
     let dir = tempfile::tempdir().unwrap();
-    let mut dataset = coarse_dataset(&dir.path().join("data"), 2);
+    let dataset = coarse_dataset(&dir.path().join("data"), 2);
     let mut options = BuildOptions::quick(dir.path().join("work"));
     options.subjects = Some(vec![dataset.pairs[0].subject.clone()]);
     let error = build_model(&dataset, &options, &|_| {}).unwrap_err();
     assert!(error.to_string().contains("at least 2"), "{error}");
-    options.subjects = None;
-    dataset.template.masks.remove("skull_outer");
-    let error = build_model(&dataset, &options, &|_| {}).unwrap_err();
-    assert!(error.to_string().contains("skull_outer"), "{error}");
+}
+
+/// DESIGN.md "Files": a user template without masks gets `skull_outer` and `skull_eval` from
+/// geometry (`template_masks`), with a warning that says so, and the build succeeds.
+#[test]
+fn a_template_without_masks_builds_with_masks_derived_from_geometry() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut dataset = coarse_dataset(&dir.path().join("data"), 3);
+    dataset.template.masks.clear();
+    let mut options = BuildOptions::quick(dir.path().join("work"));
+    options.skull_modes = 1;
+    options.fstt_modes = 1;
+    let warnings = std::sync::Mutex::new(Vec::new());
+    let (model, _) = build_model(&dataset, &options, &|e| {
+        if let BuildEvent::Warning(w) = e {
+            warnings.lock().unwrap().push(w);
+        }
+    })
+    .unwrap();
+    let template = Template::read(&dataset).unwrap();
+    let expected =
+        crate::template_masks::derive_missing(&template.skull, &template.skin, &Default::default());
+    for name in ["skull_outer", "skull_eval"] {
+        assert!(!expected[name].is_empty(), "{name} derived empty");
+        assert_eq!(model.masks.get(name), Some(&expected[name]), "{name}");
+    }
+    let warnings = warnings.into_inner().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains("skull_eval / skull_outer") && w.contains("derived")),
+        "{warnings:?}"
+    );
+}
+
+/// The skin correction (`skin_bias`) moves every training skin by the same displacement and
+/// leaves the skulls alone: the corrected model's mean skin is the uncorrected one plus the
+/// pairs' mean residual, its mean skull the same.
+#[test]
+fn the_skin_correction_moves_the_skins_by_the_pairs_mean_residual() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = coarse_dataset(&dir.path().join("data"), 3);
+    let mut options = BuildOptions::quick(dir.path().join("work"));
+    options.skull_modes = 1;
+    options.fstt_modes = 1;
+    options.skin_correction = SkinCorrection::Off;
+    let (plain, _) = build_model(&dataset, &options, &|_| {}).unwrap();
+    options.skin_correction = SkinCorrection::PairMean;
+    let (corrected, _) = build_model(&dataset, &options, &|_| {}).unwrap();
+    let n_skin = plain.multilinear.n_skin;
+    let (a, b) = (&plain.multilinear.mean, &corrected.multilinear.mean);
+    assert_eq!(
+        a[3 * n_skin..],
+        b[3 * n_skin..],
+        "the mean skull is unchanged"
+    );
+    let shift: Vec<f64> = a[..3 * n_skin]
+        .iter()
+        .zip(&b[..3 * n_skin])
+        .map(|(p, q)| f64::from(q - p))
+        .collect();
+    let rms = (shift.iter().map(|d| d * d).sum::<f64>() / n_skin as f64).sqrt();
+    println!("skin correction: {rms:.3} mm RMS");
+    assert!(rms > 0.0, "the correction moves the mean skin");
+    // Every sample moves by the same displacement: the corrected core equals the plain one
+    // (the centred data do not change), up to f32 rounding of the shifted values.
+    let largest = plain
+        .multilinear
+        .core
+        .iter()
+        .map(|v| v.abs())
+        .fold(0.0f32, f32::max);
+    let differs = plain
+        .multilinear
+        .core
+        .iter()
+        .zip(&corrected.multilinear.core)
+        .map(|(p, q)| (p - q).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        differs <= 1e-4 * largest,
+        "the core changed by {differs} (largest entry {largest})"
+    );
 }
