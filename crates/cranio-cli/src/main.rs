@@ -10,9 +10,8 @@ mod report;
 
 /// mimalloc instead of the system allocator: the fit and the registration allocate and free
 /// buffers of tens of MB every iteration, which glibc returns to the kernel and gets back as
-/// fresh, zeroed pages each time. Fit benchmark (`crates/cranio/benches/fit.rs`, which uses the
-/// same allocator) on this project's 2-core machine: 0.805 / 0.821 s per fit vs 0.881 s with
-/// the system allocator. The results do not depend on it.
+/// fresh, zeroed pages each time (docs/decisions.md D9; the fit bench,
+/// `crates/cranio/benches/fit.rs`, uses the same allocator). The results do not depend on it.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -401,41 +401,13 @@ fn masked_vertices_get_no_correspondences_and_follow_by_bending() {
 /// iterations of the first step, up to 5 normal-offset iterations), the skull with the
 /// defaults; both with the template's mandible as an articulated part
 /// ([`registration::NonrigidOptions::part_weights`]: the skull's mandible weights, the skin's
-/// [`phantom::TemplatePair::skin_mandible_weights`]).
-/// Achieved (issue targets: surface ≤ 0.3 mm, correspondence ≤ 1 mm): skull 0.089 / 0.212 mm,
-/// skin 0.096 / 0.569 mm (0.090 / 0.215 and 0.096 / 0.643 mm before the Anderson clamp went
-/// from −½ to −1). The population, subjects 0–9 of this seed and of seed 5, is the
-/// `phantom_registration` bench: skull 10 / 10 within both targets on both seeds (mean 0.224 /
-/// 0.228 mm to the truth vertices); skin 9 / 10 and 6 / 10 (mean 0.820 / 1.128 mm; 0.883 /
-/// 1.202 mm with the clamp at −½, 1.222 / 1.406 mm before the phantom kept its neck cut in its
-/// plane, the preset's reach went from 5 to 10 mm and it took the normal offset), where subject 1 here and subject 5 of seed 5 (weight factors
-/// 1.24 and 1.50) are not fair cases: their CT observations are 0.66 and 0.77 mm RMS from their
-/// truth skins (the slit between swollen lips is deeper than the CT resolves; the others
-/// 0.16–0.45 mm). Subjects 6, 7, 9 of seed 5 miss: 1.29 / 1.01 / 1.24 mm (1.03 / 0.88 / 1.08
-/// mm on the skin with bone beneath it, [`cranio::fstt::bone_beneath`]: the face and cranium),
-/// with surface RMS 0.21 / 0.12 / 0.19 mm (subject 6's observation is 0.45 mm from its truth);
-/// the error is a slide along the neck and under the chin. Subject 8 here missed on the neck
-/// with the clamp at −½: 1.08 mm (0.86 mm with bone beneath; now 0.96 / 0.74 mm). With the cut moving (and
-/// the 5 mm reach, no offset), subjects 2, 8, 9 here were 0.95 / 0.86 / 0.88 mm from the truth
-/// with bone beneath (1.27 / 1.43 / 1.36 mm on the whole skin): what slid was the neck. The
-/// rest was measured before the phantom's limits on the thickness change ([`cranio::phantom`]
-/// population docs), with the skin at 0.108 / 0.687 mm (0.108 / 0.905 mm with 3 first-step
-/// iterations). Without the part: 0.106 / 0.522 and 0.111 / 0.988 mm (this subject opens its
-/// jaw by 2.5°: the skull's mandible vertices were 1.46 mm RMS from the truth, 0.32 mm with the
-/// part); without the skin's reach
-/// 0.280 / 1.152 mm (the vertices under the chin and at the throat, 5–10 mm from this subject's
-/// skin after the affine iterations, were never pulled). Without the Anderson acceleration
-/// (before the reach and the part) 0.118 / 0.596 and 0.281 / 1.226 mm. Before the affine
-/// iterations, the k = 100 step and the landmark pairs of the nonrigid stage: skull 0.303 /
-/// 2.099 mm, skin 0.524 / 3.454 mm (the subject's ±3.5 % per-axis scale, which a similarity
-/// cannot take, made the vertices slide). What makes the other subjects hard for the skin is
-/// the phantom's tissue-thickness change (the body-weight factor and the regional field,
-/// `Δt ∝ min(t₀, 20 mm)` along the normals: several mm on the neck, little on the face): with
-/// it switched off (`weight_sigma = regional_sigma = 0`, the same skulls and displacements)
-/// every one of subjects 0–9 registers within 0.39 mm of the truth vertices (mean 0.340 vs
-/// 1.193 mm); without the displacement field or the scale and jaw instead, the mean stays at
-/// 1.19 / 1.17 mm. The bending of such an uneven inflation of a curved surface is lower when the
-/// vertices slide, and nothing on the smooth neck holds them.
+/// [`phantom::TemplatePair::skin_mandible_weights`]). Bounds: the issue's targets, surface RMS
+/// ≤ 0.3 mm and vertex-to-truth RMS ≤ 1 mm. The population (subjects 0–9 of this seed and of
+/// seed 5) is the `phantom_registration` bench; its figures, which subjects miss and why, are in
+/// docs/benchmarks.md. What makes the other subjects hard for the skin is the phantom's
+/// tissue-thickness change (the body-weight factor and the regional field along the normals:
+/// several mm on the neck, little on the face): the bending of such an uneven inflation of a
+/// curved surface is lower when the vertices slide, and nothing on the smooth neck holds them.
 #[test]
 fn phantom_template_registers_to_a_phantom_subject() {
     use cranio::phantom;

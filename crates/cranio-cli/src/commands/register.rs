@@ -64,17 +64,16 @@ pub struct RegisterArgs {
     /// Up to N normal-offset iterations before the nonrigid schedule (default 0: none): the
     /// template first moves along its normals by a smooth, nearly even offset (soft tissue
     /// thicker or thinner than the template's), and its bending is measured from there; 5 suits
-    /// a head template (phantom skins: vertex correspondence 0.998 → 0.883 mm RMS; Lee
-    /// Perry-Smith's registered → scan RMS unchanged, 0.455 / 0.459 mm; 0.2 s).
+    /// a head template (closer vertex correspondence on the phantom skins, the distance to a real
+    /// bust unchanged).
     #[arg(long, value_name = "N", conflicts_with = "similarity_only")]
     pub normal_offset: Option<usize>,
     /// The registration of the same CT's skull (template topology, the scan's frame: `cranio
     /// register --template GT` output) that places a head template: the template starts where
     /// the smooth extension of that skull's deformation takes it, with the subject's
     /// proportions, jaw and skull shape in correspondence, and the similarity ICP and the affine
-    /// iterations are skipped (phantom skins with `--reach 10 --first-step-iterations 10
-    /// --normal-offset 5`: vertex correspondence 0.820 → 0.682 and 1.128 → 0.951 mm RMS over two
-    /// populations). The template and GT must share their frame (a template pair).
+    /// iterations are skipped (closer vertex correspondence on the phantom skins). The template
+    /// and GT must share their frame (a template pair).
     #[arg(
         long,
         value_name = "G",

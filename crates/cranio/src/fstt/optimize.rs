@@ -92,10 +92,9 @@ impl Default for OptimizeOptions {
         Self {
             lambda_schedule: vec![1.0, 0.3, 0.1],
             init_weight: 0.1,
-            // The paper converges in 4–6 iterations overall. Here the energy after a solve varies by
-            // ±20 % from round to round with the correspondence set (≈ 6k of 24.6k skin vertices
-            // on the Bielefeld mean pair), so more rounds do not lower it: 2 per stage (6 in all)
-            // give a face RMS of 2.191 mm against 2.185 mm with 4 (12), at half the time.
+            // The paper converges in 4–6 iterations overall. Here the energy after a solve varies
+            // from round to round with the correspondence set, so more rounds do not lower it:
+            // 2 per stage (6 in all) at half the time of 4 (docs/benchmarks.md, `fstt` bench).
             max_iterations: 2,
             tolerance: 0.02,
             pruning: PruningRules::default(),

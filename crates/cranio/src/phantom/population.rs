@@ -18,10 +18,8 @@
 //! still turns a triangle by more than 60° against the deformed skin (a crease folding over:
 //! the mouth, under the chin), the change at its corners shrinks by 0.7 until none does.
 //! Without these limits the truth skins of heavy and thin subjects had turned-over triangles
-//! (coarse template, population seeds 21 / 5: 116, 159 and 86 of 8952 for subjects 1 / 5 / 9,
-//! none after) and their CT observations were 1.31 / 1.64 / 0.77 mm RMS from them (now 0.64 /
-//! 0.81 / 0.17 mm; most subjects 0.16 mm: the noise and the marching cubes; what remains is the
-//! slit between swollen lips, deeper than the CT resolves; bench `phantom_registration`).
+//! and their CT observations were far from them (docs/benchmarks.md, "Phantom population");
+//! what remains is the slit between swollen lips, deeper than the CT resolves.
 //! Skull and skin share `φ`, so they stay consistent.
 //!
 //! A skin closed by a flat cut at the bottom of the neck (the built-in template's: where a CT's
@@ -31,8 +29,7 @@
 //! change. Before, the cut moved down by the full change along its normal (up to ~10 mm for heavy
 //! subjects) while the neck's sides moved sideways: a kink in the truth that no smooth
 //! deformation reproduces, so the registered necks slid along their length (bench
-//! `phantom_registration`, coarse template, skin preset, subjects 0–9 of seeds 21 / 5:
-//! vertex-to-truth RMS mean 1.222 / 1.406 → 1.053 / 1.266 mm).
+//! `phantom_registration`; docs/benchmarks.md).
 //!
 //! The true tissue thickness of a subject (its `radii`) is, per `skull_outer` vertex, the exact
 //! minimum distance from the truth skull vertex to the truth skin surface (BVH closest point),

@@ -19,14 +19,10 @@
 //! the slow point-to-point ICP stays near where it starts. So [`super::register`] uses
 //! point-to-point after a landmark or given start (which it trusts) and point-to-plane (`μ` =
 //! [`AUTOMATIC_TANGENTIAL_WEIGHT`]) after the automatic alignment, whose start is only one of 24
-//! orientation hypotheses. On the bumpy-sphere scans of `tests/registration.rs` (similarity
-//! only) this takes the automatic result from 7.1° / 7.1° to 3.1° / 2.0° from the
-//! landmark-started fit (vertex-to-truth RMS 9.4 / 10.3 → 4.5 / 4.0 mm), and the front-only
-//! scan's vertex-to-truth RMS after the whole registration from 3.6 to 1.5 mm. `μ` = 0.01: the
-//! tangential term resists sliding in every linearised step, so with `μ` = 0.1 a posed copy of a
-//! bumpy sphere was still 0.74 mm from its pose after 40 iterations (3.1° / 2.0° above were 4.0° /
-//! 2.7°); with 0.01 it is exact (test `point_to_plane_icp_reaches_the_pose_of_a_posed_copy`;
-//! point-to-point: 3.35 mm).
+//! orientation hypotheses (docs/decisions.md D10). `μ` = 0.01: the tangential term resists
+//! sliding in every linearised step, so a larger `μ` leaves a posed copy of a bumpy sphere off
+//! its pose after 40 iterations; with 0.01 it is exact (test
+//! `point_to_plane_icp_reaches_the_pose_of_a_posed_copy`).
 
 use super::correspondence::{
     find_correspondences_near, point_to_plane, target_samples, CorrespondenceHints,

@@ -14,141 +14,58 @@
 //!   sample → closest template surface point, its offset distributed to the triangle's corners by
 //!   the barycentric coordinates (weights `b_j` times the sample's area weight). `δ_i` is the
 //!   weighted mean offset, `W_i = min(1, Σ weights)`.
-//! - Pattern and factorisations: the diagonal coefficients `c_i` are fixed for a whole stiffness
-//!   step (`c_i = max(W_i, ε)` with the confidences of the previous iteration's pairs: the last
-//!   ones of the previous step; the first step takes its own first pairs), so the normal matrix
-//!   `diag(c) + k·AᵀA` is factored numerically once per step, on a thread of its own into a
-//!   second factor ([`NonrigidSolver::begin_weights`]), beside the previous step's last solve
-//!   and the step's first correspondence search. Yahoo skull registration: 3.95 → 3.35 s for
-//!   the whole deformation when the factorisation first ran beside the search only (the
-//!   surface distances 1.495 / 6.823 → 1.509 / 6.840 mm: the coefficients come from one
-//!   iteration earlier), 3.04 → 2.97 s (other bench runs) for the factorisation also beside the
-//!   solve (the same bits). `G = AᵀA`, the pattern and its
-//!   symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed once per
-//!   registration ([`NonrigidSolver`]), a refactorisation only rescales `G` and adds `c` to the
-//!   diagonal. Within a step, later iterations only change the
-//!   targets: `T_i = X_i + min(1, W_i / c_i) · δ_i` (a vertex without correspondences is held where
-//!   it is and moved by the bending term only — a proximal step whose fixed point is the minimiser
-//!   of the pruned energy).
-//!
+//! - Pattern and factorisations: the diagonal coefficients `c_i = max(W_i, ε)` are fixed for a
+//!   whole stiffness step, taken from the previous iteration's confidences (the first step takes
+//!   its own first pairs), so the normal matrix `diag(c) + k·AᵀA` is factored numerically once
+//!   per step, on a thread of its own ([`NonrigidSolver::begin_weights`]) beside the previous
+//!   step's last solve and the step's first search (docs/decisions.md D7). `G = AᵀA`, the
+//!   pattern and its symbolic analysis ([`crate::solve::SparseCholesky::analyze`]) are computed
+//!   once per registration ([`NonrigidSolver`]); a refactorisation only rescales `G` and adds
+//!   `c` to the diagonal. Within a step, later iterations only change the targets:
+//!   `T_i = X_i + min(1, W_i / c_i) · δ_i` (a vertex without correspondences is held where it is
+//!   and moved by the bending term only — a proximal step whose fixed point is the minimiser of
+//!   the pruned energy).
 //! - Landmarks (when the registration starts from them, [`SurfaceLandmark`]): each adds
 //!   `λ_k ‖Σ_j b_j X_j − P‖²` with `λ_k` = [`NonrigidOptions::landmark_weight`] × the step's `k`,
 //!   distributed to the triangle's corners like a scan → template pair (added to `c_i` and
 //!   `T_i`), so landmarks steer the stiff steps and fade in the soft ones.
 //!
-//! **Deviation from the paper** (which goes from the similarity straight to the fine-scale
-//! deformation): before the schedule, up to [`NonrigidOptions::affine_iterations`] affine ICP
-//! iterations (point-to-plane, 12 unknowns, on 5000 samples per direction; beside the solver's
-//! assembly) take the template to `X = M X₀ + b`, and the bending is then measured from that
-//! affine shape. The cotangent Laplacian does not annihilate a stretch of a curved surface, so
-//! without it a subject's different proportions (the phantom's ±3.5 % per-axis scale, a long or
-//! short skull) are fought by the bending and the vertices slide instead. The schedule also
-//! starts stiffer (`k = 100`). On the phantom registration test (coarse template, landmark start;
-//! see `tests/registration.rs`) the vertex-to-truth RMS drops from 2.10 to 0.60 mm (skull) and
-//! from 3.45 to 1.23 mm (skin), the surface RMS from 0.30 to 0.12 mm and from 0.52 to 0.28 mm.
-//! On real scans without a truth it changes the surface distances little (registration bench:
-//! Bielefeld mean skull → Yahoo skull 1.626 / 6.838 → 1.518 / 6.869 mm), but on the bust
-//! (Lee Perry-Smith: head, neck and shoulders) the mean skin ends 2.07 mm from the scan instead
-//! of 1.76 mm: the affine fit also follows the neck into the shoulders. Set `affine_iterations`
-//! to 0 for such scans (`cranio register --no-affine`). Cost, same bench run (on a slower
-//! machine than the timings below): skull 5.08 s vs 4.45 s for the previous default, skin 1.25
-//! vs 1.26 s.
-//!
-//! **Articulated part** (a deviation from the paper, with [`NonrigidOptions::part_weights`]):
-//! after the affine iterations, as many iterations fit a rigid motion of a part of the template
-//! (the mandible) on the affine shape, each vertex moved by its part weight (linearised
-//! point-to-plane least squares in 6 unknowns, then the exact rotation; `part_fit`), and the
-//! bending is measured from that articulated shape. The bending of a displacement resists a
-//! jaw that opens by a few degrees (a rotation about the condyles is not a smooth small
-//! displacement of the whole skull), so the mandible's vertices slid instead. Phantom
-//! registration test population (coarse template, seed 21, subjects 0–9; mandible rotations
-//! −0.6° to 2.5°): skull vertex-to-truth RMS mean 0.278 → 0.227 mm (subject 0: 0.522 → 0.212 mm;
-//! better on 7 subjects, worse on 2: 0.231 → 0.258 and 0.262 → 0.300 mm, where the rigid
-//! motion takes up some of the smooth deformation of the jaw), surface RMS 0.092 → 0.090 mm; the
-//! skin (with [`crate::phantom::TemplatePair::skin_mandible_weights`] and
-//! [`NonrigidOptions::skin`], then with 3 first-step iterations) 1.422 → 1.415 mm (subject 0:
-//! 0.988 → 0.905 mm). `cranio build`
-//! does not use it: with the templates' mandible as the part of its skull and skin
-//! registrations the demo's reconstructions did not change beyond their noise (face → skull MLM
-//! 0.920 → 0.926 mm, skull → face 2.190 → 2.198 mm), and the build test's affine `c → w` map
-//! reproduced its corner samples less well (0.282 → 0.324 mm RMS).
-//!
-//! **Normal offset** (a deviation from the paper, with
-//! [`NonrigidOptions::normal_offset_iterations`]; [`NonrigidOptions::skin`] runs up to 5): after
-//! the affine (and part) iterations, the template moves along its unit normals by a smooth
-//! scalar field `a` (`Σ c_i (a_i − τ_i)² + k ‖A a‖²`, `k` = 1000, on the schedule's factor;
-//! `τ_i` the normal part of the vertex's pair offset), and the bending is then measured from
-//! that offset shape. Soft tissue thicker or thinner than the template's moves a skin along its
-//! normals; measured from the template, such an uneven inflation of a curved surface bends, and
-//! the vertices slid to where it bends less (the neck). Phantom population (skin preset,
-//! subjects 0–9 of seeds 21 / 5): vertex-to-truth RMS mean 0.998 / 1.324 → 0.883 / 1.202 mm;
-//! Lee Perry-Smith 0.455 → 0.459 mm registered → scan; 1.20 → 1.40 s (registration bench).
-//! It cannot undo a slide the affine iterations made: on a bumpy sphere inflated unevenly
-//! (unit test) it gains without them (0.796 → 0.441 mm) and nothing after them (a joint fit
-//! of the affine map and the field, `X = M X_r + b + a n_r` with the affine part eliminated by
-//! its Schur complement, was tried: it gained nothing there either, 1.92 mm, as an affine
-//! stretch explains a smooth inflation at no bending cost, and on the phantom population it
-//! slid the back of the neck up by 2–4 mm on some subjects; not kept).
-//!
 //! The schedule runs from stiff to soft (default `k = 100, 20, 5, 1, 0.2`, 3 iterations each,
 //! the first step's count settable apart: [`NonrigidOptions::first_step_iterations`]; a step
-//! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and
-//! symbolic analysis, mostly on one thread, run beside the affine iterations (or the first
-//! correspondence search when there are none). After each solve the template's BVH (for the
-//! scan → template queries) is refitted to the new positions ([`crate::spatial::Bvh::refit`]:
-//! same tree, recomputed boxes, exact answers; beside the new normals) instead of being
-//! rebuilt, and each iteration's closest points bound the next iteration's searches in both
-//! directions ([`super::correspondence::find_correspondences_near`]; registration bench, skull:
-//! 101–112 ms per search vs 112 ms unbounded — the batched unbounded search already seeds each
-//! query with its Morton neighbour's answer).
+//! may end early by [`NonrigidOptions::step_tolerance`]). The solver's assembly and symbolic
+//! analysis run beside the affine iterations (or the first correspondence search when there
+//! are none). After each solve the template's BVH is refitted to the new positions
+//! ([`crate::spatial::Bvh::refit`]: same tree, exact answers), and each iteration's closest
+//! points bound the next iteration's searches in both directions
+//! ([`super::correspondence::find_correspondences_near`]).
 //!
-//! **Capped searches** (a deviation that changes the pairs a little): the searches of an
-//! iteration only look for pairs within [`NonrigidOptions::search_cap`] = 2 times the previous
-//! iteration's distance bound of their direction ([`CorrespondenceHints::capped`]); the
-//! queries beyond it count as infinitely far in the median rule, and a direction whose bound
-//! comes out beyond its cap is searched again in full. The far queries are what makes a search
-//! slow: on the Yahoo skull (a different person, parts missing) a quarter of the template's
-//! vertices end more than 6 mm from the scan. An exact search may have dropped some far queries
-//! for their normal or at the scan's boundary before taking the median, so the capped median
-//! is a little larger and the bound a little more lenient. The affine iterations' searches are
-//! capped the same way, and their last bounds cap the schedule's first search. Registration
-//! bench, same run: skull 3.04 s vs 3.21 s with exact searches, and closer to the scan (RMS
-//! scan → registered 1.301 vs 1.509 mm, registered → scan 6.221 vs 6.840 mm); skin 0.84 vs
-//! 0.88 s, 1.964 vs 2.069 mm registered → scan. The phantom registration test: within 0.002 mm
-//! (skull vertex-to-truth RMS 0.524 → 0.522 mm). A search without hints of its samples (the
-//! schedule's first, after the affine iterations' fewer samples) is the batched search within
-//! the cap, each query seeded by its Morton neighbour's answer, not one capped query each from
-//! the root: the same pairs; registration bench, skull nonrigid median 3.10 / 2.97 s before,
-//! 2.94 / 2.83 s after (two pairs of interleaved runs of the two builds).
-//!
-//! **Anderson acceleration** ([`NonrigidOptions::acceleration`], a deviation from the paper):
-//! within a step, new pairs then a solve is a fixed-point iteration `X ← G(X)` that converges
-//! linearly — the template slides along the scan a fraction of the way each time, so more
-//! iterations keep improving the correspondence (phantom skin, vertex-to-truth RMS with 3 / 5 /
-//! 8 / 12 iterations per step: 1.23 / 1.08 / 0.95 / 0.85 mm). From the second iteration of a
-//! step the next start is the Anderson (one-step memory) combination of the last two solves
-//! (`anderson_step`; as in Zhang, Yao & Deng, *Fast and Robust Iterative Closest Point*, 2021),
-//! which moves on along the last change at no extra cost; the schedule's very last solve is
-//! kept as it is. On the phantom registration test the vertex-to-truth RMS goes from 1.23 to
-//! 1.15 mm (skin) and from 0.60 to 0.52 mm (skull; surface RMS 0.118 → 0.104 mm). The
-//! coefficient is clamped to `[−1, ½]` (`ANDERSON_MIN_GAMMA`; it was `[−½, ½]`, which bounded
-//! the slow slides of the stiff step).
+//! Deviations from the paper (each with its evidence in `docs/decisions.md`, its figures in
+//! `docs/benchmarks.md`):
+//! - **Affine iterations** (D1; [`NonrigidOptions::affine_iterations`]): before the schedule,
+//!   point-to-plane affine ICP (12 unknowns) takes the template to `X = M X₀ + b` and the
+//!   bending is measured from that shape, as the cotangent Laplacian does not annihilate a
+//!   stretch of a curved surface. Set it to 0 for busts (`cranio register --no-affine`).
+//! - **Articulated part** (D2; [`NonrigidOptions::part_weights`]): after the affine iterations,
+//!   as many iterations fit a rigid motion of a part (the mandible), each vertex moved by its
+//!   part weight ([`super::part`]), as the bending resists an opening jaw.
+//! - **Normal offset** (D3; [`NonrigidOptions::normal_offset_iterations`]): the template moves
+//!   along its unit normals by a smooth scalar field `a` (`Σ c_i (a_i − τ_i)² + k ‖A a‖²`) and
+//!   the bending is measured from that offset shape, as an uneven inflation of a curved surface
+//!   bends.
+//! - **Capped searches** (D4; [`NonrigidOptions::search_cap`]): the searches only look for pairs
+//!   within twice the previous iteration's distance bound of their direction
+//!   ([`CorrespondenceHints::capped`]); queries beyond it count as infinitely far in the median
+//!   rule, and a direction whose bound comes out beyond its cap is searched again in full.
+//! - **Anderson acceleration** (D5; [`NonrigidOptions::acceleration`]): within a step, new pairs
+//!   then a solve is a linearly converging fixed-point iteration `X ← G(X)`; from the second
+//!   iteration the next start is the one-step Anderson combination of the last two solves
+//!   (`anderson_step`; Zhang, Yao & Deng 2021), except for the schedule's very last solve.
 //!
 //! The numeric factorisations and solves run on one thread by default
-//! ([`NonrigidOptions::parallelism`]; the results are identical for any setting): faer's
-//! parallel supernodal kernels gained nothing on this 2-core machine and lost when the cores
-//! were busy (and the factorisations now run beside the searches). Registration bench, same
-//! run: the skull (69k v) nonrigid median 2.97 s sequential vs 4.15 s with faer's global
-//! parallelism (one factorisation 191 vs 202 ms, one solve 32 vs 57 ms); the skin (24.5k v)
-//! 0.78 vs 1.04 s. The solves still use both cores: the two independent halves of the factor's
-//! elimination tree run side by side ([`crate::solve`]'s split solve, whatever the
-//! parallelism; one skull solve 26.3 vs 35.1 ms for faer's loop, in turns). Yahoo skull
-//! probe, interleaved runs of the builds before and after: the whole deformation 3.05 → 2.86,
-//! 3.42 → 3.20, 2.97 → 2.99, 2.95 → 2.89 s (the surface distances 1.302 / 6.225 → 1.303 /
-//! 6.227 mm: rounding only, which the ICP's discrete pairs carry on; Lee Perry-Smith with the
-//! skin preset 0.452 → 0.458 mm registered → scan); registration bench nonrigid median 2.654 /
-//! 2.853 / 2.809 s in three runs (3.00–3.18 s in the runs before). Entry points:
-//! [`nonrigid_deform`], [`NonrigidSolver`].
+//! ([`NonrigidOptions::parallelism`]; the results are identical for any setting; D6), and the
+//! solves run the two halves of the factor's elimination tree side by side ([`crate::solve`]).
+//!
+//! Entry points: [`nonrigid_deform`], [`NonrigidSolver`].
 
 use super::correspondence::{
     find_correspondences_near, target_samples, CorrespondenceHints, CorrespondenceOptions,
@@ -209,9 +126,7 @@ pub struct NonrigidOptions {
     pub normal_offset_iterations: usize,
     /// Relative stiffness `k` of the normal-offset field's bending `k ‖A a‖²` (default 1000: a
     /// smooth, nearly even offset; a softer field carries the template's features, still
-    /// misplaced along the surface, into the offset — phantom skin vertex-to-truth mean 1.04 /
-    /// 1.07 / 1.16 / 1.31 mm at `k` = 1000 / 100 / 10 / 1, 1.19 mm without the offset; seed 21,
-    /// measured with the 5 mm reach and before the phantom kept its neck cut in its plane).
+    /// misplaced along the surface, into the offset; docs/decisions.md D3).
     pub normal_offset_stiffness: f64,
     /// Anderson acceleration of the iterations within each stiffness step ([`nonrigid_deform`]).
     pub acceleration: bool,
@@ -266,51 +181,23 @@ impl NonrigidOptions {
         self
     }
 
-    /// Options for a skin (head) template: the default with a reach of [`SKIN_REACH`] mm
-    /// ([`NonrigidOptions::with_reach`]). Under the chin and at the throat a subject's skin can
-    /// lie 5–10 mm from the template's after the affine iterations (the tissue there is thick
-    /// and its thickness varies most), beyond the 1 mm floor of the median rule, and those
-    /// vertices were never pulled. Phantom registration test (coarse template, landmark start,
-    /// seed 21; `tests/registration.rs`), skin surface / vertex-to-truth RMS, subjects 0, 1, 2,
-    /// 9: 0.111 / 0.988, 0.804 / 3.737, 0.173 / 1.502, 0.170 / 1.512 mm, against 0.280 / 1.152,
-    /// 1.262 / 4.012, 0.596 / 1.866, 0.499 / 1.731 mm with the default options (a reach of 2 /
-    /// 3 mm: 0.204 / 1.090 and 0.111 / 1.001 mm on subject 0). Not the skull's default: there
-    /// the same reach lowers subject 0's vertex-to-truth RMS (0.522 → 0.383 mm) but raises
-    /// subjects 1, 2, 9's (0.216 / 0.305 / 0.262 → 0.304 / 0.341 / 0.307 mm) and the surface RMS
-    /// (0.09 → 0.11 mm): inner and outer tables, arches and teeth give pairs to the wrong sheet.
-    /// (Those figures are for 5 mm, the reach until the phantom kept its neck cut in its plane;
-    /// 10 mm since: Lee Perry-Smith registered → scan RMS 0.542 → 0.455 mm (registration bench:
-    /// the nonrigid stage 1.053 → 1.155 s); phantom population, skin preset, subjects 0–9 of
-    /// seeds 21 / 5: surface RMS mean 0.215 / 0.266 → 0.152 / 0.204 mm, vertex-to-truth 1.053
-    /// / 1.266 → 0.998 / 1.324 mm — the fair subjects of seed 5 (observation on the truth) 0.918
-    /// → 0.877 mm, its subject 9's surface 0.491 → 0.228 mm: its throat was farther than 5 mm;
-    /// subject 0 of seed 21 0.101 / 0.689 mm either way.)
-    /// `cranio build` keeps the defaults for its skins too: registering the demo's skins with
-    /// this reach changed its reconstructions by no more than their noise (face → skull MLM
-    /// 0.920 → 0.931 mm, LM 1.000 → 0.988 mm; skull → face MLM 2.190 → 2.226 mm).
+    /// Options for a skin (head) template (docs/decisions.md D8): the default with a reach of
+    /// [`SKIN_REACH`] mm ([`NonrigidOptions::with_reach`]): under the chin and at the throat a
+    /// subject's skin can lie 5–10 mm from the template's after the affine iterations, beyond
+    /// the 1 mm floor of the median rule, and those vertices would never be pulled. Not the
+    /// skull's default: there inner and outer tables, arches and teeth give pairs to the wrong
+    /// sheet. `cranio build` keeps the defaults for its skins too.
     ///
     /// It also runs [`SKIN_FIRST_STEP_ITERATIONS`] iterations at the first stiffness
     /// ([`NonrigidOptions::first_step_iterations`]) instead of 3: there the stiff template
     /// slides along the scan as a whole, a fraction of the remaining way per iteration, and
     /// the smooth cheeks, cranium and neck give the later, softer steps nothing to correct the
-    /// vertices' places by. Phantom population (coarse template, landmark start, with the
-    /// mandible part), skin vertex-to-truth RMS mean over subjects 0–9: 1.415 → 1.193 mm
-    /// (seed 21; ≤ 1 mm on 6 instead of 3 subjects; subject 0 0.905 → 0.687 mm) and 1.612 →
-    /// 1.366 mm (seed 5), the surface RMS within 0.01 mm (0.187 / 0.268 → 0.187 / 0.274 mm);
-    /// with 9 / 12 / 15 / 20 iterations 1.207 / 1.178 / 1.165 / 1.156 mm (seed 21). The skull
-    /// gains too (0.227 → 0.197 mm with 9) but keeps 3: its registration time is the
-    /// constraint (module docs). Cost: 7 more searches and solves; registration bench, Lee
-    /// Perry-Smith: 0.79 s (defaults) → 1.07 s, registered → scan RMS 1.964 → 0.542 mm (0.633 mm
-    /// with 3 first-step iterations).
+    /// vertices' places by (the skull keeps 3: its registration time is the constraint).
     ///
     /// And up to [`SKIN_NORMAL_OFFSET_ITERATIONS`] normal-offset iterations before the schedule
-    /// ([`NonrigidOptions::normal_offset_iterations`]): a thicker or thinner soft tissue moves
-    /// the skin along its normals, and measured from the template that uneven inflation of a
-    /// curved surface bends, so the vertices slid to where it bends less (the neck). Phantom
-    /// population (as above, reach 10 mm), subjects 0–9 of seeds 21 / 5: vertex-to-truth RMS
-    /// mean 0.998 / 1.324 → 0.883 / 1.202 mm (≤ 1 mm on 7 → 8 and 6 → 6 subjects), surface RMS
-    /// 0.152 / 0.204 → 0.138 / 0.176 mm; Lee Perry-Smith registered → scan 0.455 → 0.459 mm
-    /// (with a 5 mm reach it had cost 0.542 → 0.669 mm).
+    /// ([`NonrigidOptions::normal_offset_iterations`], D3): a thicker or thinner soft tissue
+    /// moves the skin along its normals, and measured from the template that uneven inflation
+    /// of a curved surface bends, so the vertices slid to where it bends less (the neck).
     pub fn skin() -> Self {
         Self {
             first_step_iterations: Some(SKIN_FIRST_STEP_ITERATIONS),
@@ -323,17 +210,9 @@ impl NonrigidOptions {
     /// offset cannot represent masked out: template → scan pairs up to 10 mm are kept
     /// ([`NonrigidOptions::with_reach`]; vertices beside the masks start far from the offset and
     /// would otherwise never be pulled), and a sixth, softer step (`k = 0.05`) lets the fit
-    /// follow the smooth offset.
-    /// On phantom subjects 0, 1, 2, 5 (true radii; nose, lips, eyes, ears and the skin without
-    /// bone beneath masked, [`crate::fstt::bone_beneath`]; `tests/registration.rs`) the RMS to
-    /// the offset is 0.089 / 0.082 / 0.081 / 0.099 mm on the kept vertices, 0.102 / 0.088 /
-    /// 0.088 / 0.113 mm on the face region ([`crate::fstt::face_region`]), and to the true skin
-    /// 0.254 / 0.461 / 0.397 / 0.263 mm there (subjects 0, 1, 2 since the phantom keeps its
-    /// neck cut in its plane: 0.309 / 0.410 / 0.398 mm, the offset figures the same; with the
-    /// Anderson clamp at −1, `ANDERSON_MIN_GAMMA`: 0.308 / 0.413 / 0.399 mm). With only
-    /// the neck's lower part masked (the skin farther than 25 mm from the skull; before the
-    /// phantom's fold limits), the skin under the chin was pulled onto the mandible's cap: 0.448
-    /// / 0.355 / 0.369 / 0.497 mm, 0.115 / 0.094 / 0.095 / 0.176 mm and 0.38–0.48 mm.
+    /// follow the smooth offset. Mask the skin without bone beneath as well
+    /// ([`crate::fstt::bone_beneath`]), not only the neck's lower part: otherwise the skin under
+    /// the chin is pulled onto the mandible's cap (docs/benchmarks.md, "Offset fit").
     pub fn offset_fit() -> Self {
         let default = Self::default().with_reach(10.0);
         Self {
@@ -1161,14 +1040,8 @@ fn normal_offset_iterations(
 /// The lower clamp of the Anderson coefficient `γ` ([`anderson_step`]): at −1 the next start
 /// moves on by at most the last change again (an iteration that converges at a rate `ρ ≤ ½`
 /// is extrapolated to its limit). The stiff step's slide along the scan converges slowly
-/// (`ρ > ⅓`, where the earlier clamp −½ bound it), and the slide is where the phantom skins'
-/// correspondences were lost: phantom population (skin preset, subjects 0–9 of seeds 21 / 5),
-/// vertex-to-truth RMS mean 0.883 / 1.202 → 0.820 / 1.128 mm (≤ 1 mm on 8 → 9 and 6 → 6
-/// subjects), the surface RMS the same (0.138 / 0.176 → 0.138 / 0.177 mm); the skull 0.228 /
-/// 0.230 → 0.224 / 0.228 mm. A clamp of −2 or −4 gave the same within 0.003 mm, and a memory
-/// of 2 or 3 steps (least squares over the last differences) no more. Registration bench: Lee
-/// Perry-Smith with the skin preset 0.459 → 0.452 mm registered → scan; the Yahoo skull and
-/// the demo's registrations (3 iterations per step) unchanged to the printed digits.
+/// (`ρ > ⅓`, where a clamp of −½ bound it), and the slide is where the phantom skins'
+/// correspondences were lost (docs/decisions.md D5).
 const ANDERSON_MIN_GAMMA: f64 = -1.0;
 
 /// Anderson acceleration with one step of memory of the fixed-point iteration `X ← G(X)` (new

@@ -230,18 +230,13 @@ impl TargetSurface {
     /// the queries moved little; `None`: unbounded. With a `cap` (scan units), only points
     /// within it are looked for: a query whose closest point is farther gets `None` (a hint
     /// within the cap still finds its closest point), and a query that a
-    /// [`ScanHint::Beyond`] shows to be beyond the cap is not searched at all: the template's
-    /// parts that the scan lacks miss the cap in every iteration (Bielefeld mean skull → Yahoo
-    /// skull: 2–27k of the 69k template vertices per nonrigid iteration, of which 2–25k were
-    /// skipped as the caps shrank), and the template → scan searches of one registration took
-    /// 603 / 619 / 635 ms in all instead of 656 / 684 / 737 ms (three runs each, alternating).
-    /// The queries run along their Morton curve ([`par_map_along_morton`]; the same answers):
-    /// nonrigid registration of the skull (Bielefeld mean → Yahoo skull, four-wide BVH either
-    /// way; interleaved runs of the two builds), median 3.08 → 2.85 s with the template's
-    /// vertices and the scan's samples in Morton order instead of their mesh order.
+    /// [`ScanHint::Beyond`] shows to be beyond the cap is not searched at all (the template's
+    /// parts that the scan lacks miss the cap in every iteration). The queries run along their
+    /// Morton curve ([`par_map_along_morton`]; the same answers, better cache reuse). Figures:
+    /// docs/benchmarks.md, `registration` bench, closest-point searches.
     ///
     /// # Panics
-    /// If `on_scan` is not as long as `points`.
+    /// If `hints` is not as long as `points`.
     #[track_caller]
     pub fn closest_points_near(
         &self,

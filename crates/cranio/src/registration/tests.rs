@@ -177,10 +177,10 @@ fn stretched_sphere_fit(options: super::NonrigidOptions) -> (f64, f64, Vec<usize
 /// thickens more where it is thick) is registered nearer the true correspondence with it than
 /// without it — the bending of an even inflation of a curved surface is not zero, so without
 /// the offset the vertices slide to where the bending is lower — and as close to the surface;
-/// each normal-offset iteration lowers its energy. Without the affine iterations (vertex RMS
-/// 0.796 → 0.441 mm): with them (the default) both runs end 1.92 mm from the truth, as the
-/// affine fit takes the uneven inflation as a shift and stretch that slides the vertices along
-/// the surface, which the offset after it cannot undo. On the phantom's heads, whose skull
+/// each normal-offset iteration lowers its energy. Without the affine iterations: with them
+/// (the default) both runs end equally far from the truth, as the affine fit takes the uneven
+/// inflation as a shift and stretch that slides the vertices along the surface, which the
+/// offset after it cannot undo. On the phantom's heads, whose skull
 /// scale needs the affine fit, the offset still gains (`NonrigidOptions::skin`).
 #[test]
 fn the_normal_offset_follows_an_uneven_inflation() {
@@ -230,8 +230,7 @@ fn the_normal_offset_follows_an_uneven_inflation() {
 
 /// Anderson acceleration ([`super::NonrigidOptions::acceleration`]): on the stretched sphere
 /// ([`stretched_sphere_fit`]) the same schedule with the same number of iterations ends nearer
-/// the true correspondence with it than without it (vertex RMS 1.028 vs 1.262 mm), and as close
-/// to the surface (pairs 0.035 vs 0.039).
+/// the true correspondence with it than without it, and as close to the surface.
 #[test]
 fn anderson_acceleration_slides_further_in_the_same_iterations() {
     use super::NonrigidOptions;
@@ -260,8 +259,8 @@ fn anderson_acceleration_slides_further_in_the_same_iterations() {
 
 /// [`super::NonrigidOptions::first_step_iterations`]: the first step runs that many iterations
 /// (the others `iterations_per_step`), and on the stretched sphere the stiff template slides
-/// nearer the true correspondence in them (vertex RMS 1.028 → 0.185 mm with 10) and closer to
-/// the surface (pairs 0.035 → 0.009 mm).
+/// nearer the true correspondence in them and closer to the surface (figures:
+/// docs/benchmarks.md, registration unit tests).
 #[test]
 fn more_first_step_iterations_slide_further() {
     use super::NonrigidOptions;

@@ -12,11 +12,8 @@
 //! only in the rounding of the top's rows). Each supernode runs faer's own dense kernels
 //! (triangular solve, product), sequentially.
 //!
-//! The nonrigid registration's system of the 69k-vertex skull template (10.6M factor entries,
-//! 3 right-hand sides; registration bench, the two in turns, 9 runs): median 26.3 ms split vs
-//! 35.1 ms for faer's loop. The solves in the registration itself (between two searches, the
-//! other core idle): 22–25 ms instead of 32–35 ms; those beside a step's factorisation (on
-//! its own thread) gain less.
+//! It pays on large factors with few right-hand sides, such as the nonrigid registration's
+//! system (`#V×3`; figures: docs/benchmarks.md, `registration` bench, docs/decisions.md D6).
 
 use faer::linalg::matmul::matmul_with_conj;
 use faer::linalg::triangular_solve::{

@@ -5,21 +5,15 @@
 //! holding the four children's boxes in f32 (rounded outwards and padded, so a box distance never
 //! exceeds the true one) and their references; a query tests the four boxes in one pass. The
 //! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read, each
-//! with its own f32 box, which a query tests before the exact distance (Yahoo skull, 1 thread,
-//! three interleaved runs of the two builds: its 69k template vertices' closest points on the
-//! scan within 2 mm 49.9 → 45.5 ms, the 50k scan vertices' on the template 47.5 → 44.9 ms).
-//! Four-wide instead of the binary tree: `closest_point` bench (138k-triangle skull, 100k
-//! queries within 5 mm, 1 thread) 149 → 140 ms in two runs of the two builds, in which parry3d
-//! took 2.10× and 2.28× our time; the nonrigid registration of the skull (Bielefeld mean →
-//! Yahoo skull, where ~1.8M queries are most of the work; interleaved runs of the two builds)
-//! median 3.51 → 3.08 s.
+//! with its own f32 box, which a query tests before the exact distance. Four-wide nodes and
+//! the leaf boxes are for speed only (figures: docs/benchmarks.md, `closest_point` and
+//! `registration` benches).
 //!
 //! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
 //! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
 //! O(#F) instead of a SAH build; it rebuilds when the face set changed or the refitted boxes'
 //! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build. The root's subtrees
-//! (contiguous in the depth-first node order) are refitted in parallel: the skull template
-//! (138k triangles) 10.5–12.0 → 7.8–8.7 ms per refit (three interleaved runs of the two builds).
+//! (contiguous in the depth-first node order) are refitted in parallel.
 //!
 //! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
 //! [`Bvh::closest_points`]) visit a node's children nearest first: the leaves are tested at once,

@@ -14,7 +14,7 @@
 //! ([`SphereMesh::signed_distance_clamped`]; the per-wedge bound is the distance to the disc
 //! holding the skeleton minus the largest radius).
 //! [`Pruning::Exact`] evaluates the exact SDF at every sample through the BVH, and
-//! [`Pruning::None`] scans all wedges at every sample (the paper's 19.5 min baseline).
+//! [`Pruning::None`] scans all wedges at every sample (the paper's baseline, §4.1).
 //!
 //! Outer component only: positive samples not reachable from the grid border through positive
 //! samples (closed cavities, e.g. between the two sheets of a closed skull's offset) are set
