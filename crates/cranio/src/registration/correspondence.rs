@@ -523,3 +523,31 @@ fn backward_pairs(
     }
     (backward, beyond)
 }
+
+/// Tangential weight `μ` of the affine fit's point-to-plane metric `n nᵀ + μ (I − n nᵀ)`.
+const AFFINE_TANGENTIAL_WEIGHT: f64 = 0.1;
+
+/// One pair of the nonrigid stage's affine and part fits: a template point (its rest position,
+/// its current position and normal) and its scan point (template frame).
+pub(super) struct AffinePair {
+    pub(super) rest: DVec3,
+    pub(super) current: DVec3,
+    pub(super) target: DVec3,
+    pub(super) normal: DVec3,
+    pub(super) weight: f64,
+}
+
+impl AffinePair {
+    /// Entry `(k, l)` of the metric `Q = (1 − μ) n nᵀ + μ I`.
+    pub(super) fn metric(&self, k: usize, l: usize) -> f64 {
+        let (n, mu) = (self.normal, AFFINE_TANGENTIAL_WEIGHT);
+        (1.0 - mu) * n[k] * n[l] + if k == l { mu } else { 0.0 }
+    }
+
+    /// `rᵀ (n nᵀ + μ (I − n nᵀ)) r`.
+    pub(super) fn metric_squared(&self, r: DVec3) -> f64 {
+        let normal = r.dot(self.normal);
+        AFFINE_TANGENTIAL_WEIGHT * r.length_squared()
+            + (1.0 - AFFINE_TANGENTIAL_WEIGHT) * normal * normal
+    }
+}
