@@ -1,29 +1,49 @@
 //! Helpers shared by cranio's tests and benchmarks (a dev-dependency only).
 //!
 //! - [`shared_data`]: the real meshes in `../shared/data` (never committed into the project), or
-//!   `None` with a printed reason so that a test can skip.
+//!   `None` with a printed [`skip`] line so that a test can skip.
+//! - [`skip`]: the one way a test reports that it did not run (`.ci/run` counts the lines and
+//!   fails when a test skipped for want of data that CI has).
 //! - [`median_seconds`] / [`Timing`]: wall-clock medians for benchmarks on a noisy 2-core machine.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// The marker of a skip for want of data in a [`skip`] line; `.ci/run` fails on it when the
+/// data folder exists.
+pub const NO_SHARED_DATA: &str = "no shared data";
+
 /// The folder of real test data: `$CRANIO_SHARED_DATA`, else `../shared/data` beside the
-/// repository root. Returns the path to `relative` inside it, or `None` (printing why) when that
-/// file is absent, so tests skip instead of failing on machines without the data.
-pub fn shared_data(relative: &str) -> Option<PathBuf> {
-    let root = std::env::var_os("CRANIO_SHARED_DATA")
+/// repository root.
+pub fn shared_data_root() -> PathBuf {
+    std::env::var_os("CRANIO_SHARED_DATA")
         .map(PathBuf::from)
-        .unwrap_or_else(|| repository_root().join("../shared/data"));
-    let path = root.join(relative);
+        .unwrap_or_else(|| repository_root().join("../shared/data"))
+}
+
+/// The path to `relative` inside [`shared_data_root`], or `None` when it is absent, after a
+/// [`skip`] line naming it (reason [`NO_SHARED_DATA`]), so tests skip visibly instead of failing
+/// on machines without the data.
+pub fn shared_data(relative: &str) -> Option<PathBuf> {
+    let path = shared_data_root().join(relative);
     if path.exists() {
         Some(path)
     } else {
-        eprintln!(
-            "skipped: {} is absent (set CRANIO_SHARED_DATA or place ../shared/data)",
+        skip(format_args!(
+            "{NO_SHARED_DATA}: {} is absent (set CRANIO_SHARED_DATA or place ../shared/data)",
             path.display()
-        );
+        ));
         None
     }
+}
+
+/// Reports that the current test does not run: prints `skipped: <test>: <reason>` (the test's
+/// name is its thread's, as libtest names them). The caller then returns; the test counts as
+/// passed, and `.ci/run` prints the number of skipped tests.
+pub fn skip(reason: impl std::fmt::Display) {
+    let thread = std::thread::current();
+    let test = thread.name().unwrap_or("main");
+    eprintln!("skipped: {test}: {reason}");
 }
 
 /// The workspace root (two levels above this crate's manifest).

@@ -282,14 +282,12 @@ fn authors_folder_with_mismatched_shapes_is_an_error() {
 /// the right shape (the published tensor is not shipped; the shared folder is never written).
 #[test]
 fn bielefeld_mean_folder_with_a_generated_tensor_loads() {
-    let source = std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/data/bielefeld-mean"
-    ));
-    if !source.join(authors_model::SKIN_FILE).exists() {
-        eprintln!("skipped: {} is absent", source.display());
+    let Some(skin_path) =
+        cranio_testkit::shared_data(&format!("bielefeld-mean/{}", authors_model::SKIN_FILE))
+    else {
         return;
-    }
+    };
+    let source = skin_path.parent().expect("a file inside bielefeld-mean");
     let dir = tempfile::tempdir().unwrap();
     for file in [
         authors_model::SKIN_FILE,
