@@ -14,19 +14,19 @@ use super::NonrigidOptions;
 use crate::procrustes::Similarity;
 use glam::DVec3;
 
-/// The affine iterations of [`nonrigid_deform`]: `X = M X₀ + b` with `(M, b)` the weighted
-/// point-to-plane least-squares fit ([`affine_fit`]) of the template points (as affine images of
-/// their rest positions) to their scan points, re-paired each iteration on
+/// The affine iterations of [`nonrigid_deform`](super::nonrigid_deform): `X = M X₀ + b` with
+/// `(M, b)` the weighted point-to-plane least-squares fit ([`affine_fit`]) of the template points
+/// (as affine images of their rest positions) to their scan points, re-paired each iteration on
 /// [`NonrigidOptions::affine_samples`] samples per direction. Stops after
-/// [`NonrigidOptions::affine_iterations`], once an iteration lowers the energy of its pairs by
-/// less than 10⁻³ of it, or before a fit that is degenerate or would stretch the template by more
-/// than 2 or less than ½ in some direction (a partial scan can leave a direction unconstrained).
-/// With [`NonrigidOptions::part_weights`], as many iterations of the part's rigid motion follow
-/// on the affine shape ([`part_fit`], the same pairs and stopping rules; each vertex moved by its
-/// weight). Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
+/// [`NonrigidOptions::affine_iterations`], once an iteration lowers the energy of its pairs by less
+/// than 10⁻³ of it, or before a fit that is degenerate or would stretch the template by more than 2
+/// or less than ½ in some direction (a partial scan can leave a direction unconstrained). With
+/// [`NonrigidOptions::part_weights`], as many iterations of the part's rigid motion follow on the
+/// affine shape ([`part_fit`], the same pairs and stopping rules; each vertex moved by its weight).
+/// Returns one [`FitState`] per applied iteration (stage [`Stage::Affine`]; `energy_start` /
 /// `energy`: the weighted mean point-to-plane energy of its pairs, `rms` its square root); the
-/// positions of `surface` are updated. `hints`: of the searches (their closest points are left
-/// for other samples, their bounds for the next search).
+/// positions of `surface` are updated. `hints`: of the searches (their closest points are left for
+/// other samples, their bounds for the next search).
 pub(super) fn affine_iterations(
     surface: &mut TemplateSurface,
     target: &TargetSurface,

@@ -8,15 +8,15 @@ use super::Correspondences;
 use super::{pairs_rms, step_coefficients, vertex_offsets, NonrigidOptions, NonrigidSolver};
 use crate::procrustes::Similarity;
 
-/// The normal-offset iterations of [`nonrigid_deform`] (module docs of [`super`]): from the rest shape
-/// `X_r` (the template's current positions, unit normals `n_r`), `X = X_r + a n_r` with the scalar
-/// field `a` minimising `Σ c_i (a_i − τ_i)² + k ‖A a‖²` ([`NonrigidSolver::solve_scalar`]),
-/// `τ_i` the current `a_i` plus the normal part of the vertex's mean pair offset (weighted like
-/// the schedule's targets), re-paired each iteration (`pairs` first, then `pairs_of`). Stops
-/// after [`NonrigidOptions::normal_offset_iterations`] or once an iteration lowers the energy
-/// of its pairs by less than 10⁻³ of it. Returns one [`FitState`] per iteration (stage
-/// [`Stage::NormalOffset`]) and the last pairs' confidences; the positions of `surface` are
-/// updated and the solver holds the factor of `k` and the first pairs' coefficients.
+/// The normal-offset iterations of [`nonrigid_deform`](super::nonrigid_deform) (module docs of
+/// [`super`]): from the rest shape `X_r` (the template's current positions, unit normals `n_r`),
+/// `X = X_r + a n_r` with the scalar field `a` minimising `Σ c_i (a_i − τ_i)² + k ‖A a‖²`
+/// ([`NonrigidSolver::solve_scalar`]), `τ_i` the current `a_i` plus the normal part of the vertex's
+/// mean pair offset (weighted like the schedule's targets), re-paired each iteration (`pairs`
+/// first, then `pairs_of`). Stops after [`NonrigidOptions::normal_offset_iterations`] or once an
+/// iteration lowers the energy of its pairs by less than 10⁻³ of it. Returns one [`FitState`] per
+/// iteration (stage [`Stage::NormalOffset`]) and the last pairs' confidences; the positions of
+/// `surface` are updated and the solver holds the factor of `k` and the first pairs' coefficients.
 pub(super) fn normal_offset_iterations(
     surface: &mut TemplateSurface,
     solver: &mut NonrigidSolver,
