@@ -232,12 +232,11 @@ fn a_scan_in_metres_gets_the_same_fit_as_in_millimetres() {
 /// 1/16 units) registers from the automatic alignment (its part hypotheses) onto the surface
 /// (≤ 0.3 mm on the covered part) and as close to the true vertices as the same registration
 /// started from the true pose (the issue's criterion for automatic alignment: within 2× of a
-/// known start). Measured: surface 0.085 mm, vertex-to-truth RMS 1.543 mm vs 1.317 mm from the
-/// true pose. The issue's 1 mm is missed here, but not for want of the back: the full scan of
-/// the same subject from the automatic start ends 1.521 mm from the truth on the same part
-/// (fixture seeds 1–8, front-only vs full scan: 0.78–3.10 vs 1.32–3.64 mm) — the fixture's truth
-/// correspondence is radial, which the bending does not prefer (see
-/// `landmark_initialised_registration_meets_the_accuracy_targets`).
+/// known start). The issue's 1 mm vertex-to-truth target is not asserted, and not for want of
+/// the back: the full scan of the same subject from the automatic start misses it too on the
+/// same part — the fixture's truth correspondence is radial, which the bending does not prefer
+/// (see `landmark_initialised_registration_meets_the_accuracy_targets`; figures:
+/// docs/benchmarks.md, "Registration integration tests").
 #[test]
 fn front_only_scan_registers_automatically() {
     let mut rng = Rng::new(6);
@@ -473,11 +472,11 @@ fn phantom_template_registers_to_a_phantom_subject() {
 
 /// The skin guided by its CT's skull ([`registration::guided_start`],
 /// [`registration::InitialAlignment::Guided`]): seed 5's subject 9, whose skin misses the issue's
-/// 1 mm from its landmarks (the preset: 0.194 / 1.237 mm, surface / vertex-to-truth RMS; the
-/// error a slide along the neck and under the chin), registers within both targets from the start
-/// the registration of the CT's own skull gives (0.173 / 0.972 mm; the skull 0.111 / 0.257 mm).
-/// The start alone is 2.84 / 3.03 mm from the truth (the tissue's thickness is what the skin's own
-/// registration adds). Population: the `phantom_registration` bench.
+/// 1 mm from its landmarks (the error a slide along the neck and under the chin), registers
+/// within both targets (surface ≤ 0.3 mm, vertex-to-truth ≤ 1 mm) from the start the
+/// registration of the CT's own skull gives; the start alone is far from the truth (the tissue's
+/// thickness is what the skin's own registration adds). Figures: docs/benchmarks.md;
+/// population: the `phantom_registration` bench.
 #[test]
 fn a_skin_guided_by_its_skull_registers_in_correspondence() {
     use cranio::phantom;
@@ -569,16 +568,11 @@ fn a_skin_guided_by_its_skull_registers_in_correspondence() {
 /// the chin, where the offset is a rounded cap of the mandible's spheres, not the skin).
 ///
 /// Two regions are measured: all kept vertices, and the face ([`cranio::fstt::face_region`]:
-/// front, bone beneath, no nose, lips or ears). Subjects 0, 1, 2 (seed 1; these three are run):
-/// RMS to the offset 0.089 / 0.082 / 0.081 mm on the kept vertices (subject 5: 0.099 mm), 0.102
-/// / 0.088 / 0.088 mm on the face (subject 5: 0.113 mm); to the true skin 0.271 / 0.355 / 0.348
-/// mm on the kept vertices, 0.308 / 0.413 / 0.399 mm on the face (0.23–0.40 and 0.25–0.46 mm
-/// before the phantom kept its neck cut in its plane). When only the skin more than 25 mm from
-/// the skull was left out (the neck's lower part; measured before the phantom's fold limits),
-/// the 929 vertices under the chin and at the nape were fitted to the mandible's cap: 0.448 /
-/// 0.355 / 0.369 / 0.497 mm to the offset on the kept vertices, and 0.38–0.48 mm to the true
-/// skin on the face. Issue targets: to the offset ≤ 0.4 mm, to the true skin on the face ≤ 1 mm
-/// (both asserted).
+/// front, bone beneath, no nose, lips or ears); subjects 0, 1, 2 of seed 1 are run. Leaving out
+/// only the skin far from the skull (the neck's lower part) is not enough: the vertices under
+/// the chin and at the nape are then fitted to the mandible's cap. Issue targets: to the offset
+/// ≤ 0.4 mm, to the true skin on the face ≤ 1 mm (both asserted; figures: docs/benchmarks.md,
+/// "Offset fit").
 #[test]
 fn head_template_fits_the_fstt_offset_of_a_phantom_skull() {
     use cranio::eval::{surface_distances, DistanceStats};
