@@ -5,21 +5,15 @@
 //! holding the four children's boxes in f32 (rounded outwards and padded, so a box distance never
 //! exceeds the true one) and their references; a query tests the four boxes in one pass. The
 //! triangles' corners are copied in leaf order (f64) so that a leaf is one contiguous read, each
-//! with its own f32 box, which a query tests before the exact distance (Yahoo skull, 1 thread,
-//! three interleaved runs of the two builds: its 69k template vertices' closest points on the
-//! scan within 2 mm 49.9 → 45.5 ms, the 50k scan vertices' on the template 47.5 → 44.9 ms).
-//! Four-wide instead of the binary tree: `closest_point` bench (138k-triangle skull, 100k
-//! queries within 5 mm, 1 thread) 149 → 140 ms in two runs of the two builds, in which parry3d
-//! took 2.10× and 2.28× our time; the nonrigid registration of the skull (Bielefeld mean →
-//! Yahoo skull, where ~1.8M queries are most of the work; interleaved runs of the two builds)
-//! median 3.51 → 3.08 s.
+//! with its own f32 box, which a query tests before the exact distance. Four-wide nodes and
+//! the leaf boxes are for speed only (figures: docs/benchmarks.md, `closest_point` and
+//! `registration` benches).
 //!
 //! [`Bvh::refit`] follows a mesh whose vertices moved (same faces): it keeps the tree and
 //! recomputes the triangles and every box bottom-up with the same rounding and padding, which is
 //! O(#F) instead of a SAH build; it rebuilds when the face set changed or the refitted boxes'
 //! total area grew past [`REFIT_MAX_COST_RATIO`] times that of the build. The root's subtrees
-//! (contiguous in the depth-first node order) are refitted in parallel: the skull template
-//! (138k triangles) 10.5–12.0 → 7.8–8.7 ms per refit (three interleaved runs of the two builds).
+//! (contiguous in the depth-first node order) are refitted in parallel.
 //!
 //! Queries ([`Bvh::closest_point`], [`Bvh::closest_point_within`], batched
 //! [`Bvh::closest_points`]) visit a node's children nearest first: the leaves are tested at once,
@@ -641,103 +635,4 @@ fn prune_bound(bound: f64) -> f32 {
 const _: () = assert!(MAX_LEAF < LEAF_BIT as usize);
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::rng::Rng;
-    use crate::shapes::icosphere;
-
-    /// Every child box bounds, in f32 and padded by the margin, the corners of all triangles
-    /// below it, and so does every triangle's own box.
-    fn assert_boxes_bound_triangles(bvh: &Bvh) {
-        let magnitude = bvh
-            .triangles
-            .iter()
-            .map(|t| t.a.abs().max(t.b.abs()).max(t.c.abs()).max_element())
-            .fold(0.0, f64::max);
-        let margin = box_margin(magnitude);
-        // Slot ranges per node, children after parents: sweep in reverse.
-        let mut ranges = vec![(u32::MAX, 0u32); bvh.nodes.len()];
-        for i in (0..bvh.nodes.len()).rev() {
-            let n = &bvh.nodes[i];
-            let mut whole = (u32::MAX, 0u32);
-            for s in 0..4 {
-                let (start, end) = if n.children[s] & LEAF_BIT != 0 {
-                    let start = n.children[s] & !LEAF_BIT;
-                    (start, start + n.counts[s])
-                } else {
-                    ranges[n.children[s] as usize]
-                };
-                for t in &bvh.triangles[start as usize..end as usize] {
-                    for c in [t.a, t.b, t.c] {
-                        let (lo, hi) = (t.lo.map(f64::from), t.hi.map(f64::from));
-                        for k in 0..3 {
-                            assert!(lo[k] <= c[k] - margin && c[k] + margin <= hi[k]);
-                        }
-                        let lo = [n.min_x[s], n.min_y[s], n.min_z[s]].map(f64::from);
-                        let hi = [n.max_x[s], n.max_y[s], n.max_z[s]].map(f64::from);
-                        for k in 0..3 {
-                            assert!(lo[k] <= c[k] - margin && c[k] + margin <= hi[k]);
-                        }
-                    }
-                }
-                if start < end {
-                    whole = (whole.0.min(start), whole.1.max(end));
-                }
-            }
-            ranges[i] = whole;
-        }
-        // Every triangle is in exactly one leaf.
-        let mut seen = vec![0u32; bvh.triangles.len()];
-        for n in &bvh.nodes {
-            for s in 0..4 {
-                if n.children[s] & LEAF_BIT != 0 {
-                    let start = (n.children[s] & !LEAF_BIT) as usize;
-                    for count in &mut seen[start..start + n.counts[s] as usize] {
-                        *count += 1;
-                    }
-                }
-            }
-        }
-        assert!(seen.iter().all(|&c| c == 1));
-    }
-
-    fn node_bits(bvh: &Bvh) -> Vec<[u32; 32]> {
-        bvh.nodes
-            .iter()
-            .map(|n| {
-                let mut bits = [0u32; 32];
-                let boxes = [n.min_x, n.min_y, n.min_z, n.max_x, n.max_y, n.max_z];
-                for (k, b) in boxes.iter().enumerate() {
-                    for s in 0..4 {
-                        bits[4 * k + s] = b[s].to_bits();
-                    }
-                }
-                bits[24..28].copy_from_slice(&n.children);
-                bits[28..32].copy_from_slice(&n.counts);
-                bits
-            })
-            .collect()
-    }
-
-    /// A refit to unchanged positions reproduces the built nodes bit for bit; after moving the
-    /// vertices every box still bounds its triangles and the triangle copies are the new ones.
-    #[test]
-    fn refit_recomputes_the_built_boxes_and_bounds_moved_triangles() {
-        let mut mesh = icosphere(DVec3::new(3.0, -1.0, 2.0), 40.0, 3);
-        let mut bvh = Bvh::new(&mesh);
-        let built = node_bits(&bvh);
-        assert_boxes_bound_triangles(&bvh);
-        assert_eq!(bvh.refit(&mesh), Refit::Refitted);
-        assert_eq!(node_bits(&bvh), built);
-        let mut rng = Rng::new(21);
-        for p in &mut mesh.positions {
-            *p += 0.8 * rng.normal_vec3();
-        }
-        assert_eq!(bvh.refit(&mesh), Refit::Refitted);
-        assert_boxes_bound_triangles(&bvh);
-        for t in &bvh.triangles {
-            assert_eq!([t.a, t.b, t.c], mesh.triangle(t.index as usize));
-        }
-        assert_ne!(node_bits(&bvh), built);
-    }
-}
+mod tests;
