@@ -41,8 +41,7 @@
 //! `relative_tolerance`.
 //!
 //! Two deviations from §5.3 make the fit converge in a few iterations (closest-point fitting
-//! with point-to-point pairs converges linearly and slowly: on the 64 × 32 Bielefeld-size
-//! benchmark, 20 point-to-point iterations end at 3× the converged energy):
+//! with point-to-point pairs converges linearly and slowly; `docs/decisions.md`):
 //! - **Point-to-plane iterations first** ([`FitOptions::point_to_plane`]): each pair's residual
 //!   counts as `rᵀ P r`, `P = μ I + (1 − μ) n nᵀ` with the model's normal `n` at the pair (vertex
 //!   or face normal) and `μ = 0.01`, so that sliding along the surface is nearly free and each
@@ -118,18 +117,13 @@ impl ModelPart {
 }
 
 /// Default regularisation weight `λ` of Eq. 8 (`E_fit` a mean squared distance in mm², `E_reg` a
-/// mean squared σ-distance per mode; the paper's unweighted sum is λ = 1). Chosen by validation
-/// on 12 held-out phantom subjects, face → skull with the demo's model (skull RMS on
-/// `skull_eval`, MLM / LM): λ = 0.01: 1.130 / 1.118 mm, 0.1: 1.129 / 1.116, 1: 1.175 / 1.134,
-/// 10: 1.616 / 1.436 (`examples` run of 2026-12-15, see the issue note).
+/// mean squared σ-distance per mode; the paper's unweighted sum is λ = 1), chosen by validation
+/// on held-out phantom subjects (`docs/decisions.md`, "λ of Eq. 8").
 pub const DEFAULT_REGULARIZATION: f64 = 0.1;
 
 /// Default tangential weight `μ` of the point-to-plane iterations ([`FitOptions::point_to_plane`]).
 /// A larger `μ` resists the sliding along the surface that the fit must do, and the iterations
-/// crawl: on the Bielefeld-size benchmark the steps shrink by 0.45 per iteration at μ = 0.1 and
-/// by 0.28 at 0.01 (same final energy); on the unit-test model (`tests.rs`,
-/// `step_tolerance_ends_the_fit_where_the_energy_test_does`) μ = 0.1 took 66 iterations to
-/// converge, 0.01 took 14, to a lower energy.
+/// crawl (`docs/decisions.md`, "Point-to-plane iterations").
 pub const DEFAULT_TANGENTIAL_WEIGHT: f64 = 0.01;
 
 /// Whether the fit refines the pose.
@@ -170,10 +164,9 @@ pub enum JointStep {
     /// Block-coordinate descent only (the paper's §5.3 scheme as written).
     Off,
     /// The default: after the similarity (Umeyama) step, the joint Gauss–Newton step replaces
-    /// the weight-block steps. On the 64 × 32 Bielefeld-size benchmark it reaches the same
-    /// energy as [`JointStep::GaussNewton`] at every iteration (to five digits) in half the
-    /// time: the Jacobians are carried along the accepted step exactly, so the MLM's core is
-    /// read once per iteration instead of four times.
+    /// the weight-block steps; it reaches the energies of [`JointStep::GaussNewton`] at lower
+    /// cost, since the Jacobians are carried along the accepted step exactly and the MLM's core
+    /// is read once per iteration instead of four times.
     #[default]
     Only,
 }
@@ -195,14 +188,13 @@ pub struct FitOptions {
     /// `λ` of Eq. 8 (0: no prior).
     pub regularization: f64,
     pub max_iterations: usize,
-    /// Stop when `E` after an iteration changes by less than this fraction (default 10⁻³; on
-    /// the demo's 20 held-out subjects, face → skull MLM RMS 1.081 mm at 0.53 s per fit vs
-    /// 1.086 mm at 0.74 s with 10⁻⁴: the last point-to-point iteration follows either way).
+    /// Stop when `E` after an iteration changes by less than this fraction (default 10⁻³; the
+    /// last point-to-point iteration follows either way).
     pub relative_tolerance: f64,
     /// Or when an iteration moved the fitted part by less than this RMS distance (mm, model
     /// frame: the weights' and the pose's change together, [`FitState::step_mm`]; default
     /// 0.05 mm, a tenth of a CT voxel and below any surface scanner's noise; 0 disables). With
-    /// the point-to-plane iterations the steps shrink geometrically (by about 0.3 per iteration
+    /// the point-to-plane iterations the steps shrink geometrically
     /// on the Bielefeld-size benchmark), so what is left is a fraction of the last step.
     pub step_tolerance_mm: f64,
     /// The scan is uniformly subsampled to about this many points ([`uniform_subsample`]).
@@ -269,15 +261,8 @@ impl TrustRegion {
 /// weights and minimises the same energy. A coarse iteration reads `vertices / #V` of the core and
 /// of the correspondences, so the slow, linearly converging first iterations of closest-point
 /// fitting cost little. The finer the coarse model, the less is left for the full-resolution
-/// loop: on the Bielefeld-size benchmark (`benches/fit.rs`, 24.5k-vertex skin, 98k-point scan
-/// of a model instance, μ = 0.01 and the 0.05 mm step tolerance) the first full-resolution
-/// iteration moves the skin by 0.084 mm after a 3000-vertex stage and by 0.031 mm after a
-/// 6000-vertex one, which then ends the fit (one point-to-plane and the final point-to-point
-/// iteration) at E within 0.1 % of the fit run to its energy test and with the same skull
-/// (0.1364 vs 0.1361 mm RMS from the generating skull). It applies when the part has at least
-/// `min_part_vertices` vertices: on smaller models the full loop alone is faster (the demo's
-/// 8.8k-vertex skin and 18k-vertex skull: its 120 fits took 110 s with the stage, 74 s without,
-/// at the same accuracy).
+/// loop. It applies when the part has at least `min_part_vertices` vertices: on smaller models
+/// the full loop alone is faster (`docs/decisions.md`, "Coarse stage"; `benches/fit.rs`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CoarseStage {
     pub vertices: usize,
@@ -290,9 +275,7 @@ pub struct CoarseStage {
     /// Tangential weight `μ` of the coarse stage's point-to-plane iterations (when
     /// [`FitOptions::point_to_plane`] is on; the same as the full stage's default,
     /// [`DEFAULT_TANGENTIAL_WEIGHT`]). The coarse stage moves the pose far, and sliding along the
-    /// surface is what it must do: on the Bielefeld-size benchmark (`benches/fit.rs`) μ = 0.1
-    /// there took 18 coarse iterations, μ = 0.01 takes 5, and the full stage ends at the same
-    /// energy.
+    /// surface is what it must do.
     pub tangential_weight: f64,
 }
 

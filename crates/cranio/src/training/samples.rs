@@ -86,15 +86,13 @@ pub const NO_BONE_DISTANCE: f64 = 25.0;
 pub enum HeadFit {
     /// The registration defaults: template → offset pairs farther than 1 mm and 4× their median
     /// are pruned, so where the offset departs from a plausible head (the mouth, below the
-    /// cheekbones, thin tissue over detailed bone) the head stays near the head PCA. Best
-    /// skull → face accuracy (built-in phantom, demo: 2.42 vs 2.78 mm; Bielefeld-template
-    /// population 2.64 vs 2.71 mm).
+    /// cheekbones, thin tissue over detailed bone) the head stays near the head PCA: the better
+    /// skull → face accuracy (`docs/decisions.md`, "Head fit to the offset").
     #[default]
     Pruned,
     /// [`NonrigidOptions::offset_fit`]: template → offset pairs kept up to 10 mm and a softer
-    /// last step, which follows the offset closely (RMS to it 0.48 vs 1.45 mm on the demo's
-    /// samples, as the paper's 0.51 mm) — better face → skull (1.01 vs 1.09 mm; Bielefeld
-    /// population 3.79 vs 4.13 mm) but worse skull → face.
+    /// last step, which follows the offset closely (as the paper's 0.51 mm RMS) — better
+    /// face → skull, worse skull → face.
     Offset,
 }
 
@@ -104,9 +102,8 @@ pub enum HeadFit {
 /// `is_fast`.
 ///
 /// No separate similarity ICP: the offset is computed in the template frame, where the head
-/// model's mean already sits, so the pose is refined by the model fit alone. On the Bielefeld
-/// template this gives the same fit as 40 ICP iterations first (RMS to the offset within
-/// 0.02 mm) and saves 0.3–1 s per sample.
+/// model's mean already sits, so the pose is refined by the model fit alone (the same fit as an
+/// ICP first, at less cost; `docs/decisions.md`, "Head fit to the offset").
 pub fn head_fit_options(options: &SampleOptions, is_fast: bool) -> RegisterOptions {
     let mut nonrigid = match options.head_fit {
         HeadFit::Pruned => NonrigidOptions::default(),
@@ -202,9 +199,7 @@ impl<'a> Generator<'a> {
         // within NO_BONE_DISTANCE (the neck). The skin under the chin and at the nape, with bone
         // nearby but not beneath (`fstt::bone_beneath`), stays in: it follows the mandible's cap
         // of the offset, which is not the skin, yet carries the mandible's shape into the samples
-        // — leaving it out (as the §4.3 registration test does) made the demo's face → skull
-        // worse (MLM 0.920 → 1.004 mm, LM 1.000 → 1.027 mm; skull → face 2.190 → 2.176, 2.200 →
-        // 2.123 mm; measured before the phantom's fold limits).
+        // (leaving it out made the demo's face → skull worse; docs/decisions.md D14).
         let mut head_excluded = template.flags(
             &["skin_nose", "skin_lips", "skin_eyes", "skin_ears"],
             n_skin,
