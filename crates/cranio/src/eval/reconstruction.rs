@@ -13,7 +13,7 @@
 //! paired 95 % intervals against the mean baseline and between MLM and LM).
 
 use super::{surface_distances, DistanceStats, PairedInterval};
-use crate::fit::{fit_linear, fit_multilinear, Fit, FitError, FitOptions, ModelPart};
+use crate::fit::{fit_linear, fit_multilinear, Fit, FitError, FitOptions, FitWeights, ModelPart};
 use crate::io::dataset::{read_similarity, Dataset};
 use crate::io::landmarks::Landmark;
 use crate::io::{read_mesh, IoError};
@@ -35,6 +35,15 @@ pub enum Method {
 
 impl Method {
     pub const ALL: [Method; 3] = [Method::Multilinear, Method::Linear, Method::Mean];
+
+    /// `MLM`, `LM` or `mean`.
+    pub fn short(self) -> &'static str {
+        match self {
+            Method::Multilinear => "MLM",
+            Method::Linear => "LM",
+            Method::Mean => "mean",
+        }
+    }
 
     pub fn label(self) -> &'static str {
         match self {
@@ -70,6 +79,8 @@ pub struct Estimate {
     /// Fit residual (mm, model frame) and time.
     pub fit_rms_mm: f64,
     pub seconds: f64,
+    /// The largest `|c|` of the fitted weights' user coordinates (σ units, skull and FSTT).
+    pub largest_sigma: f64,
     /// The estimate in the truth frame, with per-vertex distances (not serialised).
     #[serde(skip)]
     pub mesh: TriMesh,
@@ -178,11 +189,18 @@ fn estimates(
                     what: "empty evaluation mask".into(),
                 }
             })?;
+            let coordinates: Vec<f64> = match &fit.coordinates {
+                FitWeights::Multilinear { skull, fstt } => {
+                    skull.iter().chain(fstt).copied().collect()
+                }
+                FitWeights::Linear(c) => c.clone(),
+            };
             Ok(Estimate {
                 method,
                 stats,
                 fit_rms_mm: fit.rms_mm,
                 seconds: fit.seconds,
+                largest_sigma: coordinates.iter().fold(0.0, |m, c| c.abs().max(m)),
                 mesh,
                 distances,
             })
@@ -345,7 +363,13 @@ pub struct MethodSummary {
     /// `rms_mean / rms_mean(mean baseline)`.
     pub ratio_to_mean: f64,
     pub seconds_mean: f64,
+    /// Subjects whose fitted weights end beyond [`SIGMA_LIMIT`] σ in some coordinate.
+    pub beyond_sigma_limit: usize,
 }
+
+/// Fitted weights beyond this many prior σ are counted in [`MethodSummary::beyond_sigma_limit`]
+/// (issue #28: how many held-out fits end at extreme weights).
+pub const SIGMA_LIMIT: f64 = 3.0;
 
 /// Both directions' tables plus the MLM − LM comparison.
 #[derive(Clone, Debug, Serialize)]
@@ -400,6 +424,11 @@ fn summarize_direction(direction: &'static str, results: &[&[Estimate]]) -> Dire
                     .flatten(),
                 ratio_to_mean: mean / baseline,
                 seconds_mean: seconds(m),
+                beyond_sigma_limit: results
+                    .iter()
+                    .filter_map(|r| r.iter().find(|e| e.method == m))
+                    .filter(|e| e.largest_sigma > SIGMA_LIMIT)
+                    .count(),
             }
         })
         .collect();
@@ -458,6 +487,23 @@ impl Summary {
                     i.mean_difference, i.low, i.high
                 ));
             }
+            let beyond: Vec<String> = d
+                .methods
+                .iter()
+                .filter(|m| m.method != Method::Mean)
+                .map(|m| {
+                    format!(
+                        "{} {}/{}",
+                        m.method.short(),
+                        m.beyond_sigma_limit,
+                        m.subjects
+                    )
+                })
+                .collect();
+            out.push_str(&format!(
+                "  fits ending beyond {SIGMA_LIMIT} σ: {}\n",
+                beyond.join(", ")
+            ));
         }
         out
     }
