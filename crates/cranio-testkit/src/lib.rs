@@ -3,6 +3,7 @@
 //! - [`shared_data`]: the real meshes in `../shared/data` (never committed into the project), or
 //!   `None` with a printed reason so that a test can skip.
 //! - [`median_seconds`] / [`Timing`]: wall-clock medians for benchmarks on a noisy 2-core machine.
+//! - [`folder_entries`]: the names in a folder, to check what a run left behind.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -116,6 +117,24 @@ pub fn format_seconds(seconds: f64) -> String {
     } else {
         format!("{:.3} µs", seconds * 1e6)
     }
+}
+
+/// The names of the entries of `folder`, sorted.
+///
+/// # Panics
+/// If the folder cannot be listed.
+pub fn folder_entries(folder: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(folder)
+        .expect("the folder can be listed")
+        .map(|e| {
+            e.expect("the folder can be listed")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    names.sort();
+    names
 }
 
 #[cfg(test)]

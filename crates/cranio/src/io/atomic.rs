@@ -1,38 +1,74 @@
 //! Atomic file output: write into a temp file beside the target, then rename it over the target.
-//! A failed write removes the temp file, so no half-written file is ever left at the target
-//! (an existing file there stays as it was). No fsync: this guards against failed runs, not
-//! against power loss.
+//! A failed write (an error or a panic) removes the temp file, so no half-written file is ever
+//! left at the target (an existing file there stays as it was, and a replaced file keeps its
+//! permissions). Temp files that a killed run left behind (its own naming pattern, older than
+//! [`STALE_AFTER`]) are removed by the next write into the same folder. No fsync: this guards
+//! against failed runs, not against power loss.
 
 use super::{IoError, IoErrorKind};
+use std::collections::HashSet;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// How old a temp file of the naming pattern `.<name>.<pid>.<n>.tmp` must be before a later run
+/// removes it: no live write keeps its temp file that long without touching it.
+pub const STALE_AFTER: Duration = Duration::from_secs(3600);
 
 /// Writes a file through `write`, atomically: the bytes go (buffered) to a temp file in the same
 /// folder as `path`, which is renamed to `path` only once `write` and the flush have succeeded.
+/// An existing file at `path` keeps its permissions.
 ///
 /// # Errors
 /// An [`IoError`] naming `path` if the temp file cannot be created, `write` fails, or the rename
-/// fails; the temp file is then removed.
+/// fails; the temp file is then removed (also when `write` panics).
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<(), IoError> {
     let error = |e: std::io::Error| IoError::new(path.display().to_string(), IoErrorKind::Os(e));
-    let (temp_path, file) = create_temp_beside(path).map_err(error)?;
-    let result = write_and_flush(file, write).and_then(|()| std::fs::rename(&temp_path, path));
-    if let Err(e) = result {
-        // Best effort: the temp file may already be gone; the write error is what matters.
-        let _ = std::fs::remove_file(&temp_path);
-        return Err(error(e));
-    }
+    let folder = folder_of(path);
+    remove_stale_temp_files(folder);
+    let (temp, file) = create_temp_beside(folder, path).map_err(error)?;
+    let guard = TempGuard(Some(temp));
+    let temp = guard.path();
+    write_and_flush(file, write)
+        .and_then(|()| keep_permissions(path, temp))
+        .and_then(|()| std::fs::rename(temp, path))
+        .map_err(error)?;
+    guard.disarm();
     Ok(())
 }
 
 /// Writes `text` to `path` atomically (see [`write_atomic`]).
 pub fn write_text_atomic(path: &Path, text: &str) -> Result<(), IoError> {
     write_atomic(path, |w| w.write_all(text.as_bytes()))
+}
+
+/// Removes its temp file when dropped, unless disarmed: on an error return and on a panic.
+struct TempGuard(Option<PathBuf>);
+
+impl TempGuard {
+    fn path(&self) -> &Path {
+        self.0.as_deref().unwrap_or(Path::new(""))
+    }
+
+    /// The temp file has been renamed: nothing to remove.
+    fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for TempGuard {
+    fn drop(&mut self) {
+        if let Some(temp) = self.0.take() {
+            // Best effort: the temp file may already be gone; the write error is what matters.
+            let _ = std::fs::remove_file(temp);
+        }
+    }
 }
 
 fn write_and_flush(
@@ -44,13 +80,27 @@ fn write_and_flush(
     buffered.flush()
 }
 
-/// Creates a new, uniquely named hidden file `.<name>.<pid>.<n>.tmp` in the folder of `path`.
-fn create_temp_beside(path: &Path) -> std::io::Result<(PathBuf, File)> {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let folder = match path.parent() {
+/// Gives `temp` the permissions of an existing file at `path` (none there: nothing to do).
+fn keep_permissions(path: &Path, temp: &Path) -> std::io::Result<()> {
+    match std::fs::metadata(path) {
+        Ok(existing) if existing.is_file() => {
+            std::fs::set_permissions(temp, existing.permissions())
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The folder `path` is in (`.` for a bare file name).
+fn folder_of(path: &Path) -> &Path {
+    match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
-    };
+    }
+}
+
+/// Creates a new, uniquely named hidden file `.<name>.<pid>.<n>.tmp` in `folder`.
+fn create_temp_beside(folder: &Path, path: &Path) -> std::io::Result<(PathBuf, File)> {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -66,18 +116,56 @@ fn create_temp_beside(path: &Path) -> std::io::Result<(PathBuf, File)> {
     }
 }
 
+/// Whether `name` has the temp file pattern `.<name>.<pid>.<n>.tmp` (pid and n decimal).
+fn is_temp_name(name: &str) -> bool {
+    let Some(inner) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else {
+        return false;
+    };
+    let mut parts = inner.rsplitn(3, '.');
+    let is_number =
+        |p: Option<&str>| p.is_some_and(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()));
+    is_number(parts.next())
+        && is_number(parts.next())
+        && parts.next().is_some_and(|p| !p.is_empty())
+}
+
+/// Removes the temp files of [`is_temp_name`] older than [`STALE_AFTER`] from `folder`, once per
+/// folder and process. Best effort: a folder that cannot be listed is left alone.
+fn remove_stale_temp_files(folder: &Path) {
+    static CLEANED: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
+    let key = folder
+        .canonicalize()
+        .unwrap_or_else(|_| folder.to_path_buf());
+    {
+        let Ok(mut cleaned) = CLEANED.lock() else {
+            return;
+        };
+        if !cleaned.get_or_insert_with(HashSet::new).insert(key) {
+            return;
+        }
+    }
+    let Ok(entries) = std::fs::read_dir(folder) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let is_stale = entry.metadata().is_ok_and(|m| {
+            m.is_file()
+                && m.modified()
+                    .ok()
+                    .and_then(|t| t.elapsed().ok())
+                    .is_some_and(|age| age > STALE_AFTER)
+        });
+        if is_stale && is_temp_name(&entry.file_name().to_string_lossy()) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn entries(folder: &Path) -> Vec<String> {
-        let mut names: Vec<String> = std::fs::read_dir(folder)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        names.sort();
-        names
-    }
+    use cranio_testkit::folder_entries as entries;
 
     #[test]
     fn writes_the_whole_file_and_no_temp_remains() {
@@ -114,6 +202,71 @@ mod tests {
         assert!(failed.is_err());
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "old");
         assert_eq!(entries(dir.path()), ["c.txt"]);
+    }
+
+    #[test]
+    fn a_panicking_writer_leaves_no_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.ply");
+        let result = std::panic::catch_unwind(|| {
+            write_atomic(&path, |w| {
+                w.write_all(&[1u8; 100_000])?;
+                panic!("writer bug");
+            })
+        });
+        assert!(result.is_err());
+        assert!(entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn stale_temp_files_of_the_pattern_are_removed_by_the_next_write() {
+        let dir = tempfile::tempdir().unwrap();
+        let old = std::time::SystemTime::now() - STALE_AFTER - Duration::from_secs(60);
+        for name in [".skull.ply.4242.0.tmp", ".notes.tmp", "keep.4242.0.tmp"] {
+            let file = File::create(dir.path().join(name)).unwrap();
+            file.set_modified(old).unwrap();
+        }
+        // A fresh temp file may belong to a run still writing: it stays.
+        File::create(dir.path().join(".skin.ply.4243.1.tmp")).unwrap();
+        write_text_atomic(&dir.path().join("out.txt"), "x").unwrap();
+        assert_eq!(
+            entries(dir.path()),
+            [
+                ".notes.tmp",
+                ".skin.ply.4243.1.tmp",
+                "keep.4242.0.tmp",
+                "out.txt"
+            ]
+        );
+    }
+
+    #[test]
+    fn the_temp_name_pattern() {
+        assert!(is_temp_name(".a.ply.12.0.tmp"));
+        assert!(is_temp_name(".model.cranio.7.123.tmp"));
+        for name in [
+            ".a.ply.x.0.tmp",
+            "a.ply.1.0.tmp",
+            "..1.0.tmp",
+            ".a.1.0",
+            ".a.1..tmp",
+        ] {
+            assert!(!is_temp_name(name), "{name}");
+        }
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_replaced_file_keeps_its_permissions() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("secret.txt");
+        write_text_atomic(&path, "one").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        write_text_atomic(&path, "two").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o600);
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "two");
     }
 
     #[test]
