@@ -110,14 +110,15 @@ pub fn parse_landmarks(
     if landmarks.is_empty() {
         return Err(IoError::new(name, IoErrorKind::Empty));
     }
-    for (i, l) in landmarks.iter().enumerate() {
+    let mut names = std::collections::HashSet::with_capacity(landmarks.len());
+    for l in &landmarks {
         if !l.position.is_finite() {
             return Err(malformed(format!(
                 "landmark {:?} has a non-finite coordinate",
                 l.name
             )));
         }
-        if landmarks[..i].iter().any(|other| other.name == l.name) {
+        if !names.insert(l.name.as_str()) {
             return Err(malformed(format!("landmark name {:?} is repeated", l.name)));
         }
     }
@@ -127,8 +128,15 @@ pub fn parse_landmarks(
 /// Writes landmarks as cranio JSON, atomically.
 ///
 /// # Errors
-/// An [`IoError`] naming `path` when the file cannot be written.
+/// An [`IoError`] naming `path` for a non-finite coordinate (nothing is written) or when the
+/// file cannot be written.
 pub fn write_landmarks(path: &Path, landmarks: &[Landmark]) -> Result<(), IoError> {
+    if let Some(l) = landmarks.iter().find(|l| !l.position.is_finite()) {
+        return Err(IoError::new(
+            path.display().to_string(),
+            IoErrorKind::Malformed(format!("landmark {:?} has a non-finite coordinate", l.name)),
+        ));
+    }
     let list: Vec<Value> = landmarks
         .iter()
         .map(|l| {
@@ -146,14 +154,19 @@ pub fn write_landmarks(path: &Path, landmarks: &[Landmark]) -> Result<(), IoErro
 /// The positions of the landmarks named in both sets, in the order of `a`:
 /// `(names, positions in a, positions in b)`.
 pub fn match_landmarks(a: &[Landmark], b: &[Landmark]) -> (Vec<String>, Vec<DVec3>, Vec<DVec3>) {
+    // The first landmark of each name in `b`, as a linear search would find it.
+    let mut by_name = std::collections::HashMap::with_capacity(b.len());
+    for lb in b {
+        by_name.entry(lb.name.as_str()).or_insert(lb.position);
+    }
     let mut names = Vec::new();
     let mut in_a = Vec::new();
     let mut in_b = Vec::new();
     for la in a {
-        if let Some(lb) = b.iter().find(|lb| lb.name == la.name) {
+        if let Some(&position) = by_name.get(la.name.as_str()) {
             names.push(la.name.clone());
             in_a.push(la.position);
-            in_b.push(lb.position);
+            in_b.push(position);
         }
     }
     (names, in_a, in_b)
@@ -378,6 +391,47 @@ mod tests {
             assert!(!shown.contains('\n'), "{shown}");
         }
         assert!(LandmarkFormat::from_path(Path::new("x.txt")).is_err());
+    }
+
+    /// A million landmarks parse (with the repeated-name check) and match by name in linear
+    /// time; the quadratic search took hours for this many.
+    #[test]
+    fn a_million_landmarks_parse_and_match_quickly() {
+        let n = 1_000_000;
+        let mut text = String::from("{\"landmarks\":[");
+        for i in 0..n {
+            let comma = if i + 1 < n { "," } else { "" };
+            text += &format!("{{\"name\":\"p{i}\",\"position\":[{i},0,1]}}{comma}");
+        }
+        text += "]}";
+        let start = std::time::Instant::now();
+        let a = parse_landmarks(text.as_bytes(), LandmarkFormat::Json, "big.json").unwrap();
+        let mut b = a.clone();
+        b.reverse();
+        let (names, in_a, in_b) = match_landmarks(&a, &b);
+        let elapsed = start.elapsed();
+        assert_eq!(names.len(), n);
+        assert_eq!(in_a, in_b);
+        assert!(elapsed.as_secs_f64() < 20.0, "{elapsed:?}");
+    }
+
+    #[test]
+    fn writing_a_non_finite_landmark_fails_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.json");
+        let bad = [Landmark {
+            name: "nasion".into(),
+            position: DVec3::new(1.0, f64::NAN, 0.0),
+        }];
+        let error = write_landmarks(&path, &bad).unwrap_err();
+        assert_eq!(
+            error.to_string(),
+            format!(
+                "{}: landmark \"nasion\" has a non-finite coordinate",
+                path.display()
+            )
+        );
+        assert!(!path.exists());
     }
 
     #[test]
