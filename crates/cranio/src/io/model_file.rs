@@ -18,12 +18,16 @@
 //! - `pca_<skull|head|fstt>_mean` f64 `[dim]`, `_basis` f64 `[dim, k]`, `_var` f64 `[k]`.
 //!
 //! Metadata (the safetensors `__metadata__` string map): `format` = `cranio-model`, `version` =
-//! `1`, `n_skin`, `n_skull`, `units` = `mm`, `sha256` (hex, of the tensors' bytes concatenated in
-//! name order) and `metadata` (the bundle's provenance JSON object).
+//! `2`, `n_skin`, `n_skull`, `units` = `mm`, `sha256` and `metadata` (the bundle's provenance
+//! JSON object). `sha256` (hex) covers the header too: the other metadata entries in key order,
+//! then per tensor in name order its name, dtype, shape and bytes, each length-prefixed.
 //!
-//! Reading checks the format and version, every shape against `n_skin`/`n_skull`/`r_skull`/
-//! `r_fstt`, face and mask indices against the vertex counts, finite values, unknown tensors and
-//! the checksum; a failure is an [`IoError`] naming the file and the cause in one line.
+//! Reading checks the format and version, the checksum, every shape against `n_skin`/`n_skull`/
+//! `r_skull`/`r_fstt`, factor matrices with at least as many rows as columns, PCA dimensions
+//! against the vertex counts (the FSTT PCA: at most the `skull_outer` mask's size), face and
+//! mask indices against the vertex counts, finite values, non-negative variances and standard
+//! deviations, and unknown tensors; a failure is an [`IoError`] naming the file and the cause in
+//! one line.
 //!
 //! Writing streams the tensors through a small buffer (no second copy of a 2.3 GB core) into a
 //! temp file that is renamed over the target ([`super::write_atomic`]). Reading memory-maps the
@@ -45,8 +49,9 @@ use std::path::Path;
 
 /// The `format` metadata value.
 pub const FORMAT: &str = "cranio-model";
-/// The `version` metadata value this build writes and reads.
-pub const VERSION: &str = "1";
+/// The `version` metadata value this build writes and reads (version 1 files, whose checksum
+/// left the header out, are refused: rebuild the model).
+pub const VERSION: &str = "2";
 
 /// Elements converted to bytes per write.
 const WRITE_CHUNK: usize = 1 << 14;
@@ -247,28 +252,61 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Feeds the metadata (every entry but `sha256`, in key order) into the checksum, each key and
+/// value length-prefixed so that no two different maps hash alike.
+fn hash_metadata<'m>(hasher: &mut Sha256, entries: impl Iterator<Item = (&'m str, &'m str)>) {
+    let mut entries: Vec<(&str, &str)> = entries.filter(|(key, _)| *key != "sha256").collect();
+    entries.sort_unstable();
+    hasher.update((entries.len() as u64).to_le_bytes());
+    for (key, value) in entries {
+        hash_field(hasher, key.as_bytes());
+        hash_field(hasher, value.as_bytes());
+    }
+}
+
+/// Feeds one tensor's name, dtype and shape into the checksum (its bytes follow).
+fn hash_tensor_header(hasher: &mut Sha256, name: &str, dtype: &str, shape: &[usize]) {
+    hash_field(hasher, name.as_bytes());
+    hash_field(hasher, dtype.as_bytes());
+    hasher.update((shape.len() as u64).to_le_bytes());
+    for &extent in shape {
+        hasher.update((extent as u64).to_le_bytes());
+    }
+}
+
+fn hash_field(hasher: &mut Sha256, bytes: &[u8]) {
+    hasher.update((bytes.len() as u64).to_le_bytes());
+    hasher.update(bytes);
+}
+
 /// The safetensors header (JSON, space-padded to a multiple of 8 bytes) for `tensors` laid out
-/// in name order, with the metadata.
+/// in name order, with the metadata. The checksum covers the metadata and every tensor's name,
+/// dtype, shape and bytes.
 fn header(model: &CranioModel, tensors: &BTreeMap<String, Tensor<'_>>) -> std::io::Result<Vec<u8>> {
+    let ml = &model.multilinear;
+    let mut metadata: BTreeMap<&str, String> = BTreeMap::from([
+        ("format", FORMAT.to_string()),
+        ("version", VERSION.to_string()),
+        ("n_skin", ml.n_skin.to_string()),
+        ("n_skull", ml.n_skull.to_string()),
+        ("units", "mm".to_string()),
+        (
+            "metadata",
+            serde_json::Value::Object(model.metadata.clone()).to_string(),
+        ),
+    ]);
     let mut hasher = Sha256::new();
-    for tensor in tensors.values() {
+    hash_metadata(&mut hasher, metadata.iter().map(|(k, v)| (*k, v.as_str())));
+    for (name, tensor) in tensors {
+        hash_tensor_header(&mut hasher, name, tensor.dtype(), &tensor.shape);
         tensor.for_each_chunk(&mut |bytes| {
             hasher.update(bytes);
             Ok(())
         })?;
     }
-    let ml = &model.multilinear;
-    let metadata = serde_json::json!({
-        "format": FORMAT,
-        "version": VERSION,
-        "n_skin": ml.n_skin.to_string(),
-        "n_skull": ml.n_skull.to_string(),
-        "units": "mm",
-        "sha256": hex(&hasher.finalize()),
-        "metadata": serde_json::Value::Object(model.metadata.clone()).to_string(),
-    });
+    metadata.insert("sha256", hex(&hasher.finalize()));
     let mut entries = serde_json::Map::new();
-    entries.insert("__metadata__".into(), metadata);
+    entries.insert("__metadata__".into(), serde_json::json!(metadata));
     let mut offset = 0usize;
     for (name, tensor) in tensors {
         let end = offset + tensor.byte_len();
@@ -286,8 +324,15 @@ fn header(model: &CranioModel, tensors: &BTreeMap<String, Tensor<'_>>) -> std::i
 }
 
 fn write_to(w: &mut dyn Write, model: &CranioModel) -> std::io::Result<()> {
-    let tensors = tensors(model);
-    let header = header(model, &tensors)?;
+    write_tensors(w, model, &tensors(model))
+}
+
+fn write_tensors(
+    w: &mut dyn Write,
+    model: &CranioModel,
+    tensors: &BTreeMap<String, Tensor<'_>>,
+) -> std::io::Result<()> {
+    let header = header(model, tensors)?;
     w.write_all(&(header.len() as u64).to_le_bytes())?;
     w.write_all(&header)?;
     for tensor in tensors.values() {
@@ -306,9 +351,31 @@ pub fn to_bytes(model: &CranioModel) -> Vec<u8> {
 /// Writes `model` to `path` atomically.
 ///
 /// # Errors
-/// An [`IoError`] naming `path` if the file cannot be written (no file is then left at `path`).
+/// An [`IoError`] naming `path` for a non-finite value or if the file cannot be written (no file
+/// is then left at `path`).
 pub fn write(path: &Path, model: &CranioModel) -> Result<(), IoError> {
-    write_atomic(path, |w| write_to(w, model))
+    let tensors = tensors(model);
+    if let Some((name, index)) = first_non_finite(&tensors) {
+        return Err(IoError::new(
+            path.display().to_string(),
+            IoErrorKind::Malformed(format!(
+                "tensor {name:?}: non-finite value at index {index} (not written)"
+            )),
+        ));
+    }
+    write_atomic(path, |w| write_tensors(w, model, &tensors))
+}
+
+/// The first tensor holding a non-finite value, and the value's index.
+fn first_non_finite(tensors: &BTreeMap<String, Tensor<'_>>) -> Option<(String, usize)> {
+    tensors.iter().find_map(|(name, tensor)| {
+        let index = match &tensor.data {
+            Data::F32(x) => x.iter().position(|v| !v.is_finite()),
+            Data::F64(x) => x.iter().position(|v| !v.is_finite()),
+            Data::U32(_) => None,
+        };
+        index.map(|i| (name.clone(), i))
+    })
 }
 
 /// Memory-maps `file` read-only.
@@ -372,7 +439,7 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<CranioModel, IoError> {
         return Err(IoError::new(
             name,
             IoErrorKind::Unsupported(format!(
-                "model file version {version:?} (this cranio reads version {VERSION})"
+                "model file version {version:?} (this cranio reads version {VERSION}; rebuild the model with cranio build)"
             )),
         ));
     }
@@ -401,17 +468,22 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<CranioModel, IoError> {
     let mut names: Vec<&str> = tensors.names();
     names.sort_unstable();
     let mut hasher = Sha256::new();
+    hash_metadata(
+        &mut hasher,
+        meta.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+    );
     for &tensor in &names {
         let view = tensors
             .tensor(tensor)
             .map_err(|e| malformed(format!("{tensor}: {e}")))?;
+        hash_tensor_header(&mut hasher, tensor, dtype_name(view.dtype()), view.shape());
         hasher.update(view.data());
     }
     let sha = hex(&hasher.finalize());
     let expected_sha = field("sha256")?;
     if sha != expected_sha {
         return Err(malformed(format!(
-            "checksum mismatch (sha256 of the tensors is {sha}, the header says {expected_sha}): the file is corrupt"
+            "checksum mismatch (sha256 of the header and tensors is {sha}, the header says {expected_sha}): the file is corrupt"
         )));
     }
 
@@ -425,6 +497,23 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<CranioModel, IoError> {
         return Err(malformed(format!("unknown tensor {unknown:?}")));
     }
     Ok(model)
+}
+
+/// The name [`Tensor::dtype`] writes for `dtype` (others do not occur in a valid file).
+fn dtype_name(dtype: Dtype) -> &'static str {
+    match dtype {
+        Dtype::F32 => "F32",
+        Dtype::F64 => "F64",
+        Dtype::U32 => "U32",
+        _ => "other",
+    }
+}
+
+/// The dimension a PCA must have.
+#[derive(Clone, Copy)]
+enum Dimension {
+    Exactly(usize),
+    AtMost(usize),
 }
 
 /// Typed, shape-checked access to the tensors of one file.
@@ -534,6 +623,17 @@ impl<'data> Reader<'_, 'data> {
         Ok((view.shape().to_vec(), values))
     }
 
+    /// Variances and standard deviations: none negative.
+    fn non_negative(&self, tensor: &str, values: &[f64]) -> Result<(), IoError> {
+        match values.iter().position(|&x| x < 0.0) {
+            Some(index) => Err(self.error(format!(
+                "tensor {tensor:?}: negative value {} at index {index} (variances and standard deviations are >= 0)",
+                values[index]
+            ))),
+            None => Ok(()),
+        }
+    }
+
     fn finite(&self, tensor: &str, mut values: impl Iterator<Item = f64>) -> Result<(), IoError> {
         match values.position(|x| !x.is_finite()) {
             Some(index) => Err(self.error(format!(
@@ -556,6 +656,18 @@ impl<'data> Reader<'_, 'data> {
         }))
     }
 
+    /// A factor matrix `U` of `r` orthonormal columns: at least `r` rows (training variants).
+    fn factor_matrix(&self, tensor: &str, r: usize) -> Result<Mat<f64>, IoError> {
+        let m = self.matrix(tensor, None, Some(r))?;
+        if m.nrows() < r {
+            return Err(self.error(format!(
+                "tensor {tensor:?} has {} rows, fewer than its {r} orthonormal columns need",
+                m.nrows()
+            )));
+        }
+        Ok(m)
+    }
+
     fn design(&self, tensor: &str, r: usize) -> Result<Option<DesignMap>, IoError> {
         if !self.has(tensor) {
             return Ok(None);
@@ -575,14 +687,29 @@ impl<'data> Reader<'_, 'data> {
         Ok(values.chunks_exact(3).map(|f| [f[0], f[1], f[2]]).collect())
     }
 
-    fn pca(&self, which: &str) -> Result<Option<Pca>, IoError> {
+    /// The PCA `pca_<which>_*`, if the file has one: `dimension` values of `what`, non-negative
+    /// variances.
+    fn pca(&self, which: &str, dimension: Dimension, what: &str) -> Result<Option<Pca>, IoError> {
         let names = ["mean", "basis", "var"].map(|part| format!("pca_{which}_{part}"));
         if !names.iter().any(|n| self.has(n)) {
             return Ok(None);
         }
-        let (shape, mean) = self.f64(&names[0], &[None])?;
+        let exact = match dimension {
+            Dimension::Exactly(d) => Some(d),
+            Dimension::AtMost(_) => None,
+        };
+        let (shape, mean) = self.f64(&names[0], &[exact])?;
+        if let Dimension::AtMost(bound) = dimension {
+            if shape[0] == 0 || shape[0] > bound {
+                return Err(self.error(format!(
+                    "tensor {:?} has {} values, expected 1 to {bound} ({what})",
+                    names[0], shape[0]
+                )));
+            }
+        }
         let basis = self.matrix(&names[1], Some(shape[0]), None)?;
         let (_, variances) = self.f64(&names[2], &[Some(basis.ncols())])?;
+        self.non_negative(&names[2], &variances)?;
         Ok(Some(Pca {
             mean,
             basis,
@@ -599,6 +726,7 @@ impl<'data> Reader<'_, 'data> {
         let (_, mean) = self.f32(names[0], &[Some(d_vert)])?;
         let (shape, basis) = self.f32(names[1], &[None, Some(d_vert)])?;
         let (_, variances) = self.f64(names[2], &[Some(shape[0])])?;
+        self.non_negative(names[2], &variances)?;
         Ok(Some(LinearModel {
             n_skin,
             n_skull,
@@ -625,9 +753,13 @@ impl<'data> Reader<'_, 'data> {
         if r_skull == 0 || r_fstt == 0 {
             return Err(self.error(format!("core has an empty mode ({r_skull} × {r_fstt})")));
         }
-        let u_skull = self.matrix("u_skull", None, Some(r_skull))?;
-        let u_fstt = self.matrix("u_fstt", None, Some(r_fstt))?;
+        let u_skull = self.factor_matrix("u_skull", r_skull)?;
+        let u_fstt = self.factor_matrix("u_fstt", r_fstt)?;
         let vector = |tensor: &str, r: usize| self.f64(tensor, &[Some(r)]).map(|(_, v)| v);
+        let spread = |tensor: &str, r: usize| {
+            let values = vector(tensor, r)?;
+            self.non_negative(tensor, &values).map(|()| values)
+        };
         let multilinear = MultilinearModel {
             n_skin,
             n_skull,
@@ -639,8 +771,8 @@ impl<'data> Reader<'_, 'data> {
             u_fstt,
             w_mean_skull: vector("w_mean_skull", r_skull)?,
             w_mean_fstt: vector("w_mean_fstt", r_fstt)?,
-            w_sd_skull: vector("w_sd_skull", r_skull)?,
-            w_sd_fstt: vector("w_sd_fstt", r_fstt)?,
+            w_sd_skull: spread("w_sd_skull", r_skull)?,
+            w_sd_fstt: spread("w_sd_fstt", r_fstt)?,
             design_skull: self.design("design_skull", r_skull)?,
             design_fstt: self.design("design_fstt", r_fstt)?,
             skull_factor: None,
@@ -658,15 +790,20 @@ impl<'data> Reader<'_, 'data> {
                 masks.insert(mask.to_string(), indices);
             }
         }
+        let fstt_dimension = Dimension::AtMost(masks.get("skull_outer").map_or(n_skull, Vec::len));
         Ok(CranioModel {
             multilinear,
             linear: self.linear(n_skin, n_skull)?,
             skin_faces: self.faces("skin_faces", n_skin, "skin")?,
             skull_faces: self.faces("skull_faces", n_skull, "skull")?,
             masks,
-            pca_skull: self.pca("skull")?,
-            pca_head: self.pca("head")?,
-            pca_fstt: self.pca("fstt")?,
+            pca_skull: self.pca(
+                "skull",
+                Dimension::Exactly(3 * n_skull),
+                "skull coordinates",
+            )?,
+            pca_head: self.pca("head", Dimension::Exactly(3 * n_skin), "skin coordinates")?,
+            pca_fstt: self.pca("fstt", fstt_dimension, "outer skull vertices")?,
             metadata,
         })
     }

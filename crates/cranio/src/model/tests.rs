@@ -32,10 +32,14 @@ pub(crate) fn tiny_model(seed: u64) -> CranioModel {
     let multilinear = MultilinearModel::from_data(&data, &HosvdOptions::default()).unwrap();
     let linear = LinearModel::from_data(&data, data.d_skull + data.d_fstt).unwrap();
     let mut rng = Rng::new(seed);
-    let samples: Vec<Vec<f64>> = (0..5)
-        .map(|_| (0..12).map(|_| rng.normal()).collect())
-        .collect();
-    let pca = Pca::fit(&samples, &PcaOptions::default()).unwrap();
+    let pca = |dimension: usize, rng: &mut Rng| {
+        let samples: Vec<Vec<f64>> = (0..5)
+            .map(|_| (0..dimension).map(|_| rng.normal()).collect())
+            .collect();
+        Pca::fit(&samples, &PcaOptions::default()).unwrap()
+    };
+    let pca_skull = pca(3 * skull.vertex_count(), &mut rng);
+    let pca_fstt = pca(21, &mut rng);
     let mut masks = BTreeMap::new();
     masks.insert("skull_outer".to_string(), (0..42).step_by(2).collect());
     masks.insert("skin_nose".to_string(), vec![1, 5, 41]);
@@ -49,9 +53,9 @@ pub(crate) fn tiny_model(seed: u64) -> CranioModel {
         skin_faces: skin.faces,
         skull_faces: skull.faces,
         masks,
-        pca_skull: Some(pca.clone()),
+        pca_skull: Some(pca_skull),
         pca_head: None,
-        pca_fstt: Some(pca),
+        pca_fstt: Some(pca_fstt),
         metadata,
     }
 }
@@ -158,6 +162,68 @@ fn inconsistent_models_are_rejected_on_load_with_the_cause() {
     assert!(e.contains("\"linear_var\" has shape"), "{e}");
 }
 
+/// Issue #30, item 8: the checksum covers the header, so a bit flip that renames a tensor
+/// (here `mask_skin_ears` → `mask_skin_earr`) is a checksum error.
+#[test]
+fn a_renamed_tensor_fails_the_checksum() {
+    let mut model = tiny_model(7);
+    model.masks.insert("skin_ears".into(), vec![1, 2, 3]);
+    let bytes = model_file::to_bytes(&model);
+    let at = bytes
+        .windows(14)
+        .position(|w| w == b"mask_skin_ears")
+        .expect("the header names the mask");
+    let mut flipped = bytes.clone();
+    flipped[at + 13] ^= 0x01; // 's' → 'r'
+    let e = error_of(&flipped);
+    assert!(e.starts_with("m.cranio: checksum mismatch"), "{e}");
+}
+
+/// Issue #30, item 8: values the shapes allow but the model cannot have.
+#[test]
+fn inconsistent_values_are_rejected_naming_the_tensor() {
+    let model = tiny_model(8);
+    let mut negative = model.clone();
+    if let Some(l) = negative.linear.as_mut() {
+        l.variances[1] = -0.5;
+    }
+    let e = error_of(&model_file::to_bytes(&negative));
+    assert!(
+        e.contains("\"linear_var\": negative value -0.5 at index 1"),
+        "{e}"
+    );
+
+    let mut no_rows = model.clone();
+    no_rows.multilinear.u_skull = Mat::zeros(0, no_rows.multilinear.r_skull);
+    let e = error_of(&model_file::to_bytes(&no_rows));
+    assert!(e.contains("\"u_skull\" has 0 rows"), "{e}");
+
+    let mut pca = model.clone();
+    let other = pca.pca_fstt.clone();
+    pca.pca_skull = other;
+    let e = error_of(&model_file::to_bytes(&pca));
+    assert!(
+        e.contains("\"pca_skull_mean\" has shape [21], expected [126]"),
+        "{e}"
+    );
+
+    let mut fstt = model.clone();
+    fstt.masks.insert("skull_outer".into(), vec![0, 1, 2]);
+    let e = error_of(&model_file::to_bytes(&fstt));
+    assert!(
+        e.contains("\"pca_fstt_mean\" has 21 values, expected 1 to 3"),
+        "{e}"
+    );
+
+    let mut sd = model;
+    sd.multilinear.w_sd_fstt[0] = -1.0;
+    let e = error_of(&model_file::to_bytes(&sd));
+    assert!(
+        e.contains("\"w_sd_fstt\": negative value -1 at index 0"),
+        "{e}"
+    );
+}
+
 #[test]
 fn other_formats_and_versions_are_rejected() {
     let model = tiny_model(4);
@@ -165,7 +231,7 @@ fn other_formats_and_versions_are_rejected() {
     let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
     let header = std::str::from_utf8(&bytes[8..8 + header_len]).unwrap();
     for (from, to, expected) in [
-        ("\"version\":\"1\"", "\"version\":\"7\"", "version \"7\""),
+        ("\"version\":\"2\"", "\"version\":\"7\"", "version \"7\""),
         (
             "\"format\":\"cranio-model\"",
             "\"format\":\"cranio-other\"",
@@ -175,7 +241,7 @@ fn other_formats_and_versions_are_rejected() {
         (
             "\"n_skin\":\"42\"",
             "\"n_skin\":\"43\"",
-            "\"mean\" has shape",
+            "checksum mismatch",
         ),
         (
             "\"n_skull\":\"42\"",
