@@ -183,10 +183,17 @@ fn face_indices_out_of_range() {
     let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
                property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
                end_header\n0 0 0\n1 0 0\n0 1 0\n";
-    for face in ["3 0 1 3", "3 0 -1 2", "4 0 1 2 7"] {
+    for face in ["3 0 1 3", "3 0 -1 2", "3 7 1 2"] {
         let err = error(Format::Ply, format!("{ply}{face}\n").as_bytes());
         assert!(is_range(&err), "{face}: {err}");
     }
+    // More corners than the file has vertices (issue #30: fans of huge polygons).
+    let err = error(Format::Ply, format!("{ply}4 0 1 2 0\n").as_bytes());
+    assert!(
+        err.to_string()
+            .ends_with("face 0 has 4 corners, more than the 3 vertices"),
+        "{err}"
+    );
     let err = error(Format::Ply, format!("{ply}3 0 1 1.5\n").as_bytes());
     assert!(
         err.to_string()
@@ -220,14 +227,50 @@ fn face_indices_out_of_range() {
     assert!(is_range(&err), "{err}");
 }
 
+/// `bytes` with every encoding of `from` (f64 and f32 little-endian, shortest text) replaced by
+/// that of `to` (text: Rust's `NaN`, `inf`, `-inf`).
+fn replace_sentinel(bytes: &[u8], from: f64, to: f64) -> Vec<u8> {
+    let mut out = bytes.to_vec();
+    let pairs: [(Vec<u8>, Vec<u8>); 2] = [
+        (from.to_le_bytes().to_vec(), to.to_le_bytes().to_vec()),
+        (
+            (from as f32).to_le_bytes().to_vec(),
+            (to as f32).to_le_bytes().to_vec(),
+        ),
+    ];
+    for (old, new) in &pairs {
+        while let Some(at) = out.windows(old.len()).position(|w| w == old.as_slice()) {
+            out[at..at + old.len()].copy_from_slice(new);
+        }
+    }
+    let text = String::from_utf8_lossy(&out).into_owned();
+    if text.contains(&format!(" {from}")) {
+        return text
+            .replace(&format!(" {from}"), &format!(" {to}"))
+            .into_bytes();
+    }
+    out
+}
+
 #[test]
 fn non_finite_coordinates() {
     let is_non_finite = |e: &IoError| matches!(e.kind, IoErrorKind::NonFinite { vertex: 3 });
-    let mut bad = mesh();
+    // Writers refuse non-finite coordinates, so the files are written with a sentinel that is
+    // then replaced by the non-finite value's encoding.
+    const SENTINEL: f64 = 1234.5;
+    let mut marked = mesh();
+    marked.positions[3].y = SENTINEL;
     for value in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut bad = marked.clone();
         bad.positions[3].y = value;
         for (format, encoding, label) in VARIANTS {
-            let bytes = written(format, &bad, encoding);
+            let options = WriteOptions {
+                encoding,
+                ..WriteOptions::default()
+            };
+            let refused = format.write(&mut Vec::new(), &bad, &options).unwrap_err();
+            assert_eq!(refused.to_string(), "vertex 3 has a non-finite coordinate");
+            let bytes = replace_sentinel(&written(format, &marked, encoding), SENTINEL, value);
             let err = error(format, &bytes);
             // STL welding renumbers vertices, so only the kind is checked there.
             let ok = if format == Format::Stl {

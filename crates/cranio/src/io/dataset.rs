@@ -96,13 +96,34 @@ fn stem(path: &str) -> String {
         .unwrap_or_else(|| path.to_owned())
 }
 
+/// How [`Dataset::read_with`] checks the paths a `dataset.json` names.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DatasetOptions {
+    /// Accept files outside the dataset folder (absolute paths, `..`, symlinks pointing out).
+    pub allow_outside_paths: bool,
+}
+
+/// Whether `id` is one plain path component: not empty, not `.` or `..`, no path separator
+/// (`/` or `\`), no NUL, so that joining it to a folder names an entry of that folder.
+fn is_plain_component(id: &str) -> bool {
+    let mut components = Path::new(id).components();
+    let is_normal = matches!(
+        (components.next(), components.next()),
+        (Some(std::path::Component::Normal(name)), None) if name == id
+    );
+    is_normal && !id.contains(['/', '\\', '\0'])
+}
+
 struct Reader<'a> {
     file: &'a Path,
     root: &'a Path,
+    /// The dataset folder with symlinks resolved; `None` when outside paths are allowed.
+    canonical_root: Option<PathBuf>,
 }
 
 impl Reader<'_> {
-    /// A path field resolved against the root; the file must exist.
+    /// A path field resolved against the root; the file must exist and, unless outside paths
+    /// are allowed, lie inside the dataset folder once symlinks are resolved.
     fn path(&self, value: &Value, what: &str) -> Result<PathBuf, IoError> {
         let Some(relative) = value.as_str() else {
             return Err(invalid(
@@ -117,7 +138,40 @@ impl Reader<'_> {
                 format!("{what}: {} does not exist", path.display()),
             ));
         }
+        if let Some(root) = &self.canonical_root {
+            let resolved = path
+                .canonicalize()
+                .map_err(|e| invalid(self.file, format!("{what}: {}: {e}", path.display())))?;
+            if !resolved.starts_with(root) {
+                return Err(invalid(
+                    self.file,
+                    format!(
+                        "{what}: {relative:?} resolves to {}, outside the dataset folder {} \
+                         (paths must stay inside it unless outside paths are allowed, \
+                         --allow-outside-paths)",
+                        resolved.display(),
+                        root.display()
+                    ),
+                ));
+            }
+        }
         Ok(path)
+    }
+
+    /// `id` of the entry `what`, checked to be one plain path component (ids name files and
+    /// folders in work folders).
+    fn checked_id(&self, id: String, what: &str, key: &str) -> Result<String, IoError> {
+        if is_plain_component(&id) {
+            Ok(id)
+        } else {
+            Err(invalid(
+                self.file,
+                format!(
+                    "{what}: {key} {id:?} is not a plain name (ids must be one path component: \
+                     no '/', '\\', '.', '..' or empty)"
+                ),
+            ))
+        }
     }
 
     fn optional_path(
@@ -167,7 +221,9 @@ impl Reader<'_> {
                 ))
             }
         };
+        let id = self.checked_id(id, what, "id")?;
         let subject = Self::string(entry, "subject").unwrap_or_else(|| id.clone());
+        let subject = self.checked_id(subject, what, "subject")?;
         Ok(ScanEntry {
             id,
             mesh,
@@ -190,8 +246,10 @@ impl Reader<'_> {
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_else(|| stem(dir))
         });
+        let id = self.checked_id(id, what, "id")?;
+        let subject = Self::string(entry, "subject").unwrap_or_else(|| id.clone());
         Ok(PairEntry {
-            subject: Self::string(entry, "subject").unwrap_or_else(|| id.clone()),
+            subject: self.checked_id(subject, what, "subject")?,
             id,
             skull,
             skin,
@@ -208,6 +266,7 @@ impl Reader<'_> {
         let Some(subject) = Self::string(entry, "id") else {
             return Err(invalid(self.file, format!("{what}: no \"id\"")));
         };
+        let subject = self.checked_id(subject, what, "id")?;
         Ok(TruthEntry {
             skull: self.required_path(entry, "skull", what)?,
             skin: self.required_path(entry, "skin", what)?,
@@ -224,13 +283,23 @@ impl Reader<'_> {
 }
 
 impl Dataset {
+    /// Reads `path` (a `dataset.json` or the folder holding one) with the default
+    /// [`DatasetOptions`]: every file it names must exist inside the dataset folder.
+    ///
+    /// # Errors
+    /// As [`Dataset::read_with`].
+    pub fn read(path: &Path) -> Result<Dataset, IoError> {
+        Self::read_with(path, &DatasetOptions::default())
+    }
+
     /// Reads `path` (a `dataset.json` or the folder holding one) and checks that every file it
-    /// names exists.
+    /// names exists (and, unless [`DatasetOptions::allow_outside_paths`], lies inside the
+    /// dataset folder after resolving symlinks) and that every id is one plain path component.
     ///
     /// # Errors
     /// [`IoError`] naming `dataset.json` and the entry that is wrong (bad JSON, missing field,
-    /// missing file, duplicate id).
-    pub fn read(path: &Path) -> Result<Dataset, IoError> {
+    /// missing file, a path outside the folder, an id that is not a plain name, duplicate id).
+    pub fn read_with(path: &Path, options: &DatasetOptions) -> Result<Dataset, IoError> {
         let file = if path.is_dir() {
             path.join("dataset.json")
         } else {
@@ -241,9 +310,24 @@ impl Dataset {
             .map_err(|e| IoError::new(file.display().to_string(), IoErrorKind::Os(e)))?;
         let json: Value = serde_json::from_str(&text)
             .map_err(|e| invalid(&file, format!("not valid JSON: {e}")))?;
+        let canonical_root = if options.allow_outside_paths {
+            None
+        } else {
+            let folder = if root.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                root.as_path()
+            };
+            Some(
+                folder
+                    .canonicalize()
+                    .map_err(|e| IoError::new(file.display().to_string(), IoErrorKind::Os(e)))?,
+            )
+        };
         let reader = Reader {
             file: &file,
             root: &root,
+            canonical_root,
         };
         let template_json = json
             .get("template")

@@ -4,7 +4,7 @@
 //! - [`read_mesh`]: a [`TriMesh`] from a `.ply`, `.obj`, `.stl` or `.off` file (format from the
 //!   extension, case-insensitive);
 //! - [`write_mesh`] (binary PLY for `.ply`) and [`write_mesh_with`] ([`WriteOptions`]): a mesh
-//!   into a file, atomically;
+//!   into a file, atomically; [`write_meshes`]: several into a folder, all checked first;
 //! - [`write_atomic`] / [`write_text_atomic`]: any output through a temp file in the target folder
 //!   and a rename, so that a failed run leaves no half-written file;
 //! - [`write_png`]: a rendered [`crate::render::Image`];
@@ -95,6 +95,9 @@ pub enum IoErrorKind {
     },
     #[error("vertex {vertex} has a non-finite coordinate")]
     NonFinite { vertex: usize },
+    /// A coordinate to be written as a 32-bit float is beyond its range.
+    #[error("vertex {vertex}: coordinate {value:e} is beyond the range of 32-bit floats")]
+    F32Overflow { vertex: usize, value: f64 },
     #[error("the file holds no vertices")]
     Empty,
 }
@@ -150,7 +153,21 @@ impl Format {
         }
     }
 
+    /// Whether this format with `options` stores coordinates as 32-bit floats.
+    pub(crate) fn is_f32(self, options: &WriteOptions) -> bool {
+        match self {
+            Self::Ply => options.precision == Precision::F32,
+            Self::Stl => options.encoding == Encoding::Binary,
+            Self::Obj | Self::Off => false,
+        }
+    }
+
     /// Writes `mesh` in this format.
+    ///
+    /// # Errors
+    /// An [`std::io::ErrorKind::InvalidData`] error, before anything is written, for a mesh with
+    /// a non-finite coordinate (or one beyond the f32 range where the format stores f32), a face
+    /// index out of range or a colour count that is not the vertex count; else the writer's.
     pub fn write(
         self,
         writer: &mut dyn std::io::Write,
@@ -230,11 +247,33 @@ pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {
 /// Writes `mesh` atomically in the format of `path`'s extension.
 ///
 /// # Errors
-/// An [`IoError`] naming `path` for an unknown extension or a failed write; no file is then left
-/// at `path` (an existing one is kept unchanged).
+/// An [`IoError`] naming `path` for an unknown extension, a mesh that cannot be written (see
+/// [`Format::write`]) or a failed write; no file is then left at `path` (an existing one is kept
+/// unchanged).
 pub fn write_mesh_with(path: &Path, mesh: &TriMesh, options: &WriteOptions) -> Result<(), IoError> {
     let format = Format::from_path(path)?;
+    check_mesh(mesh, format.is_f32(options)).map_err(|kind| IoError::at(path, kind))?;
     write_atomic(path, |w| format.write(w, mesh, options))
+}
+
+/// Writes meshes into `folder` (created if missing) as `(file name, mesh)`, each atomically with
+/// the default [`WriteOptions`], after checking them all: a mesh that cannot be written (see
+/// [`Format::write`]) fails the call before the folder or any file is created.
+///
+/// # Errors
+/// An [`IoError`] naming the first file that cannot be written, or the folder.
+pub fn write_meshes(folder: &Path, meshes: &[(&str, &TriMesh)]) -> Result<(), IoError> {
+    let options = WriteOptions::default();
+    for &(name, mesh) in meshes {
+        let path = folder.join(name);
+        let format = Format::from_path(&path)?;
+        check_mesh(mesh, format.is_f32(&options)).map_err(|kind| IoError::at(&path, kind))?;
+    }
+    std::fs::create_dir_all(folder).map_err(|e| IoError::at(folder, e))?;
+    for &(name, mesh) in meshes {
+        write_mesh_with(&folder.join(name), mesh, &options)?;
+    }
+    Ok(())
 }
 
 /// Checks a freshly parsed mesh: at least one vertex, finite coordinates, face indices in range,
@@ -243,8 +282,24 @@ pub(crate) fn validated(mesh: TriMesh) -> Result<TriMesh, IoErrorKind> {
     if mesh.positions.is_empty() {
         return Err(IoErrorKind::Empty);
     }
-    if let Some(vertex) = mesh.positions.iter().position(|p| !p.is_finite()) {
-        return Err(IoErrorKind::NonFinite { vertex });
+    check_mesh(&mesh, false)?;
+    Ok(mesh)
+}
+
+/// Checks that `mesh` is consistent and representable: finite coordinates (each within the f32
+/// range when `is_f32`), face indices in range, colours (if any) one per vertex.
+pub(crate) fn check_mesh(mesh: &TriMesh, is_f32: bool) -> Result<(), IoErrorKind> {
+    for (vertex, p) in mesh.positions.iter().enumerate() {
+        if !p.is_finite() {
+            return Err(IoErrorKind::NonFinite { vertex });
+        }
+        if let Some(&value) = p
+            .as_ref()
+            .iter()
+            .find(|x| is_f32 && x.abs() > f64::from(f32::MAX))
+        {
+            return Err(IoErrorKind::F32Overflow { vertex, value });
+        }
     }
     let n = mesh.positions.len();
     if let Some((face, index)) = mesh
@@ -259,8 +314,30 @@ pub(crate) fn validated(mesh: TriMesh) -> Result<TriMesh, IoErrorKind> {
             vertex_count: n,
         });
     }
-    debug_assert!(mesh.colors.as_ref().is_none_or(|c| c.len() == n));
-    Ok(mesh)
+    match &mesh.colors {
+        Some(colors) if colors.len() != n => Err(IoErrorKind::CountMismatch(format!(
+            "{} colours for {n} vertices",
+            colors.len()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// [`check_mesh`] for the format writers, as the `std::io::Error` they return.
+pub(crate) fn check_writable(mesh: &TriMesh, is_f32: bool) -> std::io::Result<()> {
+    check_mesh(mesh, is_f32)
+        .map_err(|kind| std::io::Error::new(std::io::ErrorKind::InvalidData, kind.to_string()))
+}
+
+/// A polygon may not have more corners than the file has vertices, which bounds the triangles
+/// a short file can produce by fan triangulation.
+pub(crate) fn check_corners(face: u64, corners: u64, vertex_count: u32) -> Result<(), IoErrorKind> {
+    if corners > u64::from(vertex_count) {
+        return Err(IoErrorKind::Malformed(format!(
+            "face {face} has {corners} corners, more than the {vertex_count} vertices"
+        )));
+    }
+    Ok(())
 }
 
 /// Appends the fan triangulation `(p0, p_i, p_i+1)` of `polygon`; polygons with fewer than three

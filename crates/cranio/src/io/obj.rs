@@ -39,6 +39,9 @@ fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
     let mut polygon: Vec<u32> = Vec::new();
     // The largest positive index and its line, checked once all vertices are known.
     let mut largest: Option<(i64, usize)> = None;
+    let mut face_count = 0u64;
+    // The number of `v` statements in the whole file, once a polygon needs it.
+    let mut vertex_total: Option<u32> = None;
     for (line, text) in Lines::new(bytes) {
         let mut words = tokens(text);
         match words.next() {
@@ -92,6 +95,13 @@ fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
                         "line {line}: a face needs at least three corners"
                     )));
                 }
+                if polygon.len() > positions.len() {
+                    // Counted only for such a polygon: faces may name later vertices.
+                    let total = *vertex_total.get_or_insert_with(|| count_vertex_lines(bytes));
+                    super::check_corners(face_count, polygon.len() as u64, total)
+                        .map_err(|e| IoErrorKind::Malformed(format!("line {line}: {e}")))?;
+                }
+                face_count += 1;
                 push_fan(&mut faces, &polygon);
             }
             _ => {}
@@ -112,6 +122,14 @@ fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
     })
 }
 
+/// The number of `v` statements in `bytes` (saturating at `u32::MAX`).
+fn count_vertex_lines(bytes: &[u8]) -> u32 {
+    let count = Lines::new(bytes)
+        .filter(|(_, text)| tokens(text).next() == Some(b"v"))
+        .count();
+    u32::try_from(count).unwrap_or(u32::MAX)
+}
+
 fn number_error(line: usize, word: &[u8]) -> IoErrorKind {
     IoErrorKind::Malformed(format!(
         "line {line}: expected a number, found {}",
@@ -121,6 +139,7 @@ fn number_error(line: usize, word: &[u8]) -> IoErrorKind {
 
 /// Writes `mesh` as OBJ (always text; `options` does not apply).
 pub fn write(w: &mut dyn Write, mesh: &TriMesh, _options: &WriteOptions) -> std::io::Result<()> {
+    super::check_writable(mesh, false)?;
     writeln!(w, "# written by cranio")?;
     for (v, &p) in mesh.positions.iter().enumerate() {
         w.write_all(b"v ")?;

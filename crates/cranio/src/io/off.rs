@@ -203,6 +203,7 @@ impl<'a> AsciiOff<'a> {
                 .and_then(|k| usize::try_from(k).ok())
                 .filter(|&k| k < words.len())
                 .ok_or_else(bad)?;
+            super::check_corners(f.into(), corners as u64, vertex_count)?;
             polygon.clear();
             for word in &words[1..=corners] {
                 let index = parse_i64(word).ok_or_else(bad)?;
@@ -312,6 +313,7 @@ fn parse_binary_data(
         let corners = cursor.i32().ok_or_else(ends)?;
         let corners = usize::try_from(corners)
             .map_err(|_| IoErrorKind::Malformed(format!("face {f} has {corners} corners")))?;
+        super::check_corners(f.into(), corners as u64, vertex_count)?;
         polygon.clear();
         for _ in 0..corners {
             let index = cursor.i32().ok_or_else(ends)?;
@@ -347,6 +349,7 @@ fn parse_binary_data(
 /// Writes `mesh` as ascii OFF (`COFF` with `r g b 255` when it has colours); `options` does not
 /// apply.
 pub fn write(w: &mut dyn Write, mesh: &TriMesh, _options: &WriteOptions) -> std::io::Result<()> {
+    super::check_writable(mesh, false)?;
     let keyword = if mesh.colors.is_some() { "COFF" } else { "OFF" };
     writeln!(
         w,

@@ -148,8 +148,12 @@ fn parse_header(bytes: &[u8]) -> Result<Header<'_>, IoErrorKind> {
                     .ok()
                     .and_then(|c| c.parse::<u64>().ok())
                     .ok_or_else(|| bad(format!("line {line}: element count {}", show(count))))?;
+                let name = String::from_utf8_lossy(name).into_owned();
+                if (name == "vertex" || name == "face") && elements.iter().any(|e| e.name == name) {
+                    return Err(bad(format!("line {line}: a second \"{name}\" element")));
+                }
                 elements.push(Element {
-                    name: String::from_utf8_lossy(name).into_owned(),
+                    name,
                     count,
                     properties: Vec::new(),
                 });
@@ -312,13 +316,22 @@ fn read_body<S: Source>(
     let vertex_count = u32::try_from(vertex_count)
         .map_err(|_| IoErrorKind::Unsupported(format!("{vertex_count} vertices (over 2^32)")))?;
     let mut mesh = TriMesh::default();
-    let mut scratch = Vec::new();
     for element in &header.elements {
-        let capacity = bounded_capacity(
-            element.count,
-            source.remaining_bytes(),
-            element.min_record_bytes(is_ascii),
-        );
+        if element.properties.is_empty() {
+            // Records without properties hold no data, whatever their count.
+            continue;
+        }
+        let remaining = source.remaining_bytes();
+        let min_record = element.min_record_bytes(is_ascii);
+        // Ascii values are separated, so the last one may lack its separator.
+        let needed = element.count.saturating_mul(min_record as u64);
+        if needed > remaining as u64 + u64::from(is_ascii) {
+            return Err(IoErrorKind::Truncated(format!(
+                "{} {} records need at least {needed} bytes, {remaining} remain",
+                element.count, element.name
+            )));
+        }
+        let capacity = bounded_capacity(element.count, remaining, min_record);
         let context = |record: u64, e: ValueError| match e {
             ValueError::End => IoErrorKind::Truncated(format!(
                 "the data ends in {} {record} of {}",
@@ -330,49 +343,18 @@ fn read_body<S: Source>(
         };
         match element.name.as_str() {
             "vertex" => read_vertices(&mut source, element, capacity, &mut mesh, context)?,
-            "face" => {
-                let indices = element
-                    .properties
-                    .iter()
-                    .position(|p| {
-                        matches!(p.kind, Kind::List { .. })
-                            && (p.name == "vertex_indices" || p.name == "vertex_index")
-                    })
-                    .ok_or_else(|| {
-                        IoErrorKind::BadHeader("the face element has no vertex_indices list".into())
-                    })?;
-                mesh.faces.reserve(capacity);
-                let mut polygon: Vec<u32> = Vec::new();
-                for record in 0..element.count {
-                    for (p, property) in element.properties.iter().enumerate() {
-                        read_value(&mut source, property.kind, &mut scratch)
-                            .map_err(|e| context(record, e))?;
-                        if p == indices {
-                            polygon.clear();
-                            for &index in &scratch {
-                                if index.fract() != 0.0 {
-                                    return Err(IoErrorKind::Malformed(format!(
-                                        "face {record}: vertex index {index} is not an integer"
-                                    )));
-                                }
-                                polygon.push(checked_index(index, vertex_count).ok_or_else(
-                                    || IoErrorKind::IndexOutOfRange {
-                                        location: format!("face {record}"),
-                                        index: index as i64,
-                                        vertex_count: vertex_count as usize,
-                                    },
-                                )?);
-                            }
-                            push_fan(&mut mesh.faces, &polygon);
-                        }
-                    }
-                }
-            }
+            "face" => read_faces(
+                &mut source,
+                element,
+                capacity,
+                vertex_count,
+                &mut mesh,
+                context,
+            )?,
             _ => {
                 for record in 0..element.count {
                     for property in &element.properties {
-                        read_value(&mut source, property.kind, &mut scratch)
-                            .map_err(|e| context(record, e))?;
+                        read_value(&mut source, property.kind).map_err(|e| context(record, e))?;
                     }
                 }
             }
@@ -412,13 +394,11 @@ fn read_vertices<S: Source>(
     let has_colors = (0..3).all(|i| has(Slot::Color(i)));
     mesh.positions.reserve(capacity);
     let mut colors = Vec::with_capacity(if has_colors { capacity } else { 0 });
-    let mut scratch = Vec::new();
     for record in 0..element.count {
         let mut position = [0.0; 3];
         let mut color = [0u8; 3];
         for (property, &slot) in element.properties.iter().zip(&slots) {
-            let value =
-                read_value(source, property.kind, &mut scratch).map_err(|e| context(record, e))?;
+            let value = read_value(source, property.kind).map_err(|e| context(record, e))?;
             match (slot, property.kind) {
                 (Slot::Coordinate(i), _) => position[i] = value,
                 (Slot::Color(i), Kind::Scalar(t)) if t.is_float() => color[i] = unit_to_u8(value),
@@ -435,24 +415,81 @@ fn read_vertices<S: Source>(
     Ok(())
 }
 
-/// Reads one property: a scalar's value, or a list (items into `items`) whose length is returned.
-fn read_value<S: Source>(
+/// Reads the `face` element: the `vertex_indices` (or `vertex_index`) list of each record,
+/// fan-triangulated into `mesh.faces`; a polygon may not have more corners than the file has
+/// vertices ([`super::check_corners`]).
+fn read_faces<S: Source>(
     source: &mut S,
-    kind: Kind,
-    items: &mut Vec<f64>,
-) -> Result<f64, ValueError> {
+    element: &Element,
+    capacity: usize,
+    vertex_count: u32,
+    mesh: &mut TriMesh,
+    context: impl Fn(u64, ValueError) -> IoErrorKind,
+) -> Result<(), IoErrorKind> {
+    let indices = element
+        .properties
+        .iter()
+        .position(|p| {
+            matches!(p.kind, Kind::List { .. })
+                && (p.name == "vertex_indices" || p.name == "vertex_index")
+        })
+        .ok_or_else(|| {
+            IoErrorKind::BadHeader("the face element has no vertex_indices list".into())
+        })?;
+    mesh.faces.reserve(capacity);
+    let mut polygon: Vec<u32> = Vec::new();
+    for record in 0..element.count {
+        for (p, property) in element.properties.iter().enumerate() {
+            let (count, item) = match property.kind {
+                Kind::List { count, item } if p == indices => (count, item),
+                kind => {
+                    read_value(source, kind).map_err(|e| context(record, e))?;
+                    continue;
+                }
+            };
+            let corners = list_length(source, count).map_err(|e| context(record, e))?;
+            super::check_corners(record, corners, vertex_count)?;
+            polygon.clear();
+            for _ in 0..corners {
+                let index = source.scalar(item).map_err(|e| context(record, e))?;
+                if index.fract() != 0.0 {
+                    return Err(IoErrorKind::Malformed(format!(
+                        "face {record}: vertex index {index} is not an integer"
+                    )));
+                }
+                polygon.push(checked_index(index, vertex_count).ok_or_else(|| {
+                    IoErrorKind::IndexOutOfRange {
+                        location: format!("face {record}"),
+                        index: index as i64,
+                        vertex_count: vertex_count as usize,
+                    }
+                })?);
+            }
+            push_fan(&mut mesh.faces, &polygon);
+        }
+    }
+    Ok(())
+}
+
+/// The length of a list: a non-negative integer of type `count`.
+fn list_length<S: Source>(source: &mut S, count: Scalar) -> Result<u64, ValueError> {
+    let length = source.scalar(count)?;
+    if !(length >= 0.0 && length.fract() == 0.0) {
+        return Err(ValueError::Bad(format!("list length {length}")));
+    }
+    Ok(length as u64)
+}
+
+/// Reads one property: a scalar's value, or a list's length (its items are skipped).
+fn read_value<S: Source>(source: &mut S, kind: Kind) -> Result<f64, ValueError> {
     match kind {
         Kind::Scalar(t) => source.scalar(t),
         Kind::List { count, item } => {
-            let length = source.scalar(count)?;
-            if !(length >= 0.0 && length.fract() == 0.0) {
-                return Err(ValueError::Bad(format!("list length {length}")));
+            let length = list_length(source, count)?;
+            for _ in 0..length {
+                source.scalar(item)?;
             }
-            items.clear();
-            for _ in 0..length as u64 {
-                items.push(source.scalar(item)?);
-            }
-            Ok(length)
+            Ok(length as f64)
         }
     }
 }
@@ -465,6 +502,7 @@ fn checked_index(index: f64, vertex_count: u32) -> Option<u32> {
 /// Writes `mesh` as PLY: binary little-endian or ascii ([`WriteOptions::encoding`]), `double`
 /// or `float` coordinates ([`WriteOptions::precision`]).
 pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::io::Result<()> {
+    super::check_writable(mesh, super::Format::Ply.is_f32(options))?;
     let format = match options.encoding {
         Encoding::Binary => "binary_little_endian",
         Encoding::Ascii => "ascii",

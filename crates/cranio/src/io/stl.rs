@@ -159,6 +159,7 @@ fn parse_ascii(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
 /// Writes `mesh` as STL: binary (f32) by default, ascii with [`Encoding::Ascii`]. Colours are
 /// not written.
 pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::io::Result<()> {
+    super::check_writable(mesh, super::Format::Stl.is_f32(options))?;
     let normals = mesh.face_normals();
     match options.encoding {
         Encoding::Binary => {

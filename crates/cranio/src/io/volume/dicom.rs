@@ -1,9 +1,10 @@
 //! DICOM series: a folder of single-frame CT slices → one [`Volume`] in world RAS+ mm.
 //!
 //! Steps: open every file (hidden files and `DICOMDIR` are skipped; anything else that is not
-//! DICOM is an error), require one SeriesInstanceUID, sort the slices by the projection of
-//! ImagePositionPatient on the slice normal (row direction × column direction of
-//! ImageOrientationPatient), check that all slices share size, orientation and pixel spacing and
+//! DICOM is an error; the element headers are pre-scanned first, refusing sequences nested
+//! deeper than 64 and lengths beyond the file), require one SeriesInstanceUID, sort the slices
+//! by the projection of ImagePositionPatient on the slice normal (row direction × column
+//! direction of ImageOrientationPatient), check that all slices share size, orientation and pixel spacing and
 //! that the positions are evenly spaced (a missing slice shows as a double gap), decode the pixels
 //! (uncompressed, deflated, RLE, JPEG lossless / baseline and JPEG 2000 via dicom-pixeldata) and
 //! apply each slice's RescaleSlope / RescaleIntercept.
@@ -96,6 +97,9 @@ pub fn read_dicom_series(folder: &Path) -> Result<Volume, VolumeError> {
 }
 
 fn read_slice(path: &Path) -> Result<Slice, VolumeError> {
+    let bytes = std::fs::read(path).map_err(|e| VolumeError::io(path, e))?;
+    super::dicom_scan::prescan(&bytes).map_err(|cause| VolumeError::malformed(path, cause))?;
+    drop(bytes);
     let object = dicom_object::open_file(path)
         .map_err(|e| VolumeError::malformed(path, format!("not a readable DICOM file ({e})")))?;
     let transfer_syntax = object

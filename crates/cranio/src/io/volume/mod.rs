@@ -8,6 +8,7 @@
 //! Every error is a [`VolumeError`] whose message is one line, `<file>: <cause>`.
 
 pub mod dicom;
+mod dicom_scan;
 pub mod nifti;
 
 use std::path::{Path, PathBuf};

@@ -28,15 +28,37 @@ const HEADER_SIZE: usize = 348;
 pub fn read_nifti(path: &Path) -> Result<Volume, VolumeError> {
     let raw = std::fs::read(path).map_err(|e| VolumeError::io(path, e))?;
     let bytes = if raw.starts_with(&[0x1f, 0x8b]) {
-        let mut out = Vec::new();
-        flate2::read::MultiGzDecoder::new(raw.as_slice())
-            .read_to_end(&mut out)
-            .map_err(|e| VolumeError::malformed(path, format!("gzip stream: {e}")))?;
-        out
+        gunzip_declared(&raw).map_err(|failure| failure.at(path))?
     } else {
         raw
     };
     parse_nifti(&bytes).map_err(|failure| failure.at(path))
+}
+
+/// The most a deflate stream can expand (a little above its theoretical 1032:1).
+const MAX_DEFLATE_RATIO: usize = 1040;
+
+/// Decompresses a gzip NIfTI file up to the end of the voxel data its header declares: the
+/// header first, then exactly the declared bytes, so that a stream expanding to far more (a
+/// gzip bomb) is never decompressed beyond them. Parsing reports a stream that ends early.
+fn gunzip_declared(raw: &[u8]) -> Result<Vec<u8>, Failure> {
+    let gzip_error = |e: std::io::Error| Failure::Malformed(format!("gzip stream: {e}"));
+    let mut decoder = flate2::read::MultiGzDecoder::new(raw);
+    let mut bytes = Vec::with_capacity(HEADER_SIZE);
+    (&mut decoder)
+        .take(HEADER_SIZE as u64)
+        .read_to_end(&mut bytes)
+        .map_err(gzip_error)?;
+    let end = Layout::parse(&bytes)?.data_end();
+    bytes.reserve(
+        end.min(raw.len().saturating_mul(MAX_DEFLATE_RATIO))
+            .saturating_sub(bytes.len()),
+    );
+    decoder
+        .take((end - bytes.len()) as u64)
+        .read_to_end(&mut bytes)
+        .map_err(gzip_error)?;
+    Ok(bytes)
 }
 
 /// A parse failure before the path is attached.
@@ -88,58 +110,99 @@ impl Header<'_> {
     }
 }
 
-fn parse_nifti(bytes: &[u8]) -> Result<Volume, Failure> {
-    let first_word: [u8; 4] = bytes
-        .get(0..4)
-        .and_then(|b| b.try_into().ok())
-        .ok_or_else(|| Failure::Malformed(format!("truncated header ({} bytes)", bytes.len())))?;
-    let is_big_endian = match (
-        i32::from_le_bytes(first_word),
-        i32::from_be_bytes(first_word),
-    ) {
-        (348, _) => false,
-        (_, 348) => true,
-        _ => {
-            return Err(Failure::Malformed(
-                "not a NIfTI-1 file (sizeof_hdr is not 348)".into(),
-            ))
+/// What a header declares about the voxel data: byte order, dimensions, sample type, offset.
+struct Layout {
+    is_big_endian: bool,
+    dims: [usize; 3],
+    sample: Sample,
+    /// The byte offset of the voxel data (`vox_offset`).
+    start: usize,
+}
+
+impl Layout {
+    /// Reads and checks the layout fields of the header at the start of `bytes`.
+    fn parse(bytes: &[u8]) -> Result<Self, Failure> {
+        let first_word: [u8; 4] =
+            bytes
+                .get(0..4)
+                .and_then(|b| b.try_into().ok())
+                .ok_or_else(|| {
+                    Failure::Malformed(format!("truncated header ({} bytes)", bytes.len()))
+                })?;
+        let is_big_endian = match (
+            i32::from_le_bytes(first_word),
+            i32::from_be_bytes(first_word),
+        ) {
+            (348, _) => false,
+            (_, 348) => true,
+            _ => {
+                return Err(Failure::Malformed(
+                    "not a NIfTI-1 file (sizeof_hdr is not 348)".into(),
+                ))
+            }
+        };
+        if bytes.len() < HEADER_SIZE {
+            return Err(Failure::Malformed(format!(
+                "truncated header ({} bytes, a NIfTI-1 header has 348)",
+                bytes.len()
+            )));
         }
-    };
-    if bytes.len() < HEADER_SIZE {
-        return Err(Failure::Malformed(format!(
-            "truncated header ({} bytes, a NIfTI-1 header has 348)",
-            bytes.len()
-        )));
+        let h = Header {
+            bytes,
+            is_big_endian,
+        };
+        match &bytes[344..348] {
+            b"n+1\0" => {}
+            b"ni1\0" => {
+                return Err(Failure::Unsupported(
+                    "a .hdr/.img pair; convert it to a single .nii file".into(),
+                ))
+            }
+            other => {
+                return Err(Failure::Malformed(format!(
+                    "bad NIfTI-1 magic {other:?} (expected \"n+1\")"
+                )))
+            }
+        }
+        let dim: [i16; 8] = std::array::from_fn(|i| h.i16(40 + 2 * i));
+        let dims = volume_dims(&dim)?;
+        let sample = Sample::from_code(h.i16(70))?;
+        let vox_offset = h.f32(108);
+        if !(vox_offset.is_finite() && vox_offset >= HEADER_SIZE as f32) {
+            return Err(Failure::Malformed(format!("bad vox_offset {vox_offset}")));
+        }
+        Ok(Self {
+            is_big_endian,
+            dims,
+            sample,
+            start: vox_offset as usize,
+        })
     }
+
+    /// The bytes of voxel data.
+    fn data_len(&self) -> usize {
+        self.dims.iter().product::<usize>() * self.sample.size()
+    }
+
+    /// The offset just past the voxel data.
+    fn data_end(&self) -> usize {
+        self.start.saturating_add(self.data_len())
+    }
+}
+
+fn parse_nifti(bytes: &[u8]) -> Result<Volume, Failure> {
+    let layout = Layout::parse(bytes)?;
+    let needed = layout.data_len();
+    let Layout {
+        is_big_endian,
+        dims,
+        sample,
+        start,
+    } = layout;
     let h = Header {
         bytes,
         is_big_endian,
     };
-    match &bytes[344..348] {
-        b"n+1\0" => {}
-        b"ni1\0" => {
-            return Err(Failure::Unsupported(
-                "a .hdr/.img pair; convert it to a single .nii file".into(),
-            ))
-        }
-        other => {
-            return Err(Failure::Malformed(format!(
-                "bad NIfTI-1 magic {other:?} (expected \"n+1\")"
-            )))
-        }
-    }
-
-    let dim: [i16; 8] = std::array::from_fn(|i| h.i16(40 + 2 * i));
-    let dims = volume_dims(&dim)?;
-    let datatype = h.i16(70);
-    let sample = Sample::from_code(datatype)?;
-    let vox_offset = h.f32(108);
-    if !(vox_offset.is_finite() && vox_offset >= HEADER_SIZE as f32) {
-        return Err(Failure::Malformed(format!("bad vox_offset {vox_offset}")));
-    }
-    let start = vox_offset as usize;
-    let count = dims[0] * dims[1] * dims[2];
-    let needed = count * sample.size();
     let data = bytes
         .get(start..)
         .filter(|rest| rest.len() >= needed)
