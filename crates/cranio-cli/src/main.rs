@@ -3,7 +3,8 @@
 //! One subcommand per pipeline step (see ARCHITECTURE.md and DESIGN.md "Command line"); each lives
 //! in `commands/<name>.rs` as an `Args` struct and a `run` function. Every command prints a one-line
 //! `error: <file>: <cause>` and exits non-zero on bad input, shows progress on stderr for long work,
-//! and prints a JSON summary on stdout with `--json`.
+//! and prints a JSON summary on stdout with `--json`. A panic (a bug) is reported as the one line
+//! `error: internal error in <command>: <message> (please report)` with exit code 70.
 
 mod commands;
 mod report;
@@ -77,10 +78,67 @@ fn restore_sigpipe() {
 #[cfg(not(unix))]
 fn restore_sigpipe() {}
 
+/// The exit code of a panic (`EX_SOFTWARE` of sysexits.h: an internal software error).
+const PANIC_EXIT_CODE: u8 = 70;
+
+/// The first panic's message and location, recorded by the panic hook for `main` to report.
+static PANIC_MESSAGE: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// Replaces Rust's panic message with a record in [`PANIC_MESSAGE`]: `main` reports it as one
+/// line once unwinding (which removes the temp files of unfinished writes) has reached it.
+fn install_panic_hook() {
+    std::panic::set_hook(Box::new(|info| {
+        let payload = info.payload();
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".to_owned());
+        let location = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        let line = format!("{message}{location}").replace(['\n', '\r'], " ");
+        if let Ok(mut first) = PANIC_MESSAGE.lock() {
+            first.get_or_insert(line);
+        }
+    }));
+}
+
 fn main() -> std::process::ExitCode {
     restore_sigpipe();
-    let cli = Cli::parse();
-    let result = match &cli.command {
+    let matches = <Cli as clap::CommandFactory>::command().get_matches();
+    let cli =
+        <Cli as clap::FromArgMatches>::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let name = matches.subcommand_name().unwrap_or("cranio").to_owned();
+    install_panic_hook();
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(&cli.command))) {
+        Ok(Ok(())) => std::process::ExitCode::SUCCESS,
+        Ok(Err(error)) => {
+            // One line: the contexts and causes joined by ": ".
+            eprintln!("error: {error:#}");
+            std::process::ExitCode::FAILURE
+        }
+        Err(_) => {
+            let message = PANIC_MESSAGE
+                .lock()
+                .ok()
+                .and_then(|mut m| m.take())
+                .unwrap_or_else(|| "unknown panic".to_owned());
+            eprintln!("error: internal error in {name}: {message} (please report)");
+            std::process::ExitCode::from(PANIC_EXIT_CODE)
+        }
+    }
+}
+
+/// Runs one command.
+fn run(command: &Command) -> anyhow::Result<()> {
+    #[cfg(debug_assertions)]
+    if std::env::var_os("CRANIO_TEST_PANIC").is_some() {
+        // Debug builds only: lets the tests check the panic hook.
+        panic!("CRANIO_TEST_PANIC is set");
+    }
+    match command {
         Command::Info(args) => commands::info::run(args),
         Command::Convert(args) => commands::convert::run(args),
         Command::Phantom(args) => commands::phantom::run(args),
@@ -97,13 +155,5 @@ fn main() -> std::process::ExitCode {
         Command::Weight(args) => commands::reconstruct::run_weight(args),
         Command::Evaluate(args) => commands::evaluate::run(args),
         Command::Instance(args) => commands::instance::run(args),
-    };
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(error) => {
-            // One line: the contexts and causes joined by ": ".
-            eprintln!("error: {error:#}");
-            std::process::ExitCode::FAILURE
-        }
     }
 }

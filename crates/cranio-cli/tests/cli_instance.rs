@@ -23,6 +23,14 @@ fn path_str(p: &Path) -> &str {
     p.to_str().expect("temp paths are UTF-8")
 }
 
+/// `cranio instance --model MODEL --out OUT` with `params` between.
+fn instance(model: &Path, out: &Path, params: &[&str]) -> Output {
+    let mut args = vec!["instance", "--model", path_str(model)];
+    args.extend_from_slice(params);
+    args.extend(["--out", path_str(out)]);
+    cranio(&args)
+}
+
 fn assert_success(out: &Output) {
     assert!(
         out.status.success(),
@@ -145,18 +153,11 @@ fn sigma_parameters_give_eq5_at_the_design_weights() {
     let model_path = dir.path().join("tiny.cranio");
     model.save(&model_path).unwrap();
     let out = dir.path().join("instance");
-    let run = cranio(&[
-        "instance",
-        "--model",
-        path_str(&model_path),
-        "--skull-sigma",
-        "1.5,-1",
-        "--fstt-sigma",
-        "-0.5",
-        "--out",
-        path_str(&out),
-        "--json",
-    ]);
+    let run = instance(
+        &model_path,
+        &out,
+        &["--skull-sigma", "1.5,-1", "--fstt-sigma", "-0.5", "--json"],
+    );
     assert_success(&run);
     let summary: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     assert_eq!(summary["skin_vertices"], 42);
@@ -286,4 +287,22 @@ fn bad_parameters_and_corrupt_models_are_one_line_errors() {
     ]);
     assert_one_line_error(&run, &format!("{}: checksum mismatch", corrupt.display()));
     assert!(!out.exists());
+}
+
+/// Issue #30, item 5: `--skull-sigma 1e300` made Eq. 5 overflow f32 and wrote a skull.ply that
+/// cranio's own reader rejects, with exit 0. Now nothing is written.
+#[test]
+fn parameters_that_overflow_the_model_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("tiny.cranio");
+    tiny_model().save(&model_path).unwrap();
+    let out = dir.path().join("instance");
+    let run = instance(&model_path, &out, &["--skull-sigma", "1e300"]);
+    assert_one_line_error(&run, "has a non-finite coordinate");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.starts_with(&format!("error: {}", out.display())),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "no output folder");
 }

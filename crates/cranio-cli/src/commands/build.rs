@@ -5,7 +5,7 @@
 
 use crate::report;
 use anyhow::{bail, Context, Result};
-use cranio::io::dataset::Dataset;
+use cranio::io::dataset::{Dataset, DatasetOptions};
 use cranio::training::{build_model, BuildEvent, BuildOptions, BuildReport};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -15,6 +15,9 @@ pub struct BuildArgs {
     /// Dataset folder (or its dataset.json).
     #[arg(long)]
     pub dataset: PathBuf,
+    /// Accept dataset files outside the dataset folder (absolute paths, `..`, symlinks out).
+    #[arg(long)]
+    pub allow_outside_paths: bool,
     /// Output model file (.cranio).
     #[arg(long)]
     pub out: PathBuf,
@@ -62,6 +65,14 @@ impl From<HeadFitArg> for cranio::training::HeadFit {
             HeadFitArg::Offset => Self::Offset,
         }
     }
+}
+
+/// The dataset at `path`; `--allow-outside-paths` lets its files lie outside its folder.
+pub fn read_dataset(path: &Path, allow_outside_paths: bool) -> Result<Dataset> {
+    let options = DatasetOptions {
+        allow_outside_paths,
+    };
+    Ok(Dataset::read_with(path, &options)?)
 }
 
 /// `MODEL.work` beside the model file.
@@ -152,7 +163,7 @@ pub fn run(args: &BuildArgs) -> Result<()> {
             .build_global()
             .context("--jobs: could not start the worker threads")?;
     }
-    let dataset = Dataset::read(&args.dataset)?;
+    let dataset = read_dataset(&args.dataset, args.allow_outside_paths)?;
     let work_dir = args
         .work_dir
         .clone()

@@ -9,7 +9,6 @@ use super::build::{default_work_dir, BuildProgress, HeadFitArg};
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::eval::reconstruction::{evaluate_pair, summarize, SubjectResult, TemplateLandmarks};
-use cranio::io::dataset::Dataset;
 use cranio::training::{build_model, BuildOptions, Template};
 use rayon::prelude::*;
 use serde_json::json;
@@ -20,6 +19,9 @@ pub struct EvaluateArgs {
     /// Dataset folder (or its dataset.json).
     #[arg(long)]
     pub dataset: PathBuf,
+    /// Accept dataset files outside the dataset folder (absolute paths, `..`, symlinks out).
+    #[arg(long)]
+    pub allow_outside_paths: bool,
     /// Number of folds (each pair is held out once).
     #[arg(long, default_value_t = 5)]
     pub folds: usize,
@@ -41,7 +43,7 @@ pub struct EvaluateArgs {
 }
 
 pub fn run(args: &EvaluateArgs) -> Result<()> {
-    let dataset = Dataset::read(&args.dataset)?;
+    let dataset = super::build::read_dataset(&args.dataset, args.allow_outside_paths)?;
     let n = dataset.pairs.len();
     if args.folds < 2 || args.folds > n {
         bail!(

@@ -191,13 +191,13 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
     progress.inc(1);
     progress.set_message("writing");
 
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create the folder", args.out.display()))?;
     let skin_path = args.out.join("skin.ply");
     let skull_path = args.out.join("skull.ply");
     let report_path = args.out.join("report.json");
-    cranio::io::write_mesh(&skin_path, &result.skin)?;
-    cranio::io::write_mesh(&skull_path, &result.skull)?;
+    cranio::io::write_meshes(
+        &args.out,
+        &[("skin.ply", &result.skin), ("skull.ply", &result.skull)],
+    )?;
     let summary = json!({
         "ct": ct_name,
         "skin": skin_path.display().to_string(),

@@ -123,14 +123,12 @@ pub fn run(args: &InstanceArgs) -> Result<()> {
         vertices(&x, ml.n_skin, ml.n_skull),
         model.skull_faces.clone(),
     );
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
     let (skin_path, skull_path, params_path) = (
         args.out.join("skin.ply"),
         args.out.join("skull.ply"),
         args.out.join("params.json"),
     );
-    cranio::io::write_mesh(&skin_path, &skin)?;
-    cranio::io::write_mesh(&skull_path, &skull)?;
+    cranio::io::write_meshes(&args.out, &[("skin.ply", &skin), ("skull.ply", &skull)])?;
     let params = json!({
         "model": args.model.display().to_string(),
         "c_skull": ml.coordinates_skull(&w_skull),

@@ -175,11 +175,6 @@ pub fn params_json(fit: &Fit) -> Value {
     value
 }
 
-fn create_dir(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir)
-        .map_err(|e| anyhow::anyhow!("{}: cannot create the folder: {e}", dir.display()))
-}
-
 fn write_params(dir: &Path, params: &Value) -> Result<()> {
     cranio::io::write_text_atomic(
         &dir.join("params.json"),
@@ -194,9 +189,10 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
     let options = fit_options(ModelPart::Skin, initial, args.regularization)?;
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
-    create_dir(&args.out)?;
-    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
-    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
+    cranio::io::write_meshes(
+        &args.out,
+        &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
+    )?;
     let params = params_json(&fit);
     write_params(&args.out, &params)?;
     report::emit(args.json, &params, || {
@@ -262,15 +258,15 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
         .into_iter()
         .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
         .collect::<Result<_>>()?;
-    create_dir(&args.out)?;
-    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
-    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
-    let mut names = Vec::new();
-    for (value, mesh) in &variants {
-        let name = variant_name(*value);
-        cranio::io::write_mesh(&args.out.join(&name), mesh)?;
-        names.push(name);
-    }
+    let names: Vec<String> = variants.iter().map(|(v, _)| variant_name(*v)).collect();
+    let mut meshes = vec![("skull.ply", &fit.skull), ("skin.ply", &fit.skin)];
+    meshes.extend(
+        names
+            .iter()
+            .map(String::as_str)
+            .zip(variants.iter().map(|(_, m)| m)),
+    );
+    cranio::io::write_meshes(&args.out, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
     write_params(&args.out, &params)?;

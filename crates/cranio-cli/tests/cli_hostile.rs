@@ -1,0 +1,200 @@
+//! The reproductions of issue #30 as a user runs them: each ends with a one-line error naming
+//! the file and the cause (or a correct result), never a panic or a hang, and leaves nothing at
+//! the output path — no temp file either.
+
+use cranio_testkit::folder_entries as entries;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Runs `cranio` with `args` (and `env`), killing it after a minute (a hang fails the test).
+fn cranio_with(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args(args)
+        .envs(env.iter().copied())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the cranio binary runs");
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(60) {
+            child.kill().unwrap();
+            panic!("cranio {args:?} did not finish within a minute");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn cranio(args: &[&str]) -> Output {
+    cranio_with(args, &[])
+}
+
+fn path_str(p: &Path) -> &str {
+    p.to_str().expect("temp paths are UTF-8")
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../cranio/tests/fixtures/hostile")
+        .join(name)
+}
+
+/// The one stderr line of a failed run (exit code 1, no Rust panic message).
+fn error_line(out: &Output) -> String {
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "one line of error, got: {stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    lines[0].to_owned()
+}
+
+#[test]
+fn two_vertex_elements_convert_to_an_error_and_no_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("d.ply");
+    std::fs::copy(fixture("two_vertex_elements.ply"), &input).unwrap();
+    let output = dir.path().join("o.ply");
+    let line = error_line(&cranio(&["convert", path_str(&input), path_str(&output)]));
+    assert_eq!(
+        line,
+        format!(
+            "error: {}: bad header: line 7: a second \"vertex\" element",
+            input.display()
+        )
+    );
+    assert_eq!(entries(dir.path()), ["d.ply"]);
+}
+
+#[test]
+fn an_endless_element_is_read_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("h.ply");
+    std::fs::copy(fixture("endless_element.ply"), &input).unwrap();
+    let out = cranio(&["info", path_str(&input), "--json"]);
+    assert!(out.status.success(), "{out:?}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["vertices"], 3);
+    assert_eq!(summary["faces"], 0);
+}
+
+#[test]
+fn coordinates_beyond_f32_do_not_become_inf_in_stl() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("o.stl");
+    let input = fixture("huge_coordinates.obj");
+    let line = error_line(&cranio(&["convert", path_str(&input), path_str(&output)]));
+    assert_eq!(
+        line,
+        format!(
+            "error: {}: vertex 0: coordinate 1e308 is beyond the range of 32-bit floats",
+            output.display()
+        )
+    );
+    assert!(entries(dir.path()).is_empty());
+}
+
+#[test]
+fn dicom_nesting_and_lengths_are_refused_by_extract() {
+    for (name, cause) in [
+        ("nested_sequences.dcm", "sequences nested deeper than 64"),
+        ("huge_length.dcm", "declares a length of 4294967280 bytes"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let series = dir.path().join("series");
+        std::fs::create_dir(&series).unwrap();
+        let slice = series.join("IM0001.dcm");
+        std::fs::copy(fixture(name), &slice).unwrap();
+        let out = dir.path().join("out");
+        let line = error_line(&cranio(&[
+            "extract",
+            "--ct",
+            path_str(&series),
+            "--out",
+            path_str(&out),
+        ]));
+        assert!(line.contains(&format!("{}: ", slice.display())), "{line}");
+        assert!(line.contains(cause), "{line}");
+        assert!(!out.exists());
+    }
+}
+
+#[test]
+fn a_dataset_id_that_climbs_out_is_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = dir.path().join("data/set");
+    std::fs::create_dir_all(&dataset).unwrap();
+    for name in ["skull.ply", "skin.ply", "pair_skull.ply", "pair_skin.ply"] {
+        std::fs::write(dataset.join(name), "ply").unwrap();
+    }
+    let json = serde_json::json!({
+        "template": {"skull": "skull.ply", "skin": "skin.ply"},
+        "pairs": [{"id": "../../../escape_zone/evil", "skull": "pair_skull.ply",
+                   "skin": "pair_skin.ply"}],
+    });
+    std::fs::write(dataset.join("dataset.json"), json.to_string()).unwrap();
+    let model = dir.path().join("work/m.cranio");
+    let line = error_line(&cranio(&[
+        "build",
+        "--dataset",
+        path_str(&dataset),
+        "--out",
+        path_str(&model),
+    ]));
+    assert!(
+        line.starts_with(&format!(
+            "error: {}: pairs[0]: id \"../../../escape_zone/evil\" is not a plain name",
+            dataset.join("dataset.json").display()
+        )),
+        "{line}"
+    );
+    assert_eq!(entries(dir.path()), ["data"]);
+}
+
+#[test]
+fn stale_temp_files_are_removed_and_fresh_ones_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.obj");
+    std::fs::write(&input, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    // What a SIGKILLed run leaves: its temp file, here two hours old.
+    let stale = dir.path().join(".o.ply.999999.0.tmp");
+    let fresh = dir.path().join(".o.ply.999999.1.tmp");
+    for path in [&stale, &fresh] {
+        std::fs::write(path, [0u8; 1000]).unwrap();
+    }
+    let two_hours_ago = std::time::SystemTime::now() - Duration::from_secs(7200);
+    std::fs::File::options()
+        .write(true)
+        .open(&stale)
+        .unwrap()
+        .set_modified(two_hours_ago)
+        .unwrap();
+    let output = dir.path().join("o.ply");
+    let out = cranio(&["convert", path_str(&input), path_str(&output)]);
+    assert!(out.status.success(), "{out:?}");
+    assert_eq!(
+        entries(dir.path()),
+        [".o.ply.999999.1.tmp", "in.obj", "o.ply"]
+    );
+}
+
+#[cfg(debug_assertions)]
+#[test]
+fn a_panic_is_one_line_and_exit_code_70() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.obj");
+    std::fs::write(&input, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let out = cranio_with(&["info", path_str(&input)], &[("CRANIO_TEST_PANIC", "1")]);
+    assert_eq!(out.status.code(), Some(70), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "{stderr}");
+    assert!(
+        lines[0].starts_with("error: internal error in info: CRANIO_TEST_PANIC is set at ")
+            && lines[0].ends_with(" (please report)"),
+        "{}",
+        lines[0]
+    );
+}
