@@ -3,6 +3,7 @@
 //! the output path — no temp file either.
 
 use cranio_testkit::folder_entries as entries;
+use cranio_testkit::hostile_dicom::{declared_length, nested_sequences};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -98,15 +99,18 @@ fn coordinates_beyond_f32_do_not_become_inf_in_stl() {
 
 #[test]
 fn dicom_nesting_and_lengths_are_refused_by_extract() {
-    for (name, cause) in [
-        ("nested_sequences.dcm", "sequences nested deeper than 64"),
-        ("huge_length.dcm", "declares a length of 4294967280 bytes"),
+    for (bytes, cause) in [
+        (nested_sequences(30_000), "sequences nested deeper than 64"),
+        (
+            declared_length(0xFFFF_FFF0, 1024),
+            "declares a length of 4294967280 bytes",
+        ),
     ] {
         let dir = tempfile::tempdir().unwrap();
         let series = dir.path().join("series");
         std::fs::create_dir(&series).unwrap();
         let slice = series.join("IM0001.dcm");
-        std::fs::copy(fixture(name), &slice).unwrap();
+        std::fs::write(&slice, bytes).unwrap();
         let out = dir.path().join("out");
         let line = error_line(&cranio(&[
             "extract",

@@ -4,6 +4,9 @@
 //!   `None` with a printed reason so that a test can skip.
 //! - [`median_seconds`] / [`Timing`]: wall-clock medians for benchmarks on a noisy 2-core machine.
 //! - [`folder_entries`]: the names in a folder, to check what a run left behind.
+//! - [`hostile_dicom`]: DICOM files that attack the parser (deep nesting, absurd lengths).
+
+pub mod hostile_dicom;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -5,6 +5,7 @@
 use cranio::io::dataset::{Dataset, DatasetOptions};
 use cranio::io::volume::dicom::read_dicom_series;
 use cranio::io::{Format, IoErrorKind};
+use cranio_testkit::hostile_dicom;
 use std::path::{Path, PathBuf};
 
 fn fixture(name: &str) -> PathBuf {
@@ -128,19 +129,19 @@ fn coordinates_beyond_f32_are_refused_where_f32_is_written() {
     assert!(!obj.exists());
 }
 
-/// The error of reading a series of the one slice `name`, and the slice's path.
-fn dicom_error(name: &str) -> (String, PathBuf, tempfile::TempDir) {
+/// The error of reading a series of one slice with `bytes`, and the slice's path.
+fn dicom_error(bytes: &[u8]) -> (String, PathBuf, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let slice = dir.path().join("IM0001.dcm");
-    std::fs::copy(fixture(name), &slice).unwrap();
+    std::fs::write(&slice, bytes).unwrap();
     let error = read_dicom_series(dir.path()).unwrap_err().to_string();
     (error, slice, dir)
 }
 
-/// Item 3: 3000 nested sequences overflowed the DICOM parser's stack.
+/// Item 3: 30000 nested sequences overflowed the DICOM parser's stack (an abort).
 #[test]
 fn dicom_nesting_deeper_than_64_is_refused() {
-    let (error, slice, _dir) = dicom_error("nested_sequences.dcm");
+    let (error, slice, _dir) = dicom_error(&hostile_dicom::nested_sequences(30_000));
     assert!(
         error.starts_with(&format!(
             "{}: sequences nested deeper than 64 at byte ",
@@ -153,7 +154,7 @@ fn dicom_nesting_deeper_than_64_is_refused() {
 /// Item 4: a 1 KB DICOM file declaring a 0xFFFFFFF0-byte element.
 #[test]
 fn a_dicom_length_beyond_the_file_is_refused() {
-    let (error, slice, _dir) = dicom_error("huge_length.dcm");
+    let (error, slice, _dir) = dicom_error(&hostile_dicom::declared_length(0xFFFF_FFF0, 1024));
     assert_eq!(
         error,
         format!(

@@ -89,8 +89,8 @@ fn hostile_files_are_read_in_bounded_memory() {
     // A 1 KB DICOM slice declaring a 0xFFFFFFF0-byte element.
     let series = dir.path().join("series");
     std::fs::create_dir(&series).unwrap();
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/hostile");
-    std::fs::copy(fixture.join("huge_length.dcm"), series.join("IM1.dcm")).unwrap();
+    let slice = cranio_testkit::hostile_dicom::declared_length(0xFFFF_FFF0, 1024);
+    std::fs::write(series.join("IM1.dcm"), slice).unwrap();
     let (read, peak) = peak_during(|| cranio::io::volume::dicom::read_dicom_series(&series));
     assert!(read
         .unwrap_err()

@@ -310,77 +310,35 @@ impl<'a> Scanner<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A file with preamble, a meta group naming explicit VR little endian, and `data_set`.
-    fn file(data_set: &[u8]) -> Vec<u8> {
-        let mut bytes = vec![0u8; 128];
-        bytes.extend(b"DICM");
-        let uid = b"1.2.840.10008.1.2.1\0";
-        bytes.extend([0x02, 0x00, 0x10, 0x00, b'U', b'I']);
-        bytes.extend((uid.len() as u16).to_le_bytes());
-        bytes.extend(uid);
-        bytes.extend(data_set);
-        bytes
-    }
-
-    fn element(group: u16, element: u16, vr: &[u8; 2], value: &[u8]) -> Vec<u8> {
-        let mut bytes = Vec::new();
-        bytes.extend(group.to_le_bytes());
-        bytes.extend(element.to_le_bytes());
-        bytes.extend(vr);
-        bytes.extend((value.len() as u16).to_le_bytes());
-        bytes.extend(value);
-        bytes
-    }
-
-    /// `depth` sequences, each holding one item of undefined length that holds the next.
-    fn nested(depth: usize) -> Vec<u8> {
-        let mut bytes = Vec::new();
-        for _ in 0..depth {
-            bytes.extend([0x08, 0x00, 0x15, 0x11, b'S', b'Q', 0, 0]);
-            bytes.extend(UNDEFINED_LENGTH.to_le_bytes());
-            bytes.extend([0xFE, 0xFF, 0x00, 0xE0]);
-            bytes.extend(UNDEFINED_LENGTH.to_le_bytes());
-        }
-        bytes.extend(element(0x0010, 0x0010, b"PN", b"Doe^J "));
-        for _ in 0..depth {
-            bytes.extend([0xFE, 0xFF, 0x0D, 0xE0, 0, 0, 0, 0]);
-            bytes.extend([0xFE, 0xFF, 0xDD, 0xE0, 0, 0, 0, 0]);
-        }
-        bytes
-    }
+    use cranio_testkit::hostile_dicom::{
+        declared_length, defined_nested_sequences, nested_sequences,
+    };
 
     #[test]
     fn valid_nesting_and_lengths_pass() {
-        let mut data = element(0x0008, 0x0060, b"CS", b"CT");
-        data.extend(nested(MAX_NESTING));
-        data.extend(element(0x0028, 0x0010, b"US", &12u16.to_le_bytes()));
-        assert_eq!(prescan(&file(&data)), Ok(()));
+        assert_eq!(prescan(&nested_sequences(MAX_NESTING)), Ok(()));
+        assert_eq!(prescan(&defined_nested_sequences(MAX_NESTING)), Ok(()));
+        assert_eq!(prescan(&declared_length(16, 1024)), Ok(()));
     }
 
     #[test]
     fn deep_nesting_is_refused() {
-        let error = prescan(&file(&nested(3000))).unwrap_err();
-        assert!(
-            error.starts_with("sequences nested deeper than 64 at byte "),
-            "{error}"
-        );
+        for bytes in [nested_sequences(3000), defined_nested_sequences(3000)] {
+            let error = prescan(&bytes).unwrap_err();
+            assert!(
+                error.starts_with("sequences nested deeper than 64 at byte "),
+                "{error}"
+            );
+        }
     }
 
     #[test]
     fn a_length_beyond_the_file_is_refused() {
-        let mut data = element(0x0008, 0x0060, b"CS", b"CT");
-        data.extend([0xE0, 0x7F, 0x10, 0x00, b'O', b'B', 0, 0]);
-        data.extend(0xFFFF_FFF0u32.to_le_bytes());
-        data.extend([0u8; 900]);
-        let error = prescan(&file(&data)).unwrap_err();
+        let error = prescan(&declared_length(0xFFFF_FFF0, 1024)).unwrap_err();
         assert_eq!(
             error,
-            format!(
-                "element (7FE0,0010) at byte {} declares a length of 4294967280 bytes, but 900 \
-                 bytes remain",
-                file(&data).len() - 912
-            )
+            "element (7FE0,0010) at byte 262 declares a length of 4294967280 bytes, but 750 \
+             bytes remain"
         );
     }
 }
