@@ -17,6 +17,7 @@
 
 use super::{IoError, IoErrorKind};
 use glam::DVec3;
+use serde::Deserialize;
 use serde_json::Value;
 use std::path::Path;
 
@@ -89,8 +90,13 @@ pub fn parse_landmarks(
     name: &str,
 ) -> Result<Vec<Landmark>, IoError> {
     let malformed = |cause: String| IoError::new(name, IoErrorKind::Malformed(cause));
-    let landmarks = match format {
-        LandmarkFormat::Json | LandmarkFormat::SlicerMarkups => {
+    let direct = match format {
+        LandmarkFormat::Json => parse_cranio_json_direct(bytes),
+        _ => None,
+    };
+    let landmarks = match (direct, format) {
+        (Some(landmarks), _) => landmarks,
+        (None, LandmarkFormat::Json | LandmarkFormat::SlicerMarkups) => {
             let value: Value = serde_json::from_slice(bytes)
                 .map_err(|e| malformed(format!("not valid JSON: {e}")))?;
             if value.get("markups").is_some() {
@@ -101,7 +107,7 @@ pub fn parse_landmarks(
                 parse_cranio_json(&value).map_err(malformed)?
             }
         }
-        LandmarkFormat::MeshLabPickedPoints => {
+        (None, LandmarkFormat::MeshLabPickedPoints) => {
             let text =
                 std::str::from_utf8(bytes).map_err(|_| malformed("not UTF-8 text".into()))?;
             parse_picked_points(text).map_err(malformed)?
@@ -184,6 +190,44 @@ fn position_of(value: &Value, what: &str) -> Result<DVec3, String> {
             .ok_or_else(|| format!("{what}: \"position\" holds a non-number"))?;
     }
     Ok(DVec3::from_array(p))
+}
+
+/// The cranio JSON layout, parsed without building a [`Value`] tree first.
+#[derive(Deserialize)]
+struct CranioJson {
+    landmarks: Vec<CranioJsonEntry>,
+    /// Whether a `markups` key is present (any value, `null` too): the file is then read as
+    /// Slicer markups, by the general path.
+    #[serde(default, deserialize_with = "is_present")]
+    markups: bool,
+}
+
+fn is_present<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<bool, D::Error> {
+    serde::de::IgnoredAny::deserialize(deserializer).map(|_| true)
+}
+
+#[derive(Deserialize)]
+struct CranioJsonEntry {
+    name: String,
+    position: [f64; 3],
+}
+
+/// The landmarks of a well-formed cranio JSON file; `None` for anything else (Slicer markups,
+/// malformed files), which the general path reads or explains.
+fn parse_cranio_json_direct(bytes: &[u8]) -> Option<Vec<Landmark>> {
+    let file: CranioJson = serde_json::from_slice(bytes).ok()?;
+    if file.markups {
+        return None;
+    }
+    Some(
+        file.landmarks
+            .into_iter()
+            .map(|e| Landmark {
+                name: e.name,
+                position: DVec3::from_array(e.position),
+            })
+            .collect(),
+    )
 }
 
 fn parse_cranio_json(value: &Value) -> Result<Vec<Landmark>, String> {
@@ -413,6 +457,21 @@ mod tests {
         assert_eq!(names.len(), n);
         assert_eq!(in_a, in_b);
         assert!(elapsed.as_secs_f64() < 20.0, "{elapsed:?}");
+    }
+
+    /// The direct parse of cranio JSON gives what the general path gives, and leaves files
+    /// with a `markups` key (even `null`) and malformed ones to the general path.
+    #[test]
+    fn the_direct_cranio_json_parse_agrees_with_the_general_path() {
+        let text = br#"{"extra":1,"landmarks":[{"name":"a","position":[1,2.5,-3e2],"x":0},
+            {"name":"b","position":[0,0,0]}]}"#;
+        let direct = parse_cranio_json_direct(text).unwrap();
+        let general = parse_cranio_json(&serde_json::from_slice(text).unwrap()).unwrap();
+        assert_eq!(direct, general);
+        let with_markups = br#"{"markups":null,"landmarks":[{"name":"a","position":[1,2,3]}]}"#;
+        assert!(parse_cranio_json_direct(with_markups).is_none());
+        assert!(parse_landmarks(with_markups, LandmarkFormat::Json, "m.json").is_err());
+        assert!(parse_cranio_json_direct(br#"{"landmarks":[{"name":"a"}]}"#).is_none());
     }
 
     #[test]
