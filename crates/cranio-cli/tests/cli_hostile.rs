@@ -202,3 +202,84 @@ fn a_panic_is_one_line_and_exit_code_70() {
         lines[0]
     );
 }
+
+/// Bad mesh inputs for every command that reads a mesh: each run fails with one line naming
+/// the bad file, and writes nothing.
+#[test]
+fn bad_mesh_inputs_fail_in_one_line_for_every_mesh_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = dir.path().join("good.ply");
+    cranio::io::write_mesh(
+        &good,
+        &cranio::shapes::icosphere(cranio::DVec3::ZERO, 50.0, 2),
+    )
+    .unwrap();
+    let radii = dir.path().join("radii.txt");
+    std::fs::write(&radii, "1\n").unwrap();
+    let bad_inputs: [(&str, &[u8]); 4] = [
+        ("empty.ply", b""),
+        ("obj_text.ply", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        ("nan.obj", b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        (
+            "one_vertex_element_twice.ply",
+            include_bytes!("../../cranio/tests/fixtures/hostile/two_vertex_elements.ply"),
+        ),
+    ];
+    let mut bad_paths: Vec<PathBuf> = bad_inputs
+        .iter()
+        .map(|(name, bytes)| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            path
+        })
+        .collect();
+    let folder = dir.path().join("folder.ply");
+    std::fs::create_dir(&folder).unwrap();
+    bad_paths.extend([folder, dir.path().join("missing.ply")]);
+    let out = dir.path().join("out");
+    let converted = dir.path().join("converted.ply");
+    let (good, out_s, radii) = (path_str(&good), path_str(&out), path_str(&radii));
+    for bad in &bad_paths {
+        let b = path_str(bad);
+        let runs: [Vec<&str>; 8] = [
+            vec!["info", b],
+            vec!["convert", b, path_str(&converted)],
+            vec!["render", b, "--out", out_s],
+            vec![
+                "register",
+                "--template",
+                b,
+                "--target",
+                good,
+                "--out",
+                out_s,
+            ],
+            vec![
+                "register",
+                "--template",
+                good,
+                "--target",
+                b,
+                "--out",
+                out_s,
+            ],
+            vec![
+                "compare",
+                "--reference",
+                b,
+                "--estimate",
+                good,
+                "--out",
+                out_s,
+            ],
+            vec!["offset", "--skull", b, "--radii", radii, "--out", out_s],
+            vec!["fstt", "--skull", good, "--skin", b, "--out", out_s],
+        ];
+        for args in runs {
+            let output = cranio(&args);
+            let line = error_line(&output);
+            assert!(line.starts_with(&format!("error: {b}")), "{args:?}: {line}");
+            assert!(!out.exists() && !converted.exists(), "{args:?}");
+        }
+    }
+}
