@@ -305,4 +305,15 @@ fn parameters_that_overflow_the_model_write_nothing() {
         "{stderr}"
     );
     assert!(!out.exists(), "no output folder");
+    // An existing folder keeps what it holds, on failure and on success.
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let run = instance(&model_path, &out, &["--skull-sigma", "1e300"]);
+    assert_one_line_error(&run, "has a non-finite coordinate");
+    assert_eq!(cranio_testkit::folder_entries(&out), ["notes.txt"]);
+    assert_success(&instance(&model_path, &out, &["--skull-sigma", "1"]));
+    assert_eq!(
+        cranio_testkit::folder_entries(&out),
+        ["notes.txt", "params.json", "skin.ply", "skull.ply"]
+    );
 }

@@ -194,8 +194,9 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
     let skin_path = args.out.join("skin.ply");
     let skull_path = args.out.join("skull.ply");
     let report_path = args.out.join("report.json");
+    let folder = cranio::io::OutputFolder::create(&args.out)?;
     cranio::io::write_meshes(
-        &args.out,
+        &folder,
         &[("skin.ply", &result.skin), ("skull.ply", &result.skull)],
     )?;
     let summary = json!({
@@ -205,7 +206,11 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
         "seconds_read": seconds_read,
         "extraction": serde_json::to_value(&result.report)?,
     });
-    cranio::io::write_text_atomic(&report_path, &serde_json::to_string_pretty(&summary)?)?;
+    cranio::io::write_text_atomic(
+        &folder.path("report.json"),
+        &serde_json::to_string_pretty(&summary)?,
+    )?;
+    folder.commit()?;
     progress.inc(1);
     progress.finish_and_clear();
 

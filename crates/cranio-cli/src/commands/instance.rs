@@ -128,7 +128,8 @@ pub fn run(args: &InstanceArgs) -> Result<()> {
         args.out.join("skull.ply"),
         args.out.join("params.json"),
     );
-    cranio::io::write_meshes(&args.out, &[("skin.ply", &skin), ("skull.ply", &skull)])?;
+    let folder = cranio::io::OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(&folder, &[("skin.ply", &skin), ("skull.ply", &skull)])?;
     let params = json!({
         "model": args.model.display().to_string(),
         "c_skull": ml.coordinates_skull(&w_skull),
@@ -137,7 +138,8 @@ pub fn run(args: &InstanceArgs) -> Result<()> {
         "w_fstt": w_fstt,
     });
     let text = serde_json::to_string_pretty(&params)? + "\n";
-    cranio::io::write_text_atomic(&params_path, &text)?;
+    cranio::io::write_text_atomic(&folder.path("params.json"), &text)?;
+    folder.commit()?;
     let seconds = start.elapsed().as_secs_f64();
     let summary = json!({
         "model": args.model.display().to_string(),

@@ -7,6 +7,7 @@ use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::fit::{fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart};
 use cranio::io::landmarks::read_landmarks;
+use cranio::io::OutputFolder;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
 use cranio::registration::InitialAlignment;
@@ -175,11 +176,13 @@ pub fn params_json(fit: &Fit) -> Value {
     value
 }
 
-fn write_params(dir: &Path, params: &Value) -> Result<()> {
+/// Writes `params.json` into `folder` and commits it.
+fn write_params(folder: OutputFolder, params: &Value) -> Result<()> {
     cranio::io::write_text_atomic(
-        &dir.join("params.json"),
+        &folder.path("params.json"),
         &format!("{}\n", serde_json::to_string_pretty(params)?),
     )?;
+    folder.commit()?;
     Ok(())
 }
 
@@ -189,12 +192,13 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
     let options = fit_options(ModelPart::Skin, initial, args.regularization)?;
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
+    let folder = OutputFolder::create(&args.out)?;
     cranio::io::write_meshes(
-        &args.out,
+        &folder,
         &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
     )?;
     let params = params_json(&fit);
-    write_params(&args.out, &params)?;
+    write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
             "{} → {}: skull.ply, skin.ply, params.json ({} iterations, fit RMS {:.3} mm, {:.2} s)",
@@ -266,10 +270,11 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
             .map(String::as_str)
             .zip(variants.iter().map(|(_, m)| m)),
     );
-    cranio::io::write_meshes(&args.out, &meshes)?;
+    let folder = OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(&folder, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
-    write_params(&args.out, &params)?;
+    write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
             "{} → {}: skin.ply, skull.ply, {} variant(s), params.json ({} iterations, fit RMS \

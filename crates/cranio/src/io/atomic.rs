@@ -1,4 +1,5 @@
-//! Atomic file output: write into a temp file beside the target, then rename it over the target.
+//! Atomic file output: write into a temp file beside the target, then rename it over the target;
+//! [`OutputFolder`] does the same for a folder of outputs.
 //! A failed write (an error or a panic) removes the temp file, so no half-written file is ever
 //! left at the target (an existing file there stays as it was, and a replaced file keeps its
 //! permissions). Temp files that a killed run left behind (its own naming pattern, older than
@@ -100,6 +101,18 @@ fn folder_of(path: &Path) -> &Path {
 
 /// Creates a new, uniquely named hidden file `.<name>.<pid>.<n>.tmp` in `folder`.
 fn create_temp_beside(folder: &Path, path: &Path) -> std::io::Result<(PathBuf, File)> {
+    create_unique(folder, path, |temp| {
+        OpenOptions::new().write(true).create_new(true).open(temp)
+    })
+}
+
+/// Creates `.<name>.<pid>.<n>.tmp` in `folder` with `create` (which fails with `AlreadyExists`
+/// for a name in use), `name` being the file name of `path`, for the first free `n`.
+fn create_unique<T>(
+    folder: &Path,
+    path: &Path,
+    create: impl Fn(&Path) -> std::io::Result<T>,
+) -> std::io::Result<(PathBuf, T)> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
     let name = path
         .file_name()
@@ -108,10 +121,86 @@ fn create_temp_beside(folder: &Path, path: &Path) -> std::io::Result<(PathBuf, F
     loop {
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let temp = folder.join(format!(".{name}.{}.{n}.tmp", std::process::id()));
-        match OpenOptions::new().write(true).create_new(true).open(&temp) {
-            Ok(file) => return Ok((temp, file)),
+        match create(&temp) {
+            Ok(created) => return Ok((temp, created)),
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
             Err(e) => return Err(e),
+        }
+    }
+}
+
+/// An output folder that appears whole or not at all. When `target` does not exist, files go
+/// into a hidden staging folder beside it (`.<name>.<pid>.<n>.tmp`), which
+/// [`OutputFolder::commit`] renames to `target`; dropped uncommitted (an error return or a
+/// panic), the staging folder is removed. When `target` exists, files are written into it (each
+/// atomically, see [`write_atomic`]) beside what it already holds, which is never removed.
+#[derive(Debug)]
+pub struct OutputFolder {
+    target: PathBuf,
+    staging: Option<PathBuf>,
+}
+
+impl OutputFolder {
+    /// Prepares `target` (creating its parent folders if missing).
+    ///
+    /// # Errors
+    /// An [`IoError`] naming `target` if it exists but is not a folder, or a folder cannot be
+    /// created.
+    pub fn create(target: &Path) -> Result<Self, IoError> {
+        let error = |e: std::io::Error| IoError::new(target.display().to_string(), e);
+        if target.is_dir() {
+            return Ok(Self {
+                target: target.to_path_buf(),
+                staging: None,
+            });
+        }
+        if target.exists() {
+            return Err(error(std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "exists and is not a folder",
+            )));
+        }
+        let parent = folder_of(target);
+        std::fs::create_dir_all(parent).map_err(error)?;
+        remove_stale_temp_files(parent);
+        let (staging, ()) =
+            create_unique(parent, target, |p| std::fs::create_dir(p)).map_err(error)?;
+        Ok(Self {
+            target: target.to_path_buf(),
+            staging: Some(staging),
+        })
+    }
+
+    /// The folder as the user named it.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Where to write the file `name` of the folder now (inside the staging folder, if any).
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.staging.as_deref().unwrap_or(&self.target).join(name)
+    }
+
+    /// Makes the folder appear at `target` with everything written into it.
+    ///
+    /// # Errors
+    /// An [`IoError`] naming `target` if the rename fails (the staging folder is then removed).
+    pub fn commit(mut self) -> Result<(), IoError> {
+        match self.staging.take() {
+            Some(staging) => std::fs::rename(&staging, &self.target).map_err(|e| {
+                let _ = std::fs::remove_dir_all(&staging);
+                IoError::new(self.target.display().to_string(), e)
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for OutputFolder {
+    fn drop(&mut self) {
+        if let Some(staging) = self.staging.take() {
+            // Best effort, as for a temp file.
+            let _ = std::fs::remove_dir_all(staging);
         }
     }
 }
@@ -129,8 +218,9 @@ fn is_temp_name(name: &str) -> bool {
         && parts.next().is_some_and(|p| !p.is_empty())
 }
 
-/// Removes the temp files of [`is_temp_name`] older than [`STALE_AFTER`] from `folder`, once per
-/// folder and process. Best effort: a folder that cannot be listed is left alone.
+/// Removes the temp files (and staging folders of [`OutputFolder`]) of [`is_temp_name`] older
+/// than [`STALE_AFTER`] from `folder`, once per folder and process. Best effort: a folder that
+/// cannot be listed is left alone.
 fn remove_stale_temp_files(folder: &Path) {
     static CLEANED: Mutex<Option<HashSet<PathBuf>>> = Mutex::new(None);
     let key = folder
@@ -148,15 +238,22 @@ fn remove_stale_temp_files(folder: &Path) {
         return;
     };
     for entry in entries.flatten() {
-        let is_stale = entry.metadata().is_ok_and(|m| {
-            m.is_file()
-                && m.modified()
-                    .ok()
-                    .and_then(|t| t.elapsed().ok())
-                    .is_some_and(|age| age > STALE_AFTER)
-        });
-        if is_stale && is_temp_name(&entry.file_name().to_string_lossy()) {
+        if !is_temp_name(&entry.file_name().to_string_lossy()) {
+            continue;
+        }
+        // Not followed: a symlink of the pattern is neither a file nor a folder here.
+        let Ok(metadata) = entry.metadata() else {
+            continue;
+        };
+        let is_old = metadata
+            .modified()
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age > STALE_AFTER);
+        if is_old && metadata.is_file() {
             let _ = std::fs::remove_file(entry.path());
+        } else if is_old && metadata.is_dir() {
+            let _ = std::fs::remove_dir_all(entry.path());
         }
     }
 }
@@ -238,6 +335,55 @@ mod tests {
                 "out.txt"
             ]
         );
+    }
+
+    #[test]
+    fn an_output_folder_appears_only_when_committed() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("nested/out");
+        let folder = OutputFolder::create(&target).unwrap();
+        write_text_atomic(&folder.path("a.txt"), "a").unwrap();
+        drop(folder); // an error return or a panic before the commit
+        assert!(!target.exists());
+        assert!(entries(&dir.path().join("nested")).is_empty());
+        let folder = OutputFolder::create(&target).unwrap();
+        write_text_atomic(&folder.path("a.txt"), "a").unwrap();
+        write_text_atomic(&folder.path("b.txt"), "b").unwrap();
+        assert!(!target.exists());
+        folder.commit().unwrap();
+        assert_eq!(entries(&target), ["a.txt", "b.txt"]);
+        assert_eq!(entries(&dir.path().join("nested")), ["out"]);
+    }
+
+    #[test]
+    fn an_existing_output_folder_keeps_what_it_holds() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("notes.txt"), "mine").unwrap();
+        let folder = OutputFolder::create(dir.path()).unwrap();
+        write_text_atomic(&folder.path("skin.ply"), "x").unwrap();
+        folder.commit().unwrap();
+        assert_eq!(entries(dir.path()), ["notes.txt", "skin.ply"]);
+        let file = dir.path().join("notes.txt");
+        let error = OutputFolder::create(&file).unwrap_err();
+        assert_eq!(
+            error.to_string(),
+            format!("{}: exists and is not a folder", file.display())
+        );
+    }
+
+    #[test]
+    fn a_stale_staging_folder_is_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        let stale = dir.path().join(".out.4242.0.tmp");
+        std::fs::create_dir(&stale).unwrap();
+        std::fs::write(stale.join("skin.ply"), "half").unwrap();
+        let old = std::time::SystemTime::now() - STALE_AFTER - Duration::from_secs(60);
+        File::open(&stale).unwrap().set_modified(old).unwrap();
+        OutputFolder::create(&dir.path().join("out"))
+            .unwrap()
+            .commit()
+            .unwrap();
+        assert_eq!(entries(dir.path()), ["out"]);
     }
 
     #[test]

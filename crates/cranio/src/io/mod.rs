@@ -4,7 +4,8 @@
 //! - [`read_mesh`]: a [`TriMesh`] from a `.ply`, `.obj`, `.stl` or `.off` file (format from the
 //!   extension, case-insensitive);
 //! - [`write_mesh`] (binary PLY for `.ply`) and [`write_mesh_with`] ([`WriteOptions`]): a mesh
-//!   into a file, atomically; [`write_meshes`]: several into a folder, all checked first;
+//!   into a file, atomically; [`write_meshes`]: several into an [`OutputFolder`] (a folder that
+//!   appears whole or not at all), all checked first;
 //! - [`write_atomic`] / [`write_text_atomic`]: any output through a temp file in the target folder
 //!   and a rename, so that a failed run leaves no half-written file;
 //! - [`write_png`]: a rendered [`crate::render::Image`];
@@ -49,7 +50,7 @@ mod png;
 pub mod stl;
 pub mod volume;
 
-pub use atomic::{write_atomic, write_text_atomic};
+pub use atomic::{write_atomic, write_text_atomic, OutputFolder};
 pub use png::write_png;
 
 use crate::mesh::TriMesh;
@@ -256,22 +257,25 @@ pub fn write_mesh_with(path: &Path, mesh: &TriMesh, options: &WriteOptions) -> R
     write_atomic(path, |w| format.write(w, mesh, options))
 }
 
-/// Writes meshes into `folder` (created if missing) as `(file name, mesh)`, each atomically with
-/// the default [`WriteOptions`], after checking them all: a mesh that cannot be written (see
-/// [`Format::write`]) fails the call before the folder or any file is created.
+/// Writes meshes into `folder` as `(file name, mesh)`, each with the default [`WriteOptions`],
+/// after checking them all: a mesh that cannot be written (see [`Format::write`]) fails the
+/// call before any file is written. Errors name the files as in [`OutputFolder::target`].
 ///
 /// # Errors
-/// An [`IoError`] naming the first file that cannot be written, or the folder.
-pub fn write_meshes(folder: &Path, meshes: &[(&str, &TriMesh)]) -> Result<(), IoError> {
+/// An [`IoError`] naming the first file that cannot be written.
+pub fn write_meshes(folder: &OutputFolder, meshes: &[(&str, &TriMesh)]) -> Result<(), IoError> {
     let options = WriteOptions::default();
+    let shown = |name: &str| folder.target().join(name);
     for &(name, mesh) in meshes {
-        let path = folder.join(name);
-        let format = Format::from_path(&path)?;
-        check_mesh(mesh, format.is_f32(&options)).map_err(|kind| IoError::at(&path, kind))?;
+        let format = Format::from_path(&shown(name))?;
+        check_mesh(mesh, format.is_f32(&options))
+            .map_err(|kind| IoError::at(&shown(name), kind))?;
     }
-    std::fs::create_dir_all(folder).map_err(|e| IoError::at(folder, e))?;
     for &(name, mesh) in meshes {
-        write_mesh_with(&folder.join(name), mesh, &options)?;
+        write_mesh_with(&folder.path(name), mesh, &options).map_err(|e| IoError {
+            file: shown(name).display().to_string(),
+            ..e
+        })?;
     }
     Ok(())
 }
