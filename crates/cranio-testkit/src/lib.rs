@@ -5,6 +5,10 @@
 //! - [`skip`]: the one way a test reports that it did not run (`.ci/run` counts the lines and
 //!   fails when a test skipped for want of data that CI has).
 //! - [`median_seconds`] / [`Timing`]: wall-clock medians for benchmarks on a noisy 2-core machine.
+//! - [`folder_entries`]: the names in a folder, to check what a run left behind.
+//! - [`hostile_dicom`]: DICOM files that attack the parser (deep nesting, absurd lengths).
+
+pub mod hostile_dicom;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -136,6 +140,24 @@ pub fn format_seconds(seconds: f64) -> String {
     } else {
         format!("{:.3} µs", seconds * 1e6)
     }
+}
+
+/// The names of the entries of `folder`, sorted.
+///
+/// # Panics
+/// If the folder cannot be listed.
+pub fn folder_entries(folder: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(folder)
+        .expect("the folder can be listed")
+        .map(|e| {
+            e.expect("the folder can be listed")
+                .file_name()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    names.sort();
+    names
 }
 
 #[cfg(test)]

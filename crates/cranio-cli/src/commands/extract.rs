@@ -191,13 +191,14 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
     progress.inc(1);
     progress.set_message("writing");
 
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create the folder", args.out.display()))?;
     let skin_path = args.out.join("skin.ply");
     let skull_path = args.out.join("skull.ply");
     let report_path = args.out.join("report.json");
-    cranio::io::write_mesh(&skin_path, &result.skin)?;
-    cranio::io::write_mesh(&skull_path, &result.skull)?;
+    let folder = cranio::io::OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(
+        &folder,
+        &[("skin.ply", &result.skin), ("skull.ply", &result.skull)],
+    )?;
     let summary = json!({
         "ct": ct_name,
         "skin": skin_path.display().to_string(),
@@ -205,7 +206,11 @@ pub fn run(args: &ExtractArgs) -> Result<()> {
         "seconds_read": seconds_read,
         "extraction": serde_json::to_value(&result.report)?,
     });
-    cranio::io::write_text_atomic(&report_path, &serde_json::to_string_pretty(&summary)?)?;
+    cranio::io::write_text_atomic(
+        &folder.path("report.json"),
+        &serde_json::to_string_pretty(&summary)?,
+    )?;
+    folder.commit()?;
     progress.inc(1);
     progress.finish_and_clear();
 

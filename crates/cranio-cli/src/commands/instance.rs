@@ -123,14 +123,13 @@ pub fn run(args: &InstanceArgs) -> Result<()> {
         vertices(&x, ml.n_skin, ml.n_skull),
         model.skull_faces.clone(),
     );
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}", args.out.display()))?;
     let (skin_path, skull_path, params_path) = (
         args.out.join("skin.ply"),
         args.out.join("skull.ply"),
         args.out.join("params.json"),
     );
-    cranio::io::write_mesh(&skin_path, &skin)?;
-    cranio::io::write_mesh(&skull_path, &skull)?;
+    let folder = cranio::io::OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(&folder, &[("skin.ply", &skin), ("skull.ply", &skull)])?;
     let params = json!({
         "model": args.model.display().to_string(),
         "c_skull": ml.coordinates_skull(&w_skull),
@@ -139,7 +138,8 @@ pub fn run(args: &InstanceArgs) -> Result<()> {
         "w_fstt": w_fstt,
     });
     let text = serde_json::to_string_pretty(&params)? + "\n";
-    cranio::io::write_text_atomic(&params_path, &text)?;
+    cranio::io::write_text_atomic(&folder.path("params.json"), &text)?;
+    folder.commit()?;
     let seconds = start.elapsed().as_secs_f64();
     let summary = json!({
         "model": args.model.display().to_string(),

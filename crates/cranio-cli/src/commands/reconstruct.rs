@@ -9,6 +9,7 @@ use cranio::fit::{
     fit_linear, fit_multilinear, Fit, FitOptions, FitState, FitWeights, ModelPart, ScaleUpdate,
 };
 use cranio::io::landmarks::read_landmarks;
+use cranio::io::OutputFolder;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
 use cranio::registration::InitialAlignment;
@@ -203,16 +204,13 @@ pub fn params_json(fit: &Fit) -> Value {
     value
 }
 
-fn create_dir(dir: &Path) -> Result<()> {
-    std::fs::create_dir_all(dir)
-        .map_err(|e| anyhow::anyhow!("{}: cannot create the folder: {e}", dir.display()))
-}
-
-fn write_params(dir: &Path, params: &Value) -> Result<()> {
+/// Writes `params.json` into `folder` and commits it.
+fn write_params(folder: OutputFolder, params: &Value) -> Result<()> {
     cranio::io::write_text_atomic(
-        &dir.join("params.json"),
+        &folder.path("params.json"),
         &format!("{}\n", serde_json::to_string_pretty(params)?),
     )?;
+    folder.commit()?;
     Ok(())
 }
 
@@ -222,11 +220,13 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
     let options = fit_options(ModelPart::Skin, initial, &args.fit)?;
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
-    create_dir(&args.out)?;
-    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
-    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
+    let folder = OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(
+        &folder,
+        &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
+    )?;
     let params = params_json(&fit);
-    write_params(&args.out, &params)?;
+    write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
             "{} → {}: skull.ply, skin.ply, params.json ({} iterations, fit RMS {:.3} mm, {:.2} s)",
@@ -290,18 +290,19 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
         .into_iter()
         .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
         .collect::<Result<_>>()?;
-    create_dir(&args.out)?;
-    cranio::io::write_mesh(&args.out.join("skull.ply"), &fit.skull)?;
-    cranio::io::write_mesh(&args.out.join("skin.ply"), &fit.skin)?;
-    let mut names = Vec::new();
-    for (value, mesh) in &variants {
-        let name = variant_name(*value);
-        cranio::io::write_mesh(&args.out.join(&name), mesh)?;
-        names.push(name);
-    }
+    let names: Vec<String> = variants.iter().map(|(v, _)| variant_name(*v)).collect();
+    let mut meshes = vec![("skull.ply", &fit.skull), ("skin.ply", &fit.skin)];
+    meshes.extend(
+        names
+            .iter()
+            .map(String::as_str)
+            .zip(variants.iter().map(|(_, m)| m)),
+    );
+    let folder = OutputFolder::create(&args.out)?;
+    cranio::io::write_meshes(&folder, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
-    write_params(&args.out, &params)?;
+    write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
             "{} → {}: skin.ply, skull.ply, {} variant(s), params.json ({} iterations, fit RMS \

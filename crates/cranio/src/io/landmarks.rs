@@ -17,6 +17,7 @@
 
 use super::{IoError, IoErrorKind};
 use glam::DVec3;
+use serde::Deserialize;
 use serde_json::Value;
 use std::path::Path;
 
@@ -89,8 +90,13 @@ pub fn parse_landmarks(
     name: &str,
 ) -> Result<Vec<Landmark>, IoError> {
     let malformed = |cause: String| IoError::new(name, IoErrorKind::Malformed(cause));
-    let landmarks = match format {
-        LandmarkFormat::Json | LandmarkFormat::SlicerMarkups => {
+    let direct = match format {
+        LandmarkFormat::Json => parse_cranio_json_direct(bytes),
+        _ => None,
+    };
+    let landmarks = match (direct, format) {
+        (Some(landmarks), _) => landmarks,
+        (None, LandmarkFormat::Json | LandmarkFormat::SlicerMarkups) => {
             let value: Value = serde_json::from_slice(bytes)
                 .map_err(|e| malformed(format!("not valid JSON: {e}")))?;
             if value.get("markups").is_some() {
@@ -101,7 +107,7 @@ pub fn parse_landmarks(
                 parse_cranio_json(&value).map_err(malformed)?
             }
         }
-        LandmarkFormat::MeshLabPickedPoints => {
+        (None, LandmarkFormat::MeshLabPickedPoints) => {
             let text =
                 std::str::from_utf8(bytes).map_err(|_| malformed("not UTF-8 text".into()))?;
             parse_picked_points(text).map_err(malformed)?
@@ -110,14 +116,15 @@ pub fn parse_landmarks(
     if landmarks.is_empty() {
         return Err(IoError::new(name, IoErrorKind::Empty));
     }
-    for (i, l) in landmarks.iter().enumerate() {
+    let mut names = std::collections::HashSet::with_capacity(landmarks.len());
+    for l in &landmarks {
         if !l.position.is_finite() {
             return Err(malformed(format!(
                 "landmark {:?} has a non-finite coordinate",
                 l.name
             )));
         }
-        if landmarks[..i].iter().any(|other| other.name == l.name) {
+        if !names.insert(l.name.as_str()) {
             return Err(malformed(format!("landmark name {:?} is repeated", l.name)));
         }
     }
@@ -127,8 +134,15 @@ pub fn parse_landmarks(
 /// Writes landmarks as cranio JSON, atomically.
 ///
 /// # Errors
-/// An [`IoError`] naming `path` when the file cannot be written.
+/// An [`IoError`] naming `path` for a non-finite coordinate (nothing is written) or when the
+/// file cannot be written.
 pub fn write_landmarks(path: &Path, landmarks: &[Landmark]) -> Result<(), IoError> {
+    if let Some(l) = landmarks.iter().find(|l| !l.position.is_finite()) {
+        return Err(IoError::new(
+            path.display().to_string(),
+            IoErrorKind::Malformed(format!("landmark {:?} has a non-finite coordinate", l.name)),
+        ));
+    }
     let list: Vec<Value> = landmarks
         .iter()
         .map(|l| {
@@ -146,14 +160,19 @@ pub fn write_landmarks(path: &Path, landmarks: &[Landmark]) -> Result<(), IoErro
 /// The positions of the landmarks named in both sets, in the order of `a`:
 /// `(names, positions in a, positions in b)`.
 pub fn match_landmarks(a: &[Landmark], b: &[Landmark]) -> (Vec<String>, Vec<DVec3>, Vec<DVec3>) {
+    // The first landmark of each name in `b`, as a linear search would find it.
+    let mut by_name = std::collections::HashMap::with_capacity(b.len());
+    for lb in b {
+        by_name.entry(lb.name.as_str()).or_insert(lb.position);
+    }
     let mut names = Vec::new();
     let mut in_a = Vec::new();
     let mut in_b = Vec::new();
     for la in a {
-        if let Some(lb) = b.iter().find(|lb| lb.name == la.name) {
+        if let Some(&position) = by_name.get(la.name.as_str()) {
             names.push(la.name.clone());
             in_a.push(la.position);
-            in_b.push(lb.position);
+            in_b.push(position);
         }
     }
     (names, in_a, in_b)
@@ -171,6 +190,44 @@ fn position_of(value: &Value, what: &str) -> Result<DVec3, String> {
             .ok_or_else(|| format!("{what}: \"position\" holds a non-number"))?;
     }
     Ok(DVec3::from_array(p))
+}
+
+/// The cranio JSON layout, parsed without building a [`Value`] tree first.
+#[derive(Deserialize)]
+struct CranioJson {
+    landmarks: Vec<CranioJsonEntry>,
+    /// Whether a `markups` key is present (any value, `null` too): the file is then read as
+    /// Slicer markups, by the general path.
+    #[serde(default, deserialize_with = "is_present")]
+    markups: bool,
+}
+
+fn is_present<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<bool, D::Error> {
+    serde::de::IgnoredAny::deserialize(deserializer).map(|_| true)
+}
+
+#[derive(Deserialize)]
+struct CranioJsonEntry {
+    name: String,
+    position: [f64; 3],
+}
+
+/// The landmarks of a well-formed cranio JSON file; `None` for anything else (Slicer markups,
+/// malformed files), which the general path reads or explains.
+fn parse_cranio_json_direct(bytes: &[u8]) -> Option<Vec<Landmark>> {
+    let file: CranioJson = serde_json::from_slice(bytes).ok()?;
+    if file.markups {
+        return None;
+    }
+    Some(
+        file.landmarks
+            .into_iter()
+            .map(|e| Landmark {
+                name: e.name,
+                position: DVec3::from_array(e.position),
+            })
+            .collect(),
+    )
 }
 
 fn parse_cranio_json(value: &Value) -> Result<Vec<Landmark>, String> {
@@ -378,6 +435,62 @@ mod tests {
             assert!(!shown.contains('\n'), "{shown}");
         }
         assert!(LandmarkFormat::from_path(Path::new("x.txt")).is_err());
+    }
+
+    /// A million landmarks parse (with the repeated-name check) and match by name in linear
+    /// time; the quadratic search took hours for this many.
+    #[test]
+    fn a_million_landmarks_parse_and_match_quickly() {
+        let n = 1_000_000;
+        let mut text = String::from("{\"landmarks\":[");
+        for i in 0..n {
+            let comma = if i + 1 < n { "," } else { "" };
+            text += &format!("{{\"name\":\"p{i}\",\"position\":[{i},0,1]}}{comma}");
+        }
+        text += "]}";
+        let start = std::time::Instant::now();
+        let a = parse_landmarks(text.as_bytes(), LandmarkFormat::Json, "big.json").unwrap();
+        let mut b = a.clone();
+        b.reverse();
+        let (names, in_a, in_b) = match_landmarks(&a, &b);
+        let elapsed = start.elapsed();
+        assert_eq!(names.len(), n);
+        assert_eq!(in_a, in_b);
+        assert!(elapsed.as_secs_f64() < 20.0, "{elapsed:?}");
+    }
+
+    /// The direct parse of cranio JSON gives what the general path gives, and leaves files
+    /// with a `markups` key (even `null`) and malformed ones to the general path.
+    #[test]
+    fn the_direct_cranio_json_parse_agrees_with_the_general_path() {
+        let text = br#"{"extra":1,"landmarks":[{"name":"a","position":[1,2.5,-3e2],"x":0},
+            {"name":"b","position":[0,0,0]}]}"#;
+        let direct = parse_cranio_json_direct(text).unwrap();
+        let general = parse_cranio_json(&serde_json::from_slice(text).unwrap()).unwrap();
+        assert_eq!(direct, general);
+        let with_markups = br#"{"markups":null,"landmarks":[{"name":"a","position":[1,2,3]}]}"#;
+        assert!(parse_cranio_json_direct(with_markups).is_none());
+        assert!(parse_landmarks(with_markups, LandmarkFormat::Json, "m.json").is_err());
+        assert!(parse_cranio_json_direct(br#"{"landmarks":[{"name":"a"}]}"#).is_none());
+    }
+
+    #[test]
+    fn writing_a_non_finite_landmark_fails_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.json");
+        let bad = [Landmark {
+            name: "nasion".into(),
+            position: DVec3::new(1.0, f64::NAN, 0.0),
+        }];
+        let error = write_landmarks(&path, &bad).unwrap_err();
+        assert_eq!(
+            error.to_string(),
+            format!(
+                "{}: landmark \"nasion\" has a non-finite coordinate",
+                path.display()
+            )
+        );
+        assert!(!path.exists());
     }
 
     #[test]
