@@ -5,15 +5,16 @@ use super::blocks::{affine_rows, BlockModel, MultilinearSubset};
 use super::joint::{joint_step, JointInput, JointTrust};
 use super::quadratic::VertexQuadratic;
 use super::sample::uniform_subsample;
+use super::trust::{bounded_similarity_step, centroid, check_explained, check_finite, scale_range};
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
-    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, ScaleUpdate,
-    Step, StepEnergy,
+    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, Step,
+    StepEnergy,
 };
 use crate::mesh::cluster::cluster_vertices;
 use crate::mesh::TriMesh;
 use crate::model::CranioModel;
-use crate::procrustes::{self, Similarity};
+use crate::procrustes::Similarity;
 use crate::registration::correspondence::{
     find_correspondences_near, CorrespondenceHints, Correspondences, Directions,
 };
@@ -233,85 +234,6 @@ struct LoopStage {
     reference_scale: Option<f64>,
 }
 
-/// The scale `s` of a point-to-point (Umeyama) target update `Γ` kept in `[lo, hi]`: refitted
-/// as the rigid motion of the targets scaled by the violated bound.
-fn bounded_similarity_step(
-    pairs: &Pairs,
-    model_points: &[DVec3],
-    (lo, hi): (f64, f64),
-) -> Result<Similarity, FitError> {
-    let gamma = procrustes::fit_similarity(&pairs.targets, model_points, Some(&pairs.weights))
-        .map_err(FitError::Procrustes)?;
-    if gamma.scale >= lo && gamma.scale <= hi {
-        return Ok(gamma);
-    }
-    let scale = gamma.scale.clamp(lo, hi);
-    let scaled: Vec<DVec3> = pairs.targets.iter().map(|&y| scale * y).collect();
-    let rigid = procrustes::fit_rigid(&scaled, model_points, Some(&pairs.weights))
-        .map_err(FitError::Procrustes)?;
-    Ok(Similarity {
-        scale,
-        rotation: rigid.rotation,
-        translation: rigid.translation,
-    })
-}
-
-/// The length units a scan may be in, as `scan_from_model` scales of the model's mm: mm, cm, m,
-/// inches.
-const UNIT_SCALES: [f64; 4] = [1.0, 0.1, 0.001, 1.0 / 25.4];
-
-/// An alignment's scale within this factor of a unit of [`UNIT_SCALES`] is taken as that unit.
-const UNIT_TOLERANCE: f64 = 1.3;
-
-/// The unit of [`UNIT_SCALES`] within [`UNIT_TOLERANCE`] of `scale`, if any.
-fn unit_scale(scale: f64) -> Option<f64> {
-    UNIT_SCALES
-        .into_iter()
-        .find(|&unit| scale >= unit / UNIT_TOLERANCE && scale <= unit * UNIT_TOLERANCE)
-}
-
-/// The mean of the `3 n` coordinates `x` as a point.
-fn centroid(x: &[f64]) -> DVec3 {
-    let n = (x.len() / 3).max(1) as f64;
-    to_points(x).iter().sum::<DVec3>() / n
-}
-
-/// `s` with its scale replaced by `scale`, mapping `center` (model frame) where `s` did.
-fn with_scale_about(s: &Similarity, scale: f64, center: DVec3) -> Similarity {
-    let image = s.apply(center);
-    Similarity {
-        scale,
-        rotation: s.rotation,
-        translation: image - scale * (s.rotation * center),
-    }
-}
-
-/// Whether the loop's state is finite (else the fit has diverged).
-fn check_finite(
-    iteration: usize,
-    weights: &[Vec<f64>],
-    similarity: &Similarity,
-    energy: f64,
-) -> Result<(), FitError> {
-    let is_finite = weights.iter().flatten().all(|w| w.is_finite())
-        && similarity.scale.is_finite()
-        && similarity.scale > 0.0
-        && similarity.translation.is_finite()
-        && similarity.rotation.is_finite()
-        && energy.is_finite();
-    if is_finite {
-        Ok(())
-    } else {
-        Err(FitError::Diverged {
-            iteration,
-            what: format!(
-                "non-finite weights or pose (scale {:e}, energy {energy:e})",
-                similarity.scale
-            ),
-        })
-    }
-}
-
 /// Block-coordinate descent (similarity, then each block) alternated with new pairs.
 fn fit_blocks(
     model: &dyn BlockModel,
@@ -360,25 +282,9 @@ fn fit_blocks(
             unreachable!("fit_stages turns a guided start into its similarity")
         }
     };
-    // The scale: fixed (the scan's units) or refined within the trust region about the initial
-    // alignment's.
     let reference_scale = stage.reference_scale.unwrap_or(similarity.scale);
-    let fixed_scale = match options.scale {
-        _ if options.pose == PoseUpdate::Fixed => Some(similarity.scale),
-        ScaleUpdate::Free => None,
-        ScaleUpdate::Initial => Some(reference_scale),
-        ScaleUpdate::Units => Some(unit_scale(reference_scale).unwrap_or(reference_scale)),
-    };
-    let scale_range = match fixed_scale {
-        Some(fixed) => {
-            similarity = with_scale_about(&similarity, fixed, centroid(&x));
-            (fixed, fixed)
-        }
-        None => {
-            let ratio = options.trust.max_scale_ratio.max(1.0);
-            (reference_scale / ratio, reference_scale * ratio)
-        }
-    };
+    let (start, scale_range) = scale_range(&similarity, reference_scale, centroid(&x), options);
+    similarity = start;
     let mut correspondence_options = options.correspondences;
     if scan.is_point_cloud() && correspondence_options.directions == Directions::Both {
         correspondence_options.directions = Directions::TargetToTemplate;
@@ -704,24 +610,6 @@ fn fit_stages(
     })
 }
 
-/// [`FitError::Unexplained`] when the fit ends farther from the scan than the trust region's
-/// `max_residual_mm`.
-fn check_explained(result: &LoopResult, options: &FitOptions) -> Result<(), FitError> {
-    let limit = options.trust.max_residual_mm;
-    if result.rms <= limit {
-        return Ok(());
-    }
-    Err(FitError::Unexplained {
-        rms_mm: result.rms,
-        limit_mm: limit,
-        part: match options.part {
-            ModelPart::Skin => "face",
-            ModelPart::Skull => "skull",
-            ModelPart::Both => "skin and skull",
-        },
-    })
-}
-
 /// Skin and skull meshes of `X` (model frame coordinates `x`, all rows) in the scan's frame.
 fn meshes(
     model: &CranioModel,
@@ -789,7 +677,7 @@ pub fn fit_multilinear(
         full: result,
         coarse_iterations,
     } = fit_stages(mlm, &select, &part, initial, scan, options, on_state)?;
-    check_explained(&result, options)?;
+    check_explained(result.rms, options)?;
     // The fitted part's rows from the loop, the others by the fast Eq. 5 (f32, ≪ 1 µm).
     let rows = part.rows();
     let rest = |range: Range<usize>| -> Vec<f64> {
@@ -864,7 +752,7 @@ pub fn fit_linear(
         options,
         on_state,
     )?;
-    check_explained(&result, options)?;
+    check_explained(result.rms, options)?;
     let w = result.weights.into_iter().next().unwrap_or_default();
     let x: Vec<f64> = lm.evaluate(&w).iter().map(|&v| f64::from(v)).collect();
     let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);

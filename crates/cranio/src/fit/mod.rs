@@ -73,6 +73,7 @@ mod quadratic;
 mod sample;
 pub mod synthetic;
 mod transfer;
+mod trust;
 mod weights;
 
 #[cfg(test)]
@@ -83,6 +84,7 @@ mod tests_linear;
 pub use driver::{fit_linear, fit_multilinear};
 pub use sample::uniform_subsample;
 pub use transfer::transfer_weight_change;
+pub use trust::{ScaleUpdate, TrustRegion};
 
 use crate::mesh::TriMesh;
 use crate::procrustes::{ProcrustesError, Similarity};
@@ -134,24 +136,6 @@ pub enum PoseUpdate {
     Similarity,
     /// `scan_from_model` stays at the initial alignment (a known pose).
     Fixed,
-}
-
-/// How the similarity's scale is found. §5.3 refines it with the pose ([`ScaleUpdate::Free`], the
-/// default, bounded by the [`TrustRegion`]); a scan in known units can keep the scale of its unit
-/// instead, leaving size to the model's modes (DESIGN.md: registered meshes are aligned rigidly
-/// before PCA, so size is in the model).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum ScaleUpdate {
-    /// The scale of the unit (mm, cm, m, inch) within a factor 1.3 of the initial alignment's
-    /// scale, fixed for the whole fit; the alignment's own scale (fixed) when it is near no unit
-    /// (arbitrary units).
-    Units,
-    /// The initial alignment's scale, fixed.
-    Initial,
-    /// The default: refined with the pose every iteration (§5.3), within
-    /// [`TrustRegion::max_scale_ratio`] of the initial alignment's.
-    #[default]
-    Free,
 }
 
 /// How the weights and the pose are updated for an iteration's fixed pairs (all lower `E`).
@@ -214,43 +198,6 @@ pub struct FitOptions {
     pub point_to_plane: Option<f64>,
     /// Bounds that keep a fit from diverging ([`TrustRegion`]).
     pub trust: TrustRegion,
-}
-
-/// The trust region of a fit — a deviation from §5.3, whose fit has none: without it a scan whose
-/// scan → model pairs dominate (holes, a small face) can shrink into a point of the model, an
-/// energy that closest-point pairs keep lowering.
-///
-/// - The similarity's scale stays within `max_scale_ratio` (both ways) of the initial
-///   alignment's: a joint step that would leave the range is solved again with the scale pinned
-///   at the bound, and a point-to-point Umeyama step is refitted at the bound's scale.
-/// - A joint step moves the weights by at most `max_step_sigma` prior standard deviations.
-/// - A fit whose weights or pose become non-finite is [`FitError::Diverged`]; one whose final
-///   residual (Eq. 6, model frame) exceeds `max_residual_mm` is [`FitError::Unexplained`] — the
-///   scan is not something the model can explain.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TrustRegion {
-    pub max_scale_ratio: f64,
-    pub max_step_sigma: f64,
-    pub max_residual_mm: f64,
-}
-
-impl Default for TrustRegion {
-    fn default() -> Self {
-        Self {
-            max_scale_ratio: 1.25,
-            max_step_sigma: 1.5,
-            max_residual_mm: 6.0,
-        }
-    }
-}
-
-impl TrustRegion {
-    /// No bounds (the fit of §5.3 as written).
-    pub const UNBOUNDED: TrustRegion = TrustRegion {
-        max_scale_ratio: f64::INFINITY,
-        max_step_sigma: f64::INFINITY,
-        max_residual_mm: f64::INFINITY,
-    };
 }
 
 /// The coarse stage of a fit — a deviation from §5.3, which iterates at full resolution
