@@ -6,7 +6,7 @@
 //! table (RMS on the evaluation masks, paired 95 % intervals) and writes meshes and pictures.
 
 use super::build::{BuildProgress, TrainingArgs};
-use super::phantom::TemplatePairArgs;
+use super::phantom::{PopulationArg, TemplatePairArgs};
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::eval::distance_colors;
@@ -16,7 +16,7 @@ use cranio::eval::reconstruction::{
 use cranio::io::dataset::Dataset;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
-use cranio::phantom::{write_dataset, DatasetOptions, TemplatePair};
+use cranio::phantom::{write_dataset, DatasetOptions, PopulationPreset, TemplatePair};
 use cranio::render::{render, Image, RenderOptions};
 use cranio::training::{build_model, BuildOptions, Template};
 use rayon::prelude::*;
@@ -40,6 +40,9 @@ pub struct DemoArgs {
     pub seed: u64,
     #[command(flatten)]
     pub template: TemplatePairArgs,
+    /// Population family of the phantom (see `cranio phantom --help`).
+    #[arg(long, value_enum, default_value_t = PopulationArg::Default)]
+    pub population: PopulationArg,
     #[command(flatten)]
     pub training: TrainingArgs,
     /// Print a JSON summary on stdout.
@@ -94,9 +97,16 @@ fn mask_flags(model: &CranioModel, name: &str, n: usize) -> Option<Vec<bool>> {
     })
 }
 
-/// Whether `dir` already holds the phantom of this seed, size and template (a re-run reuses it, and
-/// with it the build's cached registrations and samples).
-fn same_phantom(dir: &Path, seed: u64, subjects: usize, template: &TemplatePair) -> bool {
+/// Whether `dir` already holds the phantom of this seed, size, population preset and template (a
+/// re-run reuses it, and with it the build's cached registrations and samples). A dataset.json
+/// without `generator.population` holds the default preset.
+fn same_phantom(
+    dir: &Path,
+    seed: u64,
+    subjects: usize,
+    preset: PopulationPreset,
+    template: &TemplatePair,
+) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("dataset.json")) else {
         return false;
     };
@@ -104,7 +114,12 @@ fn same_phantom(dir: &Path, seed: u64, subjects: usize, template: &TemplatePair)
         return false;
     };
     let generator = &json["generator"];
+    let written_preset = match generator.get("population") {
+        None => Some(PopulationPreset::Default),
+        Some(name) => name.as_str().and_then(PopulationPreset::from_name),
+    };
     generator["name"] == "cranio phantom"
+        && written_preset == Some(preset)
         && generator["seed"] == seed
         && generator["subjects"] == subjects
         && Dataset::read(dir).is_ok_and(|dataset| {
@@ -135,14 +150,17 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         data_dir.display()
     );
     let template = args.template.read()?;
-    if same_phantom(&data_dir, args.seed, subjects, &template) {
-        eprintln!("      reusing the phantom already there (same seed, size and template)");
+    let preset = PopulationPreset::from(args.population);
+    if same_phantom(&data_dir, args.seed, subjects, preset, &template) {
+        eprintln!(
+            "      reusing the phantom already there (same seed, size, population and template)"
+        );
     } else {
         let options = DatasetOptions {
             subjects,
             seed: args.seed,
             test_fraction: 0.5,
-            ..DatasetOptions::default()
+            ..DatasetOptions::with_preset(preset)
         };
         let bar = indicatif::ProgressBar::new(subjects as u64);
         write_dataset(&data_dir, &template, &options, |done| {

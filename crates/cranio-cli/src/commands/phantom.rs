@@ -2,7 +2,9 @@
 //! DESIGN.md ("Files").
 
 use anyhow::Context;
-use cranio::phantom::{self, CtOptions, DatasetOptions, TemplateOptions, TemplatePair};
+use cranio::phantom::{
+    self, CtOptions, DatasetOptions, PopulationPreset, TemplateOptions, TemplatePair,
+};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -20,15 +22,44 @@ pub struct PhantomArgs {
     pub seed: u64,
     #[command(flatten)]
     pub template: TemplatePairArgs,
+    /// Population family (its variation and its scans; PopulationPreset in the library).
+    #[arg(long, value_enum, default_value_t = PopulationArg::Default)]
+    pub population: PopulationArg,
     /// Also write synthetic CT volumes ct/<id>.nii.gz (1 mm voxels).
     #[arg(long)]
     pub ct: bool,
-    /// Scanner noise along the normals, standard deviation in mm.
-    #[arg(long, default_value_t = 0.1, value_name = "MM")]
-    pub noise: f64,
+    /// Scanner noise along the normals, standard deviation in mm [default: the population's, 0.1
+    /// for `default`].
+    #[arg(long, value_name = "MM")]
+    pub noise: Option<f64>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--population`: the named families of [`PopulationPreset`].
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PopulationArg {
+    /// Today's phantom population.
+    Default,
+    /// Issue #28's variation: scale ±3.5 %, 12 scattered Gaussian RBFs (25–60 mm), tissue ±18 %
+    /// global / ±12 % regional, scans re-meshed to ~45 % with 0.15 mm noise in random poses.
+    ScatteredRbf,
+    /// Mandible rotation, stronger regional tissue change, partial scans and cut calvariae.
+    Articulated,
+    /// Issue #28's variation with plane-wave displacements instead of Gaussian RBFs.
+    PlaneWaves,
+}
+
+impl From<PopulationArg> for PopulationPreset {
+    fn from(arg: PopulationArg) -> Self {
+        match arg {
+            PopulationArg::Default => Self::Default,
+            PopulationArg::ScatteredRbf => Self::ScatteredRbf,
+            PopulationArg::Articulated => Self::Articulated,
+            PopulationArg::PlaneWaves => Self::PlaneWaves,
+        }
+    }
 }
 
 /// A user's template pair for a synthetic population (`phantom`, `demo`).
@@ -62,20 +93,21 @@ impl TemplatePairArgs {
 }
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
-    if !(args.noise >= 0.0 && args.noise.is_finite()) {
-        anyhow::bail!(
-            "--noise: must be a non-negative number of mm, got {}",
-            args.noise
-        );
+    if let Some(noise) = args.noise {
+        if !(noise >= 0.0 && noise.is_finite()) {
+            anyhow::bail!("--noise: must be a non-negative number of mm, got {noise}");
+        }
     }
     let template = args.template.read()?;
     let mut options = DatasetOptions {
         subjects: args.subjects,
         seed: args.seed,
         ct: args.ct.then(CtOptions::default),
-        ..DatasetOptions::default()
+        ..DatasetOptions::with_preset(args.population.into())
     };
-    options.observation.noise_sigma = args.noise;
+    if let Some(noise) = args.noise {
+        options.observation.noise_sigma = noise;
+    }
     let bar = indicatif::ProgressBar::new(args.subjects as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("phantom {bar:40} {pos}/{len} subjects {elapsed}")

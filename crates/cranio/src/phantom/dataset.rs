@@ -21,6 +21,7 @@
 use super::ct::{synthesize_ct, CtOptions};
 use super::observe::{observe, LandmarkVertices, ObservationOptions, Scan};
 use super::population::{Population, PopulationOptions, Subject};
+use super::presets::PopulationPreset;
 use super::{Landmark, PhantomError, TemplatePair};
 use crate::io::volume::nifti::write_nifti;
 use crate::io::{
@@ -40,6 +41,9 @@ pub struct DatasetOptions {
     pub seed: u64,
     pub population: PopulationOptions,
     pub observation: ObservationOptions,
+    /// The preset `population` and `observation` came from, recorded in `dataset.json`
+    /// (`generator.population`) unless it is the default.
+    pub preset: PopulationPreset,
     /// Synthetic CT volumes (`ct/`), or none.
     pub ct: Option<CtOptions>,
     /// Fraction of subjects listed as `test` in the split.
@@ -53,8 +57,21 @@ impl Default for DatasetOptions {
             seed: 1,
             population: PopulationOptions::default(),
             observation: ObservationOptions::default(),
+            preset: PopulationPreset::Default,
             ct: None,
             test_fraction: 0.5,
+        }
+    }
+}
+
+impl DatasetOptions {
+    /// The default options with the population and observations of `preset`.
+    pub fn with_preset(preset: PopulationPreset) -> Self {
+        Self {
+            population: preset.population(),
+            observation: preset.observation(),
+            preset,
+            ..Self::default()
         }
     }
 }
@@ -263,9 +280,14 @@ pub fn write_dataset(
     let test_count =
         ((options.test_fraction * options.subjects as f64).ceil() as usize).min(options.subjects);
     let (train, test) = ids.split_at(options.subjects - test_count);
+    let mut generator =
+        json!({"name": "cranio phantom", "seed": options.seed, "subjects": options.subjects});
+    if options.preset != PopulationPreset::Default {
+        generator["population"] = json!(options.preset.name());
+    }
     let dataset = json!({
         "units": "mm",
-        "generator": {"name": "cranio phantom", "seed": options.seed, "subjects": options.subjects},
+        "generator": generator,
         "template": template_entry,
         "pairs": column(0),
         "heads": column(1),

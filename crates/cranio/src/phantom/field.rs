@@ -1,6 +1,12 @@
 //! Smooth random fields for the population: sums of Gaussian radial basis functions on a coarse
 //! lattice, `f(x) = Σ_k a_k · exp(−|x − c_k|² / (2ρ²))` with `ρ` the lattice spacing and random
 //! amplitudes `a_k` scaled so that `f` has the requested standard deviation at the lattice centre.
+//!
+//! Two other displacement families for the population presets ([`super::population::Warp`]):
+//! - [`ScatteredField`]: Gaussian RBFs at random centres with random widths,
+//!   `d(x) = Σ_k a_k · exp(−|x − c_k|² / (2ρ_k²))`, `a_k ~ N(0, σ²)` per axis;
+//! - [`WaveField`]: a sum of plane waves, `d(x) = Σ_k a_k · sin(2π u_k·x / λ_k + φ_k)`, global
+//!   and non-local (no basis function has a centre), per-axis spread σ.
 
 use crate::mesh::Aabb;
 use crate::rng::Rng;
@@ -105,6 +111,91 @@ impl VectorField {
             .zip(&self.amplitudes)
             .map(|(w, a)| w * *a)
             .sum()
+    }
+}
+
+/// Gaussian RBF displacements at scattered centres (module docs).
+#[derive(Clone, Debug)]
+pub struct ScatteredField {
+    /// `#centres` RBF centres, uniform in the bounds.
+    pub centers: Vec<DVec3>,
+    /// `#centres` widths ρ_k, mm.
+    pub widths: Vec<f64>,
+    /// `#centres` amplitudes, mm.
+    pub amplitudes: Vec<DVec3>,
+}
+
+impl ScatteredField {
+    /// `count` centres uniform in `bounds`, widths uniform in `width_range` (mm), amplitudes
+    /// `N(0, σ²)` per axis.
+    pub fn random(
+        rng: &mut Rng,
+        bounds: &Aabb,
+        count: usize,
+        width_range: [f64; 2],
+        sigma: f64,
+    ) -> Self {
+        let mut field = Self {
+            centers: Vec::with_capacity(count),
+            widths: Vec::with_capacity(count),
+            amplitudes: Vec::with_capacity(count),
+        };
+        for _ in 0..count {
+            field.centers.push(rng.in_box(bounds.min, bounds.max));
+            field.widths.push(rng.range(width_range[0], width_range[1]));
+            field.amplitudes.push(sigma * rng.normal_vec3());
+        }
+        field
+    }
+
+    pub fn at(&self, p: DVec3) -> DVec3 {
+        (self.centers.iter().zip(&self.widths).zip(&self.amplitudes))
+            .map(|((c, rho), a)| (-(p - *c).length_squared() / (2.0 * rho * rho)).exp() * *a)
+            .sum()
+    }
+}
+
+/// A sum of random plane waves (module docs).
+#[derive(Clone, Debug)]
+pub struct WaveField {
+    /// `#waves` wave vectors `2π u_k / λ_k`, 1/mm.
+    pub wave_vectors: Vec<DVec3>,
+    /// `#waves` phases φ_k.
+    pub phases: Vec<f64>,
+    /// `#waves` amplitudes, mm.
+    pub amplitudes: Vec<DVec3>,
+}
+
+impl WaveField {
+    /// `count` waves with uniform directions, wavelengths uniform in `wavelength_range` (mm),
+    /// uniform phases and amplitudes `N(0, 2σ²/count)` per axis, so that each axis of `d` has
+    /// spread σ (a sine's mean square is ½).
+    pub fn random(rng: &mut Rng, count: usize, wavelength_range: [f64; 2], sigma: f64) -> Self {
+        let spread = sigma * (2.0 / count.max(1) as f64).sqrt();
+        let mut field = Self {
+            wave_vectors: Vec::with_capacity(count),
+            phases: Vec::with_capacity(count),
+            amplitudes: Vec::with_capacity(count),
+        };
+        for _ in 0..count {
+            let wavelength = rng.range(wavelength_range[0], wavelength_range[1]);
+            field
+                .wave_vectors
+                .push(rng.unit_vec3() * (std::f64::consts::TAU / wavelength));
+            field.phases.push(rng.range(0.0, std::f64::consts::TAU));
+            field.amplitudes.push(spread * rng.normal_vec3());
+        }
+        field
+    }
+
+    pub fn at(&self, p: DVec3) -> DVec3 {
+        (self
+            .wave_vectors
+            .iter()
+            .zip(&self.phases)
+            .zip(&self.amplitudes))
+        .map(|((k, phase), a)| (k.dot(p) + phase).sin() * *a)
+        .sum()
     }
 }
 

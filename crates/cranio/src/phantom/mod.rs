@@ -21,6 +21,7 @@ pub mod field;
 pub mod meshing;
 pub mod observe;
 pub mod population;
+pub mod presets;
 pub mod remesh;
 pub mod sdf;
 pub mod template;
@@ -29,7 +30,10 @@ pub mod user_template;
 pub use ct::CtOptions;
 pub use dataset::{write_dataset, DatasetOptions, DatasetSummary};
 pub use observe::{observe, LandmarkVertices, ObservationOptions, Observations, Scan};
-pub use population::{generate_subject, Population, PopulationOptions, Subject, SubjectParameters};
+pub use population::{
+    generate_subject, Deformation, Population, PopulationOptions, Subject, SubjectParameters, Warp,
+};
+pub use presets::PopulationPreset;
 pub use template::{built_in_template, TemplateOptions};
 
 /// Errors of the phantom generator.

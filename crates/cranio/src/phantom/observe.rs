@@ -35,6 +35,9 @@ pub struct ObservationOptions {
     pub rescaled_fraction: f64,
     /// Face scans keep faces whose normal is within this angle of +z (anterior), degrees.
     pub face_cone_degrees: f64,
+    /// Re-mesh every scan to about this fraction of its truth's vertex count (the voxel is
+    /// found per mesh, [`remesh_to_fraction`]) instead of at `skull_voxel` / `skin_voxel`.
+    pub vertex_fraction: Option<f64>,
 }
 
 impl Default for ObservationOptions {
@@ -49,6 +52,7 @@ impl Default for ObservationOptions {
             metre_fraction: 0.15,
             rescaled_fraction: 0.25,
             face_cone_degrees: 100.0,
+            vertex_fraction: None,
         }
     }
 }
@@ -109,8 +113,12 @@ pub fn observe(
     index: usize,
 ) -> Observations {
     let mut rng = Rng::new(seed ^ OBSERVATION_STREAM).fork(index as u64);
-    let skull = remesh(&subject.skull, options.skull_voxel);
-    let skin = remesh(&subject.skin, options.skin_voxel);
+    let resample = |mesh: &TriMesh, voxel: f64| match options.vertex_fraction {
+        Some(fraction) => remesh_to_fraction(mesh, fraction),
+        None => remesh(mesh, voxel),
+    };
+    let skull = resample(&subject.skull, options.skull_voxel);
+    let skin = resample(&subject.skin, options.skin_voxel);
     let truth_landmarks = |mesh: &TriMesh, list: &[(String, u32)]| -> Vec<Landmark> {
         list.iter()
             .map(|(name, v)| Landmark {
@@ -170,6 +178,30 @@ pub fn observe(
         head,
         skull: skull_scan,
     }
+}
+
+/// Relative vertex-count error at which [`remesh_to_fraction`] stops.
+const FRACTION_TOLERANCE: f64 = 0.04;
+/// Voxel corrections [`remesh_to_fraction`] tries after the first re-meshing.
+const FRACTION_ROUNDS: usize = 3;
+
+/// `mesh` re-meshed ([`remesh`]) to about `fraction` of its vertex count: starting at the voxel
+/// `√(area / target)` (marching cubes gives about one vertex per voxel² of area), the voxel is
+/// corrected by `√(count / target)` until the count is within 4 % of the target or after three
+/// corrections.
+pub fn remesh_to_fraction(mesh: &TriMesh, fraction: f64) -> TriMesh {
+    let target = fraction * mesh.vertex_count() as f64;
+    let mut voxel = (mesh.area() / target.max(1.0)).sqrt();
+    let mut out = remesh(mesh, voxel);
+    for _ in 0..FRACTION_ROUNDS {
+        let count = out.vertex_count() as f64;
+        if target <= 0.0 || count <= 0.0 || (count / target - 1.0).abs() < FRACTION_TOLERANCE {
+            break;
+        }
+        voxel *= (count / target).sqrt();
+        out = remesh(mesh, voxel);
+    }
+    out
 }
 
 fn posed(mesh: TriMesh, pose: Similarity, landmarks: &[Landmark]) -> Scan {

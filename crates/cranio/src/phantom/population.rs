@@ -6,8 +6,9 @@
 //!   smoothed over the skin);
 //! - scale: a global anisotropic scale `diag(s)` about the skull's bounding-box centre,
 //!   `s_i = 1 + σ_scale·n_i`;
-//! - displacement: a smooth Gaussian-RBF field on a coarse lattice over the head
-//!   ([`super::field::VectorField`]).
+//! - displacement: a smooth field of the kind [`Warp`] names: Gaussian RBFs on a coarse lattice
+//!   over the head ([`super::field::VectorField`], the default), Gaussian RBFs at scattered
+//!   centres ([`super::field::ScatteredField`]) or plane waves ([`super::field::WaveField`]).
 //!
 //! and a tissue-thickness change along the deformed skin's normals:
 //! `Δt(x) = (f · exp(g(x)) − 1) · min(t₀(x), cap)`, with `f` lognormal (the "body weight"
@@ -36,7 +37,7 @@
 //! `NaN` elsewhere.
 
 use super::anatomy::smoothstep;
-use super::field::{ScalarField, VectorField};
+use super::field::{ScalarField, ScatteredField, VectorField, WaveField};
 use super::TemplatePair;
 use crate::fstt::outer::RayMesh;
 use crate::laplace::cotangent_laplacian;
@@ -68,6 +69,97 @@ const CUT_HEIGHT_TOLERANCE: f64 = 0.5;
 /// … and its normal within ~32° of straight down (`−n_y ≥` this).
 const CUT_NORMAL_DOWN: f64 = 0.85;
 
+/// The family of the smooth displacement field (module docs).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Warp {
+    /// Gaussian RBFs on a `displacement_lattice³` lattice over the head, width the lattice
+    /// spacing, per-axis spread `displacement_sigma` at the centre.
+    Lattice,
+    /// `centers` Gaussian RBFs uniform in the head's box, widths uniform in `width_range` (mm),
+    /// amplitudes `N(0, displacement_sigma²)` per axis.
+    ScatteredRbf {
+        centers: usize,
+        width_range: [f64; 2],
+    },
+    /// `waves` plane waves with uniform directions and phases, wavelengths uniform in
+    /// `wavelength_range` (mm), per-axis spread `displacement_sigma`.
+    PlaneWaves {
+        waves: usize,
+        wavelength_range: [f64; 2],
+    },
+}
+
+/// One subject's displacement field, of the kind its [`Warp`] names.
+#[derive(Clone, Debug)]
+pub enum Displacement {
+    Lattice(VectorField),
+    ScatteredRbf(ScatteredField),
+    PlaneWaves(WaveField),
+}
+
+impl Displacement {
+    fn random(rng: &mut Rng, bounds: &Aabb, options: &PopulationOptions) -> Self {
+        let sigma = options.displacement_sigma;
+        match options.warp {
+            Warp::Lattice => Self::Lattice(VectorField::random(
+                rng,
+                bounds,
+                options.displacement_lattice,
+                sigma,
+            )),
+            Warp::ScatteredRbf {
+                centers,
+                width_range,
+            } => Self::ScatteredRbf(ScatteredField::random(
+                rng,
+                bounds,
+                centers,
+                width_range,
+                sigma,
+            )),
+            Warp::PlaneWaves {
+                waves,
+                wavelength_range,
+            } => Self::PlaneWaves(WaveField::random(rng, waves, wavelength_range, sigma)),
+        }
+    }
+
+    pub fn at(&self, p: DVec3) -> DVec3 {
+        match self {
+            Self::Lattice(field) => field.at(p),
+            Self::ScatteredRbf(field) => field.at(p),
+            Self::PlaneWaves(field) => field.at(p),
+        }
+    }
+}
+
+/// The shared deformation `φ = displacement ∘ scale ∘ mandible` of one subject (module docs):
+/// skull and skin are both mapped by it, before the skin's tissue change.
+#[derive(Clone, Debug)]
+pub struct Deformation {
+    /// Centre of the global scale.
+    pub center: DVec3,
+    /// Per-axis scale factors.
+    pub scale: DVec3,
+    /// Hinge point and rotation of the mandible (`None` without a mandible).
+    pub hinge: Option<(DVec3, DQuat)>,
+    pub displacement: Displacement,
+}
+
+impl Deformation {
+    /// `φ(p)` for a point moving with the mandible by `mandible_weight` ∈ [0, 1].
+    pub fn apply(&self, p: DVec3, mandible_weight: f64) -> DVec3 {
+        let p = match self.hinge {
+            Some((h, rotation)) if mandible_weight > 0.0 => {
+                p + mandible_weight * (h + rotation * (p - h) - p)
+            }
+            _ => p,
+        };
+        let p = self.center + self.scale * (p - self.center);
+        p + self.displacement.at(p)
+    }
+}
+
 /// Spread of the population (standard deviations unless said otherwise).
 #[derive(Clone, Debug)]
 pub struct PopulationOptions {
@@ -75,8 +167,10 @@ pub struct PopulationOptions {
     pub scale_sigma: f64,
     /// Per-axis spread of the smooth displacement field, mm.
     pub displacement_sigma: f64,
-    /// RBF lattice points per axis of the displacement field.
+    /// RBF lattice points per axis of the displacement field ([`Warp::Lattice`]).
     pub displacement_lattice: usize,
+    /// The family of the displacement field.
+    pub warp: Warp,
     /// Spread of the mandible rotation, degrees (opening positive).
     pub mandible_sigma_degrees: f64,
     /// Mandible rotation limits, degrees: `[closing, opening]` (closing is limited by the bite gap).
@@ -99,6 +193,7 @@ impl Default for PopulationOptions {
             scale_sigma: 0.035,
             displacement_sigma: 2.5,
             displacement_lattice: 3,
+            warp: Warp::Lattice,
             mandible_sigma_degrees: 2.0,
             mandible_range_degrees: [-1.5, 5.0],
             weight_sigma: 0.18,
@@ -260,8 +355,9 @@ impl<'a> Population<'a> {
         &self.skin_thickness
     }
 
-    /// Subject `index` of the population with seed `seed`: determined by `(seed, index)` alone.
-    pub fn subject(&self, seed: u64, index: usize) -> Subject {
+    /// The random draws of subject `index`: parameters, shared deformation, regional
+    /// log-thickness field `g`.
+    fn draw(&self, seed: u64, index: usize) -> (SubjectParameters, Deformation, ScalarField) {
         let o = &self.options;
         let mut rng = Rng::new(seed).fork(index as u64);
         let scale = DVec3::ONE + o.scale_sigma * rng.normal_vec3();
@@ -271,30 +367,40 @@ impl<'a> Population<'a> {
             None => 0.0,
         };
         let weight_factor = (o.weight_sigma * rng.normal()).exp();
-        let displacement = VectorField::random(
-            &mut rng,
-            &self.bounds,
-            o.displacement_lattice,
-            o.displacement_sigma,
-        );
+        let displacement = Displacement::random(&mut rng, &self.bounds, o);
         let regional =
             ScalarField::random(&mut rng, &self.bounds, o.regional_lattice, o.regional_sigma);
-
         let hinge = self.template.mandible.as_ref().map(|m| {
             let rotation =
                 DQuat::from_axis_angle(m.hinge_axis.normalize(), mandible_degrees.to_radians());
             (m.hinge_point, rotation)
         });
-        let phi = |p: DVec3, mandible_weight: f64| -> DVec3 {
-            let p = match hinge {
-                Some((h, rotation)) if mandible_weight > 0.0 => {
-                    p + mandible_weight * (h + rotation * (p - h) - p)
-                }
-                _ => p,
-            };
-            let p = self.center + scale * (p - self.center);
-            p + displacement.at(p)
+        let parameters = SubjectParameters {
+            index,
+            scale,
+            mandible_degrees,
+            weight_factor,
         };
+        let deformation = Deformation {
+            center: self.center,
+            scale,
+            hinge,
+            displacement,
+        };
+        (parameters, deformation, regional)
+    }
+
+    /// The deformation `φ` that subject `index` shares between skull and skin.
+    pub fn deformation(&self, seed: u64, index: usize) -> Deformation {
+        self.draw(seed, index).1
+    }
+
+    /// Subject `index` of the population with seed `seed`: determined by `(seed, index)` alone.
+    pub fn subject(&self, seed: u64, index: usize) -> Subject {
+        let o = &self.options;
+        let (parameters, deformation, regional) = self.draw(seed, index);
+        let weight_factor = parameters.weight_factor;
+        let phi = |p: DVec3, mandible_weight: f64| deformation.apply(p, mandible_weight);
         let weight_of = |weights: Option<&Vec<f64>>, v: usize| weights.map_or(0.0, |w| w[v]);
 
         let skull_weights = self.template.mandible.as_ref().map(|m| &m.skull_weights);
@@ -393,12 +499,7 @@ impl<'a> Population<'a> {
         };
         let radii = true_thickness(&skull, &skin, &self.is_outer);
         Subject {
-            parameters: SubjectParameters {
-                index,
-                scale,
-                mandible_degrees,
-                weight_factor,
-            },
+            parameters,
             skull,
             skin,
             radii,
