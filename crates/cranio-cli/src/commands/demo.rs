@@ -295,3 +295,49 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     });
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cranio::phantom::{built_in_template, TemplateOptions};
+
+    #[test]
+    fn a_phantom_of_another_population_is_not_reused() {
+        let template = built_in_template(&TemplateOptions::coarse());
+        let write = |preset: PopulationPreset| {
+            let dir = tempfile::tempdir().unwrap();
+            let options = DatasetOptions {
+                subjects: 1,
+                seed: 4,
+                ..DatasetOptions::with_preset(preset)
+            };
+            write_dataset(dir.path(), &template, &options, |_| {}).unwrap();
+            dir
+        };
+        let scattered = write(PopulationPreset::ScatteredRbf);
+        let default = write(PopulationPreset::Default);
+        let text = std::fs::read_to_string(default.path().join("dataset.json")).unwrap();
+        assert!(!text.contains("\"population\""), "default files unchanged");
+        for preset in PopulationPreset::ALL {
+            for (dir, written) in [
+                (&scattered, PopulationPreset::ScatteredRbf),
+                (&default, PopulationPreset::Default),
+            ] {
+                assert_eq!(
+                    same_phantom(dir.path(), 4, 1, preset, &template),
+                    preset == written,
+                    "{} read as {}",
+                    written.name(),
+                    preset.name()
+                );
+            }
+        }
+        assert!(!same_phantom(
+            scattered.path(),
+            5,
+            1,
+            PopulationPreset::ScatteredRbf,
+            &template
+        ));
+    }
+}
