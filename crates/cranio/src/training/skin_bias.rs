@@ -49,16 +49,14 @@ pub fn pair_skin_bias(
         .par_iter()
         .map(|pair| {
             let path = dir.join(format!("pair-{}.bin", file_stem(&pair.id)));
-            let fitted: Vec<DVec3> = match read_sample(&path, 3 * n_skin) {
+            // Cached or computed, the fit is used at its f32 rounding either way.
+            let values = match read_sample(&path, 3 * n_skin) {
                 Some((values, _)) => {
                     progress(BuildEvent::Item {
                         id: pair.id.clone(),
                         cached: true,
                     });
                     values
-                        .chunks_exact(3)
-                        .map(|c| DVec3::new(c[0].into(), c[1].into(), c[2].into()))
-                        .collect()
                 }
                 None => {
                     let (skin, rms) = pair_head(generator, pair, skull_faces)?;
@@ -72,18 +70,17 @@ pub fn pair_skin_bias(
                         id: pair.id.clone(),
                         cached: false,
                     });
-                    // The cached values are f32: use the same rounding either way.
                     values
-                        .chunks_exact(3)
-                        .map(|c| DVec3::new(c[0].into(), c[1].into(), c[2].into()))
-                        .collect()
                 }
             };
+            let fitted = values
+                .chunks_exact(3)
+                .map(|c| DVec3::new(c[0].into(), c[1].into(), c[2].into()));
             Ok(pair
                 .skin
                 .iter()
-                .zip(&fitted)
-                .map(|(real, fit)| *real - *fit)
+                .zip(fitted)
+                .map(|(real, fit)| *real - fit)
                 .collect())
         })
         .collect::<Result<_, TrainingError>>()?;
