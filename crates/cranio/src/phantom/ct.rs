@@ -3,7 +3,7 @@
 //! the volume's world coordinates are those of `pairs/<id>/`; its `pose.json` maps the truth there).
 
 use super::meshing::covering_grid;
-use super::remesh::signed_distance_on;
+use super::remesh::{capped, signed_distance_on};
 use crate::ct::Volume;
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
@@ -46,7 +46,8 @@ pub fn synthesize_ct(
     rng: &mut Rng,
 ) -> Volume {
     let skull = skull.map_positions(|p| scan_from_truth.apply(p));
-    let skin = skin.map_positions(|p| scan_from_truth.apply(p));
+    // Closed where the skin is open (neck, eyes), so that the head inside it is tissue.
+    let skin = capped(skin).map_positions(|p| scan_from_truth.apply(p));
     let voxel = options.voxel;
     let (origin, dims) = covering_grid(&skin.bounding_box().expanded(3.0 * voxel), voxel);
     let skin_distance = signed_distance_on(&skin, &Bvh::new(&skin), origin, voxel, dims);

@@ -1,5 +1,11 @@
-//! Re-meshing a closed mesh to a different topology, as a scanner or CT segmentation would:
-//! a narrow-band signed distance grid and marching cubes.
+//! Re-meshing a mesh to a different topology, as a scanner or CT segmentation would: a
+//! narrow-band signed distance grid and marching cubes.
+//!
+//! The signed distance needs a closed surface; an open one (the authors' mean skin is open at the
+//! neck and the eyes) is first closed by [`capped`], and the re-meshed caps are dropped again, so
+//! the result is open where the input was. Without the caps the flood fill below would leak
+//! through the holes into the inside, and the band's inner edge would become a second surface
+//! about a voxel behind the first.
 //!
 //! The band is marked by rasterising each triangle's bounding box, grown by one voxel, into the
 //! grid nodes; only band nodes get a BVH closest-point query, signed by the (barycentric-
@@ -9,6 +15,8 @@
 
 use super::meshing::{covering_grid, drop_small_components, snap_off_zero};
 use crate::marching_cubes::{marching_cubes, Grid};
+use crate::mesh::clean::submesh;
+use crate::mesh::topology::boundary_loops;
 use crate::mesh::TriMesh;
 use crate::spatial::Bvh;
 use glam::DVec3;
@@ -183,10 +191,44 @@ fn region_sign(bvh: &Bvh, mesh: &TriMesh, normals: &[DVec3], p: DVec3) -> f64 {
     }
 }
 
-/// `mesh` re-meshed by marching cubes at `voxel` mm (closed, new topology; components with less
-/// than 1 % of the vertices dropped).
+/// `mesh` with each boundary loop closed by a fan around the loop's centroid (one new vertex per
+/// loop, appended), the fan oriented like the faces beside the loop: an open surface becomes the
+/// boundary of a solid. A closed mesh is returned unchanged.
+pub fn capped(mesh: &TriMesh) -> TriMesh {
+    let loops = boundary_loops(mesh);
+    let mut closed = TriMesh::new(mesh.positions.clone(), mesh.faces.clone());
+    for cycle in loops.iter().filter(|c| c.len() >= 3) {
+        let centroid = cycle
+            .iter()
+            .map(|&v| mesh.positions[v as usize])
+            .sum::<DVec3>()
+            / cycle.len() as f64;
+        let c = closed.positions.len() as u32;
+        closed.positions.push(centroid);
+        // The loop runs along its faces' half-edges a → b; the cap takes the twins b → a.
+        for (k, &a) in cycle.iter().enumerate() {
+            let b = cycle[(k + 1) % cycle.len()];
+            closed.faces.push([b, a, c]);
+        }
+    }
+    closed
+}
+
+/// `mesh` re-meshed by marching cubes at `voxel` mm (new topology; components with less than 1 %
+/// of the vertices dropped): closed if `mesh` is, else open where `mesh` is (the module docs).
 pub fn remesh(mesh: &TriMesh, voxel: f64) -> TriMesh {
-    let bvh = Bvh::new(mesh);
-    let grid = signed_distance_grid(mesh, &bvh, voxel, voxel);
-    drop_small_components(&marching_cubes(&grid, 0.0), 0.01)
+    let closed = capped(mesh);
+    let bvh = Bvh::new(&closed);
+    let surface = marching_cubes(&signed_distance_grid(&closed, &bvh, voxel, voxel), 0.0);
+    if closed.faces.len() == mesh.faces.len() {
+        return drop_small_components(&surface, 0.01);
+    }
+    // The caps' surface: farther than a voxel from the open input.
+    let open = Bvh::new(mesh);
+    let keep: Vec<bool> = surface
+        .positions
+        .par_iter()
+        .map(|&p| open.closest_point_within(p, voxel).is_some())
+        .collect();
+    drop_small_components(&submesh(&surface, &keep).0, 0.01)
 }

@@ -463,3 +463,79 @@ fn ct_volume_has_air_soft_tissue_and_bone() {
     // The brain cavity counts as soft tissue in this phantom.
     assert!((at(glam::DVec3::new(0.0, 20.0, -10.0)) as f64 - 40.0).abs() < 100.0);
 }
+
+/// A sphere of radius 80 mm with the cap above z = 50 mm cut off (one hole).
+fn open_sphere() -> TriMesh {
+    let sphere = crate::shapes::icosphere(glam::DVec3::ZERO, 80.0, 4);
+    let keep: Vec<bool> = sphere.positions.iter().map(|p| p.z < 50.0).collect();
+    crate::mesh::clean::submesh(&sphere, &keep).0
+}
+
+#[test]
+fn re_meshing_an_open_surface_keeps_it_open_with_one_sheet() {
+    let open = open_sphere();
+    let voxel = 3.0;
+    let out = remesh::remesh(&open, voxel);
+    assert!(
+        !crate::mesh::topology::boundary_loops(&out).is_empty(),
+        "the hole stays open"
+    );
+    // Within a voxel of the input everywhere (the caps are cut there); off the sphere (a second
+    // sheet behind the first, or the cap) only beside the hole's rim. Marching cubes of an exact
+    // distance field of a sphere 80 mm across is off it by O(voxel²/R) ≪ voxel / 2.
+    let to_input = crate::eval::surface_distances(&open, &out.positions);
+    assert!(to_input.iter().all(|&d| d <= voxel + 1e-9));
+    let off_sheet: Vec<&glam::DVec3> = out
+        .positions
+        .iter()
+        .filter(|p| (p.length() - 80.0).abs() > 0.5 * voxel)
+        .collect();
+    assert!(
+        off_sheet.iter().all(|p| p.z > 50.0 - 2.0 * voxel),
+        "{} vertices off the sphere away from the rim, e.g. {:?}",
+        off_sheet
+            .iter()
+            .filter(|p| p.z <= 50.0 - 2.0 * voxel)
+            .count(),
+        off_sheet.iter().find(|p| p.z <= 50.0 - 2.0 * voxel)
+    );
+    // The whole sheet is there: every input vertex away from the rim is near the output.
+    let rim_free: Vec<glam::DVec3> = open
+        .positions
+        .iter()
+        .filter(|p| p.z < 50.0 - 2.0 * voxel)
+        .copied()
+        .collect();
+    let coverage = crate::eval::surface_distances(&out, &rim_free);
+    assert!(coverage.iter().all(|&d| d < 0.5 * voxel));
+}
+
+#[test]
+fn a_ct_of_an_open_skin_is_tissue_inside_it() {
+    let skin = open_sphere();
+    let skull = crate::shapes::icosphere(glam::DVec3::ZERO, 60.0, 3);
+    let volume = ct::synthesize_ct(
+        &skull,
+        &skin,
+        &crate::procrustes::Similarity::identity(),
+        &CtOptions {
+            voxel: 3.0,
+            ..CtOptions::default()
+        },
+        &mut crate::rng::Rng::new(1),
+    );
+    let [nx, ny, _] = volume.dims;
+    let origin = volume.world_from_voxel.translation;
+    let at = |p: glam::DVec3| {
+        let i = ((p - origin) / 3.0).round();
+        volume.values[i.x as usize + nx * (i.y as usize + ny * i.z as usize)]
+    };
+    // Between skull and skin, opposite the hole and beside it: soft tissue (40 HU, noise 20 HU).
+    for p in [
+        glam::DVec3::new(70.0, 0.0, 0.0),
+        glam::DVec3::new(0.0, -70.0, 0.0),
+    ] {
+        let hu = at(p);
+        assert!((hu - 40.0).abs() < 100.0, "{hu} HU at {p}");
+    }
+}
