@@ -97,25 +97,6 @@ fn mask_flags(model: &CranioModel, name: &str, n: usize) -> Option<Vec<bool>> {
     })
 }
 
-/// The successes of `outcomes` in order, and each failure's message (also printed as a warning):
-/// a subject whose fit fails is a result too, reported and left out of the table.
-fn successes_and_failures<T, E: std::fmt::Display>(
-    outcomes: Vec<Result<T, E>>,
-) -> (Vec<T>, Vec<String>) {
-    let mut successes = Vec::new();
-    let mut failures = Vec::new();
-    for outcome in outcomes {
-        match outcome {
-            Ok(value) => successes.push(value),
-            Err(error) => {
-                eprintln!("warning: {error}");
-                failures.push(error.to_string());
-            }
-        }
-    }
-    (successes, failures)
-}
-
 /// Whether `dir` already holds the phantom of this seed, size, population preset and template (a
 /// re-run reuses it, and with it the build's cached registrations and samples). A dataset.json
 /// without `generator.population` holds the default preset.
@@ -233,7 +214,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         })
         .collect();
     bar.finish_and_clear();
-    let (results, failures): (Vec<SubjectResult>, _) = successes_and_failures(outcomes);
+    let (results, failures): (Vec<SubjectResult>, _) = report::successes_and_failures(outcomes);
     if results.is_empty() {
         bail!(
             "{}: every held-out subject failed (first: {})",
@@ -334,15 +315,6 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    #[test]
-    fn failed_subjects_are_reported_and_the_others_kept_in_order() {
-        let outcomes: Vec<Result<u32, String>> =
-            vec![Ok(1), Err("subject 002: alignment failed".into()), Ok(3)];
-        let (kept, failed) = super::successes_and_failures(outcomes);
-        assert_eq!(kept, vec![1, 3]);
-        assert_eq!(failed, vec!["subject 002: alignment failed".to_owned()]);
-    }
-
     use super::*;
     use cranio::phantom::{built_in_template, TemplateOptions};
 

@@ -3,7 +3,8 @@
 //! pairs, then face → skull (the pair's skin fitted, the estimate measured against the pair's
 //! skull on `skull_eval`) and skull → face (the pair's skull fitted, the estimate measured
 //! against its skin on the face) with the MLM, the LM and the mean aligned by similarity; prints
-//! the table of [`cranio::eval::reconstruction`].
+//! the table of [`cranio::eval::reconstruction`]. A pair whose fit fails is reported (a warning,
+//! `"failed"` in the JSON, a line under the table) and left out; every pair failing is an error.
 
 use super::build::{default_work_dir, BuildProgress, TrainingArgs};
 use crate::report;
@@ -61,6 +62,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
     };
     let started = std::time::Instant::now();
     let mut results: Vec<SubjectResult> = Vec::new();
+    let mut failures: Vec<String> = Vec::new();
     for fold in 0..args.folds {
         // Pair i is in fold i mod K (a fixed, documented assignment).
         let (held, kept): (Vec<_>, Vec<_>) = dataset
@@ -87,11 +89,20 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         let (model, _) = build_model(&dataset, &options, &|e| progress.event(e))
             .with_context(|| format!("{}: fold {}", dataset.root.display(), fold + 1))?;
         progress.finish();
-        let fold_results: Vec<SubjectResult> = held
+        let outcomes: Vec<_> = held
             .par_iter()
             .map(|(_, pair)| evaluate_pair(&model, pair, &landmarks))
-            .collect::<Result<_, _>>()?;
+            .collect();
+        let (fold_results, fold_failures) = report::successes_and_failures(outcomes);
         results.extend(fold_results);
+        failures.extend(fold_failures);
+    }
+    if results.is_empty() {
+        bail!(
+            "{}: every held-out pair failed (first: {})",
+            dataset.root.display(),
+            failures.first().map_or("", String::as_str)
+        );
     }
     let summary = summarize(&results);
     let value = json!({
@@ -100,6 +111,7 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         "pairs": n,
         "summary": summary,
         "pairs_detail": results,
+        "failed": failures,
         "seconds": started.elapsed().as_secs_f64(),
     });
     if let Some(path) = &args.report {
@@ -110,6 +122,12 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
     }
     report::emit(args.json, &value, || {
         print!("{}", summary.table());
+        if !failures.is_empty() {
+            println!(
+                "{} of {n} held-out pairs failed and are left out of the table (\"failed\")",
+                failures.len()
+            );
+        }
     });
     Ok(())
 }
