@@ -61,6 +61,9 @@ enum Command {
     Instance(commands::instance::InstanceArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
+    /// Cephalometric landmarks and measurements of a reconstruction (or a skull in template
+    /// topology): cephalometry.json, cephalometry.png.
+    Cephalometry(commands::cephalometry::CephalometryArgs),
 }
 
 /// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
@@ -155,5 +158,6 @@ fn run(command: &Command) -> anyhow::Result<()> {
         Command::Weight(args) => commands::reconstruct::run_weight(args),
         Command::Evaluate(args) => commands::evaluate::run(args),
         Command::Instance(args) => commands::instance::run(args),
+        Command::Cephalometry(args) => commands::cephalometry::run(args),
     }
 }

@@ -43,6 +43,7 @@
 //!   the §6.3 weight-change transfer onto a user mesh.
 //! - [`eval`]: surface distances on a mask, distance colours, paired intervals (§6).
 
+pub mod cephalometry;
 pub mod ct;
 pub mod eval;
 pub mod fit;

@@ -111,6 +111,21 @@ pub fn render(mesh: &TriMesh, options: &RenderOptions) -> Image {
     image
 }
 
+/// Where [`render`] draws the point `p` in one view of `size` pixels of a mesh whose bounding
+/// box has centre `center` and largest extent `extent`: `(x right, y down)` in pixels from the
+/// view's top-left corner, and the depth toward the camera (larger is nearer).
+pub fn screen_position(p: DVec3, view: View, center: DVec3, extent: f64, size: u32) -> DVec3 {
+    let (right, up, toward) = view.axes();
+    let pixels_per_mm = 0.9 * size as f64 / extent.max(1e-12);
+    let half = size as f64 / 2.0;
+    let d = p - center;
+    DVec3::new(
+        half + d.dot(right) * pixels_per_mm,
+        half - d.dot(up) * pixels_per_mm,
+        d.dot(toward),
+    )
+}
+
 /// One view at `size × size` pixels.
 fn render_view(
     mesh: &TriMesh,
@@ -121,18 +136,8 @@ fn render_view(
     size: u32,
     options: &RenderOptions,
 ) -> Vec<[u8; 3]> {
-    let (right, up, toward) = view.axes();
-    let pixels_per_mm = 0.9 * size as f64 / extent;
-    let half = size as f64 / 2.0;
-    // Screen position (x right, y down, in pixels) and depth (larger is nearer).
-    let project = |p: DVec3| {
-        let d = p - center;
-        DVec3::new(
-            half + d.dot(right) * pixels_per_mm,
-            half - d.dot(up) * pixels_per_mm,
-            d.dot(toward),
-        )
-    };
+    let (_, up, toward) = view.axes();
+    let project = |p: DVec3| screen_position(p, view, center, extent, size);
     let screen: Vec<DVec3> = mesh.positions.iter().map(|&p| project(p)).collect();
     let n = size as usize;
     let mut depth = vec![f64::NEG_INFINITY; n * n];

@@ -1,6 +1,7 @@
 //! The subcommands, one module each.
 
 pub mod build;
+pub mod cephalometry;
 pub mod compare;
 pub mod convert;
 pub mod demo;

@@ -39,6 +39,7 @@
 
 mod atomic;
 pub mod authors_model;
+pub mod cephalometry;
 pub mod dataset;
 pub mod landmarks;
 pub mod model_file;

@@ -161,7 +161,7 @@ pub const PART_HYPOTHESES: [(f64, f64); 2] = [(1.15, 0.87), (1.6, 0.6)];
 pub const MAX_SCALE_FACTOR: f64 = 2.5;
 
 /// Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3×3 matrix (Jacobi).
-pub(super) fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], DMat3) {
+pub(crate) fn symmetric_eigen(mut a: [[f64; 3]; 3]) -> ([f64; 3], DMat3) {
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     for _ in 0..50 {
         let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
