@@ -39,20 +39,21 @@
 //! - Gonion: the lateral vertices farthest along `(0, −1, −1)/√2` (down and back) among those
 //!   more than 30 % of the way from ANS down to Menton and in front of `z_c − 0.05 L` (the
 //!   mandibular angle; the height bound leaves out the mastoid process).
-//! - Condylion: on the parasagittal section through Gonion, the highest point of the curve
-//!   through Gonion within `0.35 H` above it and `0.05 L` behind to `0.2 L` in front of it (the
-//!   condyle's head; where the mesh fuses condyle and fossa, the cap bounds the search).
-//! - Articulare (surrogate for the radiographic crossing of the ramus and the cranial base):
-//!   the most posterior crossing of that curve one tenth of the way from Condylion down to
-//!   Gonion.
+//! - Condylion: the highest vertices within `0.05 W` of Gonion's x, from `0.05 L` behind to
+//!   `0.1 L` in front of it and up to `0.3 H` above it (the condyle's head; where the mesh fuses
+//!   condyle and fossa, the height bound ends the search).
+//! - Articulare (surrogate for the radiographic crossing of the ramus and the cranial base): on
+//!   the parasagittal section through Gonion, the most posterior crossing (not behind `0.05 L`
+//!   behind Gonion) one tenth of the way from Condylion down to Gonion.
 //! - Porion (surrogate: the top of the external acoustic meatus): on horizontal sections from
 //!   `0.05 H` below to `0.08 H` above Condylion and from `0.15 L` behind Condylion to it, the
 //!   deepest point of the lateral outline (the meatus), then the first height above it where
 //!   the outline comes within 2 mm of the region's median lateral extent.
-//! - Orbitale: on the parasagittal sections `s·(x − x₀) ∈ [0.12 W, 0.32 W]` (2 mm apart), the
-//!   orbit is the run of anterior-profile points more than 10 mm behind the profile's most
-//!   anterior point between `0.15 H` below and `0.05 H` above Nasion; on the section with the
-//!   tallest run, Orbitale is the profile point just below it (the infraorbital margin).
+//! - Orbitale: on the parasagittal sections `s·(x − x₀) ∈ [0.12 W, 0.32 W]` (1 mm apart), the
+//!   orbit is the tallest run of anterior-profile points more than 10 mm behind the profile's
+//!   most anterior point between `0.15 H` below and `0.05 H` above Nasion, and its rim the
+//!   profile point just below it; Orbitale is the lowest rim among the sections whose run is
+//!   at least half the tallest (the lowest point of the infraorbital margin).
 //!
 //! Skin, on the skin's section by the skull's midsagittal plane:
 //! - Glabella, Soft-tissue Nasion: the anterior skin profile at the height of the skull's
@@ -64,8 +65,7 @@
 //! - Subnasale: the skin profile point between Pronasale and Labrale superius farthest behind
 //!   their chord.
 //! - Soft-tissue Pogonion: the most anterior skin profile point between the heights of Menton
-//!   and B-point; Soft-tissue Menton: the first skin crossing below Menton on the vertical line
-//!   through it.
+//!   and B-point; Soft-tissue Menton: the lowest skin section point not behind Menton.
 
 use super::names;
 use super::section::{plane_section, Profile, Section};
@@ -78,6 +78,8 @@ use glam::DVec3;
 const STEP: f64 = 0.25;
 /// Profile values within this of an extreme count as the same extreme (its middle is taken).
 const TIE: f64 = 0.2;
+/// Depth of the vertex cap whose centroid places an extreme of the vertices, mm.
+const CAP: f64 = 0.5;
 
 /// The landmarks the rules placed, and those they could not, with the reason.
 #[derive(Clone, Debug, Default)]
@@ -248,7 +250,7 @@ fn height(frame: &Frame, menton: DVec3) -> f64 {
 
 fn skull_midline(frame: &Frame, midline: &Section, found: &mut Found) {
     let z_c = frame.z_centre;
-    let menton = midline.extreme_point(-DVec3::Y, |p, _| p.z > z_c);
+    let menton = midline.extreme_point(-DVec3::Y, TIE, |p, _| p.z > z_c);
     let Some(me) = found.put(
         names::MENTON,
         Surface::Skull,
@@ -291,7 +293,8 @@ fn skull_midline(frame: &Frame, midline: &Section, found: &mut Found) {
         let chord = pog.position - me.position;
         let outward = DVec3::new(0.0, -chord.z, chord.y).normalize_or_zero();
         let (lo, hi) = (me_y, pog.position.y);
-        let gnathion = midline.extreme_point(outward, |p, _| p.y >= lo && p.y <= hi && p.z > z_c);
+        let gnathion =
+            midline.extreme_point(outward, TIE, |p, _| p.y >= lo && p.y <= hi && p.z > z_c);
         found.put(
             names::GNATHION,
             Surface::Skull,
@@ -329,7 +332,7 @@ fn skull_midline(frame: &Frame, midline: &Section, found: &mut Found) {
     }
     let palate = midline.component_of(&ans);
     let (lo, hi) = (ans_y - 0.05 * h, ans_y + 0.02 * h);
-    let pns = midline.extreme_point(-DVec3::Z, |p, label| {
+    let pns = midline.extreme_point(-DVec3::Z, TIE, |p, label| {
         Some(label) == palate && p.y >= lo && p.y <= hi
     });
     found.put(names::PNS, Surface::Skull, pns, "no palate behind ANS");
@@ -427,7 +430,7 @@ fn sella(frame: &Frame, midline: &Section, found: &mut Found) {
     );
 }
 
-/// The cap of the vertices `keep` accepts that lie within 0.5 mm of the farthest along
+/// The cap of the vertices `keep` accepts that lie within [`CAP`] of the farthest along
 /// `direction`: its centroid, projected onto the mesh.
 fn extreme_vertex_cap(
     mesh: &TriMesh,
@@ -447,7 +450,7 @@ fn extreme_vertex_cap(
         .fold(f64::NEG_INFINITY, f64::max);
     let cap: Vec<DVec3> = kept
         .into_iter()
-        .filter(|p| p.dot(direction) >= top - 0.5)
+        .filter(|p| p.dot(direction) >= top - CAP)
         .collect();
     if cap.is_empty() {
         return None;
@@ -504,12 +507,11 @@ fn ramus(skull: &TriMesh, frame: &Frame, side: f64, go: SurfacePoint, h: f64, fo
     let pick = |pair: [&'static str; 2]| if side > 0.0 { pair[0] } else { pair[1] };
     let g = go.position;
     let section = plane_section(skull, g, DVec3::X);
-    let curve = section
-        .extreme_point(DVec3::Z, |p, _| p.distance(g) < 2.0)
-        .and_then(|p| section.component_of(&p));
-    let (z_lo, z_hi) = (g.z - 0.05 * frame.length, g.z + 0.2 * frame.length);
-    let condylion = section.extreme_point(DVec3::Y, |p, label| {
-        Some(label) == curve && p.y <= g.y + 0.35 * h && p.z >= z_lo && p.z <= z_hi
+    let (z_lo, z_hi) = (g.z - 0.05 * frame.length, g.z + 0.1 * frame.length);
+    let (x, half_width) = (g.x, 0.05 * frame.width);
+    let bvh = Bvh::new(skull);
+    let condylion = extreme_vertex_cap(skull, &bvh, DVec3::Y, |p| {
+        (p.x - x).abs() < half_width && p.z >= z_lo && p.z <= z_hi && p.y <= g.y + 0.3 * h
     });
     let Some(co) = found.put(
         pick(names::CONDYLION),
@@ -530,7 +532,7 @@ fn ramus(skull: &TriMesh, frame: &Frame, side: f64, go: SurfacePoint, h: f64, fo
     let articulare = section
         .crossings(DVec3::Y, level)
         .into_iter()
-        .filter(|(p, label)| Some(*label) == curve && p.position.z >= z_lo)
+        .filter(|(p, _)| p.position.z >= z_lo)
         .map(|(p, _)| p)
         .min_by(|a, b| a.position.z.total_cmp(&b.position.z));
     found.put(
@@ -603,33 +605,37 @@ fn orbitale(skull: &TriMesh, frame: &Frame, side: f64, h: f64, found: &mut Found
         return;
     };
     let (lo, hi) = (nasion.y - 0.15 * h, nasion.y + 0.05 * h);
-    let mut best: Option<(usize, SurfacePoint)> = None;
+    // Per parasagittal section, the tallest deep run and the rim sample below it.
+    let mut rims: Vec<(usize, SurfacePoint)> = Vec::new();
     let mut offset = 0.12 * frame.width;
     while offset <= 0.32 * frame.width {
         let x = frame.x0 + side * offset;
-        offset += 2.0;
+        offset += 1.0;
         let section = plane_section(skull, DVec3::new(x, 0.0, 0.0), DVec3::X);
         let profile = Profile::new(&section, DVec3::Y, DVec3::Z, [lo, hi], STEP);
         let front = profile
             .indices(lo, hi)
             .filter_map(|i| profile.value(i))
             .fold(f64::NEG_INFINITY, f64::max);
-        // Runs of deep samples, top down; the tallest one ending above a rim sample.
         let mut run = 0usize;
+        let mut tallest: Option<(usize, SurfacePoint)> = None;
         for i in profile.indices(lo, hi).rev() {
-            let deep = profile.value(i).is_none_or(|v| v < front - 10.0);
-            if deep {
+            if profile.value(i).is_none_or(|v| v < front - 10.0) {
                 run += 1;
                 continue;
             }
-            if run > 0 && best.as_ref().is_none_or(|(r, _)| run > *r) {
-                if let Some(p) = profile.points[i] {
-                    best = Some((run, p));
-                }
+            if run > 0 && tallest.as_ref().is_none_or(|(r, _)| run > *r) {
+                tallest = profile.points[i].map(|p| (run, p));
             }
             run = 0;
         }
+        rims.extend(tallest);
     }
+    let tallest = rims.iter().map(|(r, _)| *r).max().unwrap_or(0);
+    let best = rims
+        .into_iter()
+        .filter(|(r, _)| 2 * r >= tallest)
+        .min_by(|a, b| a.1.position.y.total_cmp(&b.1.position.y));
     found.put(
         name,
         Surface::Skull,
@@ -730,12 +736,7 @@ fn skin_midline(skin: &TriMesh, frame: &Frame, found: &mut Found) {
         profile.extreme(me.y, b.y, 1.0, TIE),
         "no soft-tissue chin",
     );
-    let soft_menton = section
-        .crossings(DVec3::Z, me.z)
-        .into_iter()
-        .map(|(p, _)| p)
-        .filter(|p| p.position.y < me.y)
-        .max_by(|a, b| a.position.y.total_cmp(&b.position.y));
+    let soft_menton = section.extreme_point(-DVec3::Y, TIE, |p, _| p.z >= me.z && p.y < b.y);
     found.put(
         names::SOFT_MENTON,
         Surface::Skin,

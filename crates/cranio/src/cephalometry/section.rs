@@ -147,26 +147,37 @@ impl Section {
             .map(|(_, &label)| label)
     }
 
-    /// The segment end with the largest `p·direction` among those `keep` accepts.
+    /// The segment end with the largest `p·direction` among those `keep` accepts; of the ends
+    /// within `tie` of that largest value, the one nearest to their centroid (a flat extreme is
+    /// placed at its middle).
     pub fn extreme_point(
         &self,
         direction: DVec3,
+        tie: f64,
         keep: impl Fn(DVec3, u32) -> bool,
     ) -> Option<SurfacePoint> {
-        let mut best: Option<(f64, SurfacePoint)> = None;
+        let mut kept = Vec::new();
         for (s, &label) in self.segments.iter().zip(&self.components) {
             for end in 0..2 {
-                let p = s.ends[end];
-                if !keep(p, label) {
-                    continue;
-                }
-                let value = p.dot(direction);
-                if best.as_ref().is_none_or(|(v, _)| value > *v) {
-                    best = Some((value, s.point(end as f64)));
+                if keep(s.ends[end], label) {
+                    kept.push(s.point(end as f64));
                 }
             }
         }
-        best.map(|(_, p)| p)
+        let top = kept
+            .iter()
+            .map(|p| p.position.dot(direction))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let near: Vec<SurfacePoint> = kept
+            .into_iter()
+            .filter(|p| p.position.dot(direction) >= top - tie)
+            .collect();
+        let centroid = near.iter().map(|p| p.position).sum::<DVec3>() / near.len().max(1) as f64;
+        near.into_iter().min_by(|a, b| {
+            a.position
+                .distance_squared(centroid)
+                .total_cmp(&b.position.distance_squared(centroid))
+        })
     }
 }
 
