@@ -42,6 +42,8 @@
 //! - [`fit`]: fitting the MLM (§5.3, Eq. 6–8) or the LM (Eq. 9) to a face/skin or skull scan, and
 //!   the §6.3 weight-change transfer onto a user mesh.
 //! - [`eval`]: surface distances on a mask, distance colours, paired intervals (§6).
+//! - [`cephalometry`]: landmarks on the template by geometric rules, carried to estimates as
+//!   barycentric points, and the lateral-cephalogram measurements (§1's application).
 
 pub mod cephalometry;
 pub mod ct;

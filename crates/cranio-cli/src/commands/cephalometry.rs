@@ -227,7 +227,6 @@ pub fn run(args: &CephalometryArgs) -> Result<()> {
         }),
         (None, None) => None,
     };
-    let set = template_landmarks(template.as_ref(), args.landmarks.as_deref(), args.json)?;
     let skull = cranio::io::read_mesh(&skull_path)?;
     let skin = skin_path
         .as_deref()
@@ -239,6 +238,7 @@ pub fn run(args: &CephalometryArgs) -> Result<()> {
             check_topology(path, skin, t_skin)?;
         }
     }
+    let set = template_landmarks(template.as_ref(), args.landmarks.as_deref(), args.json)?;
     let folder = OutputFolder::create(&out)?;
     let (value, measurements) =
         write_cephalometry(&folder, &set, &skull, skin.as_ref(), mm_per_unit)

@@ -1,4 +1,5 @@
-//! `cranio skull-from-face --model M --face F --out DIR [--linear] [--landmarks L]` and
+//! `cranio skull-from-face --model M --face F --out DIR [--linear] [--landmarks L]
+//! [--cephalometry]` and
 //! `cranio face-from-skull --model M --skull S --out DIR [--variants N] [--linear]`: fit the model
 //! (§5.3, Eq. 6–8; the linear model of Eq. 9 with `--linear`) to a scan and write the skull, the
 //! skin and `params.json` in the scan's frame (DESIGN.md "Command line").
@@ -38,6 +39,10 @@ pub struct SkullFromFaceArgs {
     pub model_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub fit: FitArgs,
+    /// Also write cephalometry.json, cephalometry.png and cephalometry.mrk.json (the model's
+    /// mean skull and skin landmarks by the rules, `cranio cephalometry`).
+    #[arg(long)]
+    pub cephalometry: bool,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -226,6 +231,18 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
         &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
     )?;
     let params = params_json(&fit);
+    if args.cephalometry {
+        let template = super::cephalometry::Template::of_model(&model);
+        let set = super::cephalometry::template_landmarks(Some(&template), None, args.json)?;
+        let mm_per_unit = 1.0 / fit.scan_from_model.scale;
+        super::cephalometry::write_cephalometry(
+            &folder,
+            &set,
+            &fit.skull,
+            Some(&fit.skin),
+            mm_per_unit,
+        )?;
+    }
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
