@@ -43,12 +43,13 @@
 //!   `0.1 L` in front of it and up to `0.3 H` above it (the condyle's head; where the mesh fuses
 //!   condyle and fossa, the height bound ends the search).
 //! - Articulare (surrogate for the radiographic crossing of the ramus and the cranial base): on
-//!   the parasagittal section through Gonion, the most posterior crossing (not behind `0.05 L`
-//!   behind Gonion) one tenth of the way from Condylion down to Gonion.
+//!   the parasagittal section through Gonion, the most posterior crossing (not more than
+//!   `0.07 L` behind Gonion) one tenth of the way from Condylion down to Gonion.
 //! - Porion (surrogate: the top of the external acoustic meatus): on horizontal sections from
-//!   `0.05 H` below to `0.08 H` above Condylion and from `0.15 L` behind Condylion to it, the
-//!   deepest point of the lateral outline (the meatus), then the first height above it where
-//!   the outline comes within 2 mm of the region's median lateral extent.
+//!   `0.05 H` below to `0.08 H` above Condylion and from `0.15 L` behind Condylion to it
+//!   (sampled every 0.5 mm), the cells where the lateral outline lies more than 4 mm inside
+//!   the region's median lateral extent (the meatus); from their centroid up, the first point
+//!   where the outline comes within 2 mm of the median.
 //! - Orbitale: on the parasagittal sections `s·(x − x₀) ∈ [0.12 W, 0.32 W]` (1 mm apart), the
 //!   orbit is the tallest run of anterior-profile points more than 10 mm behind the profile's
 //!   most anterior point between `0.15 H` below and `0.05 H` above Nasion, and its rim the
@@ -532,7 +533,7 @@ fn ramus(skull: &TriMesh, frame: &Frame, side: f64, go: SurfacePoint, h: f64, fo
     let articulare = section
         .crossings(DVec3::Y, level)
         .into_iter()
-        .filter(|(p, _)| p.position.z >= z_lo)
+        .filter(|(p, _)| p.position.z >= g.z - 0.07 * frame.length)
         .map(|(p, _)| p)
         .min_by(|a, b| a.position.z.total_cmp(&b.position.z));
     found.put(
@@ -580,14 +581,22 @@ fn meatus_top(
     }
     all.sort_by(f64::total_cmp);
     let median = all[all.len() / 2];
-    let (r0, c0) = (0..rows)
+    // The meatus: the cells more than 4 mm inside the median; their centroid's column, from
+    // their centroid's row up.
+    let deep: Vec<(usize, usize)> = (0..rows)
         .flat_map(|r| (0..cols).map(move |c| (r, c)))
-        .filter(|&(r, c)| grid[r][c].is_some())
-        .min_by(|&(ra, ca), &(rb, cb)| {
-            let a = grid[ra][ca].as_ref().map_or(f64::INFINITY, extent);
-            let b = grid[rb][cb].as_ref().map_or(f64::INFINITY, extent);
-            a.total_cmp(&b)
-        })?;
+        .filter(|&(r, c)| {
+            grid[r][c]
+                .as_ref()
+                .is_some_and(|p| extent(p) < median - 4.0)
+        })
+        .collect();
+    if deep.is_empty() {
+        return None;
+    }
+    let count = deep.len() as f64;
+    let r0 = (deep.iter().map(|&(r, _)| r as f64).sum::<f64>() / count).round() as usize;
+    let c0 = (deep.iter().map(|&(_, c)| c as f64).sum::<f64>() / count).round() as usize;
     (r0..rows)
         .filter_map(|r| grid[r][c0])
         .find(|p| extent(p) >= median - 2.0)
