@@ -166,7 +166,8 @@ fn phantom_rules_find_the_chin_and_are_stable_under_a_remesh() {
 /// The Bielefeld mean skull: every landmark placed, in the region read off its midsagittal
 /// section (drawn and read by hand, not by these rules: nasion at the frontonasal concavity
 /// near (y, z) = (22, 75) mm, the sella turcica's fossa between z = 1 and 16 mm near y = 3 mm,
-/// the front of the nasal floor near (−28, 82), the chin's front near (−89, 88), its bottom at
+/// the front of the nasal floor near (−28, 82), the hard palate's back end near (−34.5, 33.5)
+/// (its midsagittal contour is two touching curves there), the chin's front near (−89, 88), its bottom at
 /// y = −95.7 mm), angles in the human range and measurements invariant to pose and units.
 #[test]
 fn bielefeld_mean_skull_landmarks_and_angles() {
@@ -203,6 +204,7 @@ fn bielefeld_mean_skull_landmarks_and_angles() {
     near(names::SELLA, 3.0, 8.5, 6.0);
     near(names::ANS, -28.0, 82.0, 4.0);
     near(names::POGONION, -89.0, 88.0, 4.0);
+    near(names::PNS, -34.5, 33.5, 4.0);
     let (me_y, _) = yz(names::MENTON);
     assert!((me_y + 95.7).abs() < 1.0, "Menton at y {me_y:.1}");
     // Human ranges, mean ± 2 SD of the Steiner / Riolo norms: SNA 82 ± 3.5°, SNB 80 ± 3°,

@@ -26,8 +26,8 @@
 //!   chord.
 //! - Gnathion: the section point between Menton and Pogonion (in height) farthest along the
 //!   outward normal of their chord.
-//! - PNS: the most posterior point of the section curve through ANS within `0.05 H` below and
-//!   `0.02 H` above it (the back of the hard palate).
+//! - PNS: from ANS backward through the section points within `0.05 H` below and `0.02 H`
+//!   above it, the last one before a gap of more than 5 mm in z (the back of the hard palate).
 //! - Sella (the fossa's centre, module docs of [`super`]): the cranial base's upper contour is
 //!   the third crossing from the top of each vertical line (outer table, inner table, cranial
 //!   base) within `0.15 L` of `z_c`; the floor is its point deepest below the lower of the two
@@ -331,13 +331,37 @@ fn skull_midline(frame: &Frame, midline: &Section, found: &mut Found) {
             .missing
             .push((names::B_POINT.into(), "no incisor or Pogonion".into()));
     }
-    let palate = midline.component_of(&ans);
     let (lo, hi) = (ans_y - 0.05 * h, ans_y + 0.02 * h);
-    let pns = midline.extreme_point(-DVec3::Z, TIE, |p, label| {
-        Some(label) == palate && p.y >= lo && p.y <= hi
-    });
+    let pns = palate_end(midline, ans, lo, hi);
     found.put(names::PNS, Surface::Skull, pns, "no palate behind ANS");
 }
+
+/// PNS: from ANS backward through the section points with heights in `[lo, hi]`, the last one
+/// before a gap of more than [`PALATE_GAP`] in z (the palate's back end; curves of the palate
+/// that touch without sharing edges count as one).
+fn palate_end(midline: &Section, ans: SurfacePoint, lo: f64, hi: f64) -> Option<SurfacePoint> {
+    let mut band: Vec<SurfacePoint> = midline
+        .segments
+        .iter()
+        .flat_map(|s| [s.point(0.0), s.point(1.0)])
+        .filter(|p| {
+            let q = p.position;
+            q.y >= lo && q.y <= hi && q.z <= ans.position.z
+        })
+        .collect();
+    band.sort_by(|a, b| b.position.z.total_cmp(&a.position.z));
+    let mut end = ans;
+    for p in band {
+        if p.position.z < end.position.z - PALATE_GAP {
+            break;
+        }
+        end = p;
+    }
+    (end.position.z < ans.position.z).then_some(end)
+}
+
+/// The gap in z that ends the palate behind ANS, mm.
+const PALATE_GAP: f64 = 5.0;
 
 /// ANS by the aperture rule of the module docs.
 fn nasal_floor_front(profile: &Profile, tip: DVec3, h: f64, me_y: f64) -> Option<SurfacePoint> {

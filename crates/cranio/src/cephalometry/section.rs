@@ -138,15 +138,6 @@ impl Section {
             .max_by(|a, b| a.position.dot(forward).total_cmp(&b.position.dot(forward)))
     }
 
-    /// The label of the curve through `point` (a point of this section).
-    pub fn component_of(&self, point: &SurfacePoint) -> Option<u32> {
-        self.segments
-            .iter()
-            .zip(&self.components)
-            .find(|(s, _)| s.triangle == point.triangle)
-            .map(|(_, &label)| label)
-    }
-
     /// The segment end with the largest `p·direction` among those `keep` accepts; of the ends
     /// within `tie` of that largest value, the one nearest to their centroid (a flat extreme is
     /// placed at its middle).
