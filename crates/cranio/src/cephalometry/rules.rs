@@ -62,7 +62,9 @@
 //! - Pronasale: the most anterior skin profile point between the heights of ANS and Nasion.
 //! - Labrale superius: the most anterior skin profile point from the upper incisor's height to
 //!   `0.03 H` below ANS; Labrale inferius: the most anterior from B-point's height to `0.01 H`
-//!   below the upper incisor; Stomion: the most posterior between the two labralia.
+//!   below the upper incisor; Stomion: the most posterior between the two labralia, of the
+//!   profile points at most [`MOUTH_DEPTH`] behind the less prominent lip (an open mouth's hole
+//!   is skipped).
 //! - Subnasale: the skin profile point between Pronasale and Labrale superius farthest behind
 //!   their chord.
 //! - Soft-tissue Pogonion: the most anterior skin profile point between the heights of Menton
@@ -748,10 +750,13 @@ fn skin_midline(skin: &TriMesh, frame: &Frame, found: &mut Found) {
         "no lower lip",
     );
     if let (Some(ls), Some(li)) = (ls, li) {
+        // Only the lips' own surface: where the midline passes through an open mouth (a hole
+        // in the mesh), the profile's crossing at that height is the back of the head.
+        let front = ls.position.z.min(li.position.z) - MOUTH_DEPTH;
         found.put(
             names::STOMION,
             Surface::Skin,
-            profile.extreme(li.position.y, ls.position.y, -1.0, TIE),
+            profile.extreme_where(li.position.y, ls.position.y, -1.0, TIE, |z| z >= front),
             "no mouth between the lips",
         );
     }
@@ -777,6 +782,9 @@ fn skin_midline(skin: &TriMesh, frame: &Frame, found: &mut Found) {
         "no skin below Menton",
     );
 }
+
+/// How far behind the less prominent lip Stomion may lie (mm): more than the lips are thick.
+const MOUTH_DEPTH: f64 = 15.0;
 
 /// Internal helper landmarks (not in the output set).
 const GLABELLA_BONE: &str = "glabella (bone)";

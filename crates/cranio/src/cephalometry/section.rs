@@ -210,16 +210,27 @@ impl Profile {
     /// backward). Among samples within `tie` of the extreme that are contiguous with it, the
     /// middle one (a flat extreme is placed at its middle, not at an end chosen by sampling).
     pub fn extreme(&self, lo: f64, hi: f64, sign: f64, tie: f64) -> Option<SurfacePoint> {
-        let candidates: Vec<usize> = self
-            .indices(lo, hi)
-            .filter(|&i| self.points[i].is_some())
-            .collect();
+        self.extreme_where(lo, hi, sign, tie, |_| true)
+    }
+
+    /// [`Profile::extreme`] over the samples whose value `keep` accepts (the others count as
+    /// misses).
+    pub fn extreme_where(
+        &self,
+        lo: f64,
+        hi: f64,
+        sign: f64,
+        tie: f64,
+        keep: impl Fn(f64) -> bool,
+    ) -> Option<SurfacePoint> {
+        let kept = |i: usize| self.value(i).is_some_and(&keep);
+        let candidates: Vec<usize> = self.indices(lo, hi).filter(|&i| kept(i)).collect();
         let score = |i: usize| sign * self.value(i).unwrap_or(f64::NAN);
         let best = *candidates
             .iter()
             .max_by(|&&a, &&b| score(a).total_cmp(&score(b)))?;
         let top = score(best);
-        let within = |i: usize| self.points[i].is_some() && score(i) >= top - tie;
+        let within = |i: usize| kept(i) && score(i) >= top - tie;
         let (mut first, mut last) = (best, best);
         while first > 0 && self.heights[first - 1] >= lo && within(first - 1) {
             first -= 1;
