@@ -61,6 +61,9 @@ enum Command {
     Instance(commands::instance::InstanceArgs),
     /// Render a mesh to a PNG: front and side views side by side, colours from the mesh.
     Render(commands::render::RenderArgs),
+    /// Explore the model in the browser: a local server for one page (WebGL2) with sliders for
+    /// the skull and FSTT parameters.
+    View(commands::view::ViewArgs),
 }
 
 /// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
@@ -155,5 +158,6 @@ fn run(command: &Command) -> anyhow::Result<()> {
         Command::Weight(args) => commands::reconstruct::run_weight(args),
         Command::Evaluate(args) => commands::evaluate::run(args),
         Command::Instance(args) => commands::instance::run(args),
+        Command::View(args) => commands::view::run(args),
     }
 }

@@ -14,3 +14,4 @@ pub mod phantom;
 pub mod reconstruct;
 pub mod register;
 pub mod render;
+pub mod view;

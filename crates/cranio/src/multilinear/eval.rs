@@ -21,7 +21,8 @@
 //! thread in a fixed order, so results are bit-identical for any thread count.
 //!
 //! [`SkullCache`]: for a slider over FSTT with a fixed skull, `B(w_skull) = M ×_skull w_skull`
-//! (`d_vert × r_fstt`) is computed once; each FSTT change is then `X̄ + B w_fstt`.
+//! (`d_vert × r_fstt`) is computed once; each FSTT change is then `X̄ + B w_fstt`. [`FsttCache`]
+//! is the same for a skull slider: `A(w_fstt) = M ×_fstt w_fstt`, then `X̄ + A w_skull`.
 
 use super::{MultilinearModel, SkullFactor};
 use rayon::prelude::*;
@@ -156,6 +157,15 @@ pub struct SkullCache {
     /// The skull weights the cache was built for (`r_skull`).
     pub w_skull: Vec<f64>,
     /// `M ×_skull w_skull`: `d_vert × r_fstt`, row-major (`v · r_fstt + f`), f32.
+    pub contracted: Vec<f32>,
+}
+
+/// `A(w_fstt)` for fast re-evaluation at many `w_skull` (a skull slider with the FSTT fixed).
+#[derive(Clone, Debug, PartialEq)]
+pub struct FsttCache {
+    /// The FSTT weights the cache was built for (`r_fstt`).
+    pub w_fstt: Vec<f64>,
+    /// `M ×_fstt w_fstt`: `d_vert × r_skull`, row-major (`v · r_skull + s`), f32.
     pub contracted: Vec<f32>,
 }
 
@@ -461,19 +471,55 @@ impl MultilinearModel {
             self.r_fstt,
             "one FSTT weight per retained mode"
         );
-        let rf = self.r_fstt;
+        self.mean_plus_product(&cache.contracted, w_fstt)
+    }
+
+    /// Precomputes `A(w_fstt)` for [`Self::evaluate_with_fstt_cache`].
+    ///
+    /// # Panics
+    /// If `w_fstt` is not `r_fstt` long.
+    #[track_caller]
+    pub fn fstt_cache(&self, w_fstt: &[f64]) -> FsttCache {
+        FsttCache {
+            w_fstt: w_fstt.to_vec(),
+            contracted: self.contract_fstt(w_fstt),
+        }
+    }
+
+    /// Eq. 5 from an [`FsttCache`]: `X̄ + A(w_fstt) w_skull` (`d_vert · r_skull` work). Equals
+    /// [`Self::evaluate`] up to the f32 rounding of `A`.
+    ///
+    /// # Panics
+    /// If `w_skull` is not `r_skull` long or the cache was built for another model size.
+    #[track_caller]
+    pub fn evaluate_with_fstt_cache(&self, cache: &FsttCache, w_skull: &[f64]) -> Vec<f32> {
         assert_eq!(
-            cache.contracted.len(),
-            self.d_vert() * rf,
-            "a skull cache of this model"
+            w_skull.len(),
+            self.r_skull,
+            "one skull weight per retained mode"
         );
+        self.mean_plus_product(&cache.contracted, w_skull)
+    }
+
+    /// `X̄ + C w` for a partial contraction `C` (`d_vert × w.len()`, row-major, f32).
+    ///
+    /// # Panics
+    /// If `C` is not `d_vert × w.len()` (a cache of another model).
+    #[track_caller]
+    fn mean_plus_product(&self, contracted: &[f32], w: &[f64]) -> Vec<f32> {
+        let r = w.len();
+        assert_eq!(contracted.len(), self.d_vert() * r, "a cache of this model");
         let mut out = vec![0.0f32; self.d_vert()];
+        if r == 0 {
+            out.copy_from_slice(&self.mean);
+            return out;
+        }
         out.par_chunks_mut(COORDS_PER_TASK)
             .zip(self.mean.par_chunks(COORDS_PER_TASK))
-            .zip(cache.contracted.par_chunks(COORDS_PER_TASK * rf))
+            .zip(contracted.par_chunks(COORDS_PER_TASK * r))
             .for_each(|((out, mean), contracted)| {
-                for ((x, &m), row) in out.iter_mut().zip(mean).zip(contracted.chunks_exact(rf)) {
-                    *x = (m as f64 + dot(row, w_fstt)) as f32;
+                for ((x, &m), row) in out.iter_mut().zip(mean).zip(contracted.chunks_exact(r)) {
+                    *x = (m as f64 + dot(row, w)) as f32;
                 }
             });
         out

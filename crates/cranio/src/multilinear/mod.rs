@@ -11,7 +11,7 @@
 //!
 //! Entry points: [`DataTensor`] (the training set as HOSVD input), [`MultilinearModel`]
 //! ([`MultilinearModel::from_data`] with [`HosvdOptions`] / [`HosvdReport`] in `hosvd.rs`;
-//! [`MultilinearModel::evaluate`], the partial contractions and [`SkullCache`] in `eval.rs`;
+//! [`MultilinearModel::evaluate`], the partial contractions, [`SkullCache`] and [`FsttCache`] in `eval.rs`;
 //! `weights_*` / `coordinates_*` between σ coordinates and weights in `params.rs`),
 //! [`ModelError`].
 
@@ -24,7 +24,7 @@ mod params;
 pub(crate) mod tests;
 
 pub use error::ModelError;
-pub use eval::SkullCache;
+pub use eval::{FsttCache, SkullCache};
 pub use factor::SkullFactor;
 pub use hosvd::{HosvdOptions, HosvdReport};
 

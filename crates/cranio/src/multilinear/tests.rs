@@ -294,6 +294,12 @@ fn fast_evaluation_matches_the_naive_loop_and_the_partial_contractions() {
         &model.evaluate_with_skull_cache(&cache, &w_fstt),
         1e-4
     ));
+    let cache = model.fstt_cache(&w_fstt);
+    assert!(close(
+        &fast,
+        &model.evaluate_with_fstt_cache(&cache, &w_skull),
+        1e-4
+    ));
     // One thread or many: bit-identical.
     let single = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -415,6 +421,11 @@ fn skull_rows_of_section_5_1_data_are_evaluated_through_their_factor() {
     let cache = model.skull_cache(&w_skull);
     assert!(close32(
         &model.evaluate_with_skull_cache(&cache, &w_fstt),
+        &full
+    ));
+    let cache = model.fstt_cache(&w_fstt);
+    assert!(close32(
+        &model.evaluate_with_fstt_cache(&cache, &w_skull),
         &full
     ));
 

@@ -1,0 +1,229 @@
+//! The viewer's routes: the page and its two assets, and the `/api/` calls it makes.
+//!
+//! - `GET /api/model`: JSON description (vertex and face counts, modes, σ coordinates, the model
+//!   path for the `cranio instance` command line);
+//! - `GET /api/faces`: the skin faces then the skull faces, u32 little-endian triples;
+//! - `POST /api/evaluate` with `{"c_skull":[…],"c_fstt":[…]}` (σ units, missing ones 0): Eq. 5 as
+//!   `d_vert` f32 little-endian values (skin first, mm), `application/octet-stream`; the headers
+//!   `x-eval-path` and `x-eval-seconds` say how it was computed and how long it took.
+//!
+//! Bad requests get a 4xx with a one-line reason: 400 (malformed JSON), 413 (body over
+//! [`MAX_BODY_BYTES`]), 422 (parameters out of range), 404 (unknown route), 405 (wrong method).
+
+use super::evaluator::CachedEvaluator;
+use super::guard::{self, reject, Guard};
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, State};
+use axum::http::{header, HeaderValue, StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use cranio::model::CranioModel;
+use serde::Deserialize;
+use serde_json::json;
+use std::sync::{Arc, Mutex};
+
+/// The largest request body accepted.
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// The largest |c| accepted, in σ.
+pub const MAX_SIGMA: f64 = 10.0;
+
+const PAGE: &str = include_str!("page.html");
+const SCRIPT: &str = include_str!("viewer.js");
+const STYLE: &str = include_str!("viewer.css");
+
+/// The page may load only its own script and style, and talk only to this server.
+const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
+     style-src 'self'; connect-src 'self'; img-src 'self' data: blob:; frame-ancestors 'none'";
+
+/// What the handlers share.
+pub struct AppState {
+    model: CranioModel,
+    model_path: String,
+    evaluator: Mutex<CachedEvaluator>,
+}
+
+impl AppState {
+    pub fn new(model: CranioModel, model_path: String) -> Self {
+        AppState {
+            model,
+            model_path,
+            evaluator: Mutex::new(CachedEvaluator::default()),
+        }
+    }
+}
+
+/// The router with the guard in front of every route.
+pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
+    Router::new()
+        .route("/", get(page))
+        .route("/viewer.js", get(script))
+        .route("/viewer.css", get(style))
+        .route("/api/model", get(model_info))
+        .route("/api/faces", get(faces))
+        .route("/api/evaluate", post(evaluate))
+        .fallback(unknown_route)
+        .with_state(state)
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(axum::middleware::from_fn_with_state(guard, guard::check))
+}
+
+/// A response with `content_type` and headers that keep it out of caches and frames.
+fn asset(content_type: &'static str, body: &'static str) -> Response {
+    let mut response = ([(header::CONTENT_TYPE, content_type)], body).into_response();
+    let headers = response.headers_mut();
+    headers.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CONTENT_SECURITY_POLICY),
+    );
+    headers.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    // The URL carries the token: never send it on.
+    headers.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    response
+}
+
+async fn page() -> Response {
+    asset("text/html; charset=utf-8", PAGE)
+}
+
+async fn script() -> Response {
+    asset("text/javascript; charset=utf-8", SCRIPT)
+}
+
+async fn style() -> Response {
+    asset("text/css; charset=utf-8", STYLE)
+}
+
+async fn unknown_route(uri: Uri) -> Response {
+    reject(
+        StatusCode::NOT_FOUND,
+        format!("no such route: {}", uri.path()),
+    )
+}
+
+async fn model_info(State(state): State<Arc<AppState>>) -> Response {
+    let ml = &state.model.multilinear;
+    axum::Json(json!({
+        "model": state.model_path,
+        "n_skin": ml.n_skin,
+        "n_skull": ml.n_skull,
+        "skin_faces": state.model.skin_faces.len(),
+        "skull_faces": state.model.skull_faces.len(),
+        "r_skull": ml.r_skull,
+        "r_fstt": ml.r_fstt,
+        "skull_coordinates": ml.skull_coordinates(),
+        "fstt_coordinates": ml.fstt_coordinates(),
+        "has_design": ml.design_skull.is_some() && ml.design_fstt.is_some(),
+        "max_sigma": MAX_SIGMA,
+    }))
+    .into_response()
+}
+
+/// `bytes` as a binary response.
+fn binary(bytes: Vec<u8>) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "application/octet-stream"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        bytes,
+    )
+        .into_response()
+}
+
+async fn faces(State(state): State<Arc<AppState>>) -> Response {
+    let model = &state.model;
+    let bytes = model
+        .skin_faces
+        .iter()
+        .chain(&model.skull_faces)
+        .flatten()
+        .flat_map(|i| i.to_le_bytes())
+        .collect();
+    binary(bytes)
+}
+
+/// The body of `POST /api/evaluate`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EvaluateRequest {
+    #[serde(default)]
+    c_skull: Vec<f64>,
+    #[serde(default)]
+    c_fstt: Vec<f64>,
+}
+
+/// Checks one coordinate vector: at most `max` values, each finite and within ±[`MAX_SIGMA`].
+fn check_coordinates(name: &str, c: &[f64], max: usize) -> Result<(), String> {
+    if c.len() > max {
+        return Err(format!("{name}: {} values, the model has {max}", c.len()));
+    }
+    match c.iter().position(|v| !v.is_finite() || v.abs() > MAX_SIGMA) {
+        Some(i) => Err(format!(
+            "{name}[{i}] = {}: not a number within ±{MAX_SIGMA} σ",
+            c[i]
+        )),
+        None => Ok(()),
+    }
+}
+
+async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
+    let request: EvaluateRequest = match serde_json::from_slice(&body) {
+        Ok(request) => request,
+        Err(error) => {
+            return reject(
+                StatusCode::BAD_REQUEST,
+                format!("the body is not {{\"c_skull\":[…],\"c_fstt\":[…]}}: {error}"),
+            )
+        }
+    };
+    let ml = &state.model.multilinear;
+    let checked = check_coordinates("c_skull", &request.c_skull, ml.skull_coordinates())
+        .and_then(|()| check_coordinates("c_fstt", &request.c_fstt, ml.fstt_coordinates()))
+        .and_then(|()| {
+            let w_skull = ml.weights_skull(&request.c_skull);
+            let w_fstt = ml.weights_fstt(&request.c_fstt);
+            w_skull
+                .and_then(|s| Ok((s, w_fstt?)))
+                .map_err(|e| e.to_string())
+        });
+    let (w_skull, w_fstt) = match checked {
+        Ok(weights) => weights,
+        Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
+    };
+    let worker = Arc::clone(&state);
+    let evaluation = tokio::task::spawn_blocking(move || {
+        let mut evaluator = worker
+            .evaluator
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        evaluator.evaluate(&worker.model.multilinear, &w_skull, &w_fstt)
+    })
+    .await;
+    let Ok(evaluation) = evaluation else {
+        return reject(StatusCode::INTERNAL_SERVER_ERROR, "the evaluation failed");
+    };
+    let bytes = evaluation
+        .positions
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    let mut response = binary(bytes);
+    let headers = response.headers_mut();
+    headers.insert(
+        "x-eval-path",
+        HeaderValue::from_static(evaluation.path.name()),
+    );
+    if let Ok(value) = HeaderValue::from_str(&format!("{:.6}", evaluation.seconds)) {
+        headers.insert("x-eval-seconds", value);
+    }
+    response
+}

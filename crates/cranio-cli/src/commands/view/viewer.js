@@ -1,0 +1,518 @@
+// cranio view: the page's logic. Plain JavaScript and WebGL2, no library.
+//
+// The server evaluates Eq. 5 (POST /api/evaluate → f32 positions, skin first); this script
+// draws the skull (opaque, bone colour) and the skin (semi-transparent), turns them with the
+// mouse or touch, and keeps one evaluation in flight at a time (a move made meanwhile is sent
+// when it returns). `window.cranioViewer` lets tests and scripts read the state.
+"use strict";
+
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+const BONE = [0.89, 0.85, 0.74];
+const SKIN = [0.93, 0.72, 0.62];
+const BACKGROUND = [0.15, 0.16, 0.18];
+const SLIDER_RANGE = 3;
+
+const errors = [];
+function report(message) {
+  errors.push(String(message));
+  document.getElementById("status").textContent = String(message);
+}
+window.addEventListener("error", (e) => report(e.message));
+window.addEventListener("unhandledrejection", (e) => report(e.reason));
+
+async function api(path, options = {}) {
+  const headers = Object.assign({ "x-cranio-token": TOKEN }, options.headers || {});
+  const response = await fetch(path, Object.assign({}, options, { headers }));
+  if (!response.ok) {
+    throw new Error(`${path}: ${response.status} ${(await response.text()).trim()}`);
+  }
+  return response;
+}
+
+// ---- small matrix helpers (column-major 4 × 4) ----
+function perspective(fovy, aspect, near, far) {
+  const f = 1 / Math.tan(fovy / 2);
+  const m = new Float32Array(16);
+  m[0] = f / aspect; m[5] = f; m[10] = (far + near) / (near - far); m[11] = -1;
+  m[14] = (2 * far * near) / (near - far);
+  return m;
+}
+const sub = (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+const cross = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+const dot3 = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+function normalize(a) {
+  const l = Math.hypot(a[0], a[1], a[2]) || 1;
+  return [a[0] / l, a[1] / l, a[2] / l];
+}
+function lookAt(eye, target, up) {
+  const z = normalize(sub(eye, target));
+  const x = normalize(cross(up, z));
+  const y = cross(z, x);
+  return new Float32Array([x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0,
+    -dot3(x, eye), -dot3(y, eye), -dot3(z, eye), 1]);
+}
+function multiply(a, b) {
+  const m = new Float32Array(16);
+  for (let c = 0; c < 4; c++) {
+    for (let r = 0; r < 4; r++) {
+      let s = 0;
+      for (let k = 0; k < 4; k++) s += a[k * 4 + r] * b[c * 4 + k];
+      m[c * 4 + r] = s;
+    }
+  }
+  return m;
+}
+
+// ---- WebGL ----
+const VERTEX_SHADER = `#version 300 es
+in vec3 position;
+in vec3 normal;
+uniform mat4 projection;
+uniform mat4 view;
+out vec3 viewNormal;
+out vec3 viewPosition;
+void main() {
+  vec4 p = view * vec4(position, 1.0);
+  viewPosition = p.xyz;
+  viewNormal = mat3(view) * normal;
+  gl_Position = projection * p;
+}`;
+const FRAGMENT_SHADER = `#version 300 es
+precision highp float;
+in vec3 viewNormal;
+in vec3 viewPosition;
+uniform vec4 color;
+uniform bool lit;
+out vec4 fragment;
+void main() {
+  if (!lit) { fragment = color; return; }
+  vec3 n = normalize(viewNormal);
+  if (!gl_FrontFacing) n = -n;
+  vec3 toEye = normalize(-viewPosition);
+  float diffuse = max(dot(n, toEye), 0.0);
+  float specular = pow(max(dot(reflect(-toEye, n), toEye), 0.0), 24.0);
+  vec3 rgb = color.rgb * (0.28 + 0.72 * diffuse) + vec3(0.12 * specular);
+  fragment = vec4(rgb, color.a);
+}`;
+
+function compile(gl, type, source) {
+  const shader = gl.createShader(type);
+  gl.shaderSource(shader, source);
+  gl.compileShader(shader);
+  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) {
+    throw new Error("shader: " + gl.getShaderInfoLog(shader));
+  }
+  return shader;
+}
+
+function program(gl) {
+  const p = gl.createProgram();
+  gl.attachShader(p, compile(gl, gl.VERTEX_SHADER, VERTEX_SHADER));
+  gl.attachShader(p, compile(gl, gl.FRAGMENT_SHADER, FRAGMENT_SHADER));
+  gl.bindAttribLocation(p, 0, "position");
+  gl.bindAttribLocation(p, 1, "normal");
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) {
+    throw new Error("program: " + gl.getProgramInfoLog(p));
+  }
+  const uniform = (name) => gl.getUniformLocation(p, name);
+  return { p, projection: uniform("projection"), view: uniform("view"), color: uniform("color"),
+    lit: uniform("lit") };
+}
+
+// Unique edges of `faces` (u32 triples) as line indices.
+function edges(faces) {
+  const seen = new Set();
+  const lines = [];
+  for (let f = 0; f < faces.length; f += 3) {
+    for (let e = 0; e < 3; e++) {
+      const a = faces[f + e], b = faces[f + (e + 1) % 3];
+      const key = a < b ? a * 4294967296 + b : b * 4294967296 + a;
+      if (!seen.has(key)) { seen.add(key); lines.push(a, b); }
+    }
+  }
+  return new Uint32Array(lines);
+}
+
+// Area-weighted vertex normals of `positions` (xyz) with `faces`.
+function vertexNormals(positions, faces) {
+  const n = new Float32Array(positions.length);
+  for (let f = 0; f < faces.length; f += 3) {
+    const a = 3 * faces[f], b = 3 * faces[f + 1], c = 3 * faces[f + 2];
+    const ux = positions[b] - positions[a], uy = positions[b + 1] - positions[a + 1],
+      uz = positions[b + 2] - positions[a + 2];
+    const vx = positions[c] - positions[a], vy = positions[c + 1] - positions[a + 1],
+      vz = positions[c + 2] - positions[a + 2];
+    const nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+    for (const i of [a, b, c]) { n[i] += nx; n[i + 1] += ny; n[i + 2] += nz; }
+  }
+  for (let i = 0; i < n.length; i += 3) {
+    const l = Math.hypot(n[i], n[i + 1], n[i + 2]) || 1;
+    n[i] /= l; n[i + 1] /= l; n[i + 2] /= l;
+  }
+  return n;
+}
+
+class Mesh {
+  constructor(gl, faces, vertexCount) {
+    this.gl = gl;
+    this.faces = faces;
+    this.vao = gl.createVertexArray();
+    gl.bindVertexArray(this.vao);
+    this.positionBuffer = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.positionBuffer);
+    gl.bufferData(gl.ARRAY_BUFFER, vertexCount * 12, gl.DYNAMIC_DRAW);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+    this.normalBuffer = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.normalBuffer);
+    gl.bufferData(gl.ARRAY_BUFFER, vertexCount * 12, gl.DYNAMIC_DRAW);
+    gl.enableVertexAttribArray(1);
+    gl.vertexAttribPointer(1, 3, gl.FLOAT, false, 0, 0);
+    this.indexBuffer = gl.createBuffer();
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, this.indexBuffer);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, faces, gl.STATIC_DRAW);
+    gl.bindVertexArray(null);
+    this.lineVao = gl.createVertexArray();
+    gl.bindVertexArray(this.lineVao);
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.positionBuffer);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 3, gl.FLOAT, false, 0, 0);
+    const lines = edges(faces);
+    this.lineCount = lines.length;
+    this.lineBuffer = gl.createBuffer();
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, this.lineBuffer);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, lines, gl.STATIC_DRAW);
+    gl.bindVertexArray(null);
+  }
+
+  update(positions) {
+    const gl = this.gl;
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.positionBuffer);
+    gl.bufferSubData(gl.ARRAY_BUFFER, 0, positions);
+    gl.bindBuffer(gl.ARRAY_BUFFER, this.normalBuffer);
+    gl.bufferSubData(gl.ARRAY_BUFFER, 0, vertexNormals(positions, this.faces));
+  }
+
+  draw() {
+    this.gl.bindVertexArray(this.vao);
+    this.gl.drawElements(this.gl.TRIANGLES, this.faces.length, this.gl.UNSIGNED_INT, 0);
+  }
+
+  drawLines() {
+    this.gl.bindVertexArray(this.lineVao);
+    this.gl.drawElements(this.gl.LINES, this.lineCount, this.gl.UNSIGNED_INT, 0);
+  }
+}
+
+// ---- camera ----
+const VIEWS = { front: [0, 0], side: [Math.PI / 2, 0], top: [Math.PI, 1.55] };
+const camera = { yaw: 0, pitch: 0, distance: 500, target: [0, 0, 0], home: [0, 0, 0], radius: 200 };
+
+function eyeBasis() {
+  const cp = Math.cos(camera.pitch);
+  const forward = [cp * Math.sin(camera.yaw), Math.sin(camera.pitch), cp * Math.cos(camera.yaw)];
+  const right = normalize(cross([0, 1, 0], forward));
+  const up = cross(forward, right);
+  return { forward, right, up };
+}
+
+function viewMatrix() {
+  const { forward } = eyeBasis();
+  const eye = camera.target.map((t, i) => t + camera.distance * forward[i]);
+  return lookAt(eye, camera.target, [0, 1, 0]);
+}
+
+function setView(name) {
+  [camera.yaw, camera.pitch] = VIEWS[name];
+  camera.target = camera.home.slice();
+  camera.distance = 2.6 * camera.radius;
+  requestDraw();
+}
+
+// ---- state ----
+const state = {
+  info: null, gl: null, program: null, skin: null, skull: null,
+  positions: null, frames: 0, c_skull: [], c_fstt: [],
+  inFlight: false, pending: false, waiters: [], drawQueued: false, lastEvalSeconds: null,
+  lastEvalPath: null,
+};
+const canvas = document.getElementById("view");
+const control = (id) => document.getElementById(id);
+
+function requestDraw() {
+  if (state.drawQueued || !state.gl) return;
+  state.drawQueued = true;
+  requestAnimationFrame(draw);
+}
+
+function draw() {
+  state.drawQueued = false;
+  const gl = state.gl, prog = state.program;
+  const width = Math.max(1, Math.round(canvas.clientWidth * devicePixelRatio));
+  const height = Math.max(1, Math.round(canvas.clientHeight * devicePixelRatio));
+  if (canvas.width !== width || canvas.height !== height) {
+    canvas.width = width; canvas.height = height;
+  }
+  gl.viewport(0, 0, width, height);
+  gl.clearColor(BACKGROUND[0], BACKGROUND[1], BACKGROUND[2], 1);
+  gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+  gl.useProgram(prog.p);
+  const near = Math.max(0.1, camera.distance - 4 * camera.radius);
+  gl.uniformMatrix4fv(prog.projection, false,
+    perspective(0.6, width / height, near, camera.distance + 4 * camera.radius));
+  gl.uniformMatrix4fv(prog.view, false, viewMatrix());
+  gl.enable(gl.DEPTH_TEST);
+  gl.disable(gl.BLEND);
+  gl.depthMask(true);
+  const wireframe = control("wireframe").checked;
+  if (control("show-skull").checked) {
+    gl.uniform1i(prog.lit, 1);
+    gl.uniform4f(prog.color, BONE[0], BONE[1], BONE[2], 1);
+    gl.enable(gl.POLYGON_OFFSET_FILL);
+    gl.polygonOffset(1, 1);
+    state.skull.draw();
+    gl.disable(gl.POLYGON_OFFSET_FILL);
+    if (wireframe) {
+      gl.uniform1i(prog.lit, 0);
+      gl.uniform4f(prog.color, 0.35, 0.32, 0.26, 1);
+      state.skull.drawLines();
+    }
+  }
+  if (control("show-skin").checked) {
+    const opacity = Number(control("skin-opacity").value);
+    gl.enable(gl.BLEND);
+    gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
+    gl.depthMask(opacity >= 1);
+    gl.uniform1i(prog.lit, 1);
+    gl.uniform4f(prog.color, SKIN[0], SKIN[1], SKIN[2], opacity);
+    state.skin.draw();
+    if (wireframe) {
+      gl.uniform1i(prog.lit, 0);
+      gl.uniform4f(prog.color, 0.55, 0.35, 0.3, Math.min(1, opacity + 0.2));
+      state.skin.drawLines();
+    }
+    gl.depthMask(true);
+  }
+  gl.finish();
+  state.frames += 1;
+  if (!state.inFlight && !state.pending) {
+    const waiters = state.waiters.splice(0);
+    waiters.forEach((resolve) => resolve());
+  }
+}
+
+// ---- evaluation ----
+function evaluate() {
+  if (state.inFlight) { state.pending = true; return; }
+  state.inFlight = true;
+  state.pending = false;
+  const body = JSON.stringify({ c_skull: state.c_skull, c_fstt: state.c_fstt });
+  api("/api/evaluate", { method: "POST", body, headers: { "content-type": "application/json" } })
+    .then(async (response) => {
+      state.lastEvalSeconds = Number(response.headers.get("x-eval-seconds"));
+      state.lastEvalPath = response.headers.get("x-eval-path");
+      const positions = new Float32Array(await response.arrayBuffer());
+      const split = 3 * state.info.n_skin;
+      state.positions = positions;
+      state.skin.update(positions.subarray(0, split));
+      state.skull.update(positions.subarray(split));
+    })
+    .catch((e) => report(e.message))
+    .finally(() => {
+      state.inFlight = false;
+      if (state.pending) evaluate();
+      updateCommand();
+      requestDraw();
+    });
+}
+
+// A promise resolved once no evaluation is pending and the frame showing the last one is drawn.
+function idle() {
+  return new Promise((resolve) => { state.waiters.push(resolve); requestDraw(); });
+}
+
+// ---- controls ----
+function shellQuote(text) {
+  return /^[\w@%+=:,./-]+$/.test(text) ? text : "'" + text.replace(/'/g, "'\\''") + "'";
+}
+
+function formatList(values) {
+  return values.map((v) => Number(v.toFixed(3)).toString()).join(",");
+}
+
+function commandLine() {
+  const parts = ["cranio", "instance", "--model", shellQuote(state.info.model)];
+  if (state.c_skull.some((v) => v !== 0)) parts.push("--skull-sigma", formatList(state.c_skull));
+  if (state.c_fstt.some((v) => v !== 0)) parts.push("--fstt-sigma", formatList(state.c_fstt));
+  parts.push("--out", "instance");
+  return parts.join(" ");
+}
+
+function updateCommand() {
+  if (state.info) control("command").textContent = commandLine();
+}
+
+// One row per coordinate: range, number and reset, all writing `values[index]`.
+function sliderRow(container, kind, values, index, maxSigma) {
+  const row = document.createElement("div");
+  row.className = "slider";
+  row.id = `${kind}-${index}`;
+  row.innerHTML = `<span>${index + 1}</span>` +
+    `<input type="range" min="${-SLIDER_RANGE}" max="${SLIDER_RANGE}" step="0.01" value="0" ` +
+    `aria-label="${kind} coordinate ${index + 1}">` +
+    `<input type="number" min="${-maxSigma}" max="${maxSigma}" step="0.1" value="0" ` +
+    `aria-label="${kind} coordinate ${index + 1} (σ)">` +
+    `<button type="button" title="reset">↺</button>`;
+  const [range, number] = row.querySelectorAll("input");
+  const set = (value, source) => {
+    if (!Number.isFinite(value)) return;
+    value = Math.max(-maxSigma, Math.min(maxSigma, value));
+    values[index] = value;
+    if (source !== range) range.value = String(value);
+    if (source !== number) number.value = String(Number(value.toFixed(3)));
+    evaluate();
+  };
+  range.addEventListener("input", () => set(Number(range.value), range));
+  number.addEventListener("change", () => set(Number(number.value), number));
+  row.querySelector("button").addEventListener("click", () => set(0, null));
+  row.setValue = (value) => {
+    values[index] = value;
+    range.value = String(value);
+    number.value = String(Number(value.toFixed(3)));
+  };
+  container.appendChild(row);
+  return row;
+}
+
+function gaussian() {
+  let u = 0;
+  while (u === 0) u = Math.random();
+  return Math.sqrt(-2 * Math.log(u)) * Math.cos(2 * Math.PI * Math.random());
+}
+
+function setupControls(info) {
+  control("model-name").textContent = `${info.model} — ${info.n_skin} skin, ${info.n_skull} ` +
+    `skull vertices, ${info.r_skull} × ${info.r_fstt} modes`;
+  state.c_skull = new Array(info.skull_coordinates).fill(0);
+  state.c_fstt = new Array(info.fstt_coordinates).fill(0);
+  const skullRows = state.c_skull.map((_, i) =>
+    sliderRow(control("skull-sliders"), "skull", state.c_skull, i, info.max_sigma));
+  const fsttRows = state.c_fstt.map((_, i) =>
+    sliderRow(control("fstt-sliders"), "fstt", state.c_fstt, i, info.max_sigma));
+  control("reset-all").addEventListener("click", () => {
+    skullRows.concat(fsttRows).forEach((row) => row.setValue(0));
+    evaluate();
+  });
+  control("random-face").addEventListener("click", () => {
+    fsttRows.forEach((row) => row.setValue(Math.max(-2.5, Math.min(2.5, gaussian()))));
+    evaluate();
+  });
+  control("copy-command").addEventListener("click", () => {
+    const text = commandLine();
+    control("command").textContent = text;
+    if (navigator.clipboard) {
+      navigator.clipboard.writeText(text).catch(() => {
+        document.getElementById("status").textContent = "select the line above to copy it";
+      });
+    }
+  });
+  for (const id of ["show-skull", "show-skin", "wireframe", "skin-opacity"]) {
+    control(id).addEventListener("input", requestDraw);
+  }
+  document.querySelectorAll("[data-view]").forEach((button) =>
+    button.addEventListener("click", () => setView(button.dataset.view)));
+}
+
+// ---- mouse and touch: one pointer turns (shift or right button pans), two pinch and pan ----
+const pointers = new Map();
+function setupNavigation() {
+  canvas.addEventListener("contextmenu", (e) => e.preventDefault());
+  canvas.addEventListener("pointerdown", (e) => {
+    canvas.setPointerCapture(e.pointerId);
+    pointers.set(e.pointerId, { x: e.clientX, y: e.clientY, pan: e.button !== 0 || e.shiftKey });
+  });
+  const release = (e) => pointers.delete(e.pointerId);
+  canvas.addEventListener("pointerup", release);
+  canvas.addEventListener("pointercancel", release);
+  canvas.addEventListener("pointermove", (e) => {
+    const p = pointers.get(e.pointerId);
+    if (!p) return;
+    const dx = e.clientX - p.x, dy = e.clientY - p.y;
+    const scale = camera.distance / canvas.clientHeight;
+    if (pointers.size === 1 && !p.pan) {
+      camera.yaw -= dx * 0.008;
+      camera.pitch = Math.max(-1.55, Math.min(1.55, camera.pitch + dy * 0.008));
+    } else if (pointers.size === 1) {
+      pan(dx * scale, dy * scale);
+    } else {
+      const [a, b] = [...pointers.values()];
+      const before = Math.hypot(a.x - b.x, a.y - b.y);
+      p.x = e.clientX; p.y = e.clientY;
+      const after = Math.hypot(a.x - b.x, a.y - b.y);
+      if (before > 0 && after > 0) zoom(before / after);
+      pan(0.5 * dx * scale, 0.5 * dy * scale);
+    }
+    p.x = e.clientX; p.y = e.clientY;
+    requestDraw();
+  });
+  canvas.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    zoom(Math.exp(e.deltaY * 0.001));
+    requestDraw();
+  }, { passive: false });
+}
+
+function pan(dx, dy) {
+  const { right, up } = eyeBasis();
+  camera.target = camera.target.map((t, i) => t - dx * right[i] + dy * up[i]);
+}
+
+function zoom(factor) {
+  camera.distance = Math.max(0.1 * camera.radius, Math.min(20 * camera.radius, camera.distance * factor));
+}
+
+function frameModel(positions) {
+  const min = [Infinity, Infinity, Infinity], max = [-Infinity, -Infinity, -Infinity];
+  for (let i = 0; i < positions.length; i += 3) {
+    for (let k = 0; k < 3; k++) {
+      min[k] = Math.min(min[k], positions[i + k]);
+      max[k] = Math.max(max[k], positions[i + k]);
+    }
+  }
+  camera.home = min.map((m, k) => 0.5 * (m + max[k]));
+  camera.radius = Math.max(1e-3, 0.5 * Math.hypot(max[0] - min[0], max[1] - min[1], max[2] - min[2]));
+  setView("front");
+}
+
+async function start() {
+  const gl = canvas.getContext("webgl2", { antialias: true, preserveDrawingBuffer: true });
+  if (!gl) throw new Error("this browser has no WebGL2");
+  state.gl = gl;
+  state.program = program(gl);
+  const info = await (await api("/api/model")).json();
+  state.info = info;
+  const faces = new Uint32Array(await (await api("/api/faces")).arrayBuffer());
+  state.skin = new Mesh(gl, faces.subarray(0, 3 * info.skin_faces), info.n_skin);
+  state.skull = new Mesh(gl, faces.subarray(3 * info.skin_faces), info.n_skull);
+  setupControls(info);
+  setupNavigation();
+  evaluate();
+  await idle();
+  frameModel(state.positions);
+  await idle();
+}
+
+const ready = start().catch((e) => { report(e.message); throw e; });
+
+window.cranioViewer = {
+  ready,
+  idle,
+  errors,
+  get frames() { return state.frames; },
+  get lastEvalSeconds() { return state.lastEvalSeconds; },
+  get lastEvalPath() { return state.lastEvalPath; },
+  positions: () => (state.positions ? Array.from(state.positions) : null),
+  parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
+  commandLine: () => commandLine(),
+};

@@ -1,0 +1,128 @@
+//! `cranio view`'s API as the page uses it, on a small phantom model: Eq. 5 at σ coordinates as
+//! binary f32, the cached contraction for slider moves, and the guard (token, Host, Origin).
+
+mod view_support;
+
+use view_support::{f32_values, phantom_model, request, Server};
+
+/// Max |a − b| over `range`.
+fn max_difference(a: &[f32], b: &[f32], range: std::ops::Range<usize>) -> f32 {
+    a[range.clone()]
+        .iter()
+        .zip(&b[range])
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn evaluate_returns_eq5_and_slider_moves_use_the_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("phantom.cranio");
+    let model = phantom_model();
+    model.save(&path).unwrap();
+    let server = Server::start(&path);
+    let token = format!("x-cranio-token: {}", server.token);
+    let evaluate = |c_skull: &[f64], c_fstt: &[f64]| {
+        let body = serde_json::json!({"c_skull": c_skull, "c_fstt": c_fstt}).to_string();
+        let response = request(
+            server.address,
+            "POST",
+            "/api/evaluate",
+            &[&token, "Content-Type: application/json"],
+            body.as_bytes(),
+        )
+        .expect("a response");
+        assert_eq!(response.status, 200, "{}", response.text());
+        assert_eq!(
+            response.header("content-type"),
+            Some("application/octet-stream")
+        );
+        let path = response.header("x-eval-path").unwrap_or("").to_owned();
+        (f32_values(&response.body), path)
+    };
+    let info = request(server.address, "GET", "/api/model", &[&token], b"").unwrap();
+    assert_eq!(info.status, 200);
+    let info: serde_json::Value = serde_json::from_slice(&info.body).unwrap();
+    let ml = &model.multilinear;
+    assert_eq!(info["n_skin"], ml.n_skin);
+    assert_eq!(info["skull_coordinates"], 2);
+    assert_eq!(info["fstt_coordinates"], 2);
+
+    let skin = 0..3 * ml.n_skin;
+    let skull = 3 * ml.n_skin..ml.d_vert();
+    let steps: [([f64; 2], [f64; 2], &str); 5] = [
+        ([0.0, 0.0], [0.0, 0.0], "full"),
+        ([0.0, 0.0], [1.0, 0.0], "new-skull-cache"),
+        ([0.0, 0.0], [1.0, -1.5], "skull-cache"),
+        ([1.2, 0.0], [1.0, -1.5], "new-fstt-cache"),
+        ([1.2, -0.7], [1.0, -1.5], "fstt-cache"),
+    ];
+    let mut previous: Option<Vec<f32>> = None;
+    for (i, (c_skull, c_fstt, expected_path)) in steps.into_iter().enumerate() {
+        let (x, path) = evaluate(&c_skull, &c_fstt);
+        assert_eq!(path, expected_path, "step {i}");
+        let reference = ml.evaluate(
+            &ml.weights_skull(&c_skull).unwrap(),
+            &ml.weights_fstt(&c_fstt).unwrap(),
+        );
+        assert_eq!(x.len(), reference.len());
+        assert!(
+            max_difference(&x, &reference, 0..x.len()) < 1e-3,
+            "step {i}"
+        );
+        if let Some(before) = previous {
+            let (skin_moved, skull_moved) = (
+                max_difference(&x, &before, skin.clone()),
+                max_difference(&x, &before, skull.clone()),
+            );
+            assert!(skin_moved > 0.1, "step {i}: skin moved {skin_moved} mm");
+            if i <= 2 {
+                // An FSTT move leaves the skull where it is.
+                assert!(
+                    skull_moved <= 1e-4,
+                    "step {i}: skull moved {skull_moved} mm"
+                );
+            } else {
+                assert!(skull_moved > 0.1, "step {i}: skull moved {skull_moved} mm");
+            }
+        }
+        previous = Some(x);
+    }
+}
+
+#[test]
+fn the_guard_refuses_missing_tokens_foreign_hosts_and_origins() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("phantom.cranio");
+    phantom_model().save(&path).unwrap();
+    let server = Server::start(&path);
+    let token = format!("x-cranio-token: {}", server.token);
+    let get = |path: &str, headers: &[&str]| {
+        request(server.address, "GET", path, headers, b"").expect("a response")
+    };
+    assert_eq!(get("/api/model", &[&token]).status, 200);
+    let query = format!("/api/model?token={}", server.token);
+    assert_eq!(get(&query, &[]).status, 200);
+    assert_eq!(get("/api/model", &[]).status, 401);
+    assert_eq!(get("/api/model", &["x-cranio-token: 0000"]).status, 401);
+    let foreign_origin = get("/api/model", &[&token, "Origin: http://evil.example"]);
+    assert_eq!(foreign_origin.status, 403);
+    assert_eq!(foreign_origin.text().lines().count(), 1);
+    let own_origin = format!("Origin: http://{}", server.address);
+    assert_eq!(get("/api/model", &[&token, &own_origin]).status, 200);
+    // A request under a foreign name (DNS rebinding) is refused, page included.
+    let raw = format!(
+        "GET / HTTP/1.1\r\nHost: evil.example:{}\r\nConnection: close\r\n\r\n",
+        server.address.port()
+    );
+    let rebound = view_support::raw_request(server.address, raw.as_bytes()).unwrap();
+    assert_eq!(rebound.status, 403);
+    // The page itself needs no token, is HTML and forbids foreign scripts.
+    let page = get("/", &[]);
+    assert_eq!(page.status, 200);
+    assert!(page.text().contains("<canvas"));
+    assert!(page
+        .header("content-security-policy")
+        .is_some_and(|csp| csp.contains("script-src 'self'")));
+    assert_eq!(get("/viewer.js", &[]).status, 200);
+}

@@ -1,0 +1,246 @@
+//! What the `cranio view` tests share: a small phantom model, the server as a child process, and
+//! a minimal HTTP/1.1 client (raw requests, so that tests can send malformed ones).
+
+#![allow(dead_code)] // each test binary uses a part
+
+use cranio::model::CranioModel;
+use cranio::multilinear::{DataTensor, HosvdOptions, MultilinearModel};
+use cranio::phantom::{built_in_template, TemplateOptions};
+use cranio::DVec3;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+/// The ±2 full factorial design of two coordinates.
+const DESIGN: [[f64; 2]; 4] = [[-2.0, -2.0], [2.0, -2.0], [-2.0, 2.0], [2.0, 2.0]];
+
+/// Smooth skull shape modes at `p` (mm): a width change and a vertical wave.
+fn skull_modes(p: DVec3) -> [DVec3; 2] {
+    [
+        DVec3::new(0.03 * p.x, 0.0, 0.01 * p.z),
+        DVec3::new(0.0, 3.0 * (p.x / 40.0).sin(), 2.0 * (p.y / 50.0).cos()),
+    ]
+}
+
+/// A §5.1-like model on the coarse built-in template: 2 skull × 2 FSTT coordinates on a ±2
+/// design; the skull of sample (a, b) depends on a only, the skin follows the skull and moves
+/// along its normals by the FSTT coordinates (uniform and front-to-back thickness, with a small
+/// skull × FSTT coupling).
+pub fn phantom_model() -> CranioModel {
+    let template = built_in_template(&TemplateOptions::coarse());
+    let skin_normals = template.skin.vertex_normals();
+    let (skin, skull) = (&template.skin.positions, &template.skull.positions);
+    let flat = |points: &[DVec3]| -> Vec<f32> {
+        points
+            .iter()
+            .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect()
+    };
+    let sample = |a: [f64; 2], b: [f64; 2]| -> Vec<f32> {
+        let moved = |p: &DVec3| {
+            let m = skull_modes(*p);
+            *p + a[0] * m[0] + a[1] * m[1]
+        };
+        let skin_points: Vec<DVec3> = skin
+            .iter()
+            .zip(&skin_normals)
+            .map(|(p, n)| {
+                let thickness = 1.5 * b[0] + b[1] * (p.z / 60.0) + 0.2 * a[0] * b[0];
+                moved(p) + thickness * *n
+            })
+            .collect();
+        let skull_points: Vec<DVec3> = skull.iter().map(moved).collect();
+        let mut x = flat(&skin_points);
+        x.extend(flat(&skull_points));
+        x
+    };
+    let mean = sample([0.0; 2], [0.0; 2]);
+    let samples = DESIGN
+        .iter()
+        .flat_map(|&a| DESIGN.iter().map(move |&b| (a, b)))
+        .flat_map(|(a, b)| sample(a, b))
+        .collect();
+    let design: Vec<f64> = DESIGN.iter().flatten().copied().collect();
+    let data = DataTensor {
+        n_skin: skin.len(),
+        n_skull: skull.len(),
+        d_skull: DESIGN.len(),
+        d_fstt: DESIGN.len(),
+        mean,
+        samples,
+        c_skull: design.clone(),
+        k_skull: 2,
+        c_fstt: design,
+        k_fstt: 2,
+    };
+    let mut multilinear = MultilinearModel::from_data(&data, &HosvdOptions::default())
+        .expect("the phantom training set decomposes");
+    multilinear.factor_skull();
+    CranioModel {
+        multilinear,
+        linear: None,
+        skin_faces: template.skin.faces,
+        skull_faces: template.skull.faces,
+        masks: template.masks,
+        pca_skull: None,
+        pca_head: None,
+        pca_fstt: None,
+        metadata: serde_json::Map::new(),
+    }
+}
+
+/// `cranio view` running on a model, killed when dropped.
+pub struct Server {
+    child: Child,
+    pub address: SocketAddr,
+    pub token: String,
+    pub url: String,
+}
+
+impl Server {
+    /// Starts `cranio view --model MODEL --port 0` and reads the URL it prints.
+    pub fn start(model: &Path) -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_cranio"))
+            .args(["view", "--port", "0", "--model"])
+            .arg(model)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("cranio view starts");
+        let stdout = child.stdout.take().expect("piped stdout");
+        let mut reader = BufReader::new(stdout);
+        let mut line = String::new();
+        reader
+            .read_line(&mut line)
+            .expect("cranio view prints its URL");
+        // Keep reading (and so the pipe open) until the server ends.
+        std::thread::spawn(move || std::io::copy(&mut reader, &mut std::io::sink()));
+        let url = line
+            .trim()
+            .strip_prefix("cranio view: ")
+            .unwrap_or_else(|| panic!("unexpected first line: {line:?}"))
+            .to_owned();
+        let rest = url.strip_prefix("http://").expect("an http URL");
+        let (authority, query) = rest.split_once("/?token=").expect("a token in the URL");
+        Server {
+            child,
+            address: authority.parse().expect("host:port"),
+            token: query.to_owned(),
+            url,
+        }
+    }
+
+    /// Whether the server process is still running.
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A parsed HTTP response.
+#[derive(Debug)]
+pub struct Response {
+    pub status: u16,
+    pub headers: Vec<(String, String)>,
+    pub body: Vec<u8>,
+}
+
+impl Response {
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.as_str())
+    }
+
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+}
+
+/// Sends `raw` (a whole request) to `address` and reads the response until the server closes
+/// the connection or the content length is read. `None` if no response came (within 10 s).
+pub fn raw_request(address: SocketAddr, raw: &[u8]) -> Option<Response> {
+    let mut stream = TcpStream::connect_timeout(&address, Duration::from_secs(5)).ok()?;
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .ok()?;
+    stream
+        .set_write_timeout(Some(Duration::from_secs(10)))
+        .ok()?;
+    // The server may answer (413) and close before reading a huge body: write errors are fine.
+    let _ = stream.write_all(raw);
+    let mut data = Vec::new();
+    let mut buffer = [0u8; 65536];
+    loop {
+        match stream.read(&mut buffer) {
+            Ok(0) => break,
+            Ok(n) => data.extend_from_slice(&buffer[..n]),
+            Err(_) => break,
+        }
+        if let Some(response) = parse_response(&data) {
+            return Some(response);
+        }
+    }
+    parse_response(&data)
+}
+
+/// The response in `data` if it is complete (headers and `content-length` bytes of body).
+fn parse_response(data: &[u8]) -> Option<Response> {
+    let end = data.windows(4).position(|w| w == b"\r\n\r\n")?;
+    let head = std::str::from_utf8(&data[..end]).ok()?;
+    let mut lines = head.split("\r\n");
+    let status = lines.next()?.split(' ').nth(1)?.parse().ok()?;
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(n, v)| (n.trim().to_owned(), v.trim().to_owned()))
+        .collect();
+    let length: usize = headers
+        .iter()
+        .find(|(n, _)| n.eq_ignore_ascii_case("content-length"))
+        .and_then(|(_, v)| v.parse().ok())?;
+    let body = data.get(end + 4..end + 4 + length)?.to_vec();
+    Some(Response {
+        status,
+        headers,
+        body,
+    })
+}
+
+/// A request to `address` with a correct Host header, the given extra header lines
+/// (`"name: value"`) and body.
+pub fn request(
+    address: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[&str],
+    body: &[u8],
+) -> Option<Response> {
+    let mut raw = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for header in headers {
+        raw.push_str(header);
+        raw.push_str("\r\n");
+    }
+    raw.push_str("\r\n");
+    let mut bytes = raw.into_bytes();
+    bytes.extend_from_slice(body);
+    raw_request(address, &bytes)
+}
+
+/// `f32` little-endian values of a binary body.
+pub fn f32_values(body: &[u8]) -> Vec<f32> {
+    body.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
