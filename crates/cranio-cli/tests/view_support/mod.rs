@@ -3,6 +3,8 @@
 
 #![allow(dead_code)] // each test binary uses a part
 
+pub mod webdriver;
+
 use cranio::model::CranioModel;
 use cranio::multilinear::{DataTensor, HosvdOptions, MultilinearModel};
 use cranio::phantom::{built_in_template, TemplateOptions};

@@ -1,0 +1,155 @@
+//! `cranio view` in headless Chromium (SwiftShader WebGL2) on a small phantom model: the page
+//! loads without a console error, the canvas shows the meshes, an FSTT slider moves the skin and
+//! not the skull, a skull slider moves both, and the page's positions are Eq. 5 at its sliders.
+//! Screenshots are saved under the target's temp folder (`view-browser/`). Skips, saying why,
+//! when Chromium or chromedriver is absent.
+
+mod view_support;
+
+use cranio_testkit::skip;
+use std::path::Path;
+use view_support::webdriver::{browser_paths, Browser};
+use view_support::{phantom_model, Server};
+
+/// The page's clear colour as 8-bit RGB.
+const BACKGROUND: [f64; 3] = [0.15 * 255.0, 0.16 * 255.0, 0.18 * 255.0];
+
+/// Fraction of pixels of an RGB(A) PNG that differ from the background by more than 24 levels
+/// in some channel, and the number of distinct colours among them.
+fn drawn_fraction(png_bytes: &[u8]) -> (f64, usize) {
+    let decoder = png::Decoder::new(std::io::Cursor::new(png_bytes));
+    let mut reader = decoder.read_info().expect("a PNG");
+    let mut buffer = vec![0; reader.output_buffer_size().expect("a PNG size")];
+    let info = reader.next_frame(&mut buffer).expect("a PNG frame");
+    let channels = info.color_type.samples();
+    assert!(channels >= 3, "an RGB screenshot");
+    let pixels: Vec<&[u8]> = buffer[..info.buffer_size()]
+        .chunks_exact(channels)
+        .collect();
+    let drawn: Vec<[u8; 3]> = pixels
+        .iter()
+        .filter(|p| (0..3).any(|k| (f64::from(p[k]) - BACKGROUND[k]).abs() > 24.0))
+        .map(|p| [p[0], p[1], p[2]])
+        .collect();
+    let mut colours = drawn.clone();
+    colours.sort_unstable();
+    colours.dedup();
+    (drawn.len() as f64 / pixels.len() as f64, colours.len())
+}
+
+fn positions(browser: &Browser) -> Vec<f64> {
+    let value = browser.execute("return window.cranioViewer.positions();");
+    value
+        .as_array()
+        .expect("positions")
+        .iter()
+        .map(|v| v.as_f64().expect("a number"))
+        .collect()
+}
+
+/// Moves the range slider of `row` (`fstt-0`, `skull-1`, …) to `value` as a user would (an
+/// `input` event) and waits for the frame that shows the result.
+fn move_slider(browser: &Browser, row: &str, value: f64) {
+    let script = format!(
+        "const range = document.querySelector('#{row} input[type=range]');
+         range.value = '{value}';
+         range.dispatchEvent(new Event('input', {{bubbles: true}}));
+         window.cranioViewer.idle().then(() => done(true));"
+    );
+    assert_eq!(browser.execute_async(&script), serde_json::json!(true));
+}
+
+fn max_difference(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+fn save(folder: &Path, name: &str, png: &[u8]) {
+    let path = folder.join(name);
+    std::fs::write(&path, png).expect("the screenshot is written");
+    eprintln!("screenshot: {}", path.display());
+}
+
+#[test]
+fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
+    let (chromium, chromedriver) = match browser_paths() {
+        Ok(paths) => paths,
+        Err(reason) => return skip(reason),
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("phantom.cranio");
+    let model = phantom_model();
+    model.save(&model_path).unwrap();
+    let artefacts = Path::new(env!("CARGO_TARGET_TMPDIR")).join("view-browser");
+    std::fs::create_dir_all(&artefacts).unwrap();
+
+    let server = Server::start(&model_path);
+    let browser = Browser::start(&chromium, &chromedriver);
+    browser.navigate(&server.url);
+    let ready = browser.execute_async(
+        "window.cranioViewer.ready.then(() => done('ready'), (e) => done(String(e)));",
+    );
+    assert_eq!(ready, serde_json::json!("ready"));
+
+    let canvas = browser.element_screenshot("#view");
+    save(&artefacts, "canvas.png", &canvas);
+    let (fraction, colours) = drawn_fraction(&canvas);
+    assert!(
+        fraction > 0.05 && colours > 50,
+        "the canvas looks blank: {:.1} % drawn, {colours} colours",
+        100.0 * fraction
+    );
+
+    let ml = &model.multilinear;
+    let split = 3 * ml.n_skin;
+    let eq5 = |c_skull: &[f64], c_fstt: &[f64]| -> Vec<f64> {
+        ml.evaluate(
+            &ml.weights_skull(c_skull).unwrap(),
+            &ml.weights_fstt(c_fstt).unwrap(),
+        )
+        .into_iter()
+        .map(f64::from)
+        .collect()
+    };
+    let start = positions(&browser);
+    assert!(max_difference(&start, &eq5(&[], &[])) < 1e-3);
+
+    move_slider(&browser, "fstt-0", 1.5);
+    let thicker = positions(&browser);
+    let skin_moved = max_difference(&thicker[..split], &start[..split]);
+    let skull_moved = max_difference(&thicker[split..], &start[split..]);
+    assert!(skin_moved > 0.5, "the skin moved {skin_moved} mm");
+    assert!(skull_moved <= 1e-4, "the skull moved {skull_moved} mm");
+    assert!(max_difference(&thicker, &eq5(&[], &[1.5])) < 1e-3);
+
+    move_slider(&browser, "skull-0", -1.0);
+    let narrower = positions(&browser);
+    let skin_moved = max_difference(&narrower[..split], &thicker[..split]);
+    let skull_moved = max_difference(&narrower[split..], &thicker[split..]);
+    assert!(skin_moved > 0.5, "the skin moved {skin_moved} mm");
+    assert!(skull_moved > 0.5, "the skull moved {skull_moved} mm");
+    assert!(max_difference(&narrower, &eq5(&[-1.0], &[1.5])) < 1e-3);
+
+    let command = browser.execute("return window.cranioViewer.commandLine();");
+    let command = command.as_str().unwrap_or_default();
+    assert!(
+        command.contains("--skull-sigma -1,0 --fstt-sigma 1.5,0"),
+        "{command}"
+    );
+    save(&artefacts, "page.png", &browser.screenshot());
+
+    let page_errors = browser.execute("return window.cranioViewer.errors;");
+    assert_eq!(
+        page_errors,
+        serde_json::json!([]),
+        "errors shown on the page"
+    );
+    let console: Vec<_> = browser
+        .console_log()
+        .into_iter()
+        .filter(|(level, _)| level == "SEVERE" || level == "WARNING")
+        .collect();
+    assert!(console.is_empty(), "console messages: {console:?}");
+}
