@@ -3,24 +3,16 @@
 
 mod view_support;
 
-use view_support::{f32_values, phantom_model, request, Server};
+use view_support::{f32_values, max_difference, request, serve_phantom};
 
 /// Max |a − b| over `range`.
-fn max_difference(a: &[f32], b: &[f32], range: std::ops::Range<usize>) -> f32 {
-    a[range.clone()]
-        .iter()
-        .zip(&b[range])
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
+fn max_difference_in(a: &[f32], b: &[f32], range: std::ops::Range<usize>) -> f32 {
+    max_difference(&a[range.clone()], &b[range])
 }
 
 #[test]
 fn evaluate_returns_eq5_and_slider_moves_use_the_cache() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("phantom.cranio");
-    let model = phantom_model();
-    model.save(&path).unwrap();
-    let server = Server::start(&path);
+    let (_dir, model, server) = serve_phantom();
     let token = format!("x-cranio-token: {}", server.token);
     let evaluate = |c_skull: &[f64], c_fstt: &[f64]| {
         let body = serde_json::json!({"c_skull": c_skull, "c_fstt": c_fstt}).to_string();
@@ -66,14 +58,11 @@ fn evaluate_returns_eq5_and_slider_moves_use_the_cache() {
             &ml.weights_fstt(&c_fstt).unwrap(),
         );
         assert_eq!(x.len(), reference.len());
-        assert!(
-            max_difference(&x, &reference, 0..x.len()) < 1e-3,
-            "step {i}"
-        );
+        assert!(max_difference(&x, &reference) < 1e-3, "step {i}");
         if let Some(before) = previous {
             let (skin_moved, skull_moved) = (
-                max_difference(&x, &before, skin.clone()),
-                max_difference(&x, &before, skull.clone()),
+                max_difference_in(&x, &before, skin.clone()),
+                max_difference_in(&x, &before, skull.clone()),
             );
             assert!(skin_moved > 0.1, "step {i}: skin moved {skin_moved} mm");
             if i <= 2 {
@@ -92,10 +81,8 @@ fn evaluate_returns_eq5_and_slider_moves_use_the_cache() {
 
 #[test]
 fn the_guard_refuses_missing_tokens_foreign_hosts_and_origins() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("phantom.cranio");
-    phantom_model().save(&path).unwrap();
-    let server = Server::start(&path);
+    let (_dir, _model, server) = serve_phantom();
+    assert!(server.address.ip().is_loopback(), "{}", server.address);
     let token = format!("x-cranio-token: {}", server.token);
     let get = |path: &str, headers: &[&str]| {
         request(server.address, "GET", path, headers, b"").expect("a response")

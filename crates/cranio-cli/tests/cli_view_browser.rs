@@ -8,8 +8,8 @@ mod view_support;
 
 use cranio_testkit::skip;
 use std::path::Path;
+use view_support::serve_phantom;
 use view_support::webdriver::{browser_paths, Browser};
-use view_support::{phantom_model, Server};
 
 /// The page's clear colour as 8-bit RGB.
 const BACKGROUND: [f64; 3] = [0.15 * 255.0, 0.16 * 255.0, 0.18 * 255.0];
@@ -78,14 +78,10 @@ fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
         Ok(paths) => paths,
         Err(reason) => return skip(reason),
     };
-    let dir = tempfile::tempdir().unwrap();
-    let model_path = dir.path().join("phantom.cranio");
-    let model = phantom_model();
-    model.save(&model_path).unwrap();
     let artefacts = Path::new(env!("CARGO_TARGET_TMPDIR")).join("view-browser");
     std::fs::create_dir_all(&artefacts).unwrap();
 
-    let server = Server::start(&model_path);
+    let (_dir, model, server) = serve_phantom();
     let browser = Browser::start(&chromium, &chromedriver);
     browser.navigate(&server.url);
     let ready = browser.execute_async(

@@ -93,6 +93,17 @@ pub fn phantom_model() -> CranioModel {
     }
 }
 
+/// The phantom model saved in a temp folder and `cranio view` serving it (keep the folder alive
+/// while the server runs).
+pub fn serve_phantom() -> (tempfile::TempDir, CranioModel, Server) {
+    let dir = tempfile::tempdir().expect("a temp folder");
+    let path = dir.path().join("phantom.cranio");
+    let model = phantom_model();
+    model.save(&path).expect("the phantom model is saved");
+    let server = Server::start(&path);
+    (dir, model, server)
+}
+
 /// `cranio view` running on a model, killed when dropped.
 pub struct Server {
     child: Child,
@@ -217,8 +228,30 @@ fn parse_response(data: &[u8]) -> Option<Response> {
     })
 }
 
-/// A request to `address` with a correct Host header, the given extra header lines
-/// (`"name: value"`) and body.
+/// The bytes of a request to `address` (with a correct Host header and `Connection: close`),
+/// the given extra header lines (`"name: value"`) and body.
+pub fn raw(
+    address: SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[&str],
+    body: &[u8],
+) -> Vec<u8> {
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for header in headers {
+        head.push_str(header);
+        head.push_str("\r\n");
+    }
+    head.push_str("\r\n");
+    let mut bytes = head.into_bytes();
+    bytes.extend_from_slice(body);
+    bytes
+}
+
+/// Sends [`raw`]`(…)` and reads the response.
 pub fn request(
     address: SocketAddr,
     method: &str,
@@ -226,18 +259,16 @@ pub fn request(
     headers: &[&str],
     body: &[u8],
 ) -> Option<Response> {
-    let mut raw = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\nContent-Length: {}\r\n",
-        body.len()
-    );
-    for header in headers {
-        raw.push_str(header);
-        raw.push_str("\r\n");
-    }
-    raw.push_str("\r\n");
-    let mut bytes = raw.into_bytes();
-    bytes.extend_from_slice(body);
-    raw_request(address, &bytes)
+    raw_request(address, &raw(address, method, path, headers, body))
+}
+
+/// Max |a − b| over two equally long slices.
+pub fn max_difference(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "equally long");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 /// `f32` little-endian values of a binary body.

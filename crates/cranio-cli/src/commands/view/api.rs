@@ -64,6 +64,7 @@ pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
         .route("/api/faces", get(faces))
         .route("/api/evaluate", post(evaluate))
         .fallback(unknown_route)
+        .method_not_allowed_fallback(wrong_method)
         .with_state(state)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(axum::middleware::from_fn_with_state(guard, guard::check))
@@ -106,6 +107,13 @@ async fn unknown_route(uri: Uri) -> Response {
     reject(
         StatusCode::NOT_FOUND,
         format!("no such route: {}", uri.path()),
+    )
+}
+
+async fn wrong_method(method: axum::http::Method, uri: Uri) -> Response {
+    reject(
+        StatusCode::METHOD_NOT_ALLOWED,
+        format!("{method} is not allowed on {}", uri.path()),
     )
 }
 
@@ -176,7 +184,10 @@ fn check_coordinates(name: &str, c: &[f64], max: usize) -> Result<(), String> {
 }
 
 async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
-    let request: EvaluateRequest = match serde_json::from_slice(&body) {
+    // An object, not serde's sequence form of the struct (`[]`).
+    let object = serde_json::from_slice::<serde_json::Map<String, serde_json::Value>>(&body);
+    let parsed = object.and_then(|o| EvaluateRequest::deserialize(serde_json::Value::Object(o)));
+    let request = match parsed {
         Ok(request) => request,
         Err(error) => {
             return reject(
