@@ -113,3 +113,46 @@ fn the_guard_refuses_missing_tokens_foreign_hosts_and_origins() {
         .is_some_and(|csp| csp.contains("script-src 'self'")));
     assert_eq!(get("/viewer.js", &[]).status, 200);
 }
+
+#[test]
+fn the_current_meshes_download_as_ply() {
+    let (_dir, model, server) = serve_phantom();
+    let ml = &model.multilinear;
+    let path = format!(
+        "/api/mesh.ply?part=skull&c_skull=1,-0.5&c_fstt=2&token={}",
+        server.token
+    );
+    let response = request(server.address, "GET", &path, &[], b"").unwrap();
+    assert_eq!(response.status, 200, "{}", response.text());
+    assert!(response
+        .header("content-disposition")
+        .is_some_and(|d| d.contains("skull.ply")));
+    let skull = cranio::io::ply::parse(&response.body, "skull.ply").unwrap();
+    assert_eq!(skull.faces, model.skull_faces);
+    let x = ml.evaluate(
+        &ml.weights_skull(&[1.0, -0.5]).unwrap(),
+        &ml.weights_fstt(&[2.0]).unwrap(),
+    );
+    let expected: Vec<f32> = x[3 * ml.n_skin..].to_vec();
+    let written: Vec<f32> = skull
+        .positions
+        .iter()
+        .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+        .collect();
+    assert!(max_difference(&written, &expected) < 1e-3);
+    for bad in [
+        "part=teeth",
+        "part=skin&c_skull=x",
+        "part=skin&c_fstt=1,2,3",
+        "c_skull=1",
+    ] {
+        let path = format!("/api/mesh.ply?{bad}&token={}", server.token);
+        let response = request(server.address, "GET", &path, &[], b"").unwrap();
+        assert!(
+            (400..500).contains(&response.status),
+            "{bad}: {}",
+            response.status
+        );
+        assert_eq!(response.text().trim_end().lines().count(), 1, "{bad}");
+    }
+}

@@ -8,8 +8,8 @@ mod view_support;
 
 use cranio_testkit::skip;
 use std::path::Path;
-use view_support::serve_phantom;
 use view_support::webdriver::{browser_paths, Browser};
+use view_support::{request, serve_phantom};
 
 /// The page's clear colour as 8-bit RGB.
 const BACKGROUND: [f64; 3] = [0.15 * 255.0, 0.16 * 255.0, 0.18 * 255.0];
@@ -134,6 +134,14 @@ fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
         command.contains("--skull-sigma -1,0 --fstt-sigma 1.5,0"),
         "{command}"
     );
+    // The skin.ply download is the skin on the screen.
+    let url = browser.execute("return window.cranioViewer.meshUrl('skin');");
+    let url = url.as_str().expect("a URL");
+    let download = request(server.address, "GET", url, &[], b"").expect("a response");
+    assert_eq!(download.status, 200, "{url}: {}", download.text());
+    let skin = cranio::io::ply::parse(&download.body, "skin.ply").unwrap();
+    let skin: Vec<f64> = skin.positions.iter().flat_map(|p| p.to_array()).collect();
+    assert!(max_difference(&skin, &narrower[..split]) < 1e-3);
     save(&artefacts, "page.png", &browser.screenshot());
 
     let page_errors = browser.execute("return window.cranioViewer.errors;");

@@ -5,20 +5,25 @@
 //! - `GET /api/faces`: the skin faces then the skull faces, u32 little-endian triples;
 //! - `POST /api/evaluate` with `{"c_skull":[…],"c_fstt":[…]}` (σ units, missing ones 0): Eq. 5 as
 //!   `d_vert` f32 little-endian values (skin first, mm), `application/octet-stream`; the headers
-//!   `x-eval-path` and `x-eval-seconds` say how it was computed and how long it took.
+//!   `x-eval-path` and `x-eval-seconds` say how it was computed and how long it took;
+//! - `GET /api/mesh.ply?part=skull|skin&c_skull=…&c_fstt=…`: that mesh of Eq. 5 as a binary PLY
+//!   download.
 //!
 //! Bad requests get a 4xx with a one-line reason: 400 (malformed JSON), 413 (body over
 //! [`MAX_BODY_BYTES`]), 422 (parameters out of range), 404 (unknown route), 405 (wrong method).
 
-use super::evaluator::CachedEvaluator;
+use super::evaluator::{CachedEvaluator, Evaluation};
 use super::guard::{self, reject, Guard};
 use axum::body::Bytes;
-use axum::extract::{DefaultBodyLimit, State};
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{DefaultBodyLimit, Query, State};
 use axum::http::{header, HeaderValue, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::Router;
+use cranio::io::{Precision, WriteOptions};
 use cranio::model::CranioModel;
+use cranio::{DVec3, TriMesh};
 use serde::Deserialize;
 use serde_json::json;
 use std::sync::{Arc, Mutex};
@@ -63,6 +68,7 @@ pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
         .route("/api/model", get(model_info))
         .route("/api/faces", get(faces))
         .route("/api/evaluate", post(evaluate))
+        .route("/api/mesh.ply", get(mesh_ply))
         .fallback(unknown_route)
         .method_not_allowed_fallback(wrong_method)
         .with_state(state)
@@ -183,6 +189,34 @@ fn check_coordinates(name: &str, c: &[f64], max: usize) -> Result<(), String> {
     }
 }
 
+/// The weights of the σ coordinates `c_skull`, `c_fstt`, or the one-line reason they are not
+/// acceptable.
+fn weights_of(state: &AppState, c_skull: &[f64], c_fstt: &[f64]) -> Result<Weights, String> {
+    let ml = &state.model.multilinear;
+    check_coordinates("c_skull", c_skull, ml.skull_coordinates())?;
+    check_coordinates("c_fstt", c_fstt, ml.fstt_coordinates())?;
+    let w_skull = ml.weights_skull(c_skull).map_err(|e| e.to_string())?;
+    let w_fstt = ml.weights_fstt(c_fstt).map_err(|e| e.to_string())?;
+    Ok((w_skull, w_fstt))
+}
+
+/// `(w_skull, w_fstt)`.
+type Weights = (Vec<f64>, Vec<f64>);
+
+/// Eq. 5 at `weights` on a blocking thread, through the shared [`CachedEvaluator`].
+async fn evaluate_weights(state: &Arc<AppState>, weights: Weights) -> Result<Evaluation, Response> {
+    let worker = Arc::clone(state);
+    tokio::task::spawn_blocking(move || {
+        let mut evaluator = worker
+            .evaluator
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        evaluator.evaluate(&worker.model.multilinear, &weights.0, &weights.1)
+    })
+    .await
+    .map_err(|_| reject(StatusCode::INTERNAL_SERVER_ERROR, "the evaluation failed"))
+}
+
 async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
     // An object, not serde's sequence form of the struct (`[]`).
     let object = serde_json::from_slice::<serde_json::Map<String, serde_json::Value>>(&body);
@@ -196,31 +230,13 @@ async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
             )
         }
     };
-    let ml = &state.model.multilinear;
-    let checked = check_coordinates("c_skull", &request.c_skull, ml.skull_coordinates())
-        .and_then(|()| check_coordinates("c_fstt", &request.c_fstt, ml.fstt_coordinates()))
-        .and_then(|()| {
-            let w_skull = ml.weights_skull(&request.c_skull);
-            let w_fstt = ml.weights_fstt(&request.c_fstt);
-            w_skull
-                .and_then(|s| Ok((s, w_fstt?)))
-                .map_err(|e| e.to_string())
-        });
-    let (w_skull, w_fstt) = match checked {
+    let weights = match weights_of(&state, &request.c_skull, &request.c_fstt) {
         Ok(weights) => weights,
         Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
     };
-    let worker = Arc::clone(&state);
-    let evaluation = tokio::task::spawn_blocking(move || {
-        let mut evaluator = worker
-            .evaluator
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner());
-        evaluator.evaluate(&worker.model.multilinear, &w_skull, &w_fstt)
-    })
-    .await;
-    let Ok(evaluation) = evaluation else {
-        return reject(StatusCode::INTERNAL_SERVER_ERROR, "the evaluation failed");
+    let evaluation = match evaluate_weights(&state, weights).await {
+        Ok(evaluation) => evaluation,
+        Err(response) => return response,
     };
     let bytes = evaluation
         .positions
@@ -235,6 +251,86 @@ async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
     );
     if let Ok(value) = HeaderValue::from_str(&format!("{:.6}", evaluation.seconds)) {
         headers.insert("x-eval-seconds", value);
+    }
+    response
+}
+
+/// The query of `GET /api/mesh.ply`: `part=skull|skin`, `c_skull=a,b,…`, `c_fstt=c,d,…`.
+#[derive(Debug, Deserialize)]
+struct MeshQuery {
+    part: String,
+    #[serde(default)]
+    c_skull: String,
+    #[serde(default)]
+    c_fstt: String,
+}
+
+/// A comma-separated list of numbers (empty: none).
+fn number_list(name: &str, text: &str) -> Result<Vec<f64>, String> {
+    text.split(',')
+        .filter(|word| !word.trim().is_empty())
+        .map(|word| {
+            word.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{name}: not a number: {word:?}"))
+        })
+        .collect()
+}
+
+/// `GET /api/mesh.ply?part=…&c_skull=…&c_fstt=…`: the skull or skin of Eq. 5 at those σ
+/// coordinates as a binary PLY (template faces), for download.
+async fn mesh_ply(
+    State(state): State<Arc<AppState>>,
+    query: Result<Query<MeshQuery>, QueryRejection>,
+) -> Response {
+    let query = match query {
+        Ok(Query(query)) => query,
+        Err(rejection) => return reject(StatusCode::BAD_REQUEST, rejection.body_text()),
+    };
+    let ml = &state.model.multilinear;
+    let (range, faces) = match query.part.as_str() {
+        "skin" => (0..ml.n_skin, &state.model.skin_faces),
+        "skull" => (ml.n_skin..ml.n_skin + ml.n_skull, &state.model.skull_faces),
+        other => {
+            return reject(
+                StatusCode::BAD_REQUEST,
+                format!("part={other:?}: expected skull or skin"),
+            )
+        }
+    };
+    let weights = number_list("c_skull", &query.c_skull)
+        .and_then(|c_skull| Ok((c_skull, number_list("c_fstt", &query.c_fstt)?)))
+        .and_then(|(c_skull, c_fstt)| weights_of(&state, &c_skull, &c_fstt));
+    let weights = match weights {
+        Ok(weights) => weights,
+        Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
+    };
+    let evaluation = match evaluate_weights(&state, weights).await {
+        Ok(evaluation) => evaluation,
+        Err(response) => return response,
+    };
+    let positions = evaluation.positions[3 * range.start..3 * range.end]
+        .chunks_exact(3)
+        .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into()))
+        .collect();
+    let mesh = TriMesh::new(positions, faces.clone());
+    let options = WriteOptions {
+        precision: Precision::F32,
+        ..WriteOptions::default()
+    };
+    let mut bytes = Vec::new();
+    if cranio::io::ply::write(&mut bytes, &mesh, &options).is_err() {
+        return reject(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "the PLY could not be written",
+        );
+    }
+    let mut response = binary(bytes);
+    let disposition = format!("attachment; filename=\"{}.ply\"", query.part);
+    if let Ok(value) = HeaderValue::from_str(&disposition) {
+        response
+            .headers_mut()
+            .insert(header::CONTENT_DISPOSITION, value);
     }
     response
 }

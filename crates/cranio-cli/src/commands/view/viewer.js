@@ -349,6 +349,31 @@ function commandLine() {
   return parts.join(" ");
 }
 
+// The download URL of the current skull or skin (`part`) as PLY.
+function meshUrl(part) {
+  const query = new URLSearchParams({ part, c_skull: state.c_skull.join(","),
+    c_fstt: state.c_fstt.join(","), token: TOKEN });
+  return "/api/mesh.ply?" + query.toString();
+}
+
+function download(url, name) {
+  const link = document.createElement("a");
+  link.href = url;
+  link.download = name;
+  document.body.appendChild(link);
+  link.click();
+  link.remove();
+}
+
+function saveScreenshot() {
+  draw();
+  canvas.toBlob((blob) => {
+    const url = URL.createObjectURL(blob);
+    download(url, "cranio-view.png");
+    setTimeout(() => URL.revokeObjectURL(url), 10000);
+  }, "image/png");
+}
+
 function updateCommand() {
   if (state.info) control("command").textContent = commandLine();
 }
@@ -417,6 +442,9 @@ function setupControls(info) {
       });
     }
   });
+  control("download-skull").addEventListener("click", () => download(meshUrl("skull"), "skull.ply"));
+  control("download-skin").addEventListener("click", () => download(meshUrl("skin"), "skin.ply"));
+  control("screenshot").addEventListener("click", saveScreenshot);
   for (const id of ["show-skull", "show-skin", "wireframe", "skin-opacity"]) {
     control(id).addEventListener("input", requestDraw);
   }
@@ -515,4 +543,5 @@ window.cranioViewer = {
   positions: () => (state.positions ? Array.from(state.positions) : null),
   parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
   commandLine: () => commandLine(),
+  meshUrl,
 };
