@@ -3,7 +3,10 @@
 
 mod view_support;
 
-use view_support::{f32_values, max_difference, request, serve_phantom};
+use view_support::{
+    f32_values, max_difference, phantom_model, request, serve_phantom,
+    serve_phantom_reconstruction, RECONSTRUCTION_RMS,
+};
 
 /// Max |a − b| over `range`.
 fn max_difference_in(a: &[f32], b: &[f32], range: std::ops::Range<usize>) -> f32 {
@@ -155,4 +158,76 @@ fn the_current_meshes_download_as_ply() {
         );
         assert_eq!(response.text().trim_end().lines().count(), 1, "{bad}");
     }
+}
+
+#[test]
+fn a_reconstruction_folder_is_served_mesh_by_mesh() {
+    let (_dir, model, folder, server) = serve_phantom_reconstruction();
+    let token = format!("x-cranio-token: {}", server.token);
+    let get = |path: &str| request(server.address, "GET", path, &[&token], b"").unwrap();
+    let info = get("/api/reconstruction");
+    assert_eq!(info.status, 200, "{}", info.text());
+    let info: serde_json::Value = serde_json::from_slice(&info.body).unwrap();
+    assert_eq!(info["rms_mm"], RECONSTRUCTION_RMS);
+    assert_eq!(info["report"]["p95_mm"], 2.5);
+    let roles: Vec<&str> = info["meshes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["role"].as_str().unwrap())
+        .collect();
+    assert_eq!(roles, ["scan", "skull", "skin", "variant", "variant"]);
+    assert_eq!(info["meshes"][4]["value"], 2.0);
+    let skull = cranio::io::read_mesh(&folder.join("skull.ply")).unwrap();
+    let response = get("/api/reconstruction/mesh?index=1");
+    assert_eq!(response.status, 200);
+    let n = skull.positions.len();
+    let values = f32_values(&response.body[..12 * n]);
+    let expected: Vec<f32> = skull
+        .positions
+        .iter()
+        .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+        .collect();
+    assert_eq!(values, expected);
+    let faces: Vec<u32> = response.body[12 * n..]
+        .chunks_exact(4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(faces, skull.faces.concat());
+    let ply = get("/api/reconstruction/mesh.ply?index=3");
+    assert_eq!(ply.status, 200);
+    let variant = cranio::io::ply::parse(&ply.body, "variant.ply").unwrap();
+    assert_eq!(variant.faces, model.skin_faces);
+    for (path, status) in [
+        ("/api/reconstruction/mesh?index=5", 404),
+        ("/api/reconstruction/mesh?index=x", 400),
+        ("/api/reconstruction/mesh", 400),
+    ] {
+        let response = get(path);
+        assert_eq!(response.status, status, "{path}: {}", response.text());
+        assert_eq!(response.text().trim_end().lines().count(), 1, "{path}");
+    }
+}
+
+#[test]
+fn a_bad_reconstruction_folder_is_a_one_line_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("phantom.cranio");
+    phantom_model().save(&model_path).unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args(["view", "--port", "0", "--model"])
+        .arg(&model_path)
+        .arg("--reconstruction")
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with("error: ") && stderr.contains("params.json"),
+        "{stderr}"
+    );
 }

@@ -9,7 +9,7 @@ mod view_support;
 use cranio_testkit::skip;
 use std::path::Path;
 use view_support::webdriver::{browser_paths, Browser};
-use view_support::{request, serve_phantom};
+use view_support::{request, serve_phantom, serve_phantom_reconstruction, RECONSTRUCTION_RMS};
 
 /// The page's clear colour as 8-bit RGB.
 const BACKGROUND: [f64; 3] = [0.15 * 255.0, 0.16 * 255.0, 0.18 * 255.0];
@@ -72,22 +72,55 @@ fn save(folder: &Path, name: &str, png: &[u8]) {
     eprintln!("screenshot: {}", path.display());
 }
 
-#[test]
-fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
+/// The folder for the screenshots.
+fn artefacts() -> std::path::PathBuf {
+    let folder = Path::new(env!("CARGO_TARGET_TMPDIR")).join("view-browser");
+    std::fs::create_dir_all(&folder).unwrap();
+    folder
+}
+
+/// A headless browser showing `url` once the page is ready, or `None` after a skip line when
+/// Chromium or chromedriver is absent.
+fn open(url: &str) -> Option<Browser> {
     let (chromium, chromedriver) = match browser_paths() {
         Ok(paths) => paths,
-        Err(reason) => return skip(reason),
+        Err(reason) => {
+            skip(reason);
+            return None;
+        }
     };
-    let artefacts = Path::new(env!("CARGO_TARGET_TMPDIR")).join("view-browser");
-    std::fs::create_dir_all(&artefacts).unwrap();
-
-    let (_dir, model, server) = serve_phantom();
     let browser = Browser::start(&chromium, &chromedriver);
-    browser.navigate(&server.url);
+    browser.navigate(url);
     let ready = browser.execute_async(
         "window.cranioViewer.ready.then(() => done('ready'), (e) => done(String(e)));",
     );
     assert_eq!(ready, serde_json::json!("ready"));
+    Some(browser)
+}
+
+/// Asserts that neither the page nor the console reported an error or a warning.
+fn assert_no_errors(browser: &Browser) {
+    let page_errors = browser.execute("return window.cranioViewer.errors;");
+    assert_eq!(
+        page_errors,
+        serde_json::json!([]),
+        "errors shown on the page"
+    );
+    let console: Vec<_> = browser
+        .console_log()
+        .into_iter()
+        .filter(|(level, _)| level == "SEVERE" || level == "WARNING")
+        .collect();
+    assert!(console.is_empty(), "console messages: {console:?}");
+}
+
+#[test]
+fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
+    let (_dir, model, server) = serve_phantom();
+    let Some(browser) = open(&server.url) else {
+        return;
+    };
+    let artefacts = artefacts();
 
     let canvas = browser.element_screenshot("#view");
     save(&artefacts, "canvas.png", &canvas);
@@ -143,17 +176,58 @@ fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
     let skin: Vec<f64> = skin.positions.iter().flat_map(|p| p.to_array()).collect();
     assert!(max_difference(&skin, &narrower[..split]) < 1e-3);
     save(&artefacts, "page.png", &browser.screenshot());
+    assert_no_errors(&browser);
+}
 
-    let page_errors = browser.execute("return window.cranioViewer.errors;");
-    assert_eq!(
-        page_errors,
-        serde_json::json!([]),
-        "errors shown on the page"
+/// Pixels that differ between two equally sized RGB(A) PNGs.
+fn changed_pixels(a: &[u8], b: &[u8]) -> usize {
+    let decode = |bytes: &[u8]| {
+        let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+            .read_info()
+            .expect("a PNG");
+        let mut buffer = vec![0; reader.output_buffer_size().expect("a PNG size")];
+        let info = reader.next_frame(&mut buffer).expect("a PNG frame");
+        buffer.truncate(info.buffer_size());
+        (buffer, info.color_type.samples())
+    };
+    let ((a, channels), (b, _)) = (decode(a), decode(b));
+    assert_eq!(a.len(), b.len(), "equally sized screenshots");
+    a.chunks_exact(channels)
+        .zip(b.chunks_exact(channels))
+        .filter(|(p, q)| p != q)
+        .count()
+}
+
+#[test]
+fn the_reconstruction_mode_shows_the_estimate_its_figures_and_variants() {
+    let (_dir, _model, _folder, server) = serve_phantom_reconstruction();
+    let Some(browser) = open(&server.url) else {
+        return;
+    };
+    let state = browser.execute("return window.cranioViewer.reconstruction();");
+    assert_eq!(state["active"], true);
+    assert_eq!(state["shown"], "skin.ply");
+    let figures = state["figures"].as_str().unwrap_or_default();
+    assert!(
+        figures.contains(&format!("fit RMS {RECONSTRUCTION_RMS:.3} mm")),
+        "{figures}"
     );
-    let console: Vec<_> = browser
-        .console_log()
-        .into_iter()
-        .filter(|(level, _)| level == "SEVERE" || level == "WARNING")
-        .collect();
-    assert!(console.is_empty(), "console messages: {console:?}");
+    assert!(figures.contains("p95 2.500 mm"), "{figures}");
+    let fitted = browser.element_screenshot("#view");
+    let (fraction, _) = drawn_fraction(&fitted);
+    assert!(fraction > 0.05, "the canvas looks blank");
+
+    let clicked = browser.execute_async(
+        "document.querySelector('#variants button:last-child').click();
+         window.cranioViewer.idle().then(() => done(window.cranioViewer.reconstruction().shown));",
+    );
+    assert_eq!(clicked, "skin_fstt_+2.00.ply");
+    let variant = browser.element_screenshot("#view");
+    save(&artefacts(), "reconstruction.png", &variant);
+    let changed = changed_pixels(&fitted, &variant);
+    assert!(
+        changed > 100,
+        "the variant looks like the fitted skin ({changed} pixels differ)"
+    );
+    assert_no_errors(&browser);
 }

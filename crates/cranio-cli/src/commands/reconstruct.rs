@@ -204,6 +204,13 @@ pub fn params_json(fit: &Fit) -> Value {
     value
 }
 
+/// `{"<kind>": "<absolute path of the scan>"}` for `params.json` (what `cranio view
+/// --reconstruction` shows as the input).
+fn input_json(kind: &str, scan: &Path) -> Value {
+    let path = std::path::absolute(scan).unwrap_or_else(|_| scan.to_path_buf());
+    json!({ kind: path.display().to_string() })
+}
+
 /// Writes `params.json` into `folder` and commits it.
 fn write_params(folder: OutputFolder, params: &Value) -> Result<()> {
     cranio::io::write_text_atomic(
@@ -225,7 +232,8 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
         &folder,
         &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
     )?;
-    let params = params_json(&fit);
+    let mut params = params_json(&fit);
+    params["input"] = input_json("face", &args.face);
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
@@ -302,6 +310,7 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
     cranio::io::write_meshes(&folder, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
+    params["input"] = input_json("skull", &args.skull);
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(

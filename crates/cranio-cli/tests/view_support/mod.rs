@@ -104,6 +104,70 @@ pub fn serve_phantom() -> (tempfile::TempDir, CranioModel, Server) {
     (dir, model, server)
 }
 
+/// The `rms_mm` of the reconstruction folder [`write_reconstruction`] makes.
+pub const RECONSTRUCTION_RMS: f64 = 0.8137;
+
+/// Writes a reconstruction folder as `face-from-skull --variants 2` would, from Eq. 5 of `model`
+/// at `c_skull = (1, 0)`, `c_fstt = 0` moved by 10 mm along x: `skull.ply`, `skin.ply`,
+/// `skin_fstt_-2.00.ply`, `skin_fstt_+2.00.ply`, `params.json` (naming `scan.ply` beside the
+/// folder, the skin shifted by 1 mm, as the input) and a compare `report.json`.
+pub fn write_reconstruction(dir: &Path, model: &CranioModel) -> std::path::PathBuf {
+    let ml = &model.multilinear;
+    let folder = dir.join("reconstruction");
+    std::fs::create_dir_all(&folder).unwrap();
+    let instance = |c_fstt: f64, shift: f64| {
+        let x = ml.evaluate(
+            &ml.weights_skull(&[1.0]).unwrap(),
+            &ml.weights_fstt(&[c_fstt]).unwrap(),
+        );
+        let points: Vec<DVec3> = x
+            .chunks_exact(3)
+            .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into()) + DVec3::X * shift)
+            .collect();
+        let skin = cranio::TriMesh::new(points[..ml.n_skin].to_vec(), model.skin_faces.clone());
+        let skull = cranio::TriMesh::new(points[ml.n_skin..].to_vec(), model.skull_faces.clone());
+        (skin, skull)
+    };
+    let (skin, skull) = instance(0.0, 10.0);
+    cranio::io::write_mesh(&folder.join("skin.ply"), &skin).unwrap();
+    cranio::io::write_mesh(&folder.join("skull.ply"), &skull).unwrap();
+    for value in [-2.0, 2.0] {
+        let name = format!("skin_fstt_{value:+.2}.ply");
+        cranio::io::write_mesh(&folder.join(name), &instance(value, 10.0).0).unwrap();
+    }
+    let scan = dir.join("scan.ply");
+    cranio::io::write_mesh(&scan, &instance(0.0, 11.0).0).unwrap();
+    let params = serde_json::json!({
+        "model": "multilinear",
+        "rms_mm": RECONSTRUCTION_RMS,
+        "iterations": 7,
+        "c_skull": [1.0, 0.0],
+        "c_fstt": [0.0, 0.0],
+        "variants": ["skin_fstt_-2.00.ply", "skin_fstt_+2.00.ply"],
+        "input": {"skull": scan.display().to_string()},
+    });
+    std::fs::write(folder.join("params.json"), params.to_string()).unwrap();
+    let report = serde_json::json!({"rms_mm": 1.5, "mean_mm": 1.25, "p95_mm": 2.5, "max_mm": 3.0});
+    std::fs::write(folder.join("report.json"), report.to_string()).unwrap();
+    folder
+}
+
+/// The phantom model and a [`write_reconstruction`] folder in a temp folder, and `cranio view
+/// --reconstruction` serving them.
+pub fn serve_phantom_reconstruction() -> (tempfile::TempDir, CranioModel, std::path::PathBuf, Server)
+{
+    let dir = tempfile::tempdir().expect("a temp folder");
+    let model = phantom_model();
+    let model_path = dir.path().join("phantom.cranio");
+    model.save(&model_path).expect("the phantom model is saved");
+    let folder = write_reconstruction(dir.path(), &model);
+    let server = Server::start_with(
+        &model_path,
+        &[std::ffi::OsStr::new("--reconstruction"), folder.as_os_str()],
+    );
+    (dir, model, folder, server)
+}
+
 /// `cranio view` running on a model, killed when dropped.
 pub struct Server {
     child: Child,
@@ -115,9 +179,15 @@ pub struct Server {
 impl Server {
     /// Starts `cranio view --model MODEL --port 0` and reads the URL it prints.
     pub fn start(model: &Path) -> Server {
+        Server::start_with(model, &[])
+    }
+
+    /// [`Server::start`] with more arguments.
+    pub fn start_with(model: &Path, extra: &[&std::ffi::OsStr]) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_cranio"))
             .args(["view", "--port", "0", "--model"])
             .arg(model)
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()

@@ -7,13 +7,17 @@
 //!   `d_vert` f32 little-endian values (skin first, mm), `application/octet-stream`; the headers
 //!   `x-eval-path` and `x-eval-seconds` say how it was computed and how long it took;
 //! - `GET /api/mesh.ply?part=skull|skin&c_skull=…&c_fstt=…`: that mesh of Eq. 5 as a binary PLY
-//!   download.
+//!   download;
+//! - with `--reconstruction`: `GET /api/reconstruction` (its meshes, fit and report figures),
+//!   `GET /api/reconstruction/mesh?index=i` (positions f32 then faces u32) and
+//!   `GET /api/reconstruction/mesh.ply?index=i`.
 //!
 //! Bad requests get a 4xx with a one-line reason: 400 (malformed JSON), 413 (body over
 //! [`MAX_BODY_BYTES`]), 422 (parameters out of range), 404 (unknown route), 405 (wrong method).
 
 use super::evaluator::{CachedEvaluator, Evaluation};
 use super::guard::{self, reject, Guard};
+use super::reconstruction::{Reconstruction, ReconstructionMesh};
 use axum::body::Bytes;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, Query, State};
@@ -46,14 +50,20 @@ const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
 pub struct AppState {
     model: CranioModel,
     model_path: String,
+    reconstruction: Option<Reconstruction>,
     evaluator: Mutex<CachedEvaluator>,
 }
 
 impl AppState {
-    pub fn new(model: CranioModel, model_path: String) -> Self {
+    pub fn new(
+        model: CranioModel,
+        model_path: String,
+        reconstruction: Option<Reconstruction>,
+    ) -> Self {
         AppState {
             model,
             model_path,
+            reconstruction,
             evaluator: Mutex::new(CachedEvaluator::default()),
         }
     }
@@ -69,6 +79,9 @@ pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
         .route("/api/faces", get(faces))
         .route("/api/evaluate", post(evaluate))
         .route("/api/mesh.ply", get(mesh_ply))
+        .route("/api/reconstruction", get(reconstruction_info))
+        .route("/api/reconstruction/mesh", get(reconstruction_mesh))
+        .route("/api/reconstruction/mesh.ply", get(reconstruction_ply))
         .fallback(unknown_route)
         .method_not_allowed_fallback(wrong_method)
         .with_state(state)
@@ -137,6 +150,7 @@ async fn model_info(State(state): State<Arc<AppState>>) -> Response {
         "fstt_coordinates": ml.fstt_coordinates(),
         "has_design": ml.design_skull.is_some() && ml.design_fstt.is_some(),
         "max_sigma": MAX_SIGMA,
+        "has_reconstruction": state.reconstruction.is_some(),
     }))
     .into_response()
 }
@@ -313,24 +327,105 @@ async fn mesh_ply(
         .chunks_exact(3)
         .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into()))
         .collect();
-    let mesh = TriMesh::new(positions, faces.clone());
+    ply_download(
+        &TriMesh::new(positions, faces.clone()),
+        &format!("{}.ply", query.part),
+    )
+}
+
+/// `mesh` as a binary PLY (f32 positions) to be saved as `file_name`.
+fn ply_download(mesh: &TriMesh, file_name: &str) -> Response {
     let options = WriteOptions {
         precision: Precision::F32,
         ..WriteOptions::default()
     };
     let mut bytes = Vec::new();
-    if cranio::io::ply::write(&mut bytes, &mesh, &options).is_err() {
+    if cranio::io::ply::write(&mut bytes, mesh, &options).is_err() {
         return reject(
             StatusCode::INTERNAL_SERVER_ERROR,
             "the PLY could not be written",
         );
     }
     let mut response = binary(bytes);
-    let disposition = format!("attachment; filename=\"{}.ply\"", query.part);
+    let file_name: String = file_name
+        .chars()
+        .filter(|c| c.is_ascii_graphic() && *c != '"' && *c != '\\')
+        .collect();
+    let disposition = format!("attachment; filename=\"{file_name}\"");
     if let Ok(value) = HeaderValue::from_str(&disposition) {
         response
             .headers_mut()
             .insert(header::CONTENT_DISPOSITION, value);
     }
     response
+}
+
+async fn reconstruction_info(State(state): State<Arc<AppState>>) -> Response {
+    match &state.reconstruction {
+        Some(reconstruction) => axum::Json(reconstruction.summary()).into_response(),
+        None => reject(
+            StatusCode::NOT_FOUND,
+            "no reconstruction (start cranio view with --reconstruction DIR)",
+        ),
+    }
+}
+
+/// The query of the reconstruction's mesh routes: `index` into its mesh list.
+#[derive(Debug, Deserialize)]
+struct MeshIndex {
+    index: usize,
+}
+
+/// The reconstruction's mesh number `query.index`, or the 4xx saying why not.
+fn reconstruction_part(
+    state: &AppState,
+    query: Result<Query<MeshIndex>, QueryRejection>,
+) -> Result<&ReconstructionMesh, Response> {
+    let Query(query) = query.map_err(|r| reject(StatusCode::BAD_REQUEST, r.body_text()))?;
+    let reconstruction = state
+        .reconstruction
+        .as_ref()
+        .ok_or_else(|| reject(StatusCode::NOT_FOUND, "no reconstruction"))?;
+    reconstruction.meshes.get(query.index).ok_or_else(|| {
+        reject(
+            StatusCode::NOT_FOUND,
+            format!(
+                "index={}: the reconstruction has {} meshes",
+                query.index,
+                reconstruction.meshes.len()
+            ),
+        )
+    })
+}
+
+/// `GET /api/reconstruction/mesh?index=i`: positions (`3·#V` f32) then faces (`3·#F` u32),
+/// little-endian; the counts are in `GET /api/reconstruction`.
+async fn reconstruction_mesh(
+    State(state): State<Arc<AppState>>,
+    query: Result<Query<MeshIndex>, QueryRejection>,
+) -> Response {
+    match reconstruction_part(&state, query) {
+        Ok(part) => {
+            let mesh = &part.mesh;
+            let positions = mesh
+                .positions
+                .iter()
+                .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+                .flat_map(f32::to_le_bytes);
+            let faces = mesh.faces.iter().flatten().flat_map(|i| i.to_le_bytes());
+            binary(positions.chain(faces).collect())
+        }
+        Err(response) => response,
+    }
+}
+
+/// `GET /api/reconstruction/mesh.ply?index=i`: that mesh as a PLY download.
+async fn reconstruction_ply(
+    State(state): State<Arc<AppState>>,
+    query: Result<Query<MeshIndex>, QueryRejection>,
+) -> Response {
+    match reconstruction_part(&state, query) {
+        Ok(part) => ply_download(&part.mesh, &part.name),
+        Err(response) => response,
+    }
 }

@@ -1,4 +1,4 @@
-//! `cranio view --model MODEL [--port P] [--host H] [--open]`: a local web
+//! `cranio view --model MODEL [--reconstruction DIR [--scan F]] [--port P] [--host H] [--open]`: a local web
 //! viewer of the model (issue #31).
 //!
 //! One page (`page.html`, `viewer.css`, `viewer.js`: plain HTML/CSS/JavaScript with WebGL2,
@@ -9,6 +9,7 @@
 //! - `evaluator.rs`: Eq. 5 at the page's σ coordinates with the partial contraction cached, so
 //!   a move of FSTT sliders alone costs one `d_vert × r_fstt` product and one of skull sliders
 //!   alone one `d_vert × r_skull` product;
+//! - `reconstruction.rs`: a reconstruction folder (estimate, variants, input scan, figures);
 //! - `api.rs`: the routes; a bad request is a 4xx whose body is a one-line reason.
 //!
 //! The server binds to 127.0.0.1 unless `--host` names another address (then it warns), prints
@@ -17,6 +18,7 @@
 mod api;
 mod evaluator;
 mod guard;
+mod reconstruction;
 
 use anyhow::{Context, Result};
 use cranio::model::CranioModel;
@@ -29,6 +31,13 @@ pub struct ViewArgs {
     /// Model: a `.cranio` file or a folder in the authors' published format.
     #[arg(long)]
     pub model: PathBuf,
+    /// A reconstruction folder (from skull-from-face / face-from-skull) to show: input scan,
+    /// estimate, FSTT variants, fit and report figures.
+    #[arg(long)]
+    pub reconstruction: Option<PathBuf>,
+    /// The input scan to show with `--reconstruction` (default: the one its params.json names).
+    #[arg(long, requires = "reconstruction")]
+    pub scan: Option<PathBuf>,
     /// TCP port (0: any free port; the URL printed says which).
     #[arg(long, default_value_t = 8137)]
     pub port: u16,
@@ -42,6 +51,11 @@ pub struct ViewArgs {
 
 pub fn run(args: &ViewArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
+    let reconstruction = args
+        .reconstruction
+        .as_deref()
+        .map(|folder| reconstruction::Reconstruction::load(folder, args.scan.as_deref()))
+        .transpose()?;
     if !args.host.is_loopback() {
         eprintln!(
             "warning: listening on {}: anyone who can reach this address and learns the URL's \
@@ -54,10 +68,14 @@ pub fn run(args: &ViewArgs) -> Result<()> {
         .enable_all()
         .build()
         .context("starting the server's runtime")?;
-    runtime.block_on(serve(args, model))
+    runtime.block_on(serve(args, model, reconstruction))
 }
 
-async fn serve(args: &ViewArgs, model: CranioModel) -> Result<()> {
+async fn serve(
+    args: &ViewArgs,
+    model: CranioModel,
+    reconstruction: Option<reconstruction::Reconstruction>,
+) -> Result<()> {
     let address = SocketAddr::new(args.host, args.port);
     let listener = tokio::net::TcpListener::bind(address)
         .await
@@ -65,7 +83,11 @@ async fn serve(args: &ViewArgs, model: CranioModel) -> Result<()> {
     let bound = listener.local_addr().context("the listening address")?;
     let guard = guard::Guard::new(bound)?;
     let url = format!("http://{}/?token={}", guard.authority(), guard.token());
-    let state = Arc::new(api::AppState::new(model, args.model.display().to_string()));
+    let state = Arc::new(api::AppState::new(
+        model,
+        args.model.display().to_string(),
+        reconstruction,
+    ));
     let app = api::router(state, Arc::new(guard));
     println!("cranio view: {url}");
     println!("(Ctrl-C stops the server)");

@@ -10,6 +10,7 @@ const TOKEN = new URLSearchParams(location.search).get("token") || "";
 const BONE = [0.89, 0.85, 0.74];
 const SKIN = [0.93, 0.72, 0.62];
 const BACKGROUND = [0.15, 0.16, 0.18];
+const SCAN = [0.55, 0.7, 0.9];
 const SLIDER_RANGE = 3;
 
 const errors = [];
@@ -76,6 +77,7 @@ void main() {
   viewPosition = p.xyz;
   viewNormal = mat3(view) * normal;
   gl_Position = projection * p;
+  gl_PointSize = 2.0;
 }`;
 const FRAGMENT_SHADER = `#version 300 es
 precision highp float;
@@ -157,6 +159,7 @@ class Mesh {
   constructor(gl, faces, vertexCount) {
     this.gl = gl;
     this.faces = faces;
+    this.vertexCount = vertexCount;
     this.vao = gl.createVertexArray();
     gl.bindVertexArray(this.vao);
     this.positionBuffer = gl.createBuffer();
@@ -194,9 +197,14 @@ class Mesh {
     gl.bufferSubData(gl.ARRAY_BUFFER, 0, vertexNormals(positions, this.faces));
   }
 
+  // Triangles, or points for a mesh without faces (a point cloud).
   draw() {
     this.gl.bindVertexArray(this.vao);
-    this.gl.drawElements(this.gl.TRIANGLES, this.faces.length, this.gl.UNSIGNED_INT, 0);
+    if (this.faces.length === 0) {
+      this.gl.drawArrays(this.gl.POINTS, 0, this.vertexCount);
+    } else {
+      this.gl.drawElements(this.gl.TRIANGLES, this.faces.length, this.gl.UNSIGNED_INT, 0);
+    }
   }
 
   drawLines() {
@@ -263,43 +271,145 @@ function draw() {
     perspective(0.6, width / height, near, camera.distance + 4 * camera.radius));
   gl.uniformMatrix4fv(prog.view, false, viewMatrix());
   gl.enable(gl.DEPTH_TEST);
-  gl.disable(gl.BLEND);
-  gl.depthMask(true);
   const wireframe = control("wireframe").checked;
-  if (control("show-skull").checked) {
-    gl.uniform1i(prog.lit, 1);
-    gl.uniform4f(prog.color, BONE[0], BONE[1], BONE[2], 1);
-    gl.enable(gl.POLYGON_OFFSET_FILL);
-    gl.polygonOffset(1, 1);
-    state.skull.draw();
-    gl.disable(gl.POLYGON_OFFSET_FILL);
-    if (wireframe) {
-      gl.uniform1i(prog.lit, 0);
-      gl.uniform4f(prog.color, 0.35, 0.32, 0.26, 1);
-      state.skull.drawLines();
-    }
+  const items = sceneItems();
+  // Opaque surfaces first, then the transparent ones without writing depth.
+  for (const item of items.filter((i) => i.opacity >= 1).concat(items.filter((i) => i.opacity < 1))) {
+    drawItem(item, wireframe);
   }
-  if (control("show-skin").checked) {
-    const opacity = Number(control("skin-opacity").value);
-    gl.enable(gl.BLEND);
-    gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
-    gl.depthMask(opacity >= 1);
-    gl.uniform1i(prog.lit, 1);
-    gl.uniform4f(prog.color, SKIN[0], SKIN[1], SKIN[2], opacity);
-    state.skin.draw();
-    if (wireframe) {
-      gl.uniform1i(prog.lit, 0);
-      gl.uniform4f(prog.color, 0.55, 0.35, 0.3, Math.min(1, opacity + 0.2));
-      state.skin.drawLines();
-    }
-    gl.depthMask(true);
-  }
+  gl.depthMask(true);
   gl.finish();
   state.frames += 1;
   if (!state.inFlight && !state.pending) {
     const waiters = state.waiters.splice(0);
     waiters.forEach((resolve) => resolve());
   }
+}
+
+// What to draw: `{mesh, color, opacity, edgeColor}` for the model or the reconstruction.
+function sceneItems() {
+  const items = [];
+  const showSkull = control("show-skull").checked, showSkin = control("show-skin").checked;
+  const opacity = Number(control("skin-opacity").value);
+  const skinEdges = [0.55, 0.35, 0.3];
+  if (recon.active) {
+    const skull = recon.meshes.find((m) => m.role === "skull");
+    if (showSkull && skull) items.push({ mesh: skull.mesh, color: BONE, opacity: 1 });
+    const skin = recon.meshes[recon.selected];
+    if (showSkin && skin) items.push({ mesh: skin.mesh, color: SKIN, opacity, edgeColor: skinEdges });
+    const scan = recon.meshes.find((m) => m.role === "scan");
+    if (control("show-scan").checked && scan) {
+      items.push({ mesh: scan.mesh, color: SCAN, opacity: 0.35, lit: scan.faces > 0 });
+    }
+  } else {
+    if (showSkull) items.push({ mesh: state.skull, color: BONE, opacity: 1 });
+    if (showSkin) items.push({ mesh: state.skin, color: SKIN, opacity, edgeColor: skinEdges });
+  }
+  return items;
+}
+
+function drawItem(item, wireframe) {
+  const gl = state.gl, prog = state.program;
+  const transparent = item.opacity < 1;
+  if (transparent) {
+    gl.enable(gl.BLEND);
+    gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
+  } else {
+    gl.disable(gl.BLEND);
+  }
+  gl.depthMask(!transparent);
+  gl.uniform1i(prog.lit, item.lit === false ? 0 : 1);
+  gl.uniform4f(prog.color, item.color[0], item.color[1], item.color[2], item.opacity);
+  gl.enable(gl.POLYGON_OFFSET_FILL);
+  gl.polygonOffset(1, 1);
+  item.mesh.draw();
+  gl.disable(gl.POLYGON_OFFSET_FILL);
+  if (wireframe && item.mesh.faces.length > 0) {
+    const edge = item.edgeColor || item.color.map((c) => 0.4 * c);
+    gl.uniform1i(prog.lit, 0);
+    gl.uniform4f(prog.color, edge[0], edge[1], edge[2], Math.min(1, item.opacity + 0.2));
+    item.mesh.drawLines();
+  }
+}
+
+// ---- reconstruction mode ----
+const recon = { info: null, meshes: [], selected: -1, active: false };
+
+function formatMm(value) {
+  return typeof value === "number" ? value.toFixed(3) + " mm" : "–";
+}
+
+async function loadReconstruction() {
+  const info = await (await api("/api/reconstruction")).json();
+  recon.info = info;
+  for (const [index, m] of info.meshes.entries()) {
+    const buffer = await (await api(`/api/reconstruction/mesh?index=${index}`)).arrayBuffer();
+    const positions = new Float32Array(buffer, 0, 3 * m.vertices);
+    const faces = new Uint32Array(buffer, 12 * m.vertices, 3 * m.faces);
+    const mesh = new Mesh(state.gl, faces, m.vertices);
+    mesh.update(positions);
+    recon.meshes.push(Object.assign({ index, mesh, positions }, m));
+  }
+  control("reconstruction").hidden = false;
+  let figures = `fit RMS ${formatMm(info.rms_mm)}` +
+    (info.iterations ? `, ${info.iterations} iterations` : "") +
+    (info.model ? ` (${info.model})` : "");
+  if (info.report) {
+    figures += ` · vs reference: RMS ${formatMm(info.report.rms_mm)}, mean ` +
+      `${formatMm(info.report.mean_mm)}, p95 ${formatMm(info.report.p95_mm)}, max ` +
+      `${formatMm(info.report.max_mm)}`;
+  }
+  control("reconstruction-figures").textContent = figures;
+  control("show-scan-label").hidden = !recon.meshes.some((m) => m.role === "scan");
+  control("show-scan").addEventListener("input", requestDraw);
+  const skins = recon.meshes.filter((m) => m.role === "skin" || m.role === "variant")
+    .sort((a, b) => (a.role === "skin" ? -1 : b.role === "skin" ? 1 : a.value - b.value));
+  for (const m of skins) {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.dataset.index = String(m.index);
+    button.textContent = m.role === "skin" ? "fitted" : (m.value > 0 ? "+" : "") + m.value.toFixed(2) + " σ";
+    button.addEventListener("click", () => selectSkin(m.index));
+    control("variants").appendChild(button);
+  }
+  for (const m of recon.meshes) {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.textContent = m.name;
+    const url = `/api/reconstruction/mesh.ply?index=${m.index}&token=${encodeURIComponent(TOKEN)}`;
+    button.addEventListener("click", () => download(url, m.name));
+    control("reconstruction-downloads").appendChild(button);
+  }
+  document.querySelectorAll("input[name=mode]").forEach((radio) =>
+    radio.addEventListener("change", () => setMode(radio.value)));
+  if (skins.length > 0) selectSkin(skins[0].index);
+}
+
+function selectSkin(index) {
+  recon.selected = index;
+  document.querySelectorAll("#variants button").forEach((b) =>
+    b.setAttribute("aria-pressed", String(Number(b.dataset.index) === index)));
+  requestDraw();
+}
+
+// Shows the reconstruction (`"reconstruction"`) or the model with its sliders (`"model"`).
+function setMode(mode) {
+  recon.active = mode === "reconstruction" && recon.info !== null;
+  control("model-controls").hidden = recon.active;
+  document.querySelectorAll("input[name=mode]").forEach((r) => { r.checked = r.value === mode; });
+  if (recon.active) {
+    const shown = recon.meshes.filter((m) => m.role !== "scan").map((m) => m.positions);
+    frameModel(shown.length > 0 ? concatenate(shown) : recon.meshes[0].positions);
+  } else {
+    frameModel(state.positions);
+  }
+}
+
+function concatenate(arrays) {
+  const out = new Float32Array(arrays.reduce((n, a) => n + a.length, 0));
+  let offset = 0;
+  for (const a of arrays) { out.set(a, offset); offset += a.length; }
+  return out;
 }
 
 // ---- evaluation ----
@@ -528,6 +638,10 @@ async function start() {
   evaluate();
   await idle();
   frameModel(state.positions);
+  if (info.has_reconstruction) {
+    await loadReconstruction();
+    setMode("reconstruction");
+  }
   await idle();
 }
 
@@ -544,4 +658,9 @@ window.cranioViewer = {
   parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
   commandLine: () => commandLine(),
   meshUrl,
+  reconstruction: () => ({
+    active: recon.active,
+    shown: recon.meshes[recon.selected] ? recon.meshes[recon.selected].name : null,
+    figures: control("reconstruction-figures").textContent,
+  }),
 };

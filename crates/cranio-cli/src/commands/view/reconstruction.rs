@@ -1,0 +1,186 @@
+//! A reconstruction folder (from `skull-from-face` / `face-from-skull`) for the viewer: the
+//! estimated skull and skin, the FSTT variants `skin_fstt_<±x.xx>.ply`, the input scan (the file
+//! `params.json` names under `input`, or `--scan`), the fit's figures from `params.json` and, when
+//! present, the RMS figures of a `cranio compare` report (`report.json`) in the same folder.
+
+use anyhow::{bail, Context, Result};
+use cranio::TriMesh;
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+
+/// What a mesh of a reconstruction is.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Role {
+    /// The scan the model was fitted to.
+    Scan,
+    /// The estimated (or fitted) skull.
+    Skull,
+    /// The estimated skin at the fitted FSTT.
+    Skin,
+    /// The skin at FSTT coordinate 1 = the value, σ.
+    Variant(f64),
+}
+
+/// One mesh of a reconstruction.
+#[derive(Clone, Debug)]
+pub struct ReconstructionMesh {
+    pub name: String,
+    pub role: Role,
+    pub mesh: TriMesh,
+}
+
+/// A loaded reconstruction folder.
+#[derive(Clone, Debug)]
+pub struct Reconstruction {
+    pub folder: PathBuf,
+    pub meshes: Vec<ReconstructionMesh>,
+    /// `params.json` as written by the fit.
+    pub params: Value,
+    /// `report.json` of `cranio compare`, if the folder has one.
+    pub report: Option<Value>,
+}
+
+/// `skin_fstt_<±x.xx>.ply` → the value.
+fn variant_value(name: &str) -> Option<f64> {
+    name.strip_prefix("skin_fstt_")?
+        .strip_suffix(".ply")?
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite())
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))
+}
+
+impl Reconstruction {
+    /// Reads `folder`; `scan` overrides the input scan that `params.json` names (a missing input
+    /// scan is a warning: the reconstruction is shown without it).
+    ///
+    /// # Errors
+    /// If `params.json`, `skull.ply` or `skin.ply` is missing or malformed, a listed variant
+    /// cannot be read, or the given `scan` cannot be read.
+    pub fn load(folder: &Path, scan: Option<&Path>) -> Result<Self> {
+        if !folder.is_dir() {
+            bail!("{}: not a folder", folder.display());
+        }
+        let params = read_json(&folder.join("params.json"))?;
+        let report_path = folder.join("report.json");
+        let report = report_path
+            .exists()
+            .then(|| read_json(&report_path))
+            .transpose()?;
+        let mut meshes = Vec::new();
+        let input = params["input"]
+            .as_object()
+            .and_then(|o| o.values().next())
+            .and_then(Value::as_str)
+            .map(PathBuf::from);
+        match (scan, input) {
+            (Some(scan), _) => meshes.push(ReconstructionMesh {
+                name: file_name(scan),
+                role: Role::Scan,
+                mesh: cranio::io::read_mesh(scan)?,
+            }),
+            (None, Some(input)) if input.exists() => meshes.push(ReconstructionMesh {
+                name: file_name(&input),
+                role: Role::Scan,
+                mesh: cranio::io::read_mesh(&input)?,
+            }),
+            (None, Some(input)) => eprintln!(
+                "warning: {}: the input scan is absent; showing the reconstruction without it \
+                 (--scan names it)",
+                input.display()
+            ),
+            (None, None) => {}
+        }
+        for (name, role) in [("skull.ply", Role::Skull), ("skin.ply", Role::Skin)] {
+            meshes.push(ReconstructionMesh {
+                name: name.to_owned(),
+                role,
+                mesh: cranio::io::read_mesh(&folder.join(name))?,
+            });
+        }
+        let variants = params["variants"].as_array().cloned().unwrap_or_default();
+        for name in variants.iter().filter_map(Value::as_str) {
+            let value = variant_value(name).with_context(|| {
+                format!(
+                    "{}: variant {name:?} is not skin_fstt_<value>.ply",
+                    folder.display()
+                )
+            })?;
+            meshes.push(ReconstructionMesh {
+                name: name.to_owned(),
+                role: Role::Variant(value),
+                mesh: cranio::io::read_mesh(&folder.join(name))?,
+            });
+        }
+        Ok(Reconstruction {
+            folder: folder.to_path_buf(),
+            meshes,
+            params,
+            report,
+        })
+    }
+
+    /// The description the page reads (`GET /api/reconstruction`).
+    pub fn summary(&self) -> Value {
+        let meshes: Vec<Value> = self
+            .meshes
+            .iter()
+            .map(|m| {
+                let (role, value) = match m.role {
+                    Role::Scan => ("scan", None),
+                    Role::Skull => ("skull", None),
+                    Role::Skin => ("skin", None),
+                    Role::Variant(v) => ("variant", Some(v)),
+                };
+                json!({
+                    "name": m.name,
+                    "role": role,
+                    "value": value,
+                    "vertices": m.mesh.positions.len(),
+                    "faces": m.mesh.faces.len(),
+                })
+            })
+            .collect();
+        let param = |key: &str| self.params.get(key).cloned().unwrap_or(Value::Null);
+        let report = self.report.as_ref().map(|r| {
+            json!({
+                "rms_mm": r.get("rms_mm"), "mean_mm": r.get("mean_mm"),
+                "p95_mm": r.get("p95_mm"), "max_mm": r.get("max_mm"),
+                "reference": r.get("reference"),
+            })
+        });
+        json!({
+            "folder": self.folder.display().to_string(),
+            "model": param("model"),
+            "rms_mm": param("rms_mm"),
+            "iterations": param("iterations"),
+            "c_skull": param("c_skull"),
+            "c_fstt": param("c_fstt"),
+            "report": report,
+            "meshes": meshes,
+        })
+    }
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variant_names_give_their_values() {
+        assert_eq!(variant_value("skin_fstt_+1.00.ply"), Some(1.0));
+        assert_eq!(variant_value("skin_fstt_-2.00.ply"), Some(-2.0));
+        assert_eq!(variant_value("skin_fstt_nan.ply"), None);
+        assert_eq!(variant_value("skin.ply"), None);
+    }
+}
