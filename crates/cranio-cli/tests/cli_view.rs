@@ -231,3 +231,75 @@ fn a_bad_reconstruction_folder_is_a_one_line_error() {
         "{stderr}"
     );
 }
+
+#[test]
+fn uploads_are_checked_and_fitted_one_at_a_time() {
+    let (dir, model, server) = serve_phantom();
+    let scan = std::fs::read(view_support::write_face_scan(dir.path(), &model)).unwrap();
+    let token = format!("x-cranio-token: {}", server.token);
+    let post = |query: &str, body: &[u8]| {
+        let path = format!("/api/fit?{query}");
+        request(server.address, "POST", &path, &[&token], body).expect("a response")
+    };
+    for (query, body, status) in [
+        ("kind=face&name=scan.ply", &b"ply\nnonsense"[..], 422),
+        ("kind=face&name=scan.xyz", &scan[..], 422),
+        ("kind=teeth&name=scan.ply", &scan[..], 400),
+        ("kind=face", &scan[..], 400),
+    ] {
+        let response = post(query, body);
+        assert_eq!(response.status, status, "{query}: {}", response.text());
+        assert_eq!(response.text().trim_end().lines().count(), 1, "{query}");
+    }
+    // Two fits at once: one is streamed to its end, the other refused with 429.
+    let (first, second) = std::thread::scope(|scope| {
+        let first = scope.spawn(|| post("kind=face&name=a.ply", &scan));
+        let second = scope.spawn(|| {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            post("kind=face&name=b.ply", &scan)
+        });
+        (first.join().unwrap(), second.join().unwrap())
+    });
+    let mut statuses = [first.status, second.status];
+    statuses.sort_unstable();
+    assert_eq!(statuses, [200, 429], "{} / {}", first.text(), second.text());
+    let streamed = if first.status == 200 { first } else { second };
+    let text = streamed.text();
+    assert!(
+        text.contains("\"state\"") && text.contains("\"done\""),
+        "{text}"
+    );
+    // The fit became the reconstruction.
+    let info = request(server.address, "GET", "/api/reconstruction", &[&token], b"").unwrap();
+    assert_eq!(info.status, 200, "{}", info.text());
+    let info: serde_json::Value = serde_json::from_slice(&info.body).unwrap();
+    assert!(
+        info["rms_mm"].as_f64().is_some_and(|rms| rms < 1.0),
+        "{info}"
+    );
+}
+
+#[test]
+fn uploads_over_the_limit_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("phantom.cranio");
+    phantom_model().save(&path).unwrap();
+    let server = view_support::Server::start_with(
+        &path,
+        &[
+            std::ffi::OsStr::new("--max-upload"),
+            std::ffi::OsStr::new("1"),
+        ],
+    );
+    let token = format!("x-cranio-token: {}", server.token);
+    let body = vec![b'x'; (1 << 20) + 1];
+    let response = request(
+        server.address,
+        "POST",
+        "/api/fit?kind=face&name=big.ply",
+        &[&token],
+        &body,
+    )
+    .unwrap();
+    assert_eq!(response.status, 413, "{}", response.text());
+}

@@ -9,7 +9,9 @@ mod view_support;
 use cranio_testkit::skip;
 use std::path::Path;
 use view_support::webdriver::{browser_paths, Browser};
-use view_support::{request, serve_phantom, serve_phantom_reconstruction, RECONSTRUCTION_RMS};
+use view_support::{
+    request, serve_phantom, serve_phantom_reconstruction, write_face_scan, RECONSTRUCTION_RMS,
+};
 
 /// The page's clear colour as 8-bit RGB.
 const BACKGROUND: [f64; 3] = [0.15 * 255.0, 0.16 * 255.0, 0.18 * 255.0];
@@ -228,6 +230,53 @@ fn the_reconstruction_mode_shows_the_estimate_its_figures_and_variants() {
     assert!(
         changed > 100,
         "the variant looks like the fitted skin ({changed} pixels differ)"
+    );
+    assert_no_errors(&browser);
+}
+
+#[test]
+fn an_uploaded_face_scan_is_fitted_with_the_clis_rms() {
+    let (dir, model, server) = serve_phantom();
+    let scan = write_face_scan(dir.path(), &model);
+    // The CLI's fit of the same scan.
+    let out = dir.path().join("cli");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_cranio"))
+        .args(["skull-from-face", "--json", "--model"])
+        .arg(dir.path().join("phantom.cranio"))
+        .arg("--face")
+        .arg(&scan)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let cli_rms = summary["rms_mm"].as_f64().expect("the CLI's rms_mm");
+
+    let Some(browser) = open(&server.url) else {
+        return;
+    };
+    browser.send_keys("#fit-file", scan.to_str().expect("a UTF-8 path"));
+    let result = browser.execute_async(
+        "window.cranioViewer.lastFit().then((r) => window.cranioViewer.idle().then(() => done(r)));",
+    );
+    let page_rms = result["rms_mm"].as_f64().expect("the page's fit result");
+    assert_eq!(format!("{page_rms:.3}"), format!("{cli_rms:.3}"));
+    let state = browser.execute("return window.cranioViewer.reconstruction();");
+    assert_eq!(state["active"], true);
+    let figures = state["figures"].as_str().unwrap_or_default();
+    assert!(
+        figures.contains(&format!("fit RMS {cli_rms:.3} mm")),
+        "{figures}"
+    );
+    save(
+        &artefacts(),
+        "upload.png",
+        &browser.element_screenshot("#view"),
     );
     assert_no_errors(&browser);
 }

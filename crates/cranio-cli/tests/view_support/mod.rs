@@ -152,6 +152,32 @@ pub fn write_reconstruction(dir: &Path, model: &CranioModel) -> std::path::PathB
     folder
 }
 
+/// A face scan of the phantom model: the skin of Eq. 5 at `c_skull = (0.5, -0.5)`,
+/// `c_fstt = (0.8, 0)`, turned by 0.1 rad about y and moved by (5, -3, 8) mm, as `scan.ply` in
+/// `dir`.
+pub fn write_face_scan(dir: &Path, model: &CranioModel) -> std::path::PathBuf {
+    let ml = &model.multilinear;
+    let x = ml.evaluate(
+        &ml.weights_skull(&[0.5, -0.5]).unwrap(),
+        &ml.weights_fstt(&[0.8]).unwrap(),
+    );
+    let (sin, cos) = 0.1f64.sin_cos();
+    let points: Vec<DVec3> = x[..3 * ml.n_skin]
+        .chunks_exact(3)
+        .map(|p| {
+            let (px, py, pz) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            DVec3::new(cos * px + sin * pz, py, cos * pz - sin * px) + DVec3::new(5.0, -3.0, 8.0)
+        })
+        .collect();
+    let path = dir.join("face.ply");
+    cranio::io::write_mesh(
+        &path,
+        &cranio::TriMesh::new(points, model.skin_faces.clone()),
+    )
+    .unwrap();
+    path
+}
+
 /// The phantom model and a [`write_reconstruction`] folder in a temp folder, and `cranio view
 /// --reconstruction` serving them.
 pub fn serve_phantom_reconstruction() -> (tempfile::TempDir, CranioModel, std::path::PathBuf, Server)
@@ -269,15 +295,17 @@ pub fn raw_request(address: SocketAddr, raw: &[u8]) -> Option<Response> {
             Ok(n) => data.extend_from_slice(&buffer[..n]),
             Err(_) => break,
         }
-        if let Some(response) = parse_response(&data) {
+        if let Some(response) = parse_response(&data, false) {
             return Some(response);
         }
     }
-    parse_response(&data)
+    parse_response(&data, true)
 }
 
-/// The response in `data` if it is complete (headers and `content-length` bytes of body).
-fn parse_response(data: &[u8]) -> Option<Response> {
+/// The response in `data` if it is complete: headers and `content-length` bytes of body, or,
+/// when the connection has closed (`is_closed`), whatever body came (a streamed response's
+/// chunks, undecoded).
+fn parse_response(data: &[u8], is_closed: bool) -> Option<Response> {
     let end = data.windows(4).position(|w| w == b"\r\n\r\n")?;
     let head = std::str::from_utf8(&data[..end]).ok()?;
     let mut lines = head.split("\r\n");
@@ -286,11 +314,15 @@ fn parse_response(data: &[u8]) -> Option<Response> {
         .filter_map(|l| l.split_once(':'))
         .map(|(n, v)| (n.trim().to_owned(), v.trim().to_owned()))
         .collect();
-    let length: usize = headers
+    let length: Option<usize> = headers
         .iter()
         .find(|(n, _)| n.eq_ignore_ascii_case("content-length"))
-        .and_then(|(_, v)| v.parse().ok())?;
-    let body = data.get(end + 4..end + 4 + length)?.to_vec();
+        .and_then(|(_, v)| v.parse().ok());
+    let body = match length {
+        Some(length) => data.get(end + 4..end + 4 + length)?.to_vec(),
+        None if is_closed => data[end + 4..].to_vec(),
+        None => return None,
+    };
     Some(Response {
         status,
         headers,

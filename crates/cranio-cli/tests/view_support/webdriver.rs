@@ -162,19 +162,34 @@ impl Browser {
         )
     }
 
-    /// A PNG screenshot of the element matched by `css`.
-    pub fn element_screenshot(&self, css: &str) -> Vec<u8> {
+    /// The WebDriver id of the element matched by `css`.
+    fn element(&self, css: &str) -> String {
         let element = self.session_command(
             "POST",
             "/element",
             Some(json!({"using": "css selector", "value": css})),
         );
-        let id = element
+        element
             .as_object()
             .and_then(|o| o.values().next())
             .and_then(Value::as_str)
             .expect("an element id")
-            .to_owned();
+            .to_owned()
+    }
+
+    /// Types `text` into the element matched by `css` (for a file input: the file's path).
+    pub fn send_keys(&self, css: &str, text: &str) {
+        let id = self.element(css);
+        self.session_command(
+            "POST",
+            &format!("/element/{id}/value"),
+            Some(json!({"text": text})),
+        );
+    }
+
+    /// A PNG screenshot of the element matched by `css`.
+    pub fn element_screenshot(&self, css: &str) -> Vec<u8> {
+        let id = self.element(css);
         let data = self.session_command("GET", &format!("/element/{id}/screenshot"), None);
         base64_decode(data.as_str().expect("base64 PNG"))
     }

@@ -1,4 +1,4 @@
-//! The viewer's routes: the page and its two assets, and the `/api/` calls it makes.
+//! The viewer's routes: the page and its assets, and the `/api/` calls it makes.
 //!
 //! - `GET /api/model`: JSON description (vertex and face counts, modes, σ coordinates, the model
 //!   path for the `cranio instance` command line);
@@ -10,14 +10,16 @@
 //!   download;
 //! - with `--reconstruction`: `GET /api/reconstruction` (its meshes, fit and report figures),
 //!   `GET /api/reconstruction/mesh?index=i` (positions f32 then faces u32) and
-//!   `GET /api/reconstruction/mesh.ply?index=i`.
+//!   `GET /api/reconstruction/mesh.ply?index=i`;
+//! - `POST /api/fit?kind=face|skull&name=FILE`: fit an uploaded scan (`fit.rs`), which then
+//!   becomes the reconstruction.
 //!
 //! Bad requests get a 4xx with a one-line reason: 400 (malformed JSON), 413 (body over
 //! [`MAX_BODY_BYTES`]), 422 (parameters out of range), 404 (unknown route), 405 (wrong method).
 
 use super::evaluator::{CachedEvaluator, Evaluation};
 use super::guard::{self, reject, Guard};
-use super::reconstruction::{Reconstruction, ReconstructionMesh};
+use super::reconstruction::Reconstruction;
 use axum::body::Bytes;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, Query, State};
@@ -30,7 +32,8 @@ use cranio::model::CranioModel;
 use cranio::{DVec3, TriMesh};
 use serde::Deserialize;
 use serde_json::json;
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex, RwLock};
 
 /// The largest request body accepted.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -40,6 +43,7 @@ pub const MAX_SIGMA: f64 = 10.0;
 
 const PAGE: &str = include_str!("page.html");
 const SCRIPT: &str = include_str!("viewer.js");
+const RECONSTRUCTION_SCRIPT: &str = include_str!("reconstruction.js");
 const STYLE: &str = include_str!("viewer.css");
 
 /// The page may load only its own script and style, and talk only to this server.
@@ -48,10 +52,14 @@ const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
 
 /// What the handlers share.
 pub struct AppState {
-    model: CranioModel,
+    pub(super) model: CranioModel,
     model_path: String,
-    reconstruction: Option<Reconstruction>,
+    reconstruction: RwLock<Option<Arc<Reconstruction>>>,
     evaluator: Mutex<CachedEvaluator>,
+    /// Set while an uploaded scan is being fitted (`fit.rs`).
+    pub(super) fitting: Arc<AtomicBool>,
+    /// The largest upload accepted, bytes.
+    max_upload: usize,
 }
 
 impl AppState {
@@ -59,21 +67,41 @@ impl AppState {
         model: CranioModel,
         model_path: String,
         reconstruction: Option<Reconstruction>,
+        max_upload: usize,
     ) -> Self {
         AppState {
             model,
             model_path,
-            reconstruction,
+            reconstruction: RwLock::new(reconstruction.map(Arc::new)),
             evaluator: Mutex::new(CachedEvaluator::default()),
+            fitting: Arc::new(AtomicBool::new(false)),
+            max_upload,
         }
+    }
+
+    /// The reconstruction shown, if any.
+    fn reconstruction(&self) -> Option<Arc<Reconstruction>> {
+        let shown = self.reconstruction.read();
+        shown.unwrap_or_else(|p| p.into_inner()).clone()
+    }
+
+    /// Replaces the reconstruction shown (after an upload's fit).
+    pub(super) fn set_reconstruction(&self, reconstruction: Reconstruction) {
+        let mut shown = self
+            .reconstruction
+            .write()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        *shown = Some(Arc::new(reconstruction));
     }
 }
 
 /// The router with the guard in front of every route.
 pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
+    let upload_limit = DefaultBodyLimit::max(state.max_upload);
     Router::new()
         .route("/", get(page))
         .route("/viewer.js", get(script))
+        .route("/reconstruction.js", get(reconstruction_script))
         .route("/viewer.css", get(style))
         .route("/api/model", get(model_info))
         .route("/api/faces", get(faces))
@@ -82,6 +110,7 @@ pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
         .route("/api/reconstruction", get(reconstruction_info))
         .route("/api/reconstruction/mesh", get(reconstruction_mesh))
         .route("/api/reconstruction/mesh.ply", get(reconstruction_ply))
+        .route("/api/fit", post(super::fit::fit).layer(upload_limit))
         .fallback(unknown_route)
         .method_not_allowed_fallback(wrong_method)
         .with_state(state)
@@ -118,6 +147,10 @@ async fn script() -> Response {
     asset("text/javascript; charset=utf-8", SCRIPT)
 }
 
+async fn reconstruction_script() -> Response {
+    asset("text/javascript; charset=utf-8", RECONSTRUCTION_SCRIPT)
+}
+
 async fn style() -> Response {
     asset("text/css; charset=utf-8", STYLE)
 }
@@ -150,7 +183,8 @@ async fn model_info(State(state): State<Arc<AppState>>) -> Response {
         "fstt_coordinates": ml.fstt_coordinates(),
         "has_design": ml.design_skull.is_some() && ml.design_fstt.is_some(),
         "max_sigma": MAX_SIGMA,
-        "has_reconstruction": state.reconstruction.is_some(),
+        "has_reconstruction": state.reconstruction().is_some(),
+        "max_upload": state.max_upload,
     }))
     .into_response()
 }
@@ -361,7 +395,7 @@ fn ply_download(mesh: &TriMesh, file_name: &str) -> Response {
 }
 
 async fn reconstruction_info(State(state): State<Arc<AppState>>) -> Response {
-    match &state.reconstruction {
+    match state.reconstruction() {
         Some(reconstruction) => axum::Json(reconstruction.summary()).into_response(),
         None => reject(
             StatusCode::NOT_FOUND,
@@ -376,26 +410,26 @@ struct MeshIndex {
     index: usize,
 }
 
-/// The reconstruction's mesh number `query.index`, or the 4xx saying why not.
+/// The reconstruction and the index of its mesh `query.index`, or the 4xx saying why not.
 fn reconstruction_part(
     state: &AppState,
     query: Result<Query<MeshIndex>, QueryRejection>,
-) -> Result<&ReconstructionMesh, Response> {
+) -> Result<(Arc<Reconstruction>, usize), Response> {
     let Query(query) = query.map_err(|r| reject(StatusCode::BAD_REQUEST, r.body_text()))?;
     let reconstruction = state
-        .reconstruction
-        .as_ref()
+        .reconstruction()
         .ok_or_else(|| reject(StatusCode::NOT_FOUND, "no reconstruction"))?;
-    reconstruction.meshes.get(query.index).ok_or_else(|| {
-        reject(
-            StatusCode::NOT_FOUND,
-            format!(
-                "index={}: the reconstruction has {} meshes",
-                query.index,
-                reconstruction.meshes.len()
-            ),
-        )
-    })
+    if query.index < reconstruction.meshes.len() {
+        return Ok((reconstruction, query.index));
+    }
+    Err(reject(
+        StatusCode::NOT_FOUND,
+        format!(
+            "index={}: the reconstruction has {} meshes",
+            query.index,
+            reconstruction.meshes.len()
+        ),
+    ))
 }
 
 /// `GET /api/reconstruction/mesh?index=i`: positions (`3·#V` f32) then faces (`3·#F` u32),
@@ -405,8 +439,8 @@ async fn reconstruction_mesh(
     query: Result<Query<MeshIndex>, QueryRejection>,
 ) -> Response {
     match reconstruction_part(&state, query) {
-        Ok(part) => {
-            let mesh = &part.mesh;
+        Ok((reconstruction, index)) => {
+            let mesh = &reconstruction.meshes[index].mesh;
             let positions = mesh
                 .positions
                 .iter()
@@ -425,7 +459,10 @@ async fn reconstruction_ply(
     query: Result<Query<MeshIndex>, QueryRejection>,
 ) -> Response {
     match reconstruction_part(&state, query) {
-        Ok(part) => ply_download(&part.mesh, &part.name),
+        Ok((reconstruction, index)) => {
+            let part = &reconstruction.meshes[index];
+            ply_download(&part.mesh, &part.name)
+        }
         Err(response) => response,
     }
 }

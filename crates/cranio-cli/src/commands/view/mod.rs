@@ -1,7 +1,8 @@
-//! `cranio view --model MODEL [--reconstruction DIR [--scan F]] [--port P] [--host H] [--open]`: a local web
+//! `cranio view --model MODEL [--reconstruction DIR [--scan F]] [--max-upload MB] [--port P]
+//! [--host H] [--open]`: a local web
 //! viewer of the model (issue #31).
 //!
-//! One page (`page.html`, `viewer.css`, `viewer.js`: plain HTML/CSS/JavaScript with WebGL2,
+//! One page (`page.html`, `viewer.css`, `viewer.js`, `reconstruction.js`: plain HTML/CSS/JavaScript with WebGL2,
 //! embedded with `include_str!`, no external resource) and a small JSON/binary API served by
 //! axum on a tokio runtime:
 //! - `guard.rs`: the random session token every `/api/` call carries, and the Host and Origin
@@ -10,6 +11,7 @@
 //!   a move of FSTT sliders alone costs one `d_vert × r_fstt` product and one of skull sliders
 //!   alone one `d_vert × r_skull` product;
 //! - `reconstruction.rs`: a reconstruction folder (estimate, variants, input scan, figures);
+//! - `fit.rs`: a scan uploaded by the page, fitted with the model, its states streamed back;
 //! - `api.rs`: the routes; a bad request is a 4xx whose body is a one-line reason.
 //!
 //! The server binds to 127.0.0.1 unless `--host` names another address (then it warns), prints
@@ -17,6 +19,7 @@
 
 mod api;
 mod evaluator;
+mod fit;
 mod guard;
 mod reconstruction;
 
@@ -38,6 +41,9 @@ pub struct ViewArgs {
     /// The input scan to show with `--reconstruction` (default: the one its params.json names).
     #[arg(long, requires = "reconstruction")]
     pub scan: Option<PathBuf>,
+    /// The largest scan the page may upload for a fit, in MB.
+    #[arg(long, default_value_t = 200)]
+    pub max_upload: usize,
     /// TCP port (0: any free port; the URL printed says which).
     #[arg(long, default_value_t = 8137)]
     pub port: u16,
@@ -87,6 +93,7 @@ async fn serve(
         model,
         args.model.display().to_string(),
         reconstruction,
+        args.max_upload.saturating_mul(1 << 20),
     ));
     let app = api::router(state, Arc::new(guard));
     println!("cranio view: {url}");

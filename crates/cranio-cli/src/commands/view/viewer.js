@@ -332,86 +332,6 @@ function drawItem(item, wireframe) {
   }
 }
 
-// ---- reconstruction mode ----
-const recon = { info: null, meshes: [], selected: -1, active: false };
-
-function formatMm(value) {
-  return typeof value === "number" ? value.toFixed(3) + " mm" : "–";
-}
-
-async function loadReconstruction() {
-  const info = await (await api("/api/reconstruction")).json();
-  recon.info = info;
-  for (const [index, m] of info.meshes.entries()) {
-    const buffer = await (await api(`/api/reconstruction/mesh?index=${index}`)).arrayBuffer();
-    const positions = new Float32Array(buffer, 0, 3 * m.vertices);
-    const faces = new Uint32Array(buffer, 12 * m.vertices, 3 * m.faces);
-    const mesh = new Mesh(state.gl, faces, m.vertices);
-    mesh.update(positions);
-    recon.meshes.push(Object.assign({ index, mesh, positions }, m));
-  }
-  control("reconstruction").hidden = false;
-  let figures = `fit RMS ${formatMm(info.rms_mm)}` +
-    (info.iterations ? `, ${info.iterations} iterations` : "") +
-    (info.model ? ` (${info.model})` : "");
-  if (info.report) {
-    figures += ` · vs reference: RMS ${formatMm(info.report.rms_mm)}, mean ` +
-      `${formatMm(info.report.mean_mm)}, p95 ${formatMm(info.report.p95_mm)}, max ` +
-      `${formatMm(info.report.max_mm)}`;
-  }
-  control("reconstruction-figures").textContent = figures;
-  control("show-scan-label").hidden = !recon.meshes.some((m) => m.role === "scan");
-  control("show-scan").addEventListener("input", requestDraw);
-  const skins = recon.meshes.filter((m) => m.role === "skin" || m.role === "variant")
-    .sort((a, b) => (a.role === "skin" ? -1 : b.role === "skin" ? 1 : a.value - b.value));
-  for (const m of skins) {
-    const button = document.createElement("button");
-    button.type = "button";
-    button.dataset.index = String(m.index);
-    button.textContent = m.role === "skin" ? "fitted" : (m.value > 0 ? "+" : "") + m.value.toFixed(2) + " σ";
-    button.addEventListener("click", () => selectSkin(m.index));
-    control("variants").appendChild(button);
-  }
-  for (const m of recon.meshes) {
-    const button = document.createElement("button");
-    button.type = "button";
-    button.textContent = m.name;
-    const url = `/api/reconstruction/mesh.ply?index=${m.index}&token=${encodeURIComponent(TOKEN)}`;
-    button.addEventListener("click", () => download(url, m.name));
-    control("reconstruction-downloads").appendChild(button);
-  }
-  document.querySelectorAll("input[name=mode]").forEach((radio) =>
-    radio.addEventListener("change", () => setMode(radio.value)));
-  if (skins.length > 0) selectSkin(skins[0].index);
-}
-
-function selectSkin(index) {
-  recon.selected = index;
-  document.querySelectorAll("#variants button").forEach((b) =>
-    b.setAttribute("aria-pressed", String(Number(b.dataset.index) === index)));
-  requestDraw();
-}
-
-// Shows the reconstruction (`"reconstruction"`) or the model with its sliders (`"model"`).
-function setMode(mode) {
-  recon.active = mode === "reconstruction" && recon.info !== null;
-  control("model-controls").hidden = recon.active;
-  document.querySelectorAll("input[name=mode]").forEach((r) => { r.checked = r.value === mode; });
-  if (recon.active) {
-    const shown = recon.meshes.filter((m) => m.role !== "scan").map((m) => m.positions);
-    frameModel(shown.length > 0 ? concatenate(shown) : recon.meshes[0].positions);
-  } else {
-    frameModel(state.positions);
-  }
-}
-
-function concatenate(arrays) {
-  const out = new Float32Array(arrays.reduce((n, a) => n + a.length, 0));
-  let offset = 0;
-  for (const a of arrays) { out.set(a, offset); offset += a.length; }
-  return out;
-}
-
 // ---- evaluation ----
 function evaluate() {
   if (state.inFlight) { state.pending = true; return; }
@@ -635,6 +555,10 @@ async function start() {
   state.skull = new Mesh(gl, faces.subarray(3 * info.skin_faces), info.n_skull);
   setupControls(info);
   setupNavigation();
+  setupUpload();
+  control("show-scan").addEventListener("input", requestDraw);
+  document.querySelectorAll("input[name=mode]").forEach((radio) =>
+    radio.addEventListener("change", () => setMode(radio.value)));
   evaluate();
   await idle();
   frameModel(state.positions);
@@ -645,7 +569,10 @@ async function start() {
   await idle();
 }
 
-const ready = start().catch((e) => { report(e.message); throw e; });
+// After every script of the page has run (reconstruction.js defines the reconstruction mode).
+const ready = new Promise((resolve) => document.addEventListener("DOMContentLoaded", resolve))
+  .then(start)
+  .catch((e) => { report(e.message); throw e; });
 
 window.cranioViewer = {
   ready,
@@ -658,6 +585,7 @@ window.cranioViewer = {
   parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
   commandLine: () => commandLine(),
   meshUrl,
+  lastFit: () => lastFit,
   reconstruction: () => ({
     active: recon.active,
     shown: recon.meshes[recon.selected] ? recon.meshes[recon.selected].name : null,
