@@ -303,3 +303,61 @@ fn uploads_over_the_limit_are_refused() {
     .unwrap();
     assert_eq!(response.status, 413, "{}", response.text());
 }
+
+#[test]
+fn an_abandoned_fit_frees_the_server_and_leaves_nothing() {
+    use std::io::{Read, Write};
+    let (dir, model, server) = serve_phantom();
+    let scan = std::fs::read(view_support::write_face_scan(dir.path(), &model)).unwrap();
+    let token = format!("x-cranio-token: {}", server.token);
+    let raw = view_support::raw(
+        server.address,
+        "POST",
+        "/api/fit?kind=face&name=a.ply",
+        &[&token],
+        &scan,
+    );
+    {
+        let mut stream = std::net::TcpStream::connect(server.address).unwrap();
+        stream.write_all(&raw).unwrap();
+        let mut seen = Vec::new();
+        let mut buffer = [0u8; 4096];
+        while !String::from_utf8_lossy(&seen).contains("\"state\"") {
+            let n = stream.read(&mut buffer).unwrap();
+            assert!(
+                n > 0,
+                "the fit's first state: {}",
+                String::from_utf8_lossy(&seen)
+            );
+            seen.extend_from_slice(&buffer[..n]);
+        }
+        // The client goes away mid-fit.
+    }
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let next = loop {
+        let response = request(
+            server.address,
+            "POST",
+            "/api/fit?kind=face&name=b.ply",
+            &[&token],
+            &scan,
+        )
+        .unwrap();
+        if response.status != 429 {
+            break response;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the abandoned fit holds the server"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(next.status, 200, "{}", next.text());
+    assert!(next.text().contains("\"done\""), "{}", next.text());
+    let info = request(server.address, "GET", "/api/reconstruction", &[&token], b"").unwrap();
+    let info: serde_json::Value = serde_json::from_slice(&info.body).unwrap();
+    assert_eq!(
+        info["meshes"][0]["name"], "b.ply",
+        "only the finished fit is shown"
+    );
+}

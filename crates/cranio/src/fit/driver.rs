@@ -8,8 +8,8 @@ use super::sample::uniform_subsample;
 use super::trust::{bounded_similarity_step, centroid, check_explained, check_finite, scale_range};
 use super::weights::{solve_block, BlockPrior, Pairs};
 use super::{
-    Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate, Step,
-    StepEnergy,
+    CancelFlag, Fit, FitError, FitOptions, FitState, FitWeights, JointStep, ModelPart, PoseUpdate,
+    Step, StepEnergy,
 };
 use crate::mesh::cluster::cluster_vertices;
 use crate::mesh::TriMesh;
@@ -446,6 +446,13 @@ fn fit_blocks(
             scan_from_model: similarity,
             weights: weights.clone(),
         });
+        if options
+            .cancel
+            .as_ref()
+            .is_some_and(CancelFlag::is_cancelled)
+        {
+            return Err(FitError::Cancelled);
+        }
         if is_final {
             break;
         }

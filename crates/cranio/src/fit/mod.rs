@@ -198,6 +198,8 @@ pub struct FitOptions {
     pub point_to_plane: Option<f64>,
     /// Bounds that keep a fit from diverging ([`TrustRegion`]).
     pub trust: TrustRegion,
+    /// Stops the fit after the current iteration once set (a viewer whose client left).
+    pub cancel: Option<CancelFlag>,
 }
 
 /// The coarse stage of a fit — a deviation from §5.3, which iterates at full resolution
@@ -262,7 +264,30 @@ impl Default for FitOptions {
             coarse: Some(CoarseStage::default()),
             point_to_plane: Some(DEFAULT_TANGENTIAL_WEIGHT),
             trust: TrustRegion::default(),
+            cancel: None,
         }
+    }
+}
+
+/// A flag that stops a fit: set from any thread ([`CancelFlag::cancel`]), the fit returns
+/// [`FitError::Cancelled`] after the iteration it is in. Clones share the flag; two flags are
+/// equal when they are the same flag.
+#[derive(Clone, Debug, Default)]
+pub struct CancelFlag(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl CancelFlag {
+    pub fn cancel(&self) {
+        self.0.store(true, std::sync::atomic::Ordering::Release);
+    }
+
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(std::sync::atomic::Ordering::Acquire)
+    }
+}
+
+impl PartialEq for CancelFlag {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
     }
 }
 
@@ -351,6 +376,8 @@ pub struct Fit {
 pub enum FitError {
     #[error("the scan has no points")]
     EmptyScan,
+    #[error("cancelled")]
+    Cancelled,
     #[error("the scan has non-finite coordinates (vertex {0})")]
     NonFiniteScan(usize),
     #[error("the model has no {0} triangles")]

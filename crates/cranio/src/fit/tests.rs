@@ -711,3 +711,33 @@ fn skull_fit_keeps_the_mean_fstt_and_fits_the_skull() {
     let error = max_distance(&fit.model_positions[n_skin..], &truth[n_skin..]);
     assert!(error <= 1e-2, "skull max vertex error {error} mm");
 }
+
+/// A cancel flag set while the fit runs ends it after that iteration with `Cancelled`; an unset
+/// flag changes nothing.
+#[test]
+fn a_cancelled_fit_stops_after_the_iteration_it_is_in() {
+    let (model, scan, _, n_skin, mean, _) = instance_problem();
+    let flag = super::CancelFlag::default();
+    let options = FitOptions {
+        initial: landmarks(&mean[..n_skin], &scan),
+        coarse: None,
+        cancel: Some(flag.clone()),
+        ..Default::default()
+    };
+    let mut states = 0;
+    let result = fit_multilinear(&model, &scan, &options, &mut |_| {
+        states += 1;
+        if states == 2 {
+            flag.cancel();
+        }
+    });
+    assert!(matches!(result, Err(FitError::Cancelled)), "{result:?}");
+    assert_eq!(states, 2);
+    let uncancelled = FitOptions {
+        cancel: Some(super::CancelFlag::default()),
+        ..options
+    };
+    let mut states = 0;
+    let fit = fit_multilinear(&model, &scan, &uncancelled, &mut |_| states += 1).unwrap();
+    assert!(states > 2 && fit.iterations > 2, "{states} states");
+}

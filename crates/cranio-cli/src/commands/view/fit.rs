@@ -7,8 +7,8 @@
 //! one JSON object per line: `{"state":{"iteration":…,"rms_mm":…,"energy":…}}` for each
 //! iteration as the fit yields it, then `{"done":{…params.json fields…}}` or `{"error":"…"}`.
 //! One fit runs at a time; another request meanwhile gets 429. A malformed file is a 422 with
-//! the reader's one-line reason. When the client goes away the remaining states are dropped and
-//! the result is discarded (the fit itself runs to its end).
+//! the reader's one-line reason. When the client goes away the fit is cancelled after the
+//! iteration it is in ([`CancelFlag`]) and nothing of it is kept.
 
 use super::api::AppState;
 use super::guard::reject;
@@ -21,7 +21,7 @@ use axum::extract::rejection::QueryRejection;
 use axum::extract::{Query, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
-use cranio::fit::{fit_multilinear, FitState, ModelPart};
+use cranio::fit::{fit_multilinear, CancelFlag, FitState, ModelPart};
 use cranio::registration::InitialAlignment;
 use serde::Deserialize;
 use serde_json::{json, Value};
@@ -112,10 +112,12 @@ pub async fn fit(
             "a fit is running; try again when it has ended",
         );
     };
-    let options = match fit_options(part, InitialAlignment::Automatic, &FitArgs::default()) {
+    let mut options = match fit_options(part, InitialAlignment::Automatic, &FitArgs::default()) {
         Ok(options) => options,
         Err(error) => return reject(StatusCode::INTERNAL_SERVER_ERROR, format!("{error:#}")),
     };
+    let cancel = CancelFlag::default();
+    options.cancel = Some(cancel.clone());
     let (sender, receiver) = tokio::sync::mpsc::channel::<String>(64);
     let worker = Arc::clone(&state);
     tokio::task::spawn_blocking(move || {
@@ -125,8 +127,10 @@ pub async fn fit(
                 "iteration": s.iteration, "rms_mm": s.rms, "energy": s.energy,
                 "correspondences": s.correspondences, "is_coarse": s.is_coarse,
             }});
-            // A closed channel (the client went away) drops the line.
-            let _ = sender.blocking_send(line(state));
+            // A closed channel: the client went away, the fit stops after this iteration.
+            if sender.blocking_send(line(state)).is_err() {
+                cancel.cancel();
+            }
         };
         let model = &worker.model;
         let last = match fit_multilinear(model, &scan, &options, &mut on_state) {
