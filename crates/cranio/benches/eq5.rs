@@ -34,25 +34,8 @@ fn random_model(r_skull: usize, r_fstt: usize, seed: u64) -> MultilinearModel {
         .map(|_| rng.range(-100.0, 100.0) as f32)
         .collect();
     let u = |rows: usize, r: usize, rng: &mut Rng| Mat::from_fn(rows, r, |_, _| rng.normal());
-    let mut model = MultilinearModel {
-        n_skin: 24_574,
-        n_skull: 69_122,
-        r_skull,
-        r_fstt,
-        mean,
-        core,
-        u_skull: u(64, r_skull, &mut rng),
-        u_fstt: u(32, r_fstt, &mut rng),
-        w_mean_skull: Vec::new(),
-        w_mean_fstt: Vec::new(),
-        w_sd_skull: Vec::new(),
-        w_sd_fstt: Vec::new(),
-        design_skull: None,
-        design_fstt: None,
-        skull_factor: None,
-    };
-    model.priors_from_u();
-    model
+    let (u_skull, u_fstt) = (u(64, r_skull, &mut rng), u(32, r_fstt, &mut rng));
+    MultilinearModel::without_design(24_574, 69_122, mean, core, u_skull, u_fstt)
 }
 
 /// CPU seconds used so far by all threads of this process (Linux `/proc/self/task/*/schedstat`);

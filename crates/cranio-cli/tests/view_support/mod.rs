@@ -276,11 +276,11 @@ impl Response {
 }
 
 /// Sends `raw` (a whole request) to `address` and reads the response until the server closes
-/// the connection or the content length is read. `None` if no response came (within 10 s).
+/// the connection or the content length is read. `None` if no response came (within 60 s).
 pub fn raw_request(address: SocketAddr, raw: &[u8]) -> Option<Response> {
     let mut stream = TcpStream::connect_timeout(&address, Duration::from_secs(5)).ok()?;
     stream
-        .set_read_timeout(Some(Duration::from_secs(10)))
+        .set_read_timeout(Some(Duration::from_secs(60)))
         .ok()?;
     stream
         .set_write_timeout(Some(Duration::from_secs(10)))

@@ -211,24 +211,8 @@ pub fn read_authors_model(dir: &Path) -> Result<CranioModel, IoError> {
         .chain(&skull.positions)
         .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
         .collect();
-    let mut multilinear = MultilinearModel {
-        n_skin,
-        n_skull,
-        r_skull: u_skull.ncols(),
-        r_fstt: u_fstt.ncols(),
-        mean,
-        core,
-        u_skull,
-        u_fstt,
-        w_mean_skull: Vec::new(),
-        w_mean_fstt: Vec::new(),
-        w_sd_skull: Vec::new(),
-        w_sd_fstt: Vec::new(),
-        design_skull: None,
-        design_fstt: None,
-        skull_factor: None,
-    };
-    multilinear.priors_from_u();
+    let mut multilinear =
+        MultilinearModel::without_design(n_skin, n_skull, mean, core, u_skull, u_fstt);
     multilinear.factor_skull();
     let (skin_faces, skull_faces) = (skin.faces.clone(), skull.faces.clone());
     let template = TemplatePair::from_meshes(skull, skin, BTreeMap::new(), Vec::new(), Vec::new());

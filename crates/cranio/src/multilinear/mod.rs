@@ -112,6 +112,50 @@ pub struct MultilinearModel {
 }
 
 impl MultilinearModel {
+    /// A model from its mean (`d_vert`), core (`d_vert × r_skull × r_fstt`, module layout) and
+    /// mode matrices (`d × r`), without a design (σ units along U's columns, as for the authors'
+    /// models), with the priors of U (`priors_from_u`); the skull factor is not looked for.
+    ///
+    /// # Panics
+    /// If the lengths do not match `n_skin`, `n_skull` and the ranks of `u_skull`, `u_fstt`.
+    #[track_caller]
+    pub fn without_design(
+        n_skin: usize,
+        n_skull: usize,
+        mean: Vec<f32>,
+        core: Vec<f32>,
+        u_skull: Mat<f64>,
+        u_fstt: Mat<f64>,
+    ) -> Self {
+        let (r_skull, r_fstt) = (u_skull.ncols(), u_fstt.ncols());
+        let d_vert = 3 * (n_skin + n_skull);
+        assert_eq!(mean.len(), d_vert, "one mean value per coordinate");
+        assert_eq!(
+            core.len(),
+            d_vert * r_skull * r_fstt,
+            "a d_vert × r_skull × r_fstt core"
+        );
+        let mut model = MultilinearModel {
+            n_skin,
+            n_skull,
+            r_skull,
+            r_fstt,
+            mean,
+            core,
+            u_skull,
+            u_fstt,
+            w_mean_skull: Vec::new(),
+            w_mean_fstt: Vec::new(),
+            w_sd_skull: Vec::new(),
+            w_sd_fstt: Vec::new(),
+            design_skull: None,
+            design_fstt: None,
+            skull_factor: None,
+        };
+        model.priors_from_u();
+        model
+    }
+
     /// `d_vert = 3(N + M)`.
     pub fn d_vert(&self) -> usize {
         3 * (self.n_skin + self.n_skull)

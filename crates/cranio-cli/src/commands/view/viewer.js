@@ -242,6 +242,7 @@ function setView(name) {
 const state = {
   info: null, gl: null, program: null, skin: null, skull: null,
   positions: null, frames: 0, c_skull: [], c_fstt: [],
+  timings: { fetch: null, update: null, draw: null },
   inFlight: false, pending: false, waiters: [], drawQueued: false, lastEvalSeconds: null,
   lastEvalPath: null,
 };
@@ -255,6 +256,7 @@ function requestDraw() {
 }
 
 function draw() {
+  const start = performance.now();
   state.drawQueued = false;
   const gl = state.gl, prog = state.program;
   const width = Math.max(1, Math.round(canvas.clientWidth * devicePixelRatio));
@@ -279,6 +281,7 @@ function draw() {
   }
   gl.depthMask(true);
   gl.finish();
+  state.timings.draw = performance.now() - start;
   state.frames += 1;
   if (!state.inFlight && !state.pending) {
     const waiters = state.waiters.splice(0);
@@ -338,15 +341,19 @@ function evaluate() {
   state.inFlight = true;
   state.pending = false;
   const body = JSON.stringify({ c_skull: state.c_skull, c_fstt: state.c_fstt });
+  const start = performance.now();
   api("/api/evaluate", { method: "POST", body, headers: { "content-type": "application/json" } })
     .then(async (response) => {
       state.lastEvalSeconds = Number(response.headers.get("x-eval-seconds"));
       state.lastEvalPath = response.headers.get("x-eval-path");
       const positions = new Float32Array(await response.arrayBuffer());
+      const received = performance.now();
       const split = 3 * state.info.n_skin;
       state.positions = positions;
       state.skin.update(positions.subarray(0, split));
       state.skull.update(positions.subarray(split));
+      state.timings.fetch = received - start;
+      state.timings.update = performance.now() - received;
     })
     .catch((e) => report(e.message))
     .finally(() => {
@@ -581,6 +588,8 @@ window.cranioViewer = {
   get frames() { return state.frames; },
   get lastEvalSeconds() { return state.lastEvalSeconds; },
   get lastEvalPath() { return state.lastEvalPath; },
+  // Milliseconds of the last evaluation's request, buffer updates and the last frame's draw.
+  get timings() { return Object.assign({}, state.timings); },
   positions: () => (state.positions ? Array.from(state.positions) : null),
   parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
   commandLine: () => commandLine(),
