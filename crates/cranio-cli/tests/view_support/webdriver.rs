@@ -85,6 +85,7 @@ impl Browser {
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
+            "--disable-dev-shm-usage",
             "--window-size=1100,750",
         ]
         .iter()
