@@ -60,7 +60,8 @@ impl Reconstruction {
     ///
     /// # Errors
     /// If `params.json`, `skull.ply` or `skin.ply` is missing or malformed, a listed variant
-    /// cannot be read, or the given `scan` cannot be read.
+    /// cannot be read, or the scan (given, or named by `params.json` and present) cannot be
+    /// read.
     pub fn load(folder: &Path, scan: Option<&Path>) -> Result<Self> {
         if !folder.is_dir() {
             bail!("{}: not a folder", folder.display());
