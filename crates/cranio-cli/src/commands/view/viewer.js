@@ -146,7 +146,9 @@ function vertexNormals(positions, faces) {
     const vx = positions[c] - positions[a], vy = positions[c + 1] - positions[a + 1],
       vz = positions[c + 2] - positions[a + 2];
     const nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
-    for (const i of [a, b, c]) { n[i] += nx; n[i + 1] += ny; n[i + 2] += nz; }
+    n[a] += nx; n[a + 1] += ny; n[a + 2] += nz;
+    n[b] += nx; n[b + 1] += ny; n[b + 2] += nz;
+    n[c] += nx; n[c + 1] += ny; n[c + 2] += nz;
   }
   for (let i = 0; i < n.length; i += 3) {
     const l = Math.hypot(n[i], n[i + 1], n[i + 2]) || 1;
@@ -402,6 +404,7 @@ function download(url, name) {
   link.remove();
 }
 
+// Draws and reads the canvas in one task (the drawing buffer is not preserved after it).
 function saveScreenshot() {
   draw();
   canvas.toBlob((blob) => {
@@ -551,7 +554,7 @@ function frameModel(positions) {
 }
 
 async function start() {
-  const gl = canvas.getContext("webgl2", { antialias: true, preserveDrawingBuffer: true });
+  const gl = canvas.getContext("webgl2", { antialias: true });
   if (!gl) throw new Error("this browser has no WebGL2");
   state.gl = gl;
   state.program = program(gl);
