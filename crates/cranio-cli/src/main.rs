@@ -64,6 +64,9 @@ enum Command {
     /// Cephalometric landmarks and measurements of a reconstruction (or a skull in template
     /// topology): cephalometry.json, cephalometry.png.
     Cephalometry(commands::cephalometry::CephalometryArgs),
+    /// Explore the model in the browser: a local server for one page (WebGL2) with sliders for
+    /// the skull and FSTT parameters.
+    View(commands::view::ViewArgs),
 }
 
 /// Restores the default SIGPIPE action so that `cranio info … | head` ends quietly instead of
@@ -159,5 +162,6 @@ fn run(command: &Command) -> anyhow::Result<()> {
         Command::Evaluate(args) => commands::evaluate::run(args),
         Command::Instance(args) => commands::instance::run(args),
         Command::Cephalometry(args) => commands::cephalometry::run(args),
+        Command::View(args) => commands::view::run(args),
     }
 }

@@ -15,3 +15,4 @@ pub mod phantom;
 pub mod reconstruct;
 pub mod register;
 pub mod render;
+pub mod view;
