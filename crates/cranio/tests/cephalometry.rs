@@ -234,6 +234,41 @@ fn bielefeld_rules_are_stable_under_a_remesh() {
     eprintln!("bielefeld: largest landmark move after a 1 % remesh {worst:.2} mm");
 }
 
+/// An open mouth — a hole through the skin's midline between the lips, as a model's mean skin
+/// can have — leaves Stomion on the lips: between Labrale superius and inferius in height and at
+/// most 15 mm (the rule's bound) behind the less prominent one, not on the back of the head that
+/// the midline reaches through the hole.
+#[test]
+fn stomion_stays_on_the_lips_of_an_open_mouth() {
+    let Some((skull, skin)) = read_bielefeld() else {
+        return;
+    };
+    let closed = place_landmarks(&skull, Some(&skin))
+        .landmarks
+        .positions(&skull, Some(&skin), false)
+        .unwrap();
+    let stomion = position(&closed, names::STOMION);
+    let open_mouth = |p: DVec3| {
+        (p.x - stomion.x).abs() < 15.0 && (p.y - stomion.y).abs() < 2.0 && p.z > stomion.z - 10.0
+    };
+    let keep: Vec<bool> = skin.positions.iter().map(|&p| !open_mouth(p)).collect();
+    let opened = cranio::mesh::clean::submesh(&skin, &keep).0;
+    assert!(opened.faces.len() < skin.faces.len(), "the mouth is opened");
+    let located = place_landmarks(&skull, Some(&opened))
+        .landmarks
+        .positions(&skull, Some(&opened), false)
+        .unwrap();
+    let (ls, li, sto) = (
+        position(&located, names::LABRALE_SUPERIUS),
+        position(&located, names::LABRALE_INFERIUS),
+        position(&located, names::STOMION),
+    );
+    assert!(
+        sto.y <= ls.y && sto.y >= li.y && sto.z >= ls.z.min(li.z) - 15.0,
+        "Stomion at {sto:?}, lips at {ls:?} and {li:?}"
+    );
+}
+
 /// A set written as entries and read back gives the same positions, and a position-only entry
 /// snaps to the template surface (the closest point, so a point on it stays put).
 #[test]
