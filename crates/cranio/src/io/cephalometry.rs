@@ -12,7 +12,7 @@
 //! template). The project's landmark JSON and Slicer `.mrk.json` files are read as
 //! position-only entries ([`super::landmarks`]). Other keys (`measurements`, …) are ignored.
 
-use super::landmarks::{parse_landmarks, LandmarkFormat};
+use super::landmarks::{check_finite, parse_landmarks, LandmarkFormat};
 use super::{IoError, IoErrorKind};
 use crate::cephalometry::{Located, Location, Surface, SurfacePoint};
 use glam::DVec3;
@@ -215,12 +215,7 @@ pub fn landmark_json(name: &str, surface: Surface, location: &Location, position
 /// # Errors
 /// An [`IoError`] naming `path` for a non-finite position (nothing is written) or a failed write.
 pub fn write_slicer_markups(path: &Path, landmarks: &[Located]) -> Result<(), IoError> {
-    if let Some(l) = landmarks.iter().find(|l| !l.position.is_finite()) {
-        return Err(IoError::new(
-            path.display().to_string(),
-            IoErrorKind::Malformed(format!("landmark {:?} has a non-finite coordinate", l.name)),
-        ));
-    }
+    check_finite(path, landmarks.iter().map(|l| (&l.name, l.position)))?;
     let points: Vec<Value> = landmarks
         .iter()
         .map(|l| {

@@ -131,18 +131,28 @@ pub fn parse_landmarks(
     Ok(landmarks)
 }
 
+/// The error naming `path` and the first named position with a non-finite coordinate (a
+/// landmark file about to be written must hold none).
+pub(crate) fn check_finite<'a>(
+    path: &Path,
+    mut positions: impl Iterator<Item = (&'a String, DVec3)>,
+) -> Result<(), IoError> {
+    match positions.find(|(_, p)| !p.is_finite()) {
+        Some((name, _)) => Err(IoError::new(
+            path.display().to_string(),
+            IoErrorKind::Malformed(format!("landmark {name:?} has a non-finite coordinate")),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// Writes landmarks as cranio JSON, atomically.
 ///
 /// # Errors
 /// An [`IoError`] naming `path` for a non-finite coordinate (nothing is written) or when the
 /// file cannot be written.
 pub fn write_landmarks(path: &Path, landmarks: &[Landmark]) -> Result<(), IoError> {
-    if let Some(l) = landmarks.iter().find(|l| !l.position.is_finite()) {
-        return Err(IoError::new(
-            path.display().to_string(),
-            IoErrorKind::Malformed(format!("landmark {:?} has a non-finite coordinate", l.name)),
-        ));
-    }
+    check_finite(path, landmarks.iter().map(|l| (&l.name, l.position)))?;
     let list: Vec<Value> = landmarks
         .iter()
         .map(|l| {
