@@ -7,6 +7,7 @@
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::io::landmarks::{match_landmarks, read_landmarks};
+use cranio::mesh::TriMesh;
 use cranio::registration::{
     self, FitState, InitialAlignment, LinearShapeModel, NonrigidOptions, RegisterOptions, Stage,
 };
@@ -116,6 +117,66 @@ fn transform_path(out: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
+/// The start of the registration: by the landmarks both files share (at least 3), else guided
+/// by a registration of another surface of the same subject, else automatic.
+fn initial_alignment(args: &RegisterArgs, template: &TriMesh) -> Result<InitialAlignment> {
+    if let (Some(target_path), Some(template_path)) = (&args.landmarks, &args.template_landmarks) {
+        let on_target = read_landmarks(target_path)?;
+        let on_template = read_landmarks(template_path)?;
+        return InitialAlignment::from_landmarks(&on_template, &on_target).with_context(|| {
+            format!(
+                "{}: only {} landmark name(s) match {}; at least 3 are needed",
+                target_path.display(),
+                match_landmarks(&on_template, &on_target).0.len(),
+                template_path.display()
+            )
+        });
+    }
+    let (Some(guide_path), Some(guide_template_path)) = (&args.guide, &args.guide_template) else {
+        return Ok(InitialAlignment::Automatic);
+    };
+    let guide_template = cranio::io::read_mesh(guide_template_path)?;
+    let guide = cranio::io::read_mesh(guide_path)?;
+    if guide.vertex_count() != guide_template.vertex_count() {
+        bail!(
+            "{}: {} vertices, but its template {} has {}: not a registration of it",
+            guide_path.display(),
+            guide.vertex_count(),
+            guide_template_path.display(),
+            guide_template.vertex_count()
+        );
+    }
+    let start = registration::guided_start(
+        &guide_template,
+        &guide.positions,
+        template,
+        &Default::default(),
+    )
+    .with_context(|| format!("{}: no guided start", guide_path.display()))?;
+    Ok(InitialAlignment::Guided(start))
+}
+
+/// The default nonrigid stage with the command's `--reach`, `--part`, `--first-step-iterations`,
+/// `--normal-offset` and `--no-affine`.
+fn nonrigid_options(args: &RegisterArgs, part_weights: Option<Vec<f64>>) -> NonrigidOptions {
+    let n = NonrigidOptions::default();
+    let n = match args.reach {
+        Some(reach) => n.with_reach(reach),
+        None => n,
+    };
+    NonrigidOptions {
+        part_weights,
+        first_step_iterations: args.first_step_iterations,
+        normal_offset_iterations: args.normal_offset.unwrap_or(0),
+        affine_iterations: if args.no_affine {
+            0
+        } else {
+            n.affine_iterations
+        },
+        ..n
+    }
+}
+
 pub fn run(args: &RegisterArgs) -> Result<()> {
     if let Some(reach) = args.reach {
         if !(reach.is_finite() && reach > 0.0) {
@@ -153,72 +214,9 @@ pub fn run(args: &RegisterArgs) -> Result<()> {
         }
         None => None,
     };
-    let initial = match (&args.landmarks, &args.template_landmarks) {
-        (Some(target_path), Some(template_path)) => {
-            let on_target = read_landmarks(target_path)?;
-            let on_template = read_landmarks(template_path)?;
-            let (names, template_points, target_points) = match_landmarks(&on_template, &on_target);
-            if names.len() < 3 {
-                bail!(
-                    "{}: only {} landmark name(s) match {}; at least 3 are needed",
-                    target_path.display(),
-                    names.len(),
-                    template_path.display()
-                );
-            }
-            InitialAlignment::Landmarks {
-                template: template_points,
-                target: target_points,
-            }
-        }
-        _ => match (&args.guide, &args.guide_template) {
-            (Some(guide_path), Some(guide_template_path)) => {
-                let guide_template = cranio::io::read_mesh(guide_template_path)?;
-                let guide = cranio::io::read_mesh(guide_path)?;
-                if guide.vertex_count() != guide_template.vertex_count() {
-                    bail!(
-                        "{}: {} vertices, but its template {} has {}: not a registration of it",
-                        guide_path.display(),
-                        guide.vertex_count(),
-                        guide_template_path.display(),
-                        guide_template.vertex_count()
-                    );
-                }
-                let start = registration::guided_start(
-                    &guide_template,
-                    &guide.positions,
-                    &template,
-                    &Default::default(),
-                )
-                .with_context(|| format!("{}: no guided start", guide_path.display()))?;
-                InitialAlignment::Guided(start)
-            }
-            _ => InitialAlignment::Automatic,
-        },
-    };
     let options = RegisterOptions {
-        initial,
-        nonrigid: if args.similarity_only {
-            None
-        } else {
-            RegisterOptions::default().nonrigid.map(|n| {
-                let n = match args.reach {
-                    Some(reach) => n.with_reach(reach),
-                    None => n,
-                };
-                NonrigidOptions {
-                    part_weights,
-                    first_step_iterations: args.first_step_iterations,
-                    normal_offset_iterations: args.normal_offset.unwrap_or(0),
-                    affine_iterations: if args.no_affine {
-                        0
-                    } else {
-                        n.affine_iterations
-                    },
-                    ..n
-                }
-            })
-        },
+        initial: initial_alignment(args, &template)?,
+        nonrigid: (!args.similarity_only).then(|| nonrigid_options(args, part_weights)),
         ..Default::default()
     };
     let progress = indicatif::ProgressBar::new_spinner();

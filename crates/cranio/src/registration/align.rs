@@ -257,6 +257,49 @@ pub fn alignment_score(
     pairs.rms()
 }
 
+/// The part hypotheses of the module docs: per axis rotation, the template as a part of the
+/// scan (smaller, at a shifted scan centroid) and the scan as a part of the template (larger,
+/// about a shifted template centroid), along each principal axis in both directions; the
+/// weighted points and `moments` of template and scan.
+fn part_hypotheses(
+    template: (&[DVec3], &[f64]),
+    scan: (&[DVec3], &[f64]),
+    (c_t, e_t, r_t): (DVec3, DMat3, f64),
+    (c_s, e_s, r_s): (DVec3, DMat3, f64),
+) -> Vec<Similarity> {
+    let sd_t = axis_deviations(template.0, template.1, c_t, &e_t);
+    let sd_s = axis_deviations(scan.0, scan.1, c_s, &e_s);
+    let mut parts: Vec<Similarity> = Vec::new();
+    for q in axis_rotations() {
+        let rotation = e_s * q * e_t.transpose();
+        for ((factor, shift), k) in PART_HYPOTHESES
+            .into_iter()
+            .flat_map(|p| (0..3).map(move |k| (p, k)))
+        {
+            for sign in [-1.0, 1.0] {
+                // The template is a part of the scan: smaller, at a shifted scan centroid.
+                let scale = r_s / r_t / factor;
+                let centre = c_s + sign * shift * sd_s[k] * e_s.col(k);
+                parts.push(Similarity {
+                    scale,
+                    rotation,
+                    translation: centre - scale * (rotation * c_t),
+                });
+                // The scan is a part of the template: larger, about a shifted template
+                // centroid.
+                let scale = r_s / r_t * factor;
+                let centre = c_t + sign * shift * sd_t[k] * e_t.col(k);
+                parts.push(Similarity {
+                    scale,
+                    rotation,
+                    translation: c_s - scale * (rotation * centre),
+                });
+            }
+        }
+    }
+    parts
+}
+
 /// Automatic `target_from_template` for a scan in any pose and scale (see the module docs).
 /// States of the refined hypotheses are reported with stage [`Stage::Alignment`].
 ///
@@ -325,36 +368,12 @@ pub fn automatic_alignment(
         }
     }
     if options.part_hypotheses > 0 {
-        let sd_t = axis_deviations(&template.mesh.positions, &template_weights, c_t, &e_t);
-        let sd_s = axis_deviations(&target.mesh.positions, &target.vertex_areas, c_s, &e_s);
-        let mut parts: Vec<Similarity> = Vec::new();
-        for q in axis_rotations() {
-            let rotation = e_s * q * e_t.transpose();
-            for ((factor, shift), k) in PART_HYPOTHESES
-                .into_iter()
-                .flat_map(|p| (0..3).map(move |k| (p, k)))
-            {
-                for sign in [-1.0, 1.0] {
-                    // The template is a part of the scan: smaller, at a shifted scan centroid.
-                    let scale = r_s / r_t / factor;
-                    let centre = c_s + sign * shift * sd_s[k] * e_s.col(k);
-                    parts.push(Similarity {
-                        scale,
-                        rotation,
-                        translation: centre - scale * (rotation * c_t),
-                    });
-                    // The scan is a part of the template: larger, about a shifted template
-                    // centroid.
-                    let scale = r_s / r_t * factor;
-                    let centre = c_t + sign * shift * sd_t[k] * e_t.col(k);
-                    parts.push(Similarity {
-                        scale,
-                        rotation,
-                        translation: c_s - scale * (rotation * centre),
-                    });
-                }
-            }
-        }
+        let parts = part_hypotheses(
+            (&template.mesh.positions, &template_weights),
+            (&target.mesh.positions, &target.vertex_areas),
+            (c_t, e_t, r_t),
+            (c_s, e_s, r_s),
+        );
         let mut screened: Vec<(f64, Similarity)> = parts
             .into_par_iter()
             .map(|s| {

@@ -256,38 +256,15 @@ pub fn register(
     let mut stages = Vec::new();
     let mut recorder = StageRecorder::default();
 
-    let initial = match &options.initial {
-        InitialAlignment::Automatic => {
-            recorder.start("alignment");
-            let result = automatic_alignment(&surface, &target, &options.automatic, &mut |s| {
-                recorder.record(s);
-                on_state(s)
-            })?;
-            stages.push(recorder.finish());
-            result.target_from_template
-        }
-        InitialAlignment::Landmarks {
-            template: lt,
-            target: ls,
-        } => landmark_alignment(lt, ls)?,
-        InitialAlignment::Given(s) => *s,
-        InitialAlignment::Guided(start) => {
-            if start.len() != template.vertex_count() {
-                return Err(RegistrationError::Guide(format!(
-                    "the start has {} vertices but the template {}",
-                    start.len(),
-                    template.vertex_count()
-                )));
-            }
-            if model.is_some() {
-                return Err(RegistrationError::Guide(
-                    "a guided start replaces the model fit; give one of them".to_owned(),
-                ));
-            }
-            crate::procrustes::fit_similarity(&template.positions, start, None)
-                .map_err(RegistrationError::Procrustes)?
-        }
-    };
+    let initial = initial_alignment(
+        template,
+        &surface,
+        &target,
+        model,
+        options,
+        &mut stages,
+        on_state,
+    )?;
 
     let mut similarity = initial;
     let mut nonrigid_options = options.nonrigid.clone();
@@ -338,49 +315,16 @@ pub fn register(
     }
 
     if let Some(nonrigid) = &nonrigid_options {
-        // The affine and the normal-offset iterations come first and are summarised as
-        // stages of their own (the normal offset's clock starts at the last affine iteration).
-        let mut affine = StageRecorder::default();
-        let mut offset = StageRecorder::default();
-        let mut before: Vec<StageSummary> = Vec::new();
-        affine.start("affine");
-        offset.start("normal offset");
-        recorder.start("nonrigid");
-        let finish = |r: &mut StageRecorder, before: &mut Vec<StageSummary>| {
-            if !r.energies.is_empty() {
-                before.push(r.finish());
-            }
-        };
-        let result = nonrigid_deform(
+        let positions = nonrigid_stage(
             &surface,
             &target,
             &similarity,
             &landmarks,
             nonrigid,
-            &mut |s| {
-                match s.stage {
-                    Stage::Affine => {
-                        affine.record(s);
-                        offset.start("normal offset");
-                    }
-                    Stage::NormalOffset => {
-                        finish(&mut affine, &mut before);
-                        offset.record(s);
-                    }
-                    _ => {
-                        finish(&mut affine, &mut before);
-                        finish(&mut offset, &mut before);
-                        recorder.record(s);
-                    }
-                }
-                on_state(s)
-            },
+            &mut stages,
+            on_state,
         )?;
-        finish(&mut affine, &mut before);
-        finish(&mut offset, &mut before);
-        stages.extend(before);
-        stages.push(recorder.finish());
-        surface.set_positions(result.positions);
+        surface.set_positions(positions);
     }
 
     let (distances, vertex_distances) = surface_distances(&surface, &target, &similarity);
@@ -399,6 +343,102 @@ pub fn register(
         distances,
         vertex_distances,
     })
+}
+
+/// The registration's start (`target_from_template`) by `options.initial`; the automatic
+/// alignment is recorded as a stage.
+fn initial_alignment(
+    template: &TriMesh,
+    surface: &TemplateSurface,
+    target: &TargetSurface,
+    model: Option<&LinearShapeModel>,
+    options: &RegisterOptions,
+    stages: &mut Vec<StageSummary>,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Similarity, RegistrationError> {
+    let mut recorder = StageRecorder::default();
+    Ok(match &options.initial {
+        InitialAlignment::Automatic => {
+            recorder.start("alignment");
+            let result = automatic_alignment(surface, target, &options.automatic, &mut |s| {
+                recorder.record(s);
+                on_state(s)
+            })?;
+            stages.push(recorder.finish());
+            result.target_from_template
+        }
+        InitialAlignment::Landmarks {
+            template: lt,
+            target: ls,
+        } => landmark_alignment(lt, ls)?,
+        InitialAlignment::Given(s) => *s,
+        InitialAlignment::Guided(start) => {
+            if start.len() != template.vertex_count() {
+                return Err(RegistrationError::Guide(format!(
+                    "the start has {} vertices but the template {}",
+                    start.len(),
+                    template.vertex_count()
+                )));
+            }
+            if model.is_some() {
+                return Err(RegistrationError::Guide(
+                    "a guided start replaces the model fit; give one of them".to_owned(),
+                ));
+            }
+            crate::procrustes::fit_similarity(&template.positions, start, None)
+                .map_err(RegistrationError::Procrustes)?
+        }
+    })
+}
+
+/// The nonrigid deformation from `similarity`, its affine and normal-offset iterations
+/// summarised as stages of their own; returns the deformed positions (template frame).
+fn nonrigid_stage(
+    surface: &TemplateSurface,
+    target: &TargetSurface,
+    similarity: &Similarity,
+    landmarks: &[SurfaceLandmark],
+    nonrigid: &NonrigidOptions,
+    stages: &mut Vec<StageSummary>,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Vec<DVec3>, RegistrationError> {
+    let mut recorder = StageRecorder::default();
+    // The affine and the normal-offset iterations come first and are summarised as
+    // stages of their own (the normal offset's clock starts at the last affine iteration).
+    let mut affine = StageRecorder::default();
+    let mut offset = StageRecorder::default();
+    let mut before: Vec<StageSummary> = Vec::new();
+    affine.start("affine");
+    offset.start("normal offset");
+    recorder.start("nonrigid");
+    let finish = |r: &mut StageRecorder, before: &mut Vec<StageSummary>| {
+        if !r.energies.is_empty() {
+            before.push(r.finish());
+        }
+    };
+    let result = nonrigid_deform(surface, target, similarity, landmarks, nonrigid, &mut |s| {
+        match s.stage {
+            Stage::Affine => {
+                affine.record(s);
+                offset.start("normal offset");
+            }
+            Stage::NormalOffset => {
+                finish(&mut affine, &mut before);
+                offset.record(s);
+            }
+            _ => {
+                finish(&mut affine, &mut before);
+                finish(&mut offset, &mut before);
+                recorder.record(s);
+            }
+        }
+        on_state(s)
+    })?;
+    finish(&mut affine, &mut before);
+    finish(&mut offset, &mut before);
+    stages.extend(before);
+    stages.push(recorder.finish());
+    Ok(result.positions)
 }
 
 /// [`SurfaceDistances`] of the template surface (template frame) and the scan, and the `#V`

@@ -322,58 +322,23 @@ pub fn nonrigid_deform(
             hints,
         )
     };
-    // The affine iterations' searches are capped too, and their last bounds cap the first
-    // search of the schedule.
     let mut hints = match options.search_cap {
         Some(factor) => CorrespondenceHints::capped(factor),
         None => CorrespondenceHints::default(),
     };
-    // The solver's assembly and symbolic analysis (mostly one thread) overlap the affine
-    // iterations and the first correspondence search.
-    let (solver, (affine_states, first_pairs)) = rayon::join(
-        || NonrigidSolver::new(&template.mesh, options.parallelism),
-        || {
-            let states = affine_iterations(
-                &mut surface,
-                target,
-                target_from_template,
-                options,
-                &mut hints,
-            );
-            let first = pairs_of(&surface, &mut hints);
-            (states, first)
-        },
-    );
-    let mut solver = solver?;
-    for state in &affine_states {
-        on_state(state);
-    }
-    if !affine_states.is_empty() {
-        solver.set_rest(surface.mesh.positions.clone());
-    }
-    let mut first_pairs = Some(first_pairs);
-    // The confidences `W` of the previous iteration's pairs: a step's coefficients come from
-    // them (the last iteration of the previous step), so its factorisation runs beside that
-    // iteration's solve and the step's first correspondence search.
-    let mut previous_confidence: Option<Vec<f64>> = None;
-    if options.normal_offset_iterations > 0 {
-        let pairs = first_pairs
-            .take()
-            .expect("the first pairs are not used yet");
-        let (states, confidence) = normal_offset_iterations(
-            &mut surface,
-            &mut solver,
-            pairs,
-            &mut |surface: &TemplateSurface| pairs_of(surface, &mut hints),
-            target_from_template,
-            options,
-        )?;
-        for state in &states {
-            on_state(state);
-        }
-        solver.set_rest(surface.mesh.positions.clone());
-        previous_confidence = Some(confidence);
-    }
+    let Prepared {
+        mut solver,
+        mut first_pairs,
+        mut previous_confidence,
+    } = before_schedule(
+        &mut surface,
+        target,
+        target_from_template,
+        options,
+        &mut hints,
+        &pairs_of,
+        on_state,
+    )?;
     let mut rms = f64::NAN;
     let mut iteration = 0;
     let template_from_target = target_from_template.inverse();
@@ -430,21 +395,20 @@ pub fn nonrigid_deform(
                         &template_from_target,
                         options.landmark_weight * next,
                     );
-                    let next_coefficients =
-                        step_coefficients(&confidence, &next_landmarks, options.min_confidence);
-                    pending = Some(solver.begin_weights(next, next_coefficients));
+                    pending = Some(solver.begin_weights(
+                        next,
+                        step_coefficients(&confidence, &next_landmarks, options.min_confidence),
+                    ));
                 }
             }
-            // Fit weight `min(W_i, c_i − L_i)` on `δ_i`, `L_i` on `δᴸ_i`, the rest of `c_i` on
-            // the current position (the proximal term).
             let current = &surface.mesh.positions;
-            let targets: Vec<DVec3> = (0..n)
-                .map(|i| {
-                    let l = landmark_coefficients[i];
-                    let fit = confidence[i].min(c[i] - l).max(0.0);
-                    current[i] + (fit * offsets[i] + l * landmark_deltas[i]) / c[i]
-                })
-                .collect();
+            let targets = proximal_targets(
+                current,
+                &offsets,
+                &confidence,
+                (&landmark_coefficients, &landmark_deltas),
+                c,
+            );
             let (solved, energy_start, energy) = solver.solve(current, &targets)?;
             let change: Vec<DVec3> = solved.iter().zip(current).map(|(g, x)| *g - *x).collect();
             let is_last = inner + 1 == iterations && step + 1 == options.stiffness.len();
@@ -480,6 +444,98 @@ pub fn nonrigid_deform(
         rms,
         factorizations: solver.factorizations,
     })
+}
+
+/// One iteration's pruned pairs at a surface, with the search bounds of the previous one.
+type PairsOf<'a> =
+    dyn Fn(&TemplateSurface, &mut CorrespondenceHints) -> Correspondences + Sync + 'a;
+
+/// What [`before_schedule`] leaves to the stiffness schedule.
+struct Prepared {
+    /// Its rest shape is where the affine and normal-offset iterations left the surface.
+    solver: NonrigidSolver,
+    /// The schedule's first pairs, unless the normal offset used them.
+    first_pairs: Option<Correspondences>,
+    /// The normal offset's last confidences `W`.
+    previous_confidence: Option<Vec<f64>>,
+}
+
+/// What comes before the stiffness schedule: the affine iterations (their searches capped by
+/// `hints`, whose last bounds cap the schedule's first search) beside the solver's assembly,
+/// then the normal-offset iterations; their states go to `on_state`.
+fn before_schedule(
+    surface: &mut TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    options: &NonrigidOptions,
+    hints: &mut CorrespondenceHints,
+    pairs_of: &PairsOf,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<Prepared, RegistrationError> {
+    let rest = surface.mesh.clone();
+    // The solver's assembly and symbolic analysis (mostly one thread) overlap the affine
+    // iterations and the first correspondence search.
+    let (solver, (affine_states, first_pairs)) = rayon::join(
+        || NonrigidSolver::new(&rest, options.parallelism),
+        || {
+            let states = affine_iterations(surface, target, target_from_template, options, hints);
+            let first = pairs_of(surface, hints);
+            (states, first)
+        },
+    );
+    let mut solver = solver?;
+    for state in &affine_states {
+        on_state(state);
+    }
+    if !affine_states.is_empty() {
+        solver.set_rest(surface.mesh.positions.clone());
+    }
+    let mut first_pairs = Some(first_pairs);
+    // The confidences `W` of the previous iteration's pairs: a step's coefficients come from
+    // them (the last iteration of the previous step), so its factorisation runs beside that
+    // iteration's solve and the step's first correspondence search.
+    let mut previous_confidence: Option<Vec<f64>> = None;
+    if options.normal_offset_iterations > 0 {
+        let pairs = first_pairs
+            .take()
+            .expect("the first pairs are not used yet");
+        let (states, confidence) = normal_offset_iterations(
+            surface,
+            &mut solver,
+            pairs,
+            &mut |surface: &TemplateSurface| pairs_of(surface, hints),
+            target_from_template,
+            options,
+        )?;
+        for state in &states {
+            on_state(state);
+        }
+        solver.set_rest(surface.mesh.positions.clone());
+        previous_confidence = Some(confidence);
+    }
+    Ok(Prepared {
+        solver,
+        first_pairs,
+        previous_confidence,
+    })
+}
+
+/// The solve's targets: fit weight `min(W_i, c_i − L_i)` on the offset `δ_i`, `L_i` on the
+/// landmark offset `δᴸ_i`, the rest of `c_i` on the current position (the proximal term).
+fn proximal_targets(
+    current: &[DVec3],
+    offsets: &[DVec3],
+    confidence: &[f64],
+    (landmark_coefficients, landmark_deltas): (&[f64], &[DVec3]),
+    c: &[f64],
+) -> Vec<DVec3> {
+    (0..current.len())
+        .map(|i| {
+            let l = landmark_coefficients[i];
+            let fit = confidence[i].min(c[i] - l).max(0.0);
+            current[i] + (fit * offsets[i] + l * landmark_deltas[i]) / c[i]
+        })
+        .collect()
 }
 
 /// RMS of fixed pairs at the surface's current positions.
