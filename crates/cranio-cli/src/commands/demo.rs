@@ -97,6 +97,76 @@ fn mask_flags(model: &CranioModel, name: &str, n: usize) -> Option<Vec<bool>> {
     })
 }
 
+/// Writes the phantom population into `dir` unless it already holds the same one (stage 1).
+fn write_phantom(
+    dir: &Path,
+    template: &TemplatePair,
+    preset: PopulationPreset,
+    seed: u64,
+    subjects: usize,
+) -> Result<()> {
+    if same_phantom(dir, seed, subjects, preset, template) {
+        eprintln!(
+            "      reusing the phantom already there (same seed, size, population and template)"
+        );
+    } else {
+        let options = DatasetOptions {
+            subjects,
+            seed,
+            test_fraction: 0.5,
+            ..DatasetOptions::with_preset(preset)
+        };
+        let bar = indicatif::ProgressBar::new(subjects as u64);
+        write_dataset(dir, template, &options, |done| {
+            bar.set_position(done as u64)
+        })
+        .with_context(|| format!("{}", dir.display()))?;
+        bar.finish_and_clear();
+    }
+    Ok(())
+}
+
+/// The pictures of the first held-out subject: each estimate coloured by its distance to the
+/// truth, beside the truth (`face_to_skull_<method>.png`, `skull_to_face_<method>.png`).
+fn write_pictures(
+    model: &CranioModel,
+    dataset: &Dataset,
+    first: &SubjectResult,
+    face_mask: &[bool],
+    out: &Path,
+) -> Result<()> {
+    let eval_mask = mask_flags(model, "skull_eval", model.multilinear.n_skull);
+    let truth = dataset
+        .truth_of(&first.subject)
+        .context("the first held-out subject has no truth")?;
+    let truth_skull = cranio::io::read_mesh(&truth.skull)?;
+    let truth_skin = cranio::io::read_mesh(&truth.skin)?;
+    for (estimates, truth_mesh, mask, stem) in [
+        (
+            &first.face_to_skull,
+            &truth_skull,
+            eval_mask.as_deref(),
+            "face_to_skull",
+        ),
+        (
+            &first.skull_to_face,
+            &truth_skin,
+            Some(face_mask),
+            "skull_to_face",
+        ),
+    ] {
+        for e in estimates {
+            let tag = match e.method {
+                Method::Multilinear => "mlm",
+                Method::Linear => "lm",
+                Method::Mean => "mean",
+            };
+            picture(e, truth_mesh, mask, &out.join(format!("{stem}_{tag}.png")))?;
+        }
+    }
+    Ok(())
+}
+
 /// Whether `dir` already holds the phantom of this seed, size, population preset and template (a
 /// re-run reuses it, and with it the build's cached registrations and samples). A dataset.json
 /// without `generator.population` holds the default preset.
@@ -151,24 +221,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     );
     let template = args.template.read()?;
     let preset = PopulationPreset::from(args.population);
-    if same_phantom(&data_dir, args.seed, subjects, preset, &template) {
-        eprintln!(
-            "      reusing the phantom already there (same seed, size, population and template)"
-        );
-    } else {
-        let options = DatasetOptions {
-            subjects,
-            seed: args.seed,
-            test_fraction: 0.5,
-            ..DatasetOptions::with_preset(preset)
-        };
-        let bar = indicatif::ProgressBar::new(subjects as u64);
-        write_dataset(&data_dir, &template, &options, |done| {
-            bar.set_position(done as u64)
-        })
-        .with_context(|| format!("{}", data_dir.display()))?;
-        bar.finish_and_clear();
-    }
+    write_phantom(&data_dir, &template, preset, args.seed, subjects)?;
     let dataset = Dataset::read(&data_dir)?;
     lap("phantom", &mut clock);
 
@@ -227,45 +280,12 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     // 4. Table, meshes, pictures.
     eprintln!("[4/4] report → {}", args.out.display());
     let summary = summarize(&results);
-    let n_skull = model.multilinear.n_skull;
-    let eval_mask = mask_flags(&model, "skull_eval", n_skull);
     let face_mask = cranio::eval::reconstruction::face_mask(&model);
     if let Some(first) = results.first() {
-        let truth = dataset
-            .truth_of(&first.subject)
-            .context("the first held-out subject has no truth")?;
-        let truth_skull = cranio::io::read_mesh(&truth.skull)?;
-        let truth_skin = cranio::io::read_mesh(&truth.skin)?;
-        for (estimates, truth_mesh, mask, stem) in [
-            (
-                &first.face_to_skull,
-                &truth_skull,
-                eval_mask.as_deref(),
-                "face_to_skull",
-            ),
-            (
-                &first.skull_to_face,
-                &truth_skin,
-                Some(face_mask.as_slice()),
-                "skull_to_face",
-            ),
-        ] {
-            for e in estimates {
-                let tag = match e.method {
-                    Method::Multilinear => "mlm",
-                    Method::Linear => "lm",
-                    Method::Mean => "mean",
-                };
-                picture(
-                    e,
-                    truth_mesh,
-                    mask,
-                    &args.out.join(format!("{stem}_{tag}.png")),
-                )?;
-            }
-        }
+        write_pictures(&model, &dataset, first, &face_mask, &args.out)?;
     }
     let table = summary.table();
+    let floor = skull_to_face_floor(&template, preset, args.seed, &results, &face_mask)?;
     lap("report", &mut clock);
     let total = started.elapsed().as_secs_f64();
     let value = json!({
@@ -276,6 +296,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         "summary": summary,
         "subjects_detail": results,
         "failed": failures,
+        "skull_to_face_floor": floor,
         "seconds": seconds,
         "total_seconds": total,
     });
@@ -295,6 +316,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
             build_report.reconstruction_max_mm
         );
         print!("{table}");
+        println!(
+            "  floor: the truth skull's skin without its tissue change is {:.3}±{:.3} mm from \
+             the truth ({:.3} × the mean skin): tissue the skull does not determine",
+            floor.rms_mean, floor.rms_sd, floor.ratio_to_mean
+        );
         if !failures.is_empty() {
             println!(
                 "{} of {} held-out subjects failed and are left out of the table (report.json \
@@ -311,6 +337,68 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         );
     });
     Ok(())
+}
+
+/// The skull → face error that no estimate from the skull alone avoids on this phantom: per
+/// held-out subject, the RMS (face mask) of its skin regenerated without tissue-thickness change
+/// ([`cranio::phantom::PopulationOptions::without_tissue_change`]) against its true skin;
+/// `ratio_to_mean` divides the mean by the mean-skin baseline's mean over the same subjects.
+#[derive(Clone, Debug, serde::Serialize)]
+struct SkullToFaceFloor {
+    rms_mean: f64,
+    rms_sd: f64,
+    ratio_to_mean: f64,
+    per_subject: Vec<(String, f64)>,
+}
+
+fn skull_to_face_floor(
+    template: &TemplatePair,
+    preset: PopulationPreset,
+    seed: u64,
+    results: &[SubjectResult],
+    face_mask: &[bool],
+) -> Result<SkullToFaceFloor> {
+    let options = preset.population().without_tissue_change();
+    let population = cranio::phantom::population::Population::new(template, &options);
+    let truth = cranio::phantom::population::Population::new(template, &preset.population());
+    let per_subject = results
+        .par_iter()
+        .map(|r| {
+            let index = r
+                .subject
+                .parse::<usize>()
+                .ok()
+                .and_then(|n| n.checked_sub(1))
+                .with_context(|| format!("phantom subject id {:?} is not a number", r.subject))?;
+            let floor = population.subject(seed, index).skin;
+            let skin = truth.subject(seed, index).skin;
+            let distances = cranio::eval::surface_distances(&skin, &floor.positions);
+            let stats = cranio::eval::DistanceStats::from_distances(&distances, Some(face_mask))
+                .context("the face mask is empty")?;
+            Ok((r.subject.clone(), stats.rms))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let n = per_subject.len().max(1) as f64;
+    let rms_mean = per_subject.iter().map(|(_, r)| r).sum::<f64>() / n;
+    let rms_sd = (per_subject
+        .iter()
+        .map(|(_, r)| (r - rms_mean).powi(2))
+        .sum::<f64>()
+        / (n - 1.0).max(1.0))
+    .sqrt();
+    let mean_skin = results
+        .iter()
+        .flat_map(|r| &r.skull_to_face)
+        .filter(|e| e.method == Method::Mean)
+        .map(|e| e.stats.rms)
+        .sum::<f64>()
+        / n;
+    Ok(SkullToFaceFloor {
+        rms_mean,
+        rms_sd,
+        ratio_to_mean: rms_mean / mean_skin,
+        per_subject,
+    })
 }
 
 #[cfg(test)]

@@ -205,6 +205,20 @@ impl Default for PopulationOptions {
     }
 }
 
+impl PopulationOptions {
+    /// The same population without tissue-thickness change (`f = 1`, `g = 0`): subject `index`
+    /// keeps its skull (the random draws are the same), and its skin is the template skin moved
+    /// by `φ` alone. Against the true skin it measures the skull → face error that the tissue
+    /// change, which the skull does not determine, leaves to any estimate from the skull.
+    pub fn without_tissue_change(&self) -> Self {
+        Self {
+            weight_sigma: 0.0,
+            regional_sigma: 0.0,
+            ..self.clone()
+        }
+    }
+}
+
 /// The random parameters of one subject.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SubjectParameters {

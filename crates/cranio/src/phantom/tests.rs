@@ -250,6 +250,35 @@ fn subjects_are_determined_by_seed_and_index() {
     assert_ne!(a.parameters, c.parameters);
 }
 
+/// Without tissue change a subject keeps its skull and its skin is the template skin moved by
+/// the subject's own `φ`, for every warp family.
+#[test]
+fn without_tissue_change_the_skin_follows_the_skull_alone() {
+    let pair = coarse();
+    let weights = pair.skin_mandible_weights();
+    for preset in PopulationPreset::ALL {
+        let options = preset.population();
+        let with = Population::new(pair, &options);
+        let without = Population::new(pair, &options.without_tissue_change());
+        for index in [0, 5] {
+            let (a, b) = (with.subject(2, index), without.subject(2, index));
+            assert_eq!(a.skull.positions, b.skull.positions, "{}", preset.name());
+            let phi = with.deformation(2, index);
+            let largest = (pair.skin.positions.iter().enumerate())
+                .map(|(v, &p)| {
+                    let w = weights.as_ref().map_or(0.0, |w| w[v]);
+                    phi.apply(p, w).distance(b.skin.positions[v])
+                })
+                .fold(0.0, f64::max);
+            assert!(largest < 1e-9, "{}: {largest}", preset.name());
+            let changed = (a.skin.positions.iter().zip(&b.skin.positions))
+                .filter(|(p, q)| p.distance(**q) > 0.1)
+                .count();
+            assert!(changed > a.skin.vertex_count() / 2, "{}", preset.name());
+        }
+    }
+}
+
 /// Distances from `scan` mapped back by its pose to the `truth` surface.
 fn distances_back(scan: &Scan, truth: &crate::mesh::TriMesh) -> Vec<f64> {
     let bvh = Bvh::new(truth);
