@@ -283,3 +283,134 @@ fn bad_mesh_inputs_fail_in_one_line_for_every_mesh_command() {
         }
     }
 }
+
+#[path = "view_support/mod.rs"]
+mod view_support;
+
+/// The meshes of `model`'s mean (Eq. 5 at `w = 0`): its skin and its skull.
+fn mean_meshes(
+    model: &cranio::model::CranioModel,
+) -> (cranio::mesh::TriMesh, cranio::mesh::TriMesh) {
+    let ml = &model.multilinear;
+    let points = |x: &[f32]| -> Vec<cranio::DVec3> {
+        x.chunks_exact(3)
+            .map(|p| cranio::DVec3::new(p[0].into(), p[1].into(), p[2].into()))
+            .collect()
+    };
+    (
+        cranio::mesh::TriMesh::new(points(&ml.mean[..3 * ml.n_skin]), model.skin_faces.clone()),
+        cranio::mesh::TriMesh::new(points(&ml.mean[3 * ml.n_skin..]), model.skull_faces.clone()),
+    )
+}
+
+/// The bad-input matrix of issue #30 for every command that reads a model: a bad model file
+/// (empty, another format, non-finite, a mesh, a folder that is no authors' model, missing) or a
+/// bad scan beside a good model (the same, plus a single triangle and a skull in another
+/// topology): each run fails in one line naming the bad file, and writes nothing.
+#[test]
+fn bad_models_and_scans_fail_in_one_line_for_every_model_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = view_support::phantom_model();
+    let model_path = dir.path().join("model.cranio");
+    model.save(&model_path).unwrap();
+    let (skin, skull) = mean_meshes(&model);
+    let (face, good_skull) = (dir.path().join("face.ply"), dir.path().join("skull.ply"));
+    cranio::io::write_mesh(&face, &skin).unwrap();
+    cranio::io::write_mesh(&good_skull, &skull).unwrap();
+    let other_topology = dir.path().join("other_topology.ply");
+    cranio::io::write_mesh(
+        &other_topology,
+        &cranio::shapes::icosphere(cranio::DVec3::ZERO, 80.0, 2),
+    )
+    .unwrap();
+    let bad_files: [(&str, &[u8]); 4] = [
+        ("empty.ply", b""),
+        ("obj_text.ply", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        ("nan.obj", b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        (
+            "one_triangle.obj",
+            b"v 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n",
+        ),
+    ];
+    let mut bad: Vec<PathBuf> = bad_files
+        .iter()
+        .map(|(name, bytes)| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap();
+            path
+        })
+        .collect();
+    let folder = dir.path().join("not_a_model");
+    std::fs::create_dir(&folder).unwrap();
+    std::fs::write(folder.join("notes.txt"), "").unwrap();
+    bad.extend([folder, dir.path().join("missing.cranio")]);
+    let out = dir.path().join("out");
+    let (m, f, s, o) = (
+        path_str(&model_path),
+        path_str(&face),
+        path_str(&good_skull),
+        path_str(&out),
+    );
+    let check = |args: &[&str], culprit: &str| {
+        let line = error_line(&cranio(args));
+        assert!(
+            line.starts_with(&format!("error: {culprit}")),
+            "{args:?}: {line}"
+        );
+        assert!(!out.exists(), "{args:?} wrote {o}");
+    };
+    for b in bad.iter().map(|p| path_str(p)) {
+        // A bad model beside good scans.
+        check(
+            &["skull-from-face", "--model", b, "--face", f, "--out", o],
+            b,
+        );
+        check(
+            &["face-from-skull", "--model", b, "--skull", s, "--out", o],
+            b,
+        );
+        check(
+            &[
+                "weight",
+                "--model",
+                b,
+                "--face",
+                f,
+                "--fstt-sigma",
+                "1",
+                "--out",
+                o,
+            ],
+            b,
+        );
+        check(&["instance", "--model", b, "--out", o], b);
+        check(&["cephalometry", "--model", b, "--skull", s, "--out", o], b);
+        check(&["view", "--model", b, "--port", "0"], b);
+        // A bad scan beside a good model.
+        check(
+            &["skull-from-face", "--model", m, "--face", b, "--out", o],
+            b,
+        );
+        check(
+            &["face-from-skull", "--model", m, "--skull", b, "--out", o],
+            b,
+        );
+        check(
+            &[
+                "weight",
+                "--model",
+                m,
+                "--face",
+                b,
+                "--fstt-sigma",
+                "1",
+                "--out",
+                o,
+            ],
+            b,
+        );
+        check(&["cephalometry", "--model", m, "--skull", b, "--out", o], b);
+    }
+    let t = path_str(&other_topology);
+    check(&["cephalometry", "--model", m, "--skull", t, "--out", o], t);
+}

@@ -164,9 +164,29 @@ fn read_tensor(path: &Path, dims: [usize; 3]) -> Result<Vec<f32>, IoError> {
 /// Reads the authors' model folder `dir` (see the module doc).
 ///
 /// # Errors
-/// An [`IoError`] naming the offending file: a missing or unreadable file, a truncated or
-/// malformed one, or dims that do not agree between the tensor, the U matrices and the meshes.
+/// An [`IoError`] naming `dir` and every required file it lacks; else naming the offending
+/// file: an unreadable one, a truncated or malformed one, or dims that do not agree between the
+/// tensor, the U matrices and the meshes.
 pub fn read_authors_model(dir: &Path) -> Result<CranioModel, IoError> {
+    let missing: Vec<&str> = [
+        SKIN_FILE,
+        SKULL_FILE,
+        U_SKULL_FILE,
+        U_FSTT_FILE,
+        TENSOR_FILE,
+    ]
+    .into_iter()
+    .filter(|file| !dir.join(file).exists())
+    .collect();
+    if !missing.is_empty() {
+        return Err(malformed(
+            dir,
+            format!(
+                "a folder is read as the authors' model format, but it has no {}",
+                missing.join(", ")
+            ),
+        ));
+    }
     let skin = read_mesh(&dir.join(SKIN_FILE))?;
     let skull = read_mesh(&dir.join(SKULL_FILE))?;
     let u_skull = read_matrix(&dir.join(U_SKULL_FILE))?;
