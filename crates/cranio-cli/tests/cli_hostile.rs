@@ -42,6 +42,17 @@ fn fixture(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// Writes each `(name, bytes)` into `dir`; returns the paths.
+fn write_files(dir: &Path, files: &[(&str, &[u8])]) -> Vec<PathBuf> {
+    (files.iter())
+        .map(|(name, bytes)| {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes).unwrap();
+            path
+        })
+        .collect()
+}
+
 /// The one stderr line of a failed run (exit code 1, no Rust panic message).
 fn error_line(out: &Output) -> String {
     assert_eq!(out.status.code(), Some(1), "{out:?}");
@@ -225,14 +236,7 @@ fn bad_mesh_inputs_fail_in_one_line_for_every_mesh_command() {
             include_bytes!("../../cranio/tests/fixtures/hostile/two_vertex_elements.ply"),
         ),
     ];
-    let mut bad_paths: Vec<PathBuf> = bad_inputs
-        .iter()
-        .map(|(name, bytes)| {
-            let path = dir.path().join(name);
-            std::fs::write(&path, bytes).unwrap();
-            path
-        })
-        .collect();
+    let mut bad_paths = write_files(dir.path(), &bad_inputs);
     let folder = dir.path().join("folder.ply");
     std::fs::create_dir(&folder).unwrap();
     bad_paths.extend([folder, dir.path().join("missing.ply")]);
@@ -332,14 +336,7 @@ fn bad_models_and_scans_fail_in_one_line_for_every_model_command() {
             b"v 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n",
         ),
     ];
-    let mut bad: Vec<PathBuf> = bad_files
-        .iter()
-        .map(|(name, bytes)| {
-            let path = dir.path().join(name);
-            std::fs::write(&path, bytes).unwrap();
-            path
-        })
-        .collect();
+    let mut bad = write_files(dir.path(), &bad_files);
     let folder = dir.path().join("not_a_model");
     std::fs::create_dir(&folder).unwrap();
     std::fs::write(folder.join("notes.txt"), "").unwrap();
@@ -360,56 +357,57 @@ fn bad_models_and_scans_fail_in_one_line_for_every_model_command() {
         assert!(!out.exists(), "{args:?} wrote {o}");
     };
     for b in bad.iter().map(|p| path_str(p)) {
-        // A bad model beside good scans.
-        check(
-            &["skull-from-face", "--model", b, "--face", f, "--out", o],
-            b,
-        );
-        check(
-            &["face-from-skull", "--model", b, "--skull", s, "--out", o],
-            b,
-        );
-        check(
-            &[
+        // A bad model beside good scans, then a bad scan beside a good model.
+        for (model, face, skull) in [(b, f, s), (m, b, b)] {
+            check(
+                &[
+                    "skull-from-face",
+                    "--model",
+                    model,
+                    "--face",
+                    face,
+                    "--out",
+                    o,
+                ],
+                b,
+            );
+            check(
+                &[
+                    "face-from-skull",
+                    "--model",
+                    model,
+                    "--skull",
+                    skull,
+                    "--out",
+                    o,
+                ],
+                b,
+            );
+            let weight = [
                 "weight",
                 "--model",
-                b,
+                model,
                 "--face",
-                f,
+                face,
                 "--fstt-sigma",
                 "1",
-                "--out",
-                o,
-            ],
-            b,
-        );
+            ];
+            check(&[&weight[..], &["--out", o]].concat(), b);
+            check(
+                &[
+                    "cephalometry",
+                    "--model",
+                    model,
+                    "--skull",
+                    skull,
+                    "--out",
+                    o,
+                ],
+                b,
+            );
+        }
         check(&["instance", "--model", b, "--out", o], b);
-        check(&["cephalometry", "--model", b, "--skull", s, "--out", o], b);
         check(&["view", "--model", b, "--port", "0"], b);
-        // A bad scan beside a good model.
-        check(
-            &["skull-from-face", "--model", m, "--face", b, "--out", o],
-            b,
-        );
-        check(
-            &["face-from-skull", "--model", m, "--skull", b, "--out", o],
-            b,
-        );
-        check(
-            &[
-                "weight",
-                "--model",
-                m,
-                "--face",
-                b,
-                "--fstt-sigma",
-                "1",
-                "--out",
-                o,
-            ],
-            b,
-        );
-        check(&["cephalometry", "--model", m, "--skull", b, "--out", o], b);
     }
     let t = path_str(&other_topology);
     check(&["cephalometry", "--model", m, "--skull", t, "--out", o], t);
