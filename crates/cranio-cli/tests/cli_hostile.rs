@@ -3,7 +3,7 @@
 //! the output path — no temp file either.
 
 use cranio_testkit::folder_entries as entries;
-use cranio_testkit::hostile_dicom::{declared_length, nested_sequences};
+use cranio_testkit::hostile_dicom::{declared_length, deflate, nested_sequences};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -112,6 +112,10 @@ fn coordinates_beyond_f32_do_not_become_inf_in_stl() {
 fn dicom_nesting_and_lengths_are_refused_by_extract() {
     for (bytes, cause) in [
         (nested_sequences(30_000), "sequences nested deeper than 64"),
+        (
+            deflate(&nested_sequences(30_000)),
+            "sequences nested deeper than 64",
+        ),
         (
             declared_length(0xFFFF_FFF0, 1024),
             "declares a length of 4294967280 bytes",

@@ -1,5 +1,6 @@
 //! Hostile DICOM files for the reader's tests (issue #30): the bytes of a file with a preamble,
-//! a file meta group naming explicit VR little endian, and a data set that attacks the parser.
+//! a file meta group naming explicit VR little endian (or deflated, [`deflate`]), and a data set
+//! that attacks the parser.
 
 /// An undefined length.
 const UNDEFINED: u32 = 0xFFFF_FFFF;
@@ -29,9 +30,14 @@ fn uid(text: &str) -> Vec<u8> {
     bytes
 }
 
-/// The preamble, `DICM` and a file meta group (CT image storage, explicit VR little endian),
-/// then the elements Modality = CT and SeriesInstanceUID.
-fn start() -> Vec<u8> {
+/// Explicit VR little endian, the syntax of every file here but [`deflate`]'s.
+const EXPLICIT_VR_LITTLE_ENDIAN: &str = "1.2.840.10008.1.2.1";
+/// Deflated explicit VR little endian: the data set after the meta group is a raw deflate
+/// stream.
+const DEFLATED_EXPLICIT_VR_LITTLE_ENDIAN: &str = "1.2.840.10008.1.2.1.99";
+
+/// The preamble, `DICM` and a file meta group (CT image storage, `transfer_syntax`).
+fn preamble_and_meta(transfer_syntax: &str) -> Vec<u8> {
     let mut meta = element(0x0002, 0x0001, b"OB", &[0, 1]);
     meta.extend(element(
         0x0002,
@@ -40,7 +46,7 @@ fn start() -> Vec<u8> {
         &uid("1.2.840.10008.5.1.4.1.1.2"),
     ));
     meta.extend(element(0x0002, 0x0003, b"UI", &uid("2.25.30")));
-    meta.extend(element(0x0002, 0x0010, b"UI", &uid("1.2.840.10008.1.2.1")));
+    meta.extend(element(0x0002, 0x0010, b"UI", &uid(transfer_syntax)));
     let mut bytes = vec![0u8; 128];
     bytes.extend(b"DICM");
     bytes.extend(element(
@@ -50,9 +56,33 @@ fn start() -> Vec<u8> {
         &(meta.len() as u32).to_le_bytes(),
     ));
     bytes.extend(meta);
+    bytes
+}
+
+/// The preamble and meta group (explicit VR little endian), then the elements Modality = CT
+/// and SeriesInstanceUID.
+fn start() -> Vec<u8> {
+    let mut bytes = preamble_and_meta(EXPLICIT_VR_LITTLE_ENDIAN);
     bytes.extend(element(0x0008, 0x0060, b"CS", b"CT"));
     bytes.extend(element(0x0020, 0x000E, b"UI", &uid("2.25.31")));
     bytes
+}
+
+/// `file` (one of this module's) under the deflated transfer syntax: its data set (what follows
+/// the meta group) as a raw deflate stream.
+pub fn deflate(file: &[u8]) -> Vec<u8> {
+    let group_length = u32::from_le_bytes([file[140], file[141], file[142], file[143]]);
+    deflated_data_set(&mut &file[144 + group_length as usize..])
+}
+
+/// A file under the deflated transfer syntax whose data set is what `data_set` reads, deflated.
+pub fn deflated_data_set(data_set: &mut dyn std::io::Read) -> Vec<u8> {
+    let mut encoder = flate2::write::DeflateEncoder::new(
+        preamble_and_meta(DEFLATED_EXPLICIT_VR_LITTLE_ENDIAN),
+        flate2::Compression::fast(),
+    );
+    std::io::copy(data_set, &mut encoder).expect("writing to memory");
+    encoder.finish().expect("writing to memory")
 }
 
 /// A file whose data set nests `depth` sequences, each of undefined length holding one item of

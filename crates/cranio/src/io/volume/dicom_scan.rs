@@ -7,9 +7,10 @@
 //! The scan walks the file meta group (explicit VR little endian) and the data set in the
 //! transfer syntax the meta group names: implicit VR little endian, explicit VR big endian, and
 //! explicit VR little endian for every other syntax (the encapsulated ones included: their
-//! pixel data fragments are skipped by length). A deflated data set is not scanned (its
-//! elements are only visible after inflating); neither is a file without the `DICM` magic,
-//! which the crate refuses itself. Element values are never read, only skipped.
+//! pixel data fragments are skipped by length). A deflated data set is inflated first, at most
+//! [`MAX_INFLATED`] bytes of it (a larger one is refused: the crate would inflate it whole), and
+//! its elements scanned as explicit VR little endian. A file without the `DICM` magic is not
+//! scanned: the crate refuses it itself. Element values are never read, only skipped.
 
 use dicom_core::dictionary::{DataDictionary, DataDictionaryEntry, VirtualVr};
 use dicom_core::{Tag, VR};
@@ -17,6 +18,9 @@ use dicom_dictionary_std::StandardDataDictionary;
 
 /// The deepest nesting of sequences accepted.
 pub const MAX_NESTING: usize = 64;
+
+/// The largest inflated data set of a deflated file accepted (bytes): far above a CT slice.
+pub const MAX_INFLATED: u64 = 128 << 20;
 
 const IMPLICIT_VR_LITTLE_ENDIAN: &str = "1.2.840.10008.1.2";
 const EXPLICIT_VR_BIG_ENDIAN: &str = "1.2.840.10008.1.2.2";
@@ -89,7 +93,16 @@ pub fn prescan(bytes: &[u8]) -> Result<(), String> {
         }
     }
     scanner.encoding = match transfer_syntax.as_str() {
-        DEFLATED_EXPLICIT_VR_LITTLE_ENDIAN => return Ok(()),
+        DEFLATED_EXPLICIT_VR_LITTLE_ENDIAN => {
+            let inflated = inflate(&bytes[scanner.pos.min(bytes.len())..])?;
+            let mut inner = Scanner {
+                bytes: &inflated,
+                pos: 0,
+                encoding: meta,
+                stack: Vec::new(),
+            };
+            return inner.data_set();
+        }
         IMPLICIT_VR_LITTLE_ENDIAN => Encoding {
             is_explicit: false,
             is_big_endian: false,
@@ -101,6 +114,23 @@ pub fn prescan(bytes: &[u8]) -> Result<(), String> {
         _ => meta,
     };
     scanner.data_set()
+}
+
+/// The raw deflate stream `compressed` inflated, refused beyond [`MAX_INFLATED`] bytes.
+fn inflate(compressed: &[u8]) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let mut inflated = Vec::new();
+    flate2::read::DeflateDecoder::new(compressed)
+        .take(MAX_INFLATED + 1)
+        .read_to_end(&mut inflated)
+        .map_err(|e| format!("the deflated data set does not inflate: {e}"))?;
+    if inflated.len() as u64 > MAX_INFLATED {
+        return Err(format!(
+            "the deflated data set inflates beyond {} MiB",
+            MAX_INFLATED >> 20
+        ));
+    }
+    Ok(inflated)
 }
 
 /// One element header.
@@ -311,8 +341,44 @@ impl<'a> Scanner<'a> {
 mod tests {
     use super::*;
     use cranio_testkit::hostile_dicom::{
-        declared_length, defined_nested_sequences, nested_sequences,
+        declared_length, defined_nested_sequences, deflate, deflated_data_set, nested_sequences,
     };
+
+    #[test]
+    fn a_deflated_data_set_is_scanned_after_inflating() {
+        assert_eq!(prescan(&deflate(&nested_sequences(MAX_NESTING))), Ok(()));
+        assert_eq!(prescan(&deflate(&defined_nested_sequences(10))), Ok(()));
+        let error = prescan(&deflate(&nested_sequences(3000))).unwrap_err();
+        assert!(
+            error.starts_with("sequences nested deeper than 64 at byte "),
+            "{error}"
+        );
+        let error = prescan(&deflate(&declared_length(0xFFFF_FFF0, 1024))).unwrap_err();
+        assert!(
+            error.contains("declares a length of 4294967280 bytes"),
+            "{error}"
+        );
+    }
+
+    #[test]
+    fn a_deflate_bomb_is_refused_at_the_cap() {
+        let mut zeros = std::io::Read::take(std::io::repeat(0), MAX_INFLATED + 1);
+        let bomb = deflated_data_set(&mut zeros);
+        assert!(bomb.len() < 1 << 20, "{} bytes", bomb.len());
+        assert_eq!(
+            prescan(&bomb),
+            Err("the deflated data set inflates beyond 128 MiB".to_owned())
+        );
+        // A reserved deflate block type right after the meta group.
+        let mut garbage = deflate(&nested_sequences(1));
+        let meta_end = 144 + u32::from_le_bytes(garbage[140..144].try_into().unwrap()) as usize;
+        garbage[meta_end..].fill(0xFF);
+        let error = prescan(&garbage).unwrap_err();
+        assert!(
+            error.starts_with("the deflated data set does not inflate: "),
+            "{error}"
+        );
+    }
 
     #[test]
     fn valid_nesting_and_lengths_pass() {
