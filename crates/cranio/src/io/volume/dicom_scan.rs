@@ -8,7 +8,7 @@
 //! transfer syntax the meta group names: implicit VR little endian, explicit VR big endian, and
 //! explicit VR little endian for every other syntax (the encapsulated ones included: their
 //! pixel data fragments are skipped by length). A deflated data set is inflated first, at most
-//! [`MAX_INFLATED`] bytes of it (a larger one is refused: the crate would inflate it whole), and
+//! [`MAX_INFLATED`] bytes of it (a larger one is refused: the scan holds it in memory), and
 //! its elements scanned as explicit VR little endian. A file without the `DICM` magic is not
 //! scanned: the crate refuses it itself. Element values are never read, only skipped.
 
@@ -19,8 +19,9 @@ use dicom_dictionary_std::StandardDataDictionary;
 /// The deepest nesting of sequences accepted.
 pub const MAX_NESTING: usize = 64;
 
-/// The largest inflated data set of a deflated file accepted (bytes): far above a CT slice.
-pub const MAX_INFLATED: u64 = 128 << 20;
+/// The largest inflated data set of a deflated file accepted (bytes): far above a CT slice (a
+/// deflated multi-frame volume beyond it is refused), and what bounds the memory of a bomb.
+pub const MAX_INFLATED: u64 = 64 << 20;
 
 const IMPLICIT_VR_LITTLE_ENDIAN: &str = "1.2.840.10008.1.2";
 const EXPLICIT_VR_BIG_ENDIAN: &str = "1.2.840.10008.1.2.2";
@@ -119,7 +120,8 @@ pub fn prescan(bytes: &[u8]) -> Result<(), String> {
 /// The raw deflate stream `compressed` inflated, refused beyond [`MAX_INFLATED`] bytes.
 fn inflate(compressed: &[u8]) -> Result<Vec<u8>, String> {
     use std::io::Read;
-    let mut inflated = Vec::new();
+    // Reserved whole (pages are touched only as written): growing by doubling would copy.
+    let mut inflated = Vec::with_capacity(MAX_INFLATED as usize + 1);
     flate2::read::DeflateDecoder::new(compressed)
         .take(MAX_INFLATED + 1)
         .read_to_end(&mut inflated)
@@ -367,7 +369,7 @@ mod tests {
         assert!(bomb.len() < 1 << 20, "{} bytes", bomb.len());
         assert_eq!(
             prescan(&bomb),
-            Err("the deflated data set inflates beyond 128 MiB".to_owned())
+            Err("the deflated data set inflates beyond 64 MiB".to_owned())
         );
         // A reserved deflate block type right after the meta group.
         let mut garbage = deflate(&nested_sequences(1));
