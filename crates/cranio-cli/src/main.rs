@@ -36,6 +36,8 @@ enum Command {
     Phantom(commands::phantom::PhantomArgs),
     /// Extract the skull and the outer skin from a head CT (NIfTI file or DICOM folder).
     Extract(commands::extract::ExtractArgs),
+    /// A folder of head CTs → a dataset: one series per patient, skin and skull, quality checks.
+    Dataset(commands::dataset::DatasetArgs),
     /// FSTT radii of a registered skull against the pair's skin (§4.2, Eq. 2).
     Fstt(commands::fstt::FsttArgs),
     /// FSTT offset surface of a skull with radii: sphere-mesh (Eq. 1) or union of spheres.
@@ -151,6 +153,7 @@ fn run(command: &Command) -> anyhow::Result<()> {
         Command::Register(args) => commands::register::run(args),
         Command::Render(args) => commands::render::run(args),
         Command::Extract(args) => commands::extract::run(args),
+        Command::Dataset(args) => commands::dataset::run(args),
         Command::Fstt(args) => commands::fstt::run(args),
         Command::Offset(args) => commands::offset::run(args),
         Command::Build(args) => commands::build::run(args),

@@ -45,6 +45,7 @@
 //! - [`cephalometry`]: landmarks on the template by geometric rules, carried to estimates as
 //!   barycentric points, and the lateral-cephalogram measurements (§1's application).
 
+pub mod archive;
 pub mod cephalometry;
 pub mod ct;
 pub mod eval;

@@ -187,11 +187,9 @@ pub fn build_and_save(
     Ok(report)
 }
 
-pub fn run(args: &BuildArgs) -> Result<()> {
-    if !(args.sigma > 0.0 && args.sigma.is_finite()) {
-        bail!("--sigma: must be a positive number, got {}", args.sigma);
-    }
-    if let Some(jobs) = args.jobs {
+/// `--jobs N`: the global rayon pool gets `N` threads (≥ 1); `None` leaves all cores.
+pub fn set_jobs(jobs: Option<usize>) -> Result<()> {
+    if let Some(jobs) = jobs {
         if jobs == 0 {
             bail!("--jobs: must be at least 1");
         }
@@ -200,6 +198,14 @@ pub fn run(args: &BuildArgs) -> Result<()> {
             .build_global()
             .context("--jobs: could not start the worker threads")?;
     }
+    Ok(())
+}
+
+pub fn run(args: &BuildArgs) -> Result<()> {
+    if !(args.sigma > 0.0 && args.sigma.is_finite()) {
+        bail!("--sigma: must be a positive number, got {}", args.sigma);
+    }
+    set_jobs(args.jobs)?;
     let dataset = read_dataset(&args.dataset, args.allow_outside_paths)?;
     let work_dir = args
         .work_dir

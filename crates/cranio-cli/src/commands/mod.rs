@@ -4,6 +4,7 @@ pub mod build;
 pub mod cephalometry;
 pub mod compare;
 pub mod convert;
+pub mod dataset;
 pub mod demo;
 pub mod evaluate;
 pub mod extract;

@@ -146,15 +146,22 @@ fn input_key(template: &Template, files: &[&Path], is_fast: bool) -> String {
         template.skin.vertex_count()
     );
     for f in files {
-        let meta = std::fs::metadata(f).ok();
-        let len = meta.as_ref().map_or(0, |m| m.len());
-        let modified = meta
-            .and_then(|m| m.modified().ok())
-            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
-            .map_or(0, |d| d.as_nanos());
-        key.push_str(&format!(" {}:{len}:{modified}", f.display()));
+        key.push(' ');
+        key.push_str(&file_stamp(f));
     }
     key
+}
+
+/// `path:size:modification time (ns)` of a file (`0` for what cannot be read): the part of a
+/// cache key that changes when an input file does.
+pub fn file_stamp(path: &Path) -> String {
+    let meta = std::fs::metadata(path).ok();
+    let len = meta.as_ref().map_or(0, |m| m.len());
+    let modified = meta
+        .and_then(|m| m.modified().ok())
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos());
+    format!("{}:{len}:{modified}", path.display())
 }
 
 /// Registers one pair: skull (landmarks when given), skin (the skin landmarks, or the skull's

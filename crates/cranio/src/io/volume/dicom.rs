@@ -88,11 +88,24 @@ pub fn read_dicom_series(folder: &Path) -> Result<Volume, VolumeError> {
             "no DICOM files in the folder",
         ));
     }
+    read_dicom_files(folder, &paths)
+}
+
+/// Reads the DICOM series made of `paths` (one series, as [`read_dicom_series`] checks);
+/// `label` (the folder) names series-level problems. `cranio dataset` uses it for a series
+/// found among others in one folder.
+///
+/// # Errors
+/// As [`read_dicom_series`].
+pub fn read_dicom_files(label: &Path, paths: &[PathBuf]) -> Result<Volume, VolumeError> {
+    if paths.is_empty() {
+        return Err(VolumeError::inconsistent(label, "no DICOM files"));
+    }
     let slices: Vec<Slice> = paths
         .par_iter()
         .map(|path| read_slice(path))
         .collect::<Result<_, _>>()?;
-    let slices = one_series(folder, slices)?;
+    let slices = one_series(label, slices)?;
     assemble(slices)
 }
 
