@@ -303,10 +303,28 @@ fn process(
     )
 }
 
-/// A contact sheet: each mesh rendered front and right, `columns` tiles per row; tiles of
-/// failed CTs on a red ground.
-fn contact_sheet(tiles: &[(&cranio::mesh::TriMesh, bool)]) -> Image {
-    const VIEW: u32 = 128;
+/// Edge of one view of a contact-sheet tile (pixels).
+const VIEW: u32 = 128;
+
+/// A contact-sheet tile: `mesh` rendered front and right, on a red ground when its CT failed.
+fn tile(mesh: &cranio::mesh::TriMesh, is_ok: bool) -> Image {
+    render(
+        mesh,
+        &RenderOptions {
+            view_size: VIEW,
+            views: vec![View::Front, View::Right],
+            background: if is_ok {
+                [255, 255, 255]
+            } else {
+                [255, 200, 200]
+            },
+            ..RenderOptions::default()
+        },
+    )
+}
+
+/// The tiles side by side, about as many columns as rows.
+fn contact_sheet(tiles: &[Image]) -> Image {
     let columns = (tiles.len() as f64).sqrt().ceil().max(1.0) as u32;
     let rows = (tiles.len() as u32).div_ceil(columns).max(1);
     let (tile_w, tile_h) = (2 * VIEW, VIEW);
@@ -317,25 +335,7 @@ fn contact_sheet(tiles: &[(&cranio::mesh::TriMesh, bool)]) -> Image {
         height,
         pixels: vec![[255, 255, 255]; (width * height) as usize],
     };
-    let rendered: Vec<Image> = tiles
-        .par_iter()
-        .map(|(mesh, is_ok)| {
-            render(
-                mesh,
-                &RenderOptions {
-                    view_size: VIEW,
-                    views: vec![View::Front, View::Right],
-                    background: if *is_ok {
-                        [255, 255, 255]
-                    } else {
-                        [255, 200, 200]
-                    },
-                    ..RenderOptions::default()
-                },
-            )
-        })
-        .collect();
-    for (t, image) in rendered.iter().enumerate() {
+    for (t, image) in tiles.iter().enumerate() {
         let (x0, y0) = ((t as u32 % columns) * tile_w, (t as u32 / columns) * tile_h);
         for y in 0..image.height.min(tile_h) {
             for x in 0..image.width.min(tile_w) {
@@ -493,7 +493,17 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
             key: ct_key(s, &per_ct[i]),
         }
     };
-    type Meshes = Option<(cranio::mesh::TriMesh, cranio::mesh::TriMesh)>;
+    // Tiles are rendered as each CT finishes: an archive's meshes are not all kept in memory.
+    type Meshes = Option<(Image, Option<Image>)>;
+    let tiles = |meshes: Option<(cranio::mesh::TriMesh, cranio::mesh::TriMesh)>, row: &Row| {
+        meshes.map(|(skull, skin)| {
+            let is_ok = row.status == "ok";
+            (
+                tile(&skull, is_ok),
+                args.qc_faces.then(|| tile(&skin, is_ok)),
+            )
+        })
+    };
     let processed: Vec<(usize, Row, Meshes, bool)> = chosen
         .par_iter()
         .map(|&i| {
@@ -502,7 +512,12 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
             let cached: Option<Row> = std::fs::read_to_string(&qc_json)
                 .ok()
                 .and_then(|t| serde_json::from_str(&t).ok())
-                .filter(|r: &Row| r.key == base.key);
+                .filter(|r: &Row| r.key == base.key)
+                .filter(|r| {
+                    let dir = args.out.join("pairs").join(&ids[i]);
+                    r.status != "ok"
+                        || (dir.join("skull.ply").is_file() && dir.join("skin.ply").is_file())
+                });
             let result = match cached {
                 Some(row) => {
                     let dir = args.out.join("pairs").join(&ids[i]);
@@ -520,6 +535,7 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
                     });
                     let meshes = meshes
                         .map(|(skull, skin)| (qc::upright(&skull, up), qc::upright(&skin, up)));
+                    let meshes = tiles(meshes, &row);
                     (i, row, meshes, true)
                 }
                 None => {
@@ -537,6 +553,7 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
                     if let Err(e) = written {
                         bar.suspend(|| eprintln!("warning: {}: {e:#}", qc_json.display()));
                     }
+                    let meshes = tiles(meshes, &row);
                     (i, row, meshes, false)
                 }
             };
@@ -551,13 +568,13 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
         .map(|(i, row, meshes, cached)| (i, (row, meshes, cached)))
         .collect();
     let mut rows = Vec::new();
-    let mut meshes = Vec::new();
+    let mut sheet_tiles = Vec::new();
     let mut reused = 0;
     for (i, choice) in choices.iter().enumerate() {
         if let Some((row, m, cached)) = by_index.remove(&i) {
             reused += usize::from(cached);
             if let Some(m) = m {
-                meshes.push((m, row.status == "ok"));
+                sheet_tiles.push(m);
             }
             rows.push(row);
         } else if let Choice::Skipped(reason) = choice {
@@ -594,12 +611,13 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
         &serde_json::to_string_pretty(&dataset)?,
     )?;
     write_qc_csv(&args.out.join("qc.csv"), &rows)?;
-    let skulls: Vec<(&cranio::mesh::TriMesh, bool)> =
-        meshes.iter().map(|((skull, _), ok)| (skull, *ok)).collect();
+    let skulls: Vec<Image> = sheet_tiles.iter().map(|(skull, _)| skull.clone()).collect();
     cranio::io::write_png(&args.out.join("skulls.png"), &contact_sheet(&skulls))?;
     if args.qc_faces {
-        let skins: Vec<(&cranio::mesh::TriMesh, bool)> =
-            meshes.iter().map(|((_, skin), ok)| (skin, *ok)).collect();
+        let skins: Vec<Image> = sheet_tiles
+            .iter()
+            .filter_map(|(_, skin)| skin.clone())
+            .collect();
         cranio::io::write_png(&args.out.join("faces.png"), &contact_sheet(&skins))?;
     }
     let failed: Vec<&Row> = rows.iter().filter(|r| r.status == "failed").collect();
