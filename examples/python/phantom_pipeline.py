@@ -37,7 +37,7 @@ def main():
         if head["subject"] not in test:
             continue
         fit = model.skull_from_face(data / head["mesh"])
-        truth = next(t for t in dataset["truth"] if t["subject"] == head["subject"])
+        truth = next(t for t in dataset["truth"] if t["head"] == head["id"])
         # The true skull is in the truth frame; head_pose (scan_from_truth) maps it to the scan's.
         pose = json.loads((data / truth["head_pose"]).read_text())
         true_vertices, true_faces = cranio.read_mesh(data / truth["skull"])

@@ -92,9 +92,7 @@ impl<'py> FitArgs<'py> {
                     args.regularization = Some(keyword(method, &key, v, "a number")?)
                 }
                 "scale" => args.scale = Some(keyword(method, &key, v, "a str")?),
-                "max_iterations" => {
-                    args.max_iterations = Some(keyword(method, &key, v, "an int ≥ 0")?)
-                }
+                "max_iterations" => args.max_iterations = Some(keyword(method, &key, v, "an int")?),
                 "relative_tolerance" => {
                     args.relative_tolerance = Some(keyword(method, &key, v, "a number")?)
                 }
@@ -102,7 +100,7 @@ impl<'py> FitArgs<'py> {
                     args.step_tolerance_mm = Some(keyword(method, &key, v, "a number")?)
                 }
                 "max_scan_points" => {
-                    args.max_scan_points = Some(keyword(method, &key, v, "an int ≥ 0")?)
+                    args.max_scan_points = Some(keyword(method, &key, v, "an int")?)
                 }
                 "masks" => args.masks = Some(keyword(method, &key, v, "a list of mask names")?),
                 "coarse" => args.coarse = Some(keyword(method, &key, v, "a bool")?),
