@@ -4,8 +4,9 @@ skull, and a histogram of those distances (matplotlib; skipped when it is not in
 
     python examples/python/phantom_pipeline.py [OUT_DIR]
 
-Needs the package: `pip install ./crates/cranio-py`. About a minute on a laptop (a quick
-model on the coarse template); everything is written under OUT_DIR (default cranio-py-demo).
+Needs the package: `pip install ./crates/cranio-py`. A quick model on the coarse built-in
+template; everything is written under OUT_DIR (default cranio-py-demo), and a re-run reuses the
+population and the build's finished samples.
 """
 
 import json
