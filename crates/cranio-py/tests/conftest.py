@@ -84,3 +84,13 @@ def face_path(dataset):
 @pytest.fixture(scope="session")
 def skull_path(dataset):
     return dataset / "skulls" / "s001.ply"
+
+
+@pytest.fixture(scope="session")
+def shared_data():
+    """The project's shared data folder ($CRANIO_SHARED_DATA, else ../shared/data beside the
+    repository); the test is skipped, visibly, when it is absent."""
+    root = pathlib.Path(os.environ.get("CRANIO_SHARED_DATA", REPO.parent / "shared" / "data"))
+    if not root.is_dir():
+        pytest.skip(f"no shared data: {root}")
+    return root

@@ -258,3 +258,19 @@ def test_unknown_or_mistyped_fit_options_raise_typeerror(model, face_path):
         model.skull_from_face(face_path, regularisation=0.1)
     with pytest.raises(TypeError, match="face_from_skull: max_iterations: expected an int"):
         model.face_from_skull(face_path, max_iterations="many")
+
+
+def test_extract_equals_the_cli_on_the_headsq_ct(cli, shared_data, tmp_path):
+    ct = shared_data / "vtk-headsq" / "headsq.nii.gz"
+    out = tmp_path / "extract"
+    cli("extract", "--ct", ct, "--skin-hu", "500", "--bone-hu", "1150", "--out", out)
+    stages = []
+    result = cranio.extract(ct, skin_hu=500, bone_hu=1150, progress=stages.append)
+    for name in ("skin", "skull"):
+        vertices, faces = result[name]
+        cli_vertices, cli_faces = cranio.read_mesh(out / f"{name}.ply")
+        assert vertices.shape == cli_vertices.shape and len(vertices) > 1000
+        assert np.abs(vertices - cli_vertices).max() <= TOLERANCE_MM
+        np.testing.assert_array_equal(faces, cli_faces)
+    assert result["report"]["skull"]["vertices"] == len(result["skull"][0])
+    assert len(stages) >= 4
