@@ -274,3 +274,14 @@ def test_extract_equals_the_cli_on_the_headsq_ct(cli, shared_data, tmp_path):
         np.testing.assert_array_equal(faces, cli_faces)
     assert result["report"]["skull"]["vertices"] == len(result["skull"][0])
     assert len(stages) >= 4
+
+
+def test_evaluate_measures_the_model_on_the_chosen_pairs(model, dataset):
+    pair = json.loads((dataset / "dataset.json").read_text())["pairs"][-1]
+    result = cranio.evaluate(model, dataset, subjects=[pair["subject"]])
+    # Each result is named by its pair.
+    assert [p["subject"] for p in result["pairs"]] == [pair["id"]]
+    assert result["failed"] == []
+    assert {"face_to_skull", "skull_to_face"} <= set(result["summary"])
+    with pytest.raises(ValueError, match="subjects: .*no pair to evaluate"):
+        cranio.evaluate(model, dataset, subjects=["nobody"])
