@@ -110,9 +110,17 @@ fn points_of<T: Copy + Into<f64>>(view: ArrayView2<'_, T>, what: &str) -> PyResu
     Ok(points)
 }
 
-/// `(N, 3)` float32 or float64 vertices (any strides) as points.
+/// `(N, 3)` float32 or float64 vertices (any strides) as points; a list or other array-like that
+/// is not an ndarray is read as float64.
 pub fn extract_points(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<DVec3>> {
-    let array = as_ndarray(obj)?;
+    let numpy = obj.py().import("numpy")?;
+    let array = if obj.is_instance(&numpy.getattr("ndarray")?)? {
+        obj.clone()
+    } else {
+        numpy
+            .call_method1("asarray", (obj, "float64"))
+            .map_err(|e| value_error(what, format!("not an array of numbers ({e})")))?
+    };
     let ndim: usize = array.getattr("ndim")?.extract()?;
     if ndim != 2 {
         let shape = array.getattr("shape")?.str()?.to_string();

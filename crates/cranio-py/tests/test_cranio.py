@@ -285,3 +285,12 @@ def test_evaluate_measures_the_model_on_the_chosen_pairs(model, dataset):
     assert {"face_to_skull", "skull_to_face"} <= set(result["summary"])
     with pytest.raises(ValueError, match="subjects: .*no pair to evaluate"):
         cranio.evaluate(model, dataset, subjects=["nobody"])
+
+
+def test_plain_lists_are_meshes_too(tmp_path):
+    cranio.write_mesh(tmp_path / "l.obj", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+    vertices, faces = cranio.read_mesh(tmp_path / "l.obj")
+    np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(faces, [[0, 1, 2]])
+    with pytest.raises(ValueError, match="mesh vertices: not an array of numbers"):
+        cranio.write_mesh(tmp_path / "x.obj", [["a", "b", "c"]])
