@@ -3,6 +3,10 @@
 
 use super::blocks::{affine_rows, BlockModel, MultilinearSubset};
 use super::joint::{joint_step, JointInput, JointTrust};
+use super::posterior::{
+    model_normals, robust_noise_sigma, vertex_sigmas, weight_covariance, with_fstt_prior,
+    AtOptimum, Posterior,
+};
 use super::quadratic::VertexQuadratic;
 use super::sample::uniform_subsample;
 use super::trust::{bounded_similarity_step, centroid, check_explained, check_finite, scale_range};
@@ -171,6 +175,17 @@ struct LoopResult {
     reference_scale: f64,
     energies: Vec<f64>,
     rms: f64,
+    /// `Σ_w` over its columns, the robust `σ` and the pair count ([`FitOptions::posterior`]).
+    posterior: Option<LoopPosterior>,
+}
+
+/// The weights' Laplace covariance at the end of a loop (`posterior.rs`).
+struct LoopPosterior {
+    covariance: Vec<f64>,
+    columns: Vec<(usize, usize)>,
+    noise_sigma: f64,
+    pairs: usize,
+    seconds: f64,
 }
 
 fn check_scan(scan: &TriMesh) -> Result<(), FitError> {
@@ -305,6 +320,8 @@ fn fit_blocks(
     let mut is_final = false;
     // Each iteration's closest points bound the next one's searches (same pairs, faster).
     let mut hints = CorrespondenceHints::default();
+    // The last iteration's pairs (the posterior is taken at them).
+    let mut last_pairs: Option<Pairs> = None;
     for iteration in 0..options.max_iterations {
         if !is_coarse && iteration + 1 == options.max_iterations {
             // The last iteration is point to point even if point to plane has not converged.
@@ -453,7 +470,9 @@ fn fit_blocks(
         {
             return Err(FitError::Cancelled);
         }
-        if is_final {
+        let stop = is_final;
+        last_pairs = Some(pairs);
+        if stop {
             break;
         }
         let is_converged = (previous - energy).abs()
@@ -469,6 +488,36 @@ fn fit_blocks(
         }
         previous = energy;
     }
+    let posterior = match last_pairs {
+        Some(pairs) if options.posterior && !is_coarse => {
+            let started = std::time::Instant::now();
+            let quadratic = VertexQuadratic::new(&pairs, part.vertex_count);
+            let jacobians = match jacobians {
+                Some(j) => j,
+                None => model.jacobians(&weights, rows.clone()),
+            };
+            let noise_sigma = robust_noise_sigma(&pairs, &x);
+            let (covariance, columns) = weight_covariance(
+                &AtOptimum {
+                    pairs: &pairs,
+                    quadratic: &quadratic,
+                    x: &x,
+                    jacobians: &jacobians,
+                    priors: &priors,
+                    has_pose: options.pose == PoseUpdate::Similarity,
+                },
+                noise_sigma,
+            )?;
+            Some(LoopPosterior {
+                covariance,
+                columns,
+                noise_sigma,
+                pairs: pairs.len(),
+                seconds: started.elapsed().as_secs_f64(),
+            })
+        }
+        _ => None,
+    };
     Ok(LoopResult {
         weights,
         x,
@@ -476,6 +525,7 @@ fn fit_blocks(
         reference_scale,
         energies,
         rms,
+        posterior,
     })
 }
 
@@ -631,6 +681,45 @@ fn meshes(
     (points, skin, skull)
 }
 
+/// The [`Posterior`] of a loop's covariance: for a skull fit of the MLM with the FSTT prior
+/// (`posterior.rs`), and the per-vertex σ of every vertex of `X` (model frame `positions`).
+fn posterior_of(
+    block_model: &dyn BlockModel,
+    model: &CranioModel,
+    found: Option<LoopPosterior>,
+    weights: &[Vec<f64>],
+    positions: &[DVec3],
+    options: &FitOptions,
+) -> Option<Posterior> {
+    let found = found?;
+    let started = std::time::Instant::now();
+    let is_fstt_prior = options.part == ModelPart::Skull && weights.len() == 2;
+    let (covariance, columns) = if is_fstt_prior {
+        with_fstt_prior(
+            &model.multilinear,
+            found.covariance,
+            found.columns,
+            options.fixed_spread,
+        )
+    } else {
+        (found.covariance, found.columns)
+    };
+    let n_skin = model.multilinear.n_skin;
+    let normals = model_normals(positions, n_skin, &model.skin_faces, &model.skull_faces);
+    let mut sigmas = vertex_sigmas(block_model, weights, &normals, &covariance, &columns);
+    let skull_sigma_mm = sigmas.split_off(n_skin.min(sigmas.len()));
+    Some(Posterior {
+        columns,
+        covariance,
+        noise_sigma_mm: found.noise_sigma,
+        pairs: found.pairs,
+        is_fstt_prior,
+        skin_sigma_mm: sigmas,
+        skull_sigma_mm,
+        seconds: found.seconds + started.elapsed().as_secs_f64(),
+    })
+}
+
 fn check_multilinear(model: &CranioModel) -> Result<(), FitError> {
     let m = &model.multilinear;
     let d = m.d_vert();
@@ -697,6 +786,14 @@ pub fn fit_multilinear(
     x.extend_from_slice(&result.x);
     x.extend(rest(rows.end..mlm.d_vert()));
     let (model_positions, skin, skull) = meshes(model, mlm.n_skin, &x, &result.scan_from_model);
+    let posterior = posterior_of(
+        mlm,
+        model,
+        result.posterior,
+        &result.weights,
+        &model_positions,
+        options,
+    );
     let mut weights = result.weights.into_iter();
     let (w_skull, w_fstt) = (
         weights.next().unwrap_or_default(),
@@ -720,6 +817,7 @@ pub fn fit_multilinear(
         model_positions,
         skin,
         skull,
+        posterior,
     })
 }
 
@@ -760,9 +858,21 @@ pub fn fit_linear(
         on_state,
     )?;
     check_explained(result.rms, options)?;
-    let w = result.weights.into_iter().next().unwrap_or_default();
-    let x: Vec<f64> = lm.evaluate(&w).iter().map(|&v| f64::from(v)).collect();
+    let x: Vec<f64> = lm
+        .evaluate(result.weights.first().map_or(&[][..], Vec::as_slice))
+        .iter()
+        .map(|&v| f64::from(v))
+        .collect();
     let (model_positions, skin, skull) = meshes(model, lm.n_skin, &x, &result.scan_from_model);
+    let posterior = posterior_of(
+        lm,
+        model,
+        result.posterior,
+        &result.weights,
+        &model_positions,
+        options,
+    );
+    let w = result.weights.into_iter().next().unwrap_or_default();
     let c = w
         .iter()
         .zip(&lm.variances)
@@ -780,5 +890,6 @@ pub fn fit_linear(
         model_positions,
         skin,
         skull,
+        posterior,
     })
 }

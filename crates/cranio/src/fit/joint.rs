@@ -89,7 +89,7 @@ fn solve_pinned(
 }
 
 /// `Γ_t` of the module docs.
-fn similarity_step(center: DVec3, pose: &[f64], t: f64) -> Similarity {
+pub(crate) fn similarity_step(center: DVec3, pose: &[f64], t: f64) -> Similarity {
     let omega = t * DVec3::new(pose[3], pose[4], pose[5]);
     let rotation = if omega.length() > 0.0 {
         DMat3::from_axis_angle(omega.normalize(), omega.length())
@@ -131,13 +131,7 @@ pub(crate) fn joint_step(input: &JointInput) -> Result<Option<JointUpdate>, FitE
     if n == 0 {
         return Ok(None);
     }
-    let total: f64 = pairs.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
-    let center = pairs
-        .targets
-        .iter()
-        .zip(&pairs.weights)
-        .fold(DVec3::ZERO, |acc, (y, w)| acc + *w * *y)
-        / total;
+    let center = pairs.target_centroid();
     let ranks: Vec<usize> = input.priors.iter().map(|p| p.mean.len()).collect();
     let blocks: Vec<BlockColumns<'_>> = input
         .jacobians

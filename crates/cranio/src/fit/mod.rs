@@ -8,6 +8,8 @@
 //!   one [`FitState`] per iteration through `on_state`.
 //! - [`transfer_weight_change`]: the skin displacement `X(w_s, w̃_f) − X(w_s, w_f)` carried onto a
 //!   face mesh of any topology (§6.3).
+//! - [`Posterior`] ([`FitOptions::posterior`]): the Laplace posterior of the fitted weights, the
+//!   pose marginalised, and the per-vertex σ along the estimate's normals (`posterior.rs`).
 //! - [`uniform_subsample`]: the ≈ 100k-point subsampling of the scan.
 //! - [`synthetic`]: smooth synthetic models (tests, benchmarks).
 //!
@@ -69,6 +71,7 @@
 mod blocks;
 mod driver;
 mod joint;
+mod posterior;
 mod quadratic;
 mod sample;
 pub mod synthetic;
@@ -82,6 +85,7 @@ mod tests;
 mod tests_linear;
 
 pub use driver::{fit_linear, fit_multilinear};
+pub use posterior::Posterior;
 pub use sample::uniform_subsample;
 pub use transfer::transfer_weight_change;
 pub use trust::{ScaleUpdate, TrustRegion};
@@ -200,6 +204,9 @@ pub struct FitOptions {
     pub trust: TrustRegion,
     /// Stops the fit after the current iteration once set (a viewer whose client left).
     pub cancel: Option<CancelFlag>,
+    /// Also compute the Laplace posterior of the weights at the optimum and the per-vertex
+    /// σ of the estimate ([`Posterior`], `posterior.rs`; one more pass over the model).
+    pub posterior: bool,
 }
 
 /// The coarse stage of a fit — a deviation from §5.3, which iterates at full resolution
@@ -265,6 +272,7 @@ impl Default for FitOptions {
             point_to_plane: Some(DEFAULT_TANGENTIAL_WEIGHT),
             trust: TrustRegion::default(),
             cancel: None,
+            posterior: false,
         }
     }
 }
@@ -369,6 +377,8 @@ pub struct Fit {
     /// Skin and skull of `X(w)` with the template faces, in the scan's frame.
     pub skin: TriMesh,
     pub skull: TriMesh,
+    /// The weights' posterior and the per-vertex σ ([`FitOptions::posterior`]).
+    pub posterior: Option<Posterior>,
 }
 
 /// Why a fit failed.

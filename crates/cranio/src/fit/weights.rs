@@ -52,6 +52,16 @@ impl Pairs {
             .collect()
     }
 
+    /// The `ω`-weighted centroid of the targets (the centre of the joint step's similarity).
+    pub fn target_centroid(&self) -> DVec3 {
+        let total: f64 = self.weights.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+        self.targets
+            .iter()
+            .zip(&self.weights)
+            .fold(DVec3::ZERO, |acc, (y, w)| acc + *w * *y)
+            / total
+    }
+
     /// Whether the pairs are point to plane (`P_i ≠ I`, see [`Pairs::normals`]).
     pub fn is_point_to_plane(&self) -> bool {
         !self.normals.is_empty()
