@@ -15,4 +15,5 @@ pub mod phantom;
 pub mod reconstruct;
 pub mod register;
 pub mod render;
+pub mod uncertainty;
 pub mod view;

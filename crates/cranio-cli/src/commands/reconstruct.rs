@@ -4,6 +4,7 @@
 //! (§5.3, Eq. 6–8; the linear model of Eq. 9 with `--linear`) to a scan and write the skull, the
 //! skin and `params.json` in the scan's frame (DESIGN.md "Command line").
 
+use super::uncertainty::{self, Estimate};
 use crate::report;
 use anyhow::{bail, Context, Result};
 use cranio::fit::{
@@ -39,6 +40,12 @@ pub struct SkullFromFaceArgs {
     pub model_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub fit: FitArgs,
+    /// Also write N draws of the skull from the fit's posterior (sample_000.ply, …).
+    #[arg(long, default_value_t = 0)]
+    pub samples: usize,
+    /// Seed of the posterior draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// Also write cephalometry.json, cephalometry.png and cephalometry.mrk.json (the model's
     /// mean skull and skin landmarks by the rules, `cranio cephalometry`).
     #[arg(long)]
@@ -73,6 +80,13 @@ pub struct FaceFromSkullArgs {
     pub model_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub fit: FitArgs,
+    /// Also write N faces drawn from the posterior of the skull fit and the FSTT prior
+    /// (skin_sample_000.ply, …).
+    #[arg(long, default_value_t = 0)]
+    pub posterior_variants: usize,
+    /// Seed of the posterior draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -230,15 +244,28 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.face)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let options = fit_options(ModelPart::Skin, initial, &args.fit)?;
+    let options = FitOptions {
+        posterior: true,
+        ..fit_options(ModelPart::Skin, initial, &args.fit)?
+    };
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
+    let sigmas = uncertainty::sigmas(&fit)?;
+    let samples = uncertainty::samples(&model, &fit, Estimate::Skull, args.samples, args.seed)?;
+    let sample_names: Vec<String> = (0..samples.len())
+        .map(|i| format!("sample_{i:03}.ply"))
+        .collect();
     let folder = OutputFolder::create(&args.out)?;
-    cranio::io::write_meshes(
-        &folder,
-        &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
-    )?;
+    uncertainty::write_outputs(&folder, &fit, &sigmas, Estimate::Skull)?;
+    let named: Vec<(&str, &TriMesh)> = sample_names
+        .iter()
+        .map(String::as_str)
+        .zip(&samples)
+        .collect();
+    cranio::io::write_meshes(&folder, &named)?;
     let mut params = params_json(&fit);
     params["input"] = input_json("face", &args.face);
+    params["uncertainty"] = uncertainty::summary_json(&model, &fit, &sigmas, Estimate::Skull);
+    params["samples"] = json!(sample_names);
     if args.cephalometry {
         let template = super::cephalometry::Template::of_model(&model);
         let set = super::cephalometry::template_landmarks(Some(&template), None, args.json)?;
@@ -254,12 +281,19 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
-            "{} → {}: skull.ply, skin.ply, params.json ({} iterations, fit RMS {:.3} mm, {:.2} s)",
+            "{} → {}: skull.ply, skin.ply, uncertainty.png, params.json ({} iterations, fit RMS \
+             {:.3} mm, {:.2} s; skull σ mean {:.2} / p95 {:.2}, posterior only)",
             args.face.display(),
             args.out.display(),
             fit.iterations,
             fit.rms_mm,
-            fit.seconds
+            fit.seconds,
+            params["uncertainty"]["sigma_mm"]["mean"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
+            params["uncertainty"]["sigma_mm"]["p95"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
         );
     });
     Ok(())
@@ -309,25 +343,41 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.skull)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
-    let options = fit_options(ModelPart::Skull, initial, &args.fit)?;
+    let options = FitOptions {
+        posterior: true,
+        ..fit_options(ModelPart::Skull, initial, &args.fit)?
+    };
     let fit = fit_scan(&model, &scan, &args.skull, &options, args.linear, args.json)?;
     let variants: Vec<(f64, TriMesh)> = variant_values(args.variants)
         .into_iter()
         .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
         .collect::<Result<_>>()?;
     let names: Vec<String> = variants.iter().map(|(v, _)| variant_name(*v)).collect();
-    let mut meshes = vec![("skull.ply", &fit.skull), ("skin.ply", &fit.skin)];
-    meshes.extend(
-        names
-            .iter()
-            .map(String::as_str)
-            .zip(variants.iter().map(|(_, m)| m)),
-    );
+    let sigmas = uncertainty::sigmas(&fit)?;
+    let draws = uncertainty::samples(
+        &model,
+        &fit,
+        Estimate::Skin,
+        args.posterior_variants,
+        args.seed,
+    )?;
+    let draw_names: Vec<String> = (0..draws.len())
+        .map(|i| format!("skin_sample_{i:03}.ply"))
+        .collect();
+    let mut meshes: Vec<(&str, &TriMesh)> = names
+        .iter()
+        .map(String::as_str)
+        .zip(variants.iter().map(|(_, m)| m))
+        .collect();
+    meshes.extend(draw_names.iter().map(String::as_str).zip(&draws));
     let folder = OutputFolder::create(&args.out)?;
+    uncertainty::write_outputs(&folder, &fit, &sigmas, Estimate::Skin)?;
     cranio::io::write_meshes(&folder, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
+    params["posterior_variants"] = json!(draw_names);
     params["input"] = input_json("skull", &args.skull);
+    params["uncertainty"] = uncertainty::summary_json(&model, &fit, &sigmas, Estimate::Skin);
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(

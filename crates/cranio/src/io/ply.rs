@@ -502,7 +502,36 @@ fn checked_index(index: f64, vertex_count: u32) -> Option<u32> {
 /// Writes `mesh` as PLY: binary little-endian or ascii ([`WriteOptions::encoding`]), `double`
 /// or `float` coordinates ([`WriteOptions::precision`]).
 pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::io::Result<()> {
+    write_with_scalars(w, mesh, options, &[])
+}
+
+/// [`write`] with extra `float` vertex properties after the colours: `(name, one value per
+/// vertex)` (e.g. `sigma_mm`).
+///
+/// # Errors
+/// As [`write`]; `InvalidInput` if a property has not one value per vertex or a name is not a
+/// plain word.
+pub fn write_with_scalars(
+    w: &mut dyn Write,
+    mesh: &TriMesh,
+    options: &WriteOptions,
+    scalars: &[(&str, &[f64])],
+) -> std::io::Result<()> {
     super::check_writable(mesh, super::Format::Ply.is_f32(options))?;
+    for (name, values) in scalars {
+        let is_word =
+            !name.is_empty() && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
+        if values.len() != mesh.positions.len() || !is_word {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!(
+                    "vertex property {name:?}: {} values for {} vertices",
+                    values.len(),
+                    mesh.positions.len()
+                ),
+            ));
+        }
+    }
     let format = match options.encoding {
         Encoding::Binary => "binary_little_endian",
         Encoding::Ascii => "ascii",
@@ -522,6 +551,9 @@ pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::
             "property uchar red\nproperty uchar green\nproperty uchar blue"
         )?;
     }
+    for (name, _) in scalars {
+        writeln!(w, "property float {name}")?;
+    }
     if !mesh.faces.is_empty() {
         writeln!(w, "element face {}", mesh.faces.len())?;
         writeln!(w, "property list uchar int vertex_indices")?;
@@ -529,8 +561,8 @@ pub fn write(w: &mut dyn Write, mesh: &TriMesh, options: &WriteOptions) -> std::
     writeln!(w, "end_header")?;
     let colors = mesh.colors.as_deref();
     match options.encoding {
-        Encoding::Binary => write_binary_body(w, mesh, colors, options.precision),
-        Encoding::Ascii => write_ascii_body(w, mesh, colors, options.precision),
+        Encoding::Binary => write_binary_body(w, mesh, colors, scalars, options.precision),
+        Encoding::Ascii => write_ascii_body(w, mesh, colors, scalars, options.precision),
     }
 }
 
@@ -538,6 +570,7 @@ fn write_binary_body(
     w: &mut dyn Write,
     mesh: &TriMesh,
     colors: Option<&[[u8; 3]]>,
+    scalars: &[(&str, &[f64])],
     precision: Precision,
 ) -> std::io::Result<()> {
     let mut record = Vec::with_capacity(32);
@@ -551,6 +584,9 @@ fn write_binary_body(
         }
         if let Some(colors) = colors {
             record.extend_from_slice(&colors[v]);
+        }
+        for (_, values) in scalars {
+            record.extend_from_slice(&(values[v] as f32).to_le_bytes());
         }
         w.write_all(&record)?;
     }
@@ -569,6 +605,7 @@ fn write_ascii_body(
     w: &mut dyn Write,
     mesh: &TriMesh,
     colors: Option<&[[u8; 3]]>,
+    scalars: &[(&str, &[f64])],
     precision: Precision,
 ) -> std::io::Result<()> {
     for (v, &p) in mesh.positions.iter().enumerate() {
@@ -579,6 +616,9 @@ fn write_ascii_body(
         if let Some(colors) = colors {
             let [r, g, b] = colors[v];
             write!(w, " {r} {g} {b}")?;
+        }
+        for (_, values) in scalars {
+            write!(w, " {}", values[v] as f32)?;
         }
         w.write_all(b"\n")?;
     }
