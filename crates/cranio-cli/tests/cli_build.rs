@@ -228,8 +228,18 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &s(&d.join("template/skin.landmarks.json")),
         "--out",
         &s(&est),
+        "--samples",
+        "2",
         "--json",
     ]);
+    // The posterior's σ (issue #32): a summary, a picture and two draws of the skull.
+    let sigma = &params["uncertainty"]["sigma_mm"];
+    assert!(sigma["mean"].as_f64().unwrap() > 0.0, "{sigma}");
+    assert!(sigma["p95"].as_f64().unwrap() >= sigma["mean"].as_f64().unwrap());
+    assert_eq!(params["uncertainty"]["calibrated"], false);
+    for name in ["uncertainty.png", "sample_000.ply", "sample_001.ply"] {
+        assert!(est.join(name).exists(), "skull-from-face wrote {name}");
+    }
     for key in [
         "c_skull",
         "c_fstt",
@@ -284,6 +294,8 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         &s(&est),
         "--variants",
         "3",
+        "--posterior-variants",
+        "2",
         "--json",
     ]);
     for name in [
@@ -293,6 +305,9 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         "skin_fstt_-2.00.ply",
         "skin_fstt_+0.00.ply",
         "skin_fstt_+2.00.ply",
+        "skin_sample_000.ply",
+        "skin_sample_001.ply",
+        "uncertainty.png",
     ] {
         assert!(est.join(name).exists(), "face-from-skull wrote {name}");
     }

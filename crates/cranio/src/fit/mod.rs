@@ -62,7 +62,7 @@
 //!
 //! Files: `driver.rs` (the loop, entry points), `blocks.rs` (the models as linear-per-block
 //! Jacobians, exact along a step), `weights.rs` (pairs, energy, block solve), `quadratic.rs`
-//! (normal equations over vertices), `joint.rs`,
+//! (normal equations over vertices), `joint.rs`, `posterior.rs` (the Laplace posterior),
 //! `sample.rs`, `transfer.rs`, `synthetic.rs`.
 //!
 //! Units: every distance and energy is in the model frame (mm); a scan in metres gets the same
