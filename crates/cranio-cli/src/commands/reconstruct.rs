@@ -40,7 +40,12 @@ pub struct SkullFromFaceArgs {
     pub model_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub fit: FitArgs,
-    /// Also write N draws of the skull from the fit's posterior (sample_000.ply, …).
+    /// Also write the posterior σ per vertex (`sigma_mm`, colours, uncertainty.png, params.json
+    /// "uncertainty"); not yet calibrated (docs/decisions.md D21).
+    #[arg(long)]
+    pub uncertainty: bool,
+    /// Also write N draws of the skull from the fit's posterior (sample_000.ply, …; implies
+    /// --uncertainty).
     #[arg(long, default_value_t = 0)]
     pub samples: usize,
     /// Seed of the posterior draws.
@@ -80,8 +85,12 @@ pub struct FaceFromSkullArgs {
     pub model_landmarks: Option<PathBuf>,
     #[command(flatten)]
     pub fit: FitArgs,
+    /// Also write the posterior σ per vertex (`sigma_mm`, colours, uncertainty.png, params.json
+    /// "uncertainty"); not yet calibrated (docs/decisions.md D21).
+    #[arg(long)]
+    pub uncertainty: bool,
     /// Also write N faces drawn from the posterior of the skull fit and the FSTT prior
-    /// (skin_sample_000.ply, …).
+    /// (skin_sample_000.ply, …; implies --uncertainty).
     #[arg(long, default_value_t = 0)]
     pub posterior_variants: usize,
     /// Seed of the posterior draws.
@@ -244,18 +253,21 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.face)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
+    let is_uncertain = args.uncertainty || args.samples > 0;
     let options = FitOptions {
-        posterior: true,
+        posterior: is_uncertain,
         ..fit_options(ModelPart::Skin, initial, &args.fit)?
     };
     let fit = fit_scan(&model, &scan, &args.face, &options, args.linear, args.json)?;
-    let sigmas = uncertainty::sigmas(&fit)?;
+    let sigmas = is_uncertain
+        .then(|| uncertainty::sigmas(&fit))
+        .transpose()?;
     let samples = uncertainty::samples(&model, &fit, Estimate::Skull, args.samples, args.seed)?;
     let sample_names: Vec<String> = (0..samples.len())
         .map(|i| format!("sample_{i:03}.ply"))
         .collect();
     let folder = OutputFolder::create(&args.out)?;
-    uncertainty::write_outputs(&folder, &fit, &sigmas, Estimate::Skull)?;
+    uncertainty::write_outputs(&folder, &fit, sigmas.as_ref(), Estimate::Skull)?;
     let named: Vec<(&str, &TriMesh)> = sample_names
         .iter()
         .map(String::as_str)
@@ -264,8 +276,10 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     cranio::io::write_meshes(&folder, &named)?;
     let mut params = params_json(&fit);
     params["input"] = input_json("face", &args.face);
-    params["uncertainty"] = uncertainty::summary_json(&model, &fit, &sigmas, Estimate::Skull);
-    params["samples"] = json!(sample_names);
+    if let Some(sigmas) = &sigmas {
+        params["uncertainty"] = uncertainty::summary_json(&model, &fit, sigmas, Estimate::Skull);
+        params["samples"] = json!(sample_names);
+    }
     if args.cephalometry {
         let template = super::cephalometry::Template::of_model(&model);
         let set = super::cephalometry::template_landmarks(Some(&template), None, args.json)?;
@@ -281,20 +295,24 @@ pub fn run_skull_from_face(args: &SkullFromFaceArgs) -> Result<()> {
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(
-            "{} → {}: skull.ply, skin.ply, uncertainty.png, params.json ({} iterations, fit RMS \
-             {:.3} mm, {:.2} s; skull σ mean {:.2} / p95 {:.2}, posterior only)",
+            "{} → {}: skull.ply, skin.ply, params.json ({} iterations, fit RMS {:.3} mm, {:.2} s)",
             args.face.display(),
             args.out.display(),
             fit.iterations,
             fit.rms_mm,
-            fit.seconds,
-            params["uncertainty"]["sigma_mm"]["mean"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-            params["uncertainty"]["sigma_mm"]["p95"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
+            fit.seconds
         );
+        if sigmas.is_some() {
+            println!(
+                "  uncertainty.png, sigma_mm: skull σ mean {:.2} / p95 {:.2} mm (posterior only)",
+                params["uncertainty"]["sigma_mm"]["mean"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                params["uncertainty"]["sigma_mm"]["p95"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+            );
+        }
     });
     Ok(())
 }
@@ -343,8 +361,9 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
     let model = CranioModel::load(&args.model)?;
     let scan = cranio::io::read_mesh(&args.skull)?;
     let initial = initial_alignment(args.landmarks.as_deref(), args.model_landmarks.as_deref())?;
+    let is_uncertain = args.uncertainty || args.posterior_variants > 0;
     let options = FitOptions {
-        posterior: true,
+        posterior: is_uncertain,
         ..fit_options(ModelPart::Skull, initial, &args.fit)?
     };
     let fit = fit_scan(&model, &scan, &args.skull, &options, args.linear, args.json)?;
@@ -353,7 +372,9 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
         .map(|v| fstt_variant(&model, &fit, v).map(|m| (v, m)))
         .collect::<Result<_>>()?;
     let names: Vec<String> = variants.iter().map(|(v, _)| variant_name(*v)).collect();
-    let sigmas = uncertainty::sigmas(&fit)?;
+    let sigmas = is_uncertain
+        .then(|| uncertainty::sigmas(&fit))
+        .transpose()?;
     let draws = uncertainty::samples(
         &model,
         &fit,
@@ -371,13 +392,15 @@ pub fn run_face_from_skull(args: &FaceFromSkullArgs) -> Result<()> {
         .collect();
     meshes.extend(draw_names.iter().map(String::as_str).zip(&draws));
     let folder = OutputFolder::create(&args.out)?;
-    uncertainty::write_outputs(&folder, &fit, &sigmas, Estimate::Skin)?;
+    uncertainty::write_outputs(&folder, &fit, sigmas.as_ref(), Estimate::Skin)?;
     cranio::io::write_meshes(&folder, &meshes)?;
     let mut params = params_json(&fit);
     params["variants"] = json!(names);
-    params["posterior_variants"] = json!(draw_names);
     params["input"] = input_json("skull", &args.skull);
-    params["uncertainty"] = uncertainty::summary_json(&model, &fit, &sigmas, Estimate::Skin);
+    if let Some(sigmas) = &sigmas {
+        params["posterior_variants"] = json!(draw_names);
+        params["uncertainty"] = uncertainty::summary_json(&model, &fit, sigmas, Estimate::Skin);
+    }
     write_params(folder, &params)?;
     report::emit(args.json, &params, || {
         println!(

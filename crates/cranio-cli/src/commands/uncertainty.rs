@@ -92,13 +92,26 @@ pub fn write_sigma_mesh(
     Ok(())
 }
 
-/// `skull.ply` and `skin.ply` with σ, and `uncertainty.png` of the estimate.
+/// `skull.ply` and `skin.ply` with σ (and a one-line warning that it is not calibrated), and
+/// `uncertainty.png` of the estimate; without `sigmas` the plain meshes.
 pub fn write_outputs(
     folder: &OutputFolder,
     fit: &Fit,
-    sigmas: &Sigmas,
+    sigmas: Option<&Sigmas>,
     estimate: Estimate,
 ) -> Result<()> {
+    let Some(sigmas) = sigmas else {
+        cranio::io::write_meshes(
+            folder,
+            &[("skull.ply", &fit.skull), ("skin.ply", &fit.skin)],
+        )?;
+        return Ok(());
+    };
+    eprintln!(
+        "warning: sigma_mm is the fit's posterior alone, not yet calibrated against held-out \
+         errors (docs/decisions.md D21): it is far narrower than the error; do not read it as \
+         a confidence band"
+    );
     write_sigma_mesh(folder, "skull.ply", &fit.skull, &sigmas.skull)?;
     write_sigma_mesh(folder, "skin.ply", &fit.skin, &sigmas.skin)?;
     let (mesh, sigma) = match estimate {
