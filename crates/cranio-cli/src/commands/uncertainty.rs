@@ -174,7 +174,8 @@ pub fn summary_json(model: &CranioModel, fit: &Fit, sigmas: &Sigmas, estimate: E
     value
 }
 
-/// `count` posterior draws of the estimated surface in the scan's frame (seed `seed`).
+/// `count` posterior draws of the estimated surface in the scan's frame (seed `seed`); none
+/// (and no posterior needed) for `count` 0.
 pub fn samples(
     model: &CranioModel,
     fit: &Fit,
@@ -182,6 +183,9 @@ pub fn samples(
     count: usize,
     seed: u64,
 ) -> Result<Vec<TriMesh>> {
+    if count == 0 {
+        return Ok(Vec::new());
+    }
     let posterior = fit.posterior.as_ref().context("the fit has no posterior")?;
     let blocks = match &fit.weights {
         FitWeights::Multilinear { skull, fstt } => vec![skull.clone(), fstt.clone()],
