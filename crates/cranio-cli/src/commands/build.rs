@@ -60,6 +60,9 @@ pub struct TrainingArgs {
     /// head fitted to the pair's own offset), or as §5.1 makes them (`off`).
     #[arg(long, value_enum, default_value_t = SkinCorrectionArg::PairMean)]
     pub skin_correction: SkinCorrectionArg,
+    /// Leave the dataset's head scans out of the head PCA (only the pairs' skins build it).
+    #[arg(long)]
+    pub ignore_head_scans: bool,
 }
 
 impl TrainingArgs {
@@ -70,6 +73,9 @@ impl TrainingArgs {
             SkinCorrectionArg::PairMean => SkinCorrection::PairMean,
             SkinCorrectionArg::Off => SkinCorrection::Off,
         };
+        if self.ignore_head_scans {
+            options.use_head_scans = false;
+        }
     }
 }
 

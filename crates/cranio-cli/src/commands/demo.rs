@@ -16,7 +16,7 @@ use cranio::eval::reconstruction::{
 use cranio::io::dataset::Dataset;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
-use cranio::phantom::{write_dataset, DatasetOptions, PopulationPreset, TemplatePair};
+use cranio::phantom::{write_dataset, DatasetOptions, PopulationPreset, Roles, TemplatePair};
 use cranio::render::{render, Image, RenderOptions};
 use cranio::training::{build_model, BuildOptions, Template};
 use rayon::prelude::*;
@@ -45,9 +45,62 @@ pub struct DemoArgs {
     pub population: PopulationArg,
     #[command(flatten)]
     pub training: TrainingArgs,
+    #[command(flatten)]
+    pub size: DemoSizeArgs,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The population's make-up and the model's size; without these, half of `--subjects` give a
+/// pair, a skull and a head scan each, and the model is a `--quick` build.
+#[derive(clap::Args, Debug, Default)]
+pub struct DemoSizeArgs {
+    /// Training subjects with a CT pair, each training subject giving one kind of scan (with
+    /// `--skull-scans`, `--head-scans`, `--held-out`; the paper's data: 39, 17, 39, and 5).
+    #[arg(long, conflicts_with = "subjects")]
+    pub pairs: Option<usize>,
+    /// Training subjects with a surface skull scan only (they join the skull PCA).
+    #[arg(long, default_value_t = 0, requires = "pairs")]
+    pub skull_scans: usize,
+    /// Training subjects with a face scan only (they join the head PCA).
+    #[arg(long, default_value_t = 0, requires = "pairs")]
+    pub head_scans: usize,
+    /// Held-out subjects, who have all three (default: as many as `--pairs`).
+    #[arg(long, requires = "pairs")]
+    pub held_out: Option<usize>,
+    /// Skull-PCA modes sampled at ±2σ (default 3; the paper: 6).
+    #[arg(long)]
+    pub skull_modes: Option<usize>,
+    /// FSTT-PCA modes sampled at ±2σ (default 2; the paper: 5).
+    #[arg(long)]
+    pub fstt_modes: Option<usize>,
+    /// The build's full registrations, not the fast ones of `--quick` builds.
+    #[arg(long)]
+    pub full_registration: bool,
+}
+
+impl DemoSizeArgs {
+    /// The roles of `--pairs` … (none without `--pairs`).
+    fn roles(&self) -> Option<Roles> {
+        self.pairs.map(|pairs| Roles {
+            pairs,
+            skull_scans: self.skull_scans,
+            head_scans: self.head_scans,
+            held_out: self.held_out.unwrap_or(pairs),
+        })
+    }
+
+    /// The build options of the demo's model, working in `work_dir`.
+    fn build_options(&self, work_dir: PathBuf) -> BuildOptions {
+        let mut options = BuildOptions::quick(work_dir);
+        options.skull_modes = self.skull_modes.unwrap_or(options.skull_modes);
+        options.fstt_modes = self.fstt_modes.unwrap_or(options.fstt_modes);
+        options.is_fast = !self.full_registration;
+        options.use_skull_scans = self.skull_scans > 0;
+        options.use_head_scans = self.head_scans > 0;
+        options
+    }
 }
 
 /// Two images side by side (same height).
@@ -103,9 +156,9 @@ fn write_phantom(
     template: &TemplatePair,
     preset: PopulationPreset,
     seed: u64,
-    subjects: usize,
+    (subjects, roles): (usize, Option<Roles>),
 ) -> Result<()> {
-    if same_phantom(dir, seed, subjects, preset, template) {
+    if same_phantom(dir, seed, (subjects, roles), preset, template) {
         eprintln!(
             "      reusing the phantom already there (same seed, size, population and template)"
         );
@@ -114,6 +167,7 @@ fn write_phantom(
             subjects,
             seed,
             test_fraction: 0.5,
+            roles,
             ..DatasetOptions::with_preset(preset)
         };
         let bar = indicatif::ProgressBar::new(subjects as u64);
@@ -173,7 +227,7 @@ fn write_pictures(
 fn same_phantom(
     dir: &Path,
     seed: u64,
-    subjects: usize,
+    (subjects, roles): (usize, Option<Roles>),
     preset: PopulationPreset,
     template: &TemplatePair,
 ) -> bool {
@@ -192,6 +246,7 @@ fn same_phantom(
         && written_preset == Some(preset)
         && generator["seed"] == seed
         && generator["subjects"] == subjects
+        && generator.get("roles") == roles.map(|r| json!(r)).as_ref()
         && Dataset::read(dir).is_ok_and(|dataset| {
             cranio::io::read_mesh(&dataset.template.skull)
                 .is_ok_and(|skull| skull.positions == template.skull.positions)
@@ -200,8 +255,17 @@ fn same_phantom(
 
 pub fn run(args: &DemoArgs) -> Result<()> {
     let started = Instant::now();
-    let subjects = args.subjects.unwrap_or(if args.quick { 16 } else { 40 });
-    if subjects < 6 {
+    let roles = args.size.roles();
+    let subjects = match roles {
+        Some(roles) => {
+            if roles.pairs < 2 || roles.held_out < 1 {
+                bail!("--pairs: at least 2, and at least 1 held out");
+            }
+            roles.subjects()
+        }
+        None => args.subjects.unwrap_or(if args.quick { 16 } else { 40 }),
+    };
+    if roles.is_none() && subjects < 6 {
         bail!("--subjects: at least 6 (half are held out), got {subjects}");
     }
     std::fs::create_dir_all(&args.out)
@@ -221,7 +285,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     );
     let template = args.template.read()?;
     let preset = PopulationPreset::from(args.population);
-    write_phantom(&data_dir, &template, preset, args.seed, subjects)?;
+    write_phantom(&data_dir, &template, preset, args.seed, (subjects, roles))?;
     let dataset = Dataset::read(&data_dir)?;
     lap("phantom", &mut clock);
 
@@ -232,7 +296,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         dataset.train.len(),
         model_path.display()
     );
-    let mut build = BuildOptions::quick(args.out.join("model.cranio.work"));
+    let mut build = args.size.build_options(args.out.join("model.cranio.work"));
     args.training.apply(&mut build);
     build.subjects = Some(dataset.train.clone());
     let progress = BuildProgress::new(args.json);
@@ -429,7 +493,7 @@ mod tests {
                 (&default, PopulationPreset::Default),
             ] {
                 assert_eq!(
-                    same_phantom(dir.path(), 4, 1, preset, &template),
+                    same_phantom(dir.path(), 4, (1, None), preset, &template),
                     preset == written,
                     "{} read as {}",
                     written.name(),
@@ -440,7 +504,7 @@ mod tests {
         assert!(!same_phantom(
             scattered.path(),
             5,
-            1,
+            (1, None),
             PopulationPreset::ScatteredRbf,
             &template
         ));

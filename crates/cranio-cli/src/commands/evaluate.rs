@@ -83,8 +83,10 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         };
         args.training.apply(&mut options);
         options.subjects = Some(kept.iter().map(|(_, p)| p.subject.clone()).collect());
-        // Skull scans of held-out subjects must not leak into the skull PCA.
+        // Scans of held-out subjects must not leak into the skull or head PCA (a scan's
+        // subject is its own id in a user's dataset, so the subject filter cannot tell).
         options.use_skull_scans = false;
+        options.use_head_scans = false;
         let progress = BuildProgress::new(args.json);
         let (model, _) = build_model(&dataset, &options, &|e| progress.event(e))
             .with_context(|| format!("{}: fold {}", dataset.root.display(), fold + 1))?;

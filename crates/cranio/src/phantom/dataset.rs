@@ -15,7 +15,9 @@
 //!
 //! Every subject `<id>` has one pair, one head and one skull scan. `dataset.json` also lists a
 //! split: `test` holds the last `⌈test_fraction·N⌉` subjects (held out of model building: fit
-//! their face scans), `train` the others. Subjects are generated in parallel; each depends only on
+//! their face scans), `train` the others. With [`Roles`] a training subject has one kind of scan
+//! only (a pair, a skull scan or a head scan, as the paper's 39 pairs, 17 more skulls and 39
+//! surface scans come from different people) and held-out subjects have all three. Subjects are generated in parallel; each depends only on
 //! `(seed, index)`, so the output is byte-identical for a seed whatever the thread count.
 
 use super::ct::{synthesize_ct, CtOptions};
@@ -46,8 +48,40 @@ pub struct DatasetOptions {
     pub preset: PopulationPreset,
     /// Synthetic CT volumes (`ct/`), or none.
     pub ct: Option<CtOptions>,
-    /// Fraction of subjects listed as `test` in the split.
+    /// Fraction of subjects listed as `test` in the split (without `roles`).
     pub test_fraction: f64,
+    /// One kind of scan per training subject; `subjects` and `test_fraction` are then ignored.
+    pub roles: Option<Roles>,
+}
+
+/// How many subjects give each kind of training scan, and how many are held out (in this order
+/// of subject ids).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Roles {
+    pub pairs: usize,
+    pub skull_scans: usize,
+    pub head_scans: usize,
+    pub held_out: usize,
+}
+
+impl Roles {
+    /// Every subject.
+    pub fn subjects(&self) -> usize {
+        self.pairs + self.skull_scans + self.head_scans + self.held_out
+    }
+
+    /// The scans subject `index` has: `[pair, head, skull scan]`.
+    fn scans_of(&self, index: usize) -> [bool; 3] {
+        let is_held_out = index >= self.subjects() - self.held_out;
+        let is_pair = index < self.pairs;
+        let is_skull = (self.pairs..self.pairs + self.skull_scans).contains(&index);
+        let is_head = !is_held_out && !is_pair && !is_skull;
+        [
+            is_pair || is_held_out,
+            is_head || is_held_out,
+            is_skull || is_held_out,
+        ]
+    }
 }
 
 impl Default for DatasetOptions {
@@ -60,11 +94,26 @@ impl Default for DatasetOptions {
             preset: PopulationPreset::Default,
             ct: None,
             test_fraction: 0.5,
+            roles: None,
         }
     }
 }
 
 impl DatasetOptions {
+    /// How many subjects are written.
+    pub fn subject_count(&self) -> usize {
+        self.roles.map_or(self.subjects, |r| r.subjects())
+    }
+
+    /// How many of them are held out (the last ones).
+    fn test_count(&self) -> usize {
+        let n = self.subject_count();
+        match self.roles {
+            Some(roles) => roles.held_out,
+            None => ((self.test_fraction * n as f64).ceil() as usize).min(n),
+        }
+    }
+
     /// The default options with the population and observations of `preset`.
     pub fn with_preset(preset: PopulationPreset) -> Self {
         Self {
@@ -182,7 +231,8 @@ fn write_landmarks(
 
 /// The dataset entries and statistics of one written subject.
 struct Written {
-    entries: [Value; 4],
+    /// The subject's pair, head, skull-scan and truth entries (none for a scan it lacks).
+    entries: [Option<Value>; 4],
     extent: glam::DVec3,
     regional: Vec<f64>,
     has_calvaria_cut: bool,
@@ -259,9 +309,10 @@ pub fn write_dataset(
     let population = Population::new(template, &options.population);
     let landmarks = LandmarkVertices::new(template);
     let regions = region_vertices(template);
-    let width = options.subjects.to_string().len().max(3);
+    let subjects = options.subject_count();
+    let width = subjects.to_string().len().max(3);
     let done = AtomicUsize::new(0);
-    let written: Vec<Written> = (0..options.subjects)
+    let written: Vec<Written> = (0..subjects)
         .into_par_iter()
         .map(|index| {
             let id = format!("{:0width$}", index + 1);
@@ -272,18 +323,23 @@ pub fn write_dataset(
         })
         .collect::<Result<_, _>>()?;
 
-    let column =
-        |k: usize| -> Vec<Value> { written.iter().map(|w| w.entries[k].clone()).collect() };
-    let ids: Vec<String> = (0..options.subjects)
+    let column = |k: usize| -> Vec<Value> {
+        written
+            .iter()
+            .filter_map(|w| w.entries[k].clone())
+            .collect()
+    };
+    let ids: Vec<String> = (0..subjects)
         .map(|i| format!("{:0width$}", i + 1))
         .collect();
-    let test_count =
-        ((options.test_fraction * options.subjects as f64).ceil() as usize).min(options.subjects);
-    let (train, test) = ids.split_at(options.subjects - test_count);
+    let (train, test) = ids.split_at(subjects - options.test_count());
     let mut generator =
-        json!({"name": "cranio phantom", "seed": options.seed, "subjects": options.subjects});
+        json!({"name": "cranio phantom", "seed": options.seed, "subjects": subjects});
     if options.preset != PopulationPreset::Default {
         generator["population"] = json!(options.preset.name());
+    }
+    if let Some(roles) = options.roles {
+        generator["roles"] = json!(roles);
     }
     let dataset = json!({
         "units": "mm",
@@ -319,7 +375,6 @@ fn write_subject(
     );
     let truth = format!("truth/{id}");
     create_dir(&dir.join(&truth))?;
-    create_dir(&dir.join(format!("pairs/p{id}")))?;
     write_mesh(&dir.join(format!("{truth}/skull.ply")), &subject.skull)?;
     write_mesh(&dir.join(format!("{truth}/skin.ply")), &subject.skin)?;
     write_text_atomic(
@@ -353,32 +408,28 @@ fn write_subject(
         &(serde_json::to_string_pretty(&parameters).unwrap_or_default() + "\n"),
     )?;
 
-    let pair_skull = format!("pairs/p{id}/skull.ply");
-    let pair_skin = format!("pairs/p{id}/skin.ply");
-    let pair_skull_landmarks = write_scan(dir, &pair_skull, &seen.pair_skull)?;
-    let pair_skin_landmarks = write_scan(dir, &pair_skin, &seen.pair_skin)?;
+    let [has_pair, has_head, has_skull] = options
+        .roles
+        .map_or([true; 3], |roles| roles.scans_of(index));
+    let pair = if has_pair {
+        Some(write_pair(dir, id, subject, &seen, options, index)?)
+    } else {
+        None
+    };
     let head = format!("heads/h{id}.ply");
-    let head_landmarks = write_scan(dir, &head, &seen.head)?;
+    let head = if has_head {
+        let landmarks = write_scan(dir, &head, &seen.head)?;
+        Some(json!({"id": format!("h{id}"), "subject": id, "mesh": head, "landmarks": landmarks}))
+    } else {
+        None
+    };
     let skull = format!("skulls/s{id}.ply");
-    let skull_landmarks = write_scan(dir, &skull, &seen.skull)?;
-    let mut pair = json!({
-        "id": format!("p{id}"), "subject": id, "skull": pair_skull, "skin": pair_skin,
-        "skull_landmarks": pair_skull_landmarks, "skin_landmarks": pair_skin_landmarks,
-        "has_calvaria": !seen.has_calvaria_cut,
-    });
-    if let Some(ct) = &options.ct {
-        let mut rng = Rng::new(options.seed ^ 0xC7_C7C7).fork(index as u64);
-        let volume = synthesize_ct(
-            &subject.skull,
-            &subject.skin,
-            &seen.pair_skull.scan_from_truth,
-            ct,
-            &mut rng,
-        );
-        let path = format!("ct/p{id}.nii.gz");
-        write_nifti(&dir.join(&path), &volume)?;
-        pair["ct"] = json!(path);
-    }
+    let skull = if has_skull {
+        let landmarks = write_scan(dir, &skull, &seen.skull)?;
+        Some(json!({"id": format!("s{id}"), "subject": id, "mesh": skull, "landmarks": landmarks}))
+    } else {
+        None
+    };
     let truth_entry = json!({
         "id": id, "pair": format!("p{id}"), "head": format!("h{id}"), "skull_scan": format!("s{id}"),
         "skull": format!("{truth}/skull.ply"), "skin": format!("{truth}/skin.ply"),
@@ -398,16 +449,46 @@ fn write_subject(
         })
         .collect();
     Ok(Written {
-        entries: [
-            pair,
-            json!({"id": format!("h{id}"), "subject": id, "mesh": head, "landmarks": head_landmarks}),
-            json!({"id": format!("s{id}"), "subject": id, "mesh": skull, "landmarks": skull_landmarks}),
-            truth_entry,
-        ],
+        entries: [pair, head, skull, Some(truth_entry)],
         extent: subject.skull.bounding_box().extent(),
         regional,
-        has_calvaria_cut: seen.has_calvaria_cut,
+        has_calvaria_cut: has_pair && seen.has_calvaria_cut,
     })
+}
+
+/// Writes a subject's CT pair (and its CT volume when asked); its `dataset.json` entry.
+fn write_pair(
+    dir: &Path,
+    id: &str,
+    subject: &Subject,
+    seen: &super::observe::Observations,
+    options: &DatasetOptions,
+    index: usize,
+) -> Result<Value, PhantomError> {
+    create_dir(&dir.join(format!("pairs/p{id}")))?;
+    let pair_skull = format!("pairs/p{id}/skull.ply");
+    let pair_skin = format!("pairs/p{id}/skin.ply");
+    let pair_skull_landmarks = write_scan(dir, &pair_skull, &seen.pair_skull)?;
+    let pair_skin_landmarks = write_scan(dir, &pair_skin, &seen.pair_skin)?;
+    let mut pair = json!({
+        "id": format!("p{id}"), "subject": id, "skull": pair_skull, "skin": pair_skin,
+        "skull_landmarks": pair_skull_landmarks, "skin_landmarks": pair_skin_landmarks,
+        "has_calvaria": !seen.has_calvaria_cut,
+    });
+    if let Some(ct) = &options.ct {
+        let mut rng = Rng::new(options.seed ^ 0xC7_C7C7).fork(index as u64);
+        let volume = synthesize_ct(
+            &subject.skull,
+            &subject.skin,
+            &seen.pair_skull.scan_from_truth,
+            ct,
+            &mut rng,
+        );
+        let path = format!("ct/p{id}.nii.gz");
+        write_nifti(&dir.join(&path), &volume)?;
+        pair["ct"] = json!(path);
+    }
+    Ok(pair)
 }
 
 fn mean_sd(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
@@ -438,7 +519,7 @@ fn summary(
         })
         .collect();
     DatasetSummary {
-        subjects: options.subjects,
+        subjects: options.subject_count(),
         seed: options.seed,
         template_skull_vertices: template.skull.vertex_count(),
         template_skin_vertices: template.skin.vertex_count(),

@@ -28,7 +28,7 @@ pub mod template;
 pub mod user_template;
 
 pub use ct::CtOptions;
-pub use dataset::{write_dataset, DatasetOptions, DatasetSummary};
+pub use dataset::{write_dataset, DatasetOptions, DatasetSummary, Roles};
 pub use observe::{observe, LandmarkVertices, ObservationOptions, Observations, Scan};
 pub use population::{
     generate_subject, Deformation, Population, PopulationOptions, Subject, SubjectParameters, Warp,

@@ -568,3 +568,45 @@ fn a_ct_of_an_open_skin_is_tissue_inside_it() {
         assert!((hu - 40.0).abs() < 100.0, "{hu} HU at {p}");
     }
 }
+
+/// With roles, each training subject gives one kind of scan, held-out subjects all three, and
+/// `dataset.json` lists just what was written.
+#[test]
+fn roles_give_each_training_subject_one_kind_of_scan() {
+    let pair = coarse();
+    let roles = super::dataset::Roles {
+        pairs: 2,
+        skull_scans: 1,
+        head_scans: 1,
+        held_out: 1,
+    };
+    let options = DatasetOptions {
+        subjects: 99,
+        seed: 3,
+        observation: coarse_observation(0.1),
+        roles: Some(roles),
+        ..DatasetOptions::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path(), pair, &options, |_| {}).unwrap();
+    let dataset = crate::io::dataset::Dataset::read(dir.path()).unwrap();
+    let subjects = |ids: Vec<&String>| ids.into_iter().cloned().collect::<Vec<_>>();
+    assert_eq!(
+        subjects(dataset.pairs.iter().map(|p| &p.subject).collect()),
+        ["001", "002", "005"]
+    );
+    assert_eq!(
+        subjects(dataset.skulls.iter().map(|s| &s.subject).collect()),
+        ["003", "005"]
+    );
+    assert_eq!(
+        subjects(dataset.heads.iter().map(|s| &s.subject).collect()),
+        ["004", "005"]
+    );
+    assert_eq!(dataset.truth.len(), 5);
+    assert_eq!(dataset.train, ["001", "002", "003", "004"]);
+    assert_eq!(dataset.test, ["005"]);
+    for absent in ["pairs/p003", "heads/h001.ply", "skulls/s004.ply"] {
+        assert!(!dir.path().join(absent).exists(), "{absent} was written");
+    }
+}

@@ -7,7 +7,8 @@
 //!    skin share the skull's transform), and its FSTT radii are estimated on the template's
 //!    `skull_outer` region (§4.2, Eq. 2; radii are undefined and filled where the registered skull
 //!    is > 2 mm from the pair's own skull, e.g. a missing calvaria). With `--quick` off, the
-//!    dataset's separate skull scans are registered too and join the skull PCA.
+//!    dataset's separate skull scans are registered too and join the skull PCA, and its head
+//!    scans join the head PCA, placed at the pairs' mean size ([`pairs::place_heads`]).
 //! 2. PCA models (§3) of skull vertices, head (skin) vertices and FSTT radii on the outer region.
 //! 3. [`samples`]: the training set of §5.1 — every combination of `±σ·√λ` along the first skull
 //!    modes and the first FSTT modes, plus the mean/mean sample; each sample is the skull instance
@@ -28,7 +29,7 @@ pub mod skin_bias;
 #[cfg(test)]
 mod tests;
 
-use crate::io::dataset::Dataset;
+use crate::io::dataset::{Dataset, ScanEntry};
 use crate::io::IoError;
 use crate::linear::LinearModel;
 use crate::mesh::TriMesh;
@@ -39,7 +40,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-pub use pairs::{RegisteredPair, RegisteredSkull};
+pub use pairs::{RegisteredHead, RegisteredPair, RegisteredSkull};
 pub use samples::{Design, HeadFit, SampleOptions};
 
 /// Why a model could not be built.
@@ -89,6 +90,8 @@ pub struct BuildOptions {
     pub subjects: Option<Vec<String>>,
     /// Also register the dataset's skull scans for the skull PCA.
     pub use_skull_scans: bool,
+    /// Also register the dataset's head scans for the head PCA (§3: CT skins and surface scans).
+    pub use_head_scans: bool,
     /// Where registered pairs and finished samples are stored (resumable).
     pub work_dir: PathBuf,
     pub samples: SampleOptions,
@@ -119,6 +122,7 @@ impl BuildOptions {
             sigma: 2.0,
             subjects: None,
             use_skull_scans: true,
+            use_head_scans: true,
             work_dir,
             samples: SampleOptions::default(),
             hosvd: HosvdOptions::default(),
@@ -133,6 +137,7 @@ impl BuildOptions {
             skull_modes: 3,
             fstt_modes: 2,
             use_skull_scans: false,
+            use_head_scans: false,
             is_fast: true,
             ..Self::new(work_dir)
         }
@@ -155,6 +160,7 @@ pub enum BuildEvent {
 pub struct BuildReport {
     pub pairs: usize,
     pub skull_scans: usize,
+    pub head_scans: usize,
     pub skull_pca_modes: usize,
     pub head_pca_modes: usize,
     pub fstt_pca_modes: usize,
@@ -242,6 +248,12 @@ fn flatten(points: &[glam::DVec3]) -> Vec<f64> {
     points.iter().flat_map(|p| p.to_array()).collect()
 }
 
+/// The scans of the chosen subjects (all with `None`).
+fn selected_scans<'a>(scans: &'a [ScanEntry], subjects: Option<&[String]>) -> Vec<&'a ScanEntry> {
+    let is_selected = |s: &ScanEntry| subjects.is_none_or(|chosen| chosen.contains(&s.subject));
+    scans.iter().filter(|s| is_selected(s)).collect()
+}
+
 /// Fraction of the PCA variance held by the first `k` modes.
 fn variance_fraction(pca: &Pca, k: usize) -> f64 {
     let total: f64 = pca.variances.iter().sum();
@@ -292,7 +304,7 @@ pub fn build_model(
         )
     })?;
 
-    // 1. Registration and FSTT radii of the pairs (and skull scans).
+    // 1. Registration and FSTT radii of the pairs (and the skull and head scans).
     let is_selected = |subject: &String| {
         options
             .subjects
@@ -312,16 +324,17 @@ pub fn build_model(
         )));
     }
     let registered = pairs::register_pairs(&template, &pair_entries, options, progress)?;
-    let skull_scans = if options.use_skull_scans {
-        let entries: Vec<_> = dataset
-            .skulls
-            .iter()
-            .filter(|p| is_selected(&p.subject))
-            .collect();
-        pairs::register_skull_scans(&template, &entries, options, progress)?
-    } else {
-        Vec::new()
+    let scans_of = |scans, is_used: bool| {
+        if is_used {
+            selected_scans(scans, options.subjects.as_deref())
+        } else {
+            Vec::new()
+        }
     };
+    let skull_entries = scans_of(&dataset.skulls, options.use_skull_scans);
+    let skull_scans = pairs::register_skull_scans(&template, &skull_entries, options, progress)?;
+    let head_entries = scans_of(&dataset.heads, options.use_head_scans);
+    let head_scans = pairs::register_head_scans(&template, &head_entries, options, progress)?;
     lap("registration", &mut clock);
 
     // 2. PCA models.
@@ -336,7 +349,13 @@ pub fn build_model(
             what: "skull",
             source,
         })?;
-    let head_samples: Vec<Vec<f64>> = registered.iter().map(|p| flatten(&p.skin)).collect();
+    let pair_skins: Vec<&[glam::DVec3]> = registered.iter().map(|p| p.skin.as_slice()).collect();
+    let hair_and_ears = template.flags(&["skin_hair", "skin_ears"], template.skin.vertex_count());
+    let heads = pairs::place_heads(&head_scans, &pair_skins, &hair_and_ears)?;
+    let head_samples: Vec<Vec<f64>> = (pair_skins.iter().copied())
+        .chain(heads.iter().map(Vec::as_slice))
+        .map(flatten)
+        .collect();
     let pca_head = Pca::fit(&head_samples, &pca_options).map_err(|source| TrainingError::Pca {
         what: "head",
         source,
@@ -438,6 +457,7 @@ pub fn build_model(
     let report = BuildReport {
         pairs: registered.len(),
         skull_scans: skull_scans.len(),
+        head_scans: head_scans.len(),
         skull_pca_modes: pca_skull.modes(),
         head_pca_modes: pca_head.modes(),
         fstt_pca_modes: pca_fstt.modes(),

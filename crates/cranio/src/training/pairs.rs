@@ -1,5 +1,5 @@
-//! Registration of the dataset's CT pairs and skull scans for model building (§3), with their
-//! FSTT radii (§4.2). Results are cached in the work folder (`pairs/<id>.json`): a re-run of a
+//! Registration of the dataset's CT pairs, skull scans and head scans for model building (§3),
+//! with the pairs' FSTT radii (§4.2). Results are cached in the work folder (`pairs/<id>.json`): a re-run of a
 //! killed build does not register a pair twice.
 
 use super::{BuildEvent, BuildOptions, Template, TrainingError};
@@ -38,6 +38,18 @@ pub struct RegisteredPair {
 pub struct RegisteredSkull {
     pub id: String,
     pub skull: Vec<DVec3>,
+    pub rms: f64,
+}
+
+/// A head scan in template topology and the template frame, at the template's size.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RegisteredHead {
+    pub id: String,
+    pub skin: Vec<DVec3>,
+    /// `#V`: the vertex ended within [`SEEN_DISTANCE_MM`] of the scan (a face scan leaves the
+    /// back of the head to the registration's smooth deformation).
+    pub is_seen: Vec<bool>,
+    /// Symmetric RMS distance of the registration, in template units.
     pub rms: f64,
 }
 
@@ -286,8 +298,126 @@ pub fn register_skull_scans(
     options: &BuildOptions,
     progress: &(dyn Fn(BuildEvent) + Sync),
 ) -> Result<Vec<RegisteredSkull>, TrainingError> {
+    let kind = ScanKind {
+        stage: "registering skull scans",
+        cache: "skulls",
+        mesh: &template.skull,
+        landmarks: template.skull_landmarks.as_deref(),
+        excluded: None,
+    };
+    register_scans(template, &kind, entries, options, progress, |id, r| {
+        let template_from_scan = r.target_from_template.rigid_part().inverse();
+        RegisteredSkull {
+            id: id.to_owned(),
+            skull: map_positions(&r.mesh, &template_from_scan),
+            rms: symmetric_rms(r),
+        }
+    })
+}
+
+/// Registers head (face or head surface) scans for the head PCA (§3: the paper's head model is
+/// CT skins and surface scans). A head scan comes in any units and its own pose, so it is mapped
+/// into the template frame by the inverse of the whole similarity: it keeps its shape and takes
+/// the template's size ([`place_heads`] then gives it the pairs' size). Hair and ears are
+/// excluded from the correspondences, as for the pairs' skins.
+///
+/// # Errors
+/// The first scan that fails, by id.
+pub fn register_head_scans(
+    template: &Template,
+    entries: &[&ScanEntry],
+    options: &BuildOptions,
+    progress: &(dyn Fn(BuildEvent) + Sync),
+) -> Result<Vec<RegisteredHead>, TrainingError> {
+    let excluded = template.flags(&["skin_hair", "skin_ears"], template.skin.vertex_count());
+    let kind = ScanKind {
+        stage: "registering head scans",
+        cache: "heads",
+        mesh: &template.skin,
+        landmarks: template.skin_landmarks.as_deref(),
+        excluded: Some(&excluded),
+    };
+    register_scans(template, &kind, entries, options, progress, |id, r| {
+        let template_from_scan = r.target_from_template.inverse();
+        RegisteredHead {
+            id: id.to_owned(),
+            skin: map_positions(&r.mesh, &template_from_scan),
+            is_seen: (r.vertex_distances.iter())
+                .map(|&d| d <= SEEN_DISTANCE_MM)
+                .collect(),
+            rms: symmetric_rms(r) / r.target_from_template.scale,
+        }
+    })
+}
+
+/// A registered head vertex this close to its scan (template frame) was seen by the scan.
+pub const SEEN_DISTANCE_MM: f64 = 2.0;
+
+/// The registered heads placed onto the mean of the pairs' skins by the similarity fitted on
+/// their seen vertices outside `is_excluded` (hair, ears): a head scan's units and size are
+/// unknown, so it contributes its shape at the pairs' mean size and pose (a deviation from §3,
+/// whose surface scans are in mm; decisions D22).
+///
+/// # Errors
+/// [`TrainingError::Data`] naming a head with fewer than three usable seen vertices.
+pub fn place_heads(
+    heads: &[RegisteredHead],
+    pair_skins: &[&[DVec3]],
+    is_excluded: &[bool],
+) -> Result<Vec<Vec<DVec3>>, TrainingError> {
+    let Some(first) = pair_skins.first() else {
+        return Ok(Vec::new());
+    };
+    let mut mean = vec![DVec3::ZERO; first.len()];
+    for skin in pair_skins {
+        for (m, &p) in mean.iter_mut().zip(skin.iter()) {
+            *m += p / pair_skins.len() as f64;
+        }
+    }
+    heads
+        .iter()
+        .map(|head| {
+            let weights: Vec<f64> = (head.is_seen.iter().zip(is_excluded))
+                .map(|(&seen, &excluded)| f64::from(u8::from(seen && !excluded)))
+                .collect();
+            let placement = crate::procrustes::fit_similarity(&head.skin, &mean, Some(&weights))
+                .map_err(|e| {
+                    TrainingError::Data(format!("head scan {}: cannot be placed: {e}", head.id))
+                })?;
+            Ok(head.skin.iter().map(|&p| placement.apply(p)).collect())
+        })
+        .collect()
+}
+
+/// What [`register_scans`] registers a kind of scan to.
+struct ScanKind<'a> {
+    stage: &'static str,
+    /// Sub-folder of the work folder holding the cached results.
+    cache: &'static str,
+    mesh: &'a TriMesh,
+    landmarks: Option<&'a [crate::io::landmarks::Landmark]>,
+    excluded: Option<&'a [bool]>,
+}
+
+/// Registers `entries` to `kind.mesh` (a mesh of `template`) in parallel (landmark-initialised when both sides
+/// have landmarks), each result made by `finish(id, registration)`; finished ones are read from
+/// the work folder.
+fn register_scans<T>(
+    template: &Template,
+    kind: &ScanKind<'_>,
+    entries: &[&ScanEntry],
+    options: &BuildOptions,
+    progress: &(dyn Fn(BuildEvent) + Sync),
+    finish: impl Fn(&str, &Registration) -> T + Sync,
+) -> Result<Vec<T>, TrainingError>
+where
+    T: Serialize + for<'de> Deserialize<'de> + Send,
+{
+    if entries.is_empty() {
+        return Ok(Vec::new());
+    }
     progress(BuildEvent::Stage {
-        name: "registering skull scans",
+        name: kind.stage,
         total: entries.len(),
     });
     entries
@@ -296,43 +426,35 @@ pub fn register_skull_scans(
             let mut files = vec![entry.mesh.as_path()];
             files.extend(entry.landmarks.as_deref());
             let key = input_key(template, &files, options.is_fast);
-            let path = cache_path(&options.work_dir, "skulls", &entry.id);
-            if let Some(skull) = read_cached::<RegisteredSkull>(&path, &key) {
+            let path = cache_path(&options.work_dir, kind.cache, &entry.id);
+            if let Some(done) = read_cached::<T>(&path, &key) {
                 progress(BuildEvent::Item {
                     id: entry.id.clone(),
                     cached: true,
                 });
-                return Ok(skull);
+                return Ok(done);
             }
             let scan = read_mesh(&entry.mesh)?;
-            let initial = InitialAlignment::from_landmark_file(
-                template.skull_landmarks.as_deref(),
-                entry.landmarks.as_deref(),
-            )?;
+            let initial =
+                InitialAlignment::from_landmark_file(kind.landmarks, entry.landmarks.as_deref())?;
             let r = fit(
                 &entry.id,
-                &template.skull,
+                kind.mesh,
                 &scan,
-                None,
+                kind.excluded,
                 &register_options(initial, options.is_fast),
             )?;
-            let template_from_scan = r.target_from_template.rigid_part().inverse();
-            let skull = RegisteredSkull {
-                id: entry.id.clone(),
-                skull: r
-                    .mesh
-                    .positions
-                    .iter()
-                    .map(|&p| template_from_scan.apply(p))
-                    .collect(),
-                rms: symmetric_rms(&r),
-            };
-            write_cached(&path, &key, &skull)?;
+            let done = finish(&entry.id, &r);
+            write_cached(&path, &key, &done)?;
             progress(BuildEvent::Item {
                 id: entry.id.clone(),
                 cached: false,
             });
-            Ok(skull)
+            Ok(done)
         })
         .collect()
+}
+
+fn map_positions(mesh: &TriMesh, transform: &Similarity) -> Vec<DVec3> {
+    mesh.positions.iter().map(|&p| transform.apply(p)).collect()
 }

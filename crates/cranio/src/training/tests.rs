@@ -19,11 +19,21 @@ fn design_is_the_full_factorial_plus_the_mean() {
 
 /// A coarse phantom dataset (≈ 3k skull, 2k skin vertices) of `subjects` subjects.
 pub(crate) fn coarse_dataset(dir: &std::path::Path, subjects: usize) -> Dataset {
+    coarse_dataset_with(dir, subjects, None)
+}
+
+/// [`coarse_dataset`], one kind of scan per training subject when `roles` are given.
+fn coarse_dataset_with(
+    dir: &std::path::Path,
+    subjects: usize,
+    roles: Option<crate::phantom::Roles>,
+) -> Dataset {
     let template = built_in_template(&TemplateOptions::coarse());
     let mut options = DatasetOptions {
         subjects,
         seed: 5,
         test_fraction: 0.0,
+        roles,
         ..DatasetOptions::default()
     };
     options.observation.skull_voxel = 4.0;
@@ -238,5 +248,79 @@ fn the_skin_correction_moves_the_skins_by_the_pairs_mean_residual() {
     assert!(
         differs <= 1e-4 * largest,
         "the core changed by {differs} (largest entry {largest})"
+    );
+}
+
+/// A head scan in other units and another pose is placed where the same head in the template
+/// frame would be: `place_heads` depends on the head's shape only.
+#[test]
+fn a_head_scan_is_placed_whatever_its_units_and_pose() {
+    use crate::procrustes::Similarity;
+    use glam::{DMat3, DVec3};
+    let template = built_in_template(&TemplateOptions::coarse());
+    let skin = &template.skin.positions;
+    let n = skin.len();
+    // Two pair skins: the template's, and one stretched 4 % along x.
+    let stretched: Vec<DVec3> = skin
+        .iter()
+        .map(|p| *p * DVec3::new(1.04, 1.0, 1.0))
+        .collect();
+    let pair_skins: Vec<&[DVec3]> = vec![skin, &stretched];
+    // A head: the template's skin with a bump, seen on its front half only.
+    let head: Vec<DVec3> = skin
+        .iter()
+        .map(|p| *p + DVec3::new(0.0, 0.0, 3.0 * (-(p.y * p.y) / 900.0).exp()))
+        .collect();
+    let is_seen: Vec<bool> = skin.iter().map(|p| p.z > 0.0).collect();
+    let metres = Similarity {
+        scale: 0.001,
+        rotation: DMat3::from_euler(glam::EulerRot::XYZ, 0.3, -1.2, 2.0),
+        translation: DVec3::new(0.4, -2.0, 1.5),
+    };
+    let registered = |positions: Vec<DVec3>| pairs::RegisteredHead {
+        id: "h1".into(),
+        skin: positions,
+        is_seen: is_seen.clone(),
+        rms: 0.0,
+    };
+    let excluded = vec![false; n];
+    let moved: Vec<DVec3> = head.iter().map(|&p| metres.apply(p)).collect();
+    let a = pairs::place_heads(&[registered(head)], &pair_skins, &excluded).unwrap();
+    let b = pairs::place_heads(&[registered(moved)], &pair_skins, &excluded).unwrap();
+    let worst = a[0]
+        .iter()
+        .zip(&b[0])
+        .map(|(p, q)| p.distance(*q))
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-6, "placements differ by {worst} mm");
+    // Placed at the pairs' size: its centroid size is within 1 % of the pairs' mean's.
+    let size = |points: &[DVec3]| {
+        let c = points.iter().copied().sum::<DVec3>() / points.len() as f64;
+        (points.iter().map(|p| p.distance_squared(c)).sum::<f64>() / points.len() as f64).sqrt()
+    };
+    let mean_size = 0.5 * (size(skin) + size(&stretched));
+    assert!((size(&b[0]) / mean_size - 1.0).abs() < 0.01);
+}
+
+/// A build with head scans registers them and adds them to the head PCA, one sample each.
+#[test]
+fn head_scans_join_the_head_pca() {
+    let dir = tempfile::tempdir().unwrap();
+    let roles = crate::phantom::Roles {
+        pairs: 3,
+        skull_scans: 0,
+        head_scans: 2,
+        held_out: 0,
+    };
+    let dataset = coarse_dataset_with(&dir.path().join("data"), 0, Some(roles));
+    let mut build = BuildOptions::quick(dir.path().join("work"));
+    build.skull_modes = 1;
+    build.fstt_modes = 1;
+    build.use_head_scans = true;
+    let (_, with) = build_model(&dataset, &build, &|_| {}).unwrap();
+    assert_eq!((with.pairs, with.head_scans), (3, 2));
+    assert_eq!(
+        with.head_pca_modes, 4,
+        "3 skins and 2 scans give 4 modes, 3 skins 2"
     );
 }
