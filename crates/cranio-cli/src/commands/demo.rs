@@ -291,14 +291,20 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 
     // 2. The model, from the training split only.
     let model_path = args.out.join("model.cranio");
-    eprintln!(
-        "[2/4] build: {} training pairs → {}",
-        dataset.train.len(),
-        model_path.display()
-    );
     let mut build = args.size.build_options(args.out.join("model.cranio.work"));
     args.training.apply(&mut build);
     build.subjects = Some(dataset.train.clone());
+    let in_training = |subject: &String| dataset.train.contains(subject);
+    let count = |subjects: Vec<&String>| subjects.into_iter().filter(|s| in_training(s)).count();
+    eprintln!(
+        "[2/4] build: {} training pairs, {} skull scans, {} head scans → {}",
+        count(dataset.pairs.iter().map(|p| &p.subject).collect()),
+        count(dataset.skulls.iter().map(|s| &s.subject).collect())
+            * usize::from(build.use_skull_scans),
+        count(dataset.heads.iter().map(|s| &s.subject).collect())
+            * usize::from(build.use_head_scans),
+        model_path.display()
+    );
     let progress = BuildProgress::new(args.json);
     let (model, build_report) = build_model(&dataset, &build, &|e| progress.event(e))
         .with_context(|| format!("{}", data_dir.display()))?;

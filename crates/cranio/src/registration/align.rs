@@ -18,7 +18,10 @@
 //! standard deviations along each scan axis (the template is a part of the scan), and at `f`
 //! times the ratio with the template's centroid shifted likewise along the template's axes (the
 //! scan is a part of the template). These 576 are screened by their score on a quarter of the
-//! coarse samples, without ICP; the best `part_hypotheses` join the coarse ICP. With the
+//! coarse samples, without ICP; the best `part_hypotheses` join the coarse ICP. They are tried
+//! only when no axis hypothesis scored below `parts_above` (4 %) of the template's RMS radius
+//! after its coarse ICP: a scan that already lies on the template needs no part hypothesis, and
+//! screening them is most of the alignment's time. With the
 //! point-to-plane similarity ICP ([`super::icp`]) the synthetic front-only scans of the alignment
 //! bench align without them as well (20/20 either way; 15/20 with them and 0/20 without when the
 //! ICP was point-to-point); they remain for busts (the Lee Perry-Smith test).
@@ -52,6 +55,11 @@ pub struct AutoAlignOptions {
     pub score_fraction: f64,
     /// How many part hypotheses (see the module docs) get the coarse ICP after screening.
     pub part_hypotheses: usize,
+    /// The part hypotheses are screened only when the best axis hypothesis' coarse score exceeds
+    /// this fraction of the template's RMS radius: below it the scan already lies on the
+    /// template and the full ICP only refines (a face scan); above it the scan may hold more or
+    /// less than the template (a bust).
+    pub parts_above: f64,
 }
 
 impl Default for AutoAlignOptions {
@@ -63,6 +71,7 @@ impl Default for AutoAlignOptions {
             icp: IcpOptions::default(),
             score_fraction: 0.85,
             part_hypotheses: 4,
+            parts_above: 0.04,
         }
     }
 }
@@ -367,7 +376,8 @@ pub fn automatic_alignment(
             candidates.push(coarse_refined(initial));
         }
     }
-    if options.part_hypotheses > 0 {
+    let best_axis = candidates.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
+    if options.part_hypotheses > 0 && best_axis > options.parts_above * r_t {
         let parts = part_hypotheses(
             (&template.mesh.positions, &template_weights),
             (&target.mesh.positions, &target.vertex_areas),
