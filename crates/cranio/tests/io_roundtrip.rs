@@ -367,3 +367,35 @@ fn readers_from_std_io_readers() {
     let text = bytes_of(Format::Obj, &mesh, &WriteOptions::default());
     assert_eq!(io::obj::read(&text[..], "r.obj").unwrap(), mesh);
 }
+
+/// A scalar vertex property written beside the mesh (`sigma_mm`) is read back per vertex, in
+/// both encodings; a property the file lacks is `None`, and the mesh is the one `parse` reads.
+#[test]
+fn ply_vertex_scalars_round_trip() {
+    let mesh = fixture(5);
+    let sigma: Vec<f64> = (0..mesh.positions.len())
+        .map(|i| 0.25 * i as f64 + 0.5)
+        .collect();
+    for encoding in [Encoding::Binary, Encoding::Ascii] {
+        let options = WriteOptions {
+            encoding,
+            ..WriteOptions::default()
+        };
+        let mut bytes = Vec::new();
+        io::ply::write_with_scalars(&mut bytes, &mesh, &options, &[("sigma_mm", &sigma)]).unwrap();
+        let (read, values) =
+            io::ply::parse_with_vertex_scalar(&bytes, "memory", "sigma_mm").unwrap();
+        assert_eq!(read, io::ply::parse(&bytes, "memory").unwrap());
+        assert_eq!(read.positions.len(), mesh.positions.len());
+        let values = values.expect("the sigma_mm values");
+        assert_eq!(values.len(), sigma.len());
+        let error = values
+            .iter()
+            .zip(&sigma)
+            .map(|(a, b)| (a - b).abs() / b)
+            .fold(0.0, f64::max);
+        assert!(error < 1e-6, "{encoding:?}: relative error {error}");
+        let (_, missing) = io::ply::parse_with_vertex_scalar(&bytes, "memory", "other").unwrap();
+        assert!(missing.is_none());
+    }
+}

@@ -231,6 +231,24 @@ pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
     format.parse(&bytes, &path.display().to_string())
 }
 
+/// [`read_mesh`], and the values of the scalar vertex property `property` (`#V`) when `path` is
+/// a PLY file that has one (`None` otherwise, and for other formats).
+///
+/// # Errors
+/// As [`read_mesh`].
+pub fn read_mesh_with_vertex_scalar(
+    path: &Path,
+    property: &str,
+) -> Result<(TriMesh, Option<Vec<f64>>), IoError> {
+    let format = Format::from_path(path)?;
+    let bytes = std::fs::read(path).map_err(|e| IoError::at(path, e))?;
+    let name = path.display().to_string();
+    match format {
+        Format::Ply => ply::parse_with_vertex_scalar(&bytes, &name, property),
+        other => Ok((other.parse(&bytes, &name)?, None)),
+    }
+}
+
 /// All bytes of `reader`; `name` is used in errors. The per-format `read` functions parse these.
 fn read_all(mut reader: impl std::io::Read, name: &str) -> Result<Vec<u8>, IoError> {
     let mut bytes = Vec::new();

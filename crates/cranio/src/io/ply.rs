@@ -4,8 +4,9 @@
 //! Read: the `vertex` element's `x y z` (any scalar type: `char uchar short ushort int uint float
 //! double` or their `int8 … float64` aliases), its `red green blue` as colours (integer types
 //! 0..255, float types 0..1), and the `face` element's `vertex_indices` (or `vertex_index`) list
-//! of any count/index type, fan-triangulated. Other properties, lists and elements are skipped;
-//! a file without a `face` element is a point cloud.
+//! of any count/index type, fan-triangulated. Other properties, lists and elements are skipped
+//! ([`parse_with_vertex_scalar`] also returns one named scalar vertex property); a file without a
+//! `face` element is a point cloud.
 //!
 //! Write: `double` (or `float`, [`Precision::F32`]) `x y z`, `uchar` colours when the mesh has
 //! them, `list uchar int vertex_indices` (no face element for a point cloud).
@@ -25,7 +26,22 @@ use std::io::{Read, Write};
 /// An [`IoError`] naming `name` for a bad header, an unsupported format, truncated or
 /// inconsistent data, bad indices, non-finite coordinates or no vertices.
 pub fn parse(bytes: &[u8], name: &str) -> Result<TriMesh, IoError> {
-    parse_kind(bytes).map_err(|kind| IoError::new(name, kind))
+    parse_kind(bytes, None)
+        .map(|(mesh, _)| mesh)
+        .map_err(|kind| IoError::new(name, kind))
+}
+
+/// [`parse`], and the values of the scalar vertex property `property` (`#V`, e.g. the
+/// `sigma_mm` the uncertainty outputs write), `None` when the file has no such property.
+///
+/// # Errors
+/// As [`parse`].
+pub fn parse_with_vertex_scalar(
+    bytes: &[u8],
+    name: &str,
+    property: &str,
+) -> Result<(TriMesh, Option<Vec<f64>>), IoError> {
+    parse_kind(bytes, Some(property)).map_err(|kind| IoError::new(name, kind))
 }
 
 /// Reads a whole PLY file from `reader`; `name` is used in errors.
@@ -282,14 +298,19 @@ impl Source for Tokens<'_> {
     }
 }
 
-fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
+/// The mesh and, when `scalar` names a scalar vertex property of the file, its values.
+fn parse_kind(
+    bytes: &[u8],
+    scalar: Option<&str>,
+) -> Result<(TriMesh, Option<Vec<f64>>), IoErrorKind> {
     let header = parse_header(bytes)?;
     match header.endian {
-        Some(endian) => read_body(&header, Cursor::new(header.body, endian), false),
+        Some(endian) => read_body(&header, Cursor::new(header.body, endian), false, scalar),
         None => read_body(
             &header,
             Tokens::new(header.body, header.body_first_line),
             true,
+            scalar,
         ),
     }
 }
@@ -299,6 +320,8 @@ fn parse_kind(bytes: &[u8]) -> Result<TriMesh, IoErrorKind> {
 enum Slot {
     Coordinate(usize),
     Color(usize),
+    /// The scalar property asked for by name.
+    Scalar,
     Skip,
 }
 
@@ -306,7 +329,8 @@ fn read_body<S: Source>(
     header: &Header<'_>,
     mut source: S,
     is_ascii: bool,
-) -> Result<TriMesh, IoErrorKind> {
+    scalar: Option<&str>,
+) -> Result<(TriMesh, Option<Vec<f64>>), IoErrorKind> {
     let vertex_count = header
         .elements
         .iter()
@@ -316,6 +340,7 @@ fn read_body<S: Source>(
     let vertex_count = u32::try_from(vertex_count)
         .map_err(|_| IoErrorKind::Unsupported(format!("{vertex_count} vertices (over 2^32)")))?;
     let mut mesh = TriMesh::default();
+    let mut scalars = None;
     for element in &header.elements {
         if element.properties.is_empty() {
             // Records without properties hold no data, whatever their count.
@@ -342,7 +367,14 @@ fn read_body<S: Source>(
             }
         };
         match element.name.as_str() {
-            "vertex" => read_vertices(&mut source, element, capacity, &mut mesh, context)?,
+            "vertex" => {
+                let vertices = Vertices {
+                    capacity,
+                    scalar,
+                    mesh: &mut mesh,
+                };
+                scalars = read_vertices(&mut source, element, vertices, context)?;
+            }
             "face" => read_faces(
                 &mut source,
                 element,
@@ -361,17 +393,32 @@ fn read_body<S: Source>(
         }
     }
     source.finish()?;
-    validated(mesh)
+    Ok((validated(mesh)?, scalars))
 }
 
+/// Where [`read_vertices`] puts what it reads: `capacity` vertices reserved in `mesh`, and the
+/// scalar property named `scalar` if any.
+struct Vertices<'a> {
+    capacity: usize,
+    scalar: Option<&'a str>,
+    mesh: &'a mut TriMesh,
+}
+
+/// Reads the `vertex` element into `into.mesh`; returns the values of `into.scalar` when the
+/// element has that scalar property.
 fn read_vertices<S: Source>(
     source: &mut S,
     element: &Element,
-    capacity: usize,
-    mesh: &mut TriMesh,
+    into: Vertices<'_>,
     context: impl Fn(u64, ValueError) -> IoErrorKind,
-) -> Result<(), IoErrorKind> {
+) -> Result<Option<Vec<f64>>, IoErrorKind> {
+    let Vertices {
+        capacity,
+        scalar,
+        mesh,
+    } = into;
     let slot = |name: &str, kind: Kind| match (name, kind) {
+        (name, Kind::Scalar(_)) if Some(name) == scalar => Slot::Scalar,
         ("x", Kind::Scalar(_)) => Slot::Coordinate(0),
         ("y", Kind::Scalar(_)) => Slot::Coordinate(1),
         ("z", Kind::Scalar(_)) => Slot::Coordinate(2),
@@ -392,6 +439,8 @@ fn read_vertices<S: Source>(
         ));
     }
     let has_colors = (0..3).all(|i| has(Slot::Color(i)));
+    let has_scalar = has(Slot::Scalar);
+    let mut scalars = Vec::with_capacity(if has_scalar { capacity } else { 0 });
     mesh.positions.reserve(capacity);
     let mut colors = Vec::with_capacity(if has_colors { capacity } else { 0 });
     for record in 0..element.count {
@@ -403,6 +452,7 @@ fn read_vertices<S: Source>(
                 (Slot::Coordinate(i), _) => position[i] = value,
                 (Slot::Color(i), Kind::Scalar(t)) if t.is_float() => color[i] = unit_to_u8(value),
                 (Slot::Color(i), _) => color[i] = byte_to_u8(value),
+                (Slot::Scalar, _) => scalars.push(value),
                 (Slot::Skip, _) => {}
             }
         }
@@ -412,7 +462,8 @@ fn read_vertices<S: Source>(
         }
     }
     mesh.colors = has_colors.then_some(colors);
-    Ok(())
+    // One value per vertex (a property named twice gives none).
+    Ok((has_scalar && scalars.len() == mesh.positions.len()).then_some(scalars))
 }
 
 /// Reads the `face` element: the `vertex_indices` (or `vertex_index`) list of each record,
