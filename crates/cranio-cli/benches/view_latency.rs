@@ -26,7 +26,7 @@ const N_SKULL: usize = 69_122;
 const MOVES: usize = 100;
 
 /// Moves per WebDriver call (each call must end within the session's script timeout).
-const MOVES_PER_CALL: usize = 5;
+const MOVES_PER_CALL: usize = 1;
 
 /// `count` vertices on a `columns`-wide grid (spacing 1 mm, a gentle bump, offset in z) and
 /// the triangles whose corners all exist.
@@ -94,51 +94,73 @@ fn summary(mut values: Vec<f64>) -> String {
     )
 }
 
-/// `MOVES` moves of the range slider of `row`; per move, milliseconds: the page's (input event
-/// → end of the frame), the server's Eq. 5, and the page's request, buffer updates and draw.
-fn measure(browser: &Browser, row: &str) -> [Vec<f64>; 5] {
-    let mut columns: [Vec<f64>; 5] = Default::default();
+/// Per move: the page's milliseconds (input event → end of the frame), the server's Eq. 5 at
+/// the same coordinates (a separate `POST /api/evaluate` after the frame), the page's request
+/// (0 when the page computed the move), positions, buffer uploads and draw, the largest
+/// |page − server| coordinate difference (mm), 1 if the page computed the move itself, and the
+/// time from the input event to its handler.
+const COLUMNS: usize = 9;
+
+/// `MOVES` moves of the range slider of `row`, one row of [`COLUMNS`] values per move.
+fn measure(browser: &Browser, row: &str) -> Vec<[f64; COLUMNS]> {
+    let mut moves = Vec::new();
     for call in 0..MOVES / MOVES_PER_CALL {
         let script = format!(
             "const range = document.querySelector('#{row} input[type=range]');
              const viewer = window.cranioViewer;
+             const token = new URLSearchParams(location.search).get('token');
              (async () => {{
                const out = [];
                for (let i = 0; i < {MOVES_PER_CALL}; i++) {{
                  const k = {call} * {MOVES_PER_CALL} + i;
-                 const start = performance.now();
                  range.value = String((2 * Math.sin(0.37 * (k + 1))).toFixed(2));
                  range.dispatchEvent(new Event('input', {{bubbles: true}}));
                  await viewer.idle();
                  const t = viewer.timings;
-                 out.push([performance.now() - start, 1000 * viewer.lastEvalSeconds,
-                   t.fetch, t.update, t.draw]);
+                 const response = await fetch('/api/evaluate', {{method: 'POST',
+                   headers: {{'x-cranio-token': token, 'content-type': 'application/json'}},
+                   body: JSON.stringify(viewer.parameters())}});
+                 const server = new Float32Array(await response.arrayBuffer());
+                 const page = viewer.positionsView();
+                 let difference = 0;
+                 for (let j = 0; j < server.length; j++) {{
+                   difference = Math.max(difference, Math.abs(page[j] - server[j]));
+                 }}
+                 out.push([t.total, 1000 * Number(response.headers.get('x-eval-seconds')),
+                   t.fetch, t.positions, t.update, t.draw, difference,
+                   t.path === 'page' ? 1 : 0, t.input]);
                }}
                return out;
              }})().then(done, (e) => done(String(e)));"
         );
         let result = browser.execute_async(&script);
-        let moves = result
+        let rows = result
             .as_array()
             .unwrap_or_else(|| panic!("the page's moves: {result}"));
-        for m in moves {
-            for (k, column) in columns.iter_mut().enumerate() {
-                column.push(m[k].as_f64().unwrap_or(f64::NAN));
+        for m in rows {
+            let mut values = [f64::NAN; COLUMNS];
+            for (k, value) in values.iter_mut().enumerate() {
+                *value = m[k].as_f64().unwrap_or(f64::NAN);
             }
+            moves.push(values);
         }
     }
-    columns
+    moves
 }
 
-fn parse_sizes() -> Vec<(usize, usize)> {
+/// `--sizes RxF,…` (default `7x4,64x32`) and `--query TEXT` appended to the page's URL (e.g.
+/// `antialias=0`).
+fn parse_args() -> (Vec<(usize, usize)>, String) {
     let mut args = std::env::args().skip(1);
-    let mut sizes = "7x4,64x32".to_owned();
+    let (mut sizes, mut query) = ("7x4,64x32".to_owned(), String::new());
     while let Some(arg) = args.next() {
         if arg == "--sizes" {
             sizes = args.next().expect("--sizes RxF,…");
+        } else if arg == "--query" {
+            query = format!("&{}", args.next().expect("--query key=value"));
         }
     }
-    sizes
+    let sizes = sizes
         .split(',')
         .map(|size| {
             let (s, f) = size.split_once('x').expect("sizes like 7x4");
@@ -147,7 +169,8 @@ fn parse_sizes() -> Vec<(usize, usize)> {
                 f.parse().expect("an FSTT rank"),
             )
         })
-        .collect()
+        .collect();
+    (sizes, query)
 }
 
 fn main() {
@@ -158,12 +181,14 @@ fn main() {
             return;
         }
     };
+    let (sizes, query) = parse_args();
     println!(
         "cranio view latency: headless Chromium (SwiftShader), {N_SKIN} + {N_SKULL} vertices \
-         (d_vert {}), {MOVES} moves per slider; page = input event → end of the frame",
+         (d_vert {}), {MOVES} moves per slider; page = input event → end of the frame; \
+         page query {query:?}",
         3 * (N_SKIN + N_SKULL)
     );
-    for (r_skull, r_fstt) in parse_sizes() {
+    for (r_skull, r_fstt) in sizes {
         let dir = tempfile::tempdir().expect("a temp folder");
         let path = dir.path().join("random.cranio");
         random_model(r_skull, r_fstt, 7)
@@ -171,23 +196,62 @@ fn main() {
             .expect("the model is saved");
         let server = Server::start(&path);
         let browser = Browser::start(&chromium, &chromedriver);
-        browser.navigate(&server.url);
+        browser.navigate(&format!("{}{query}", server.url));
         let ready = browser.execute_async(
             "window.cranioViewer.ready.then(() => done('ready'), (e) => done(String(e)));",
         );
         assert_eq!(ready, serde_json::json!("ready"), "the page did not start");
         for (name, row) in [("FSTT slider 1", "fstt-0"), ("skull slider 1", "skull-0")] {
-            let [page, server_ms, request, buffers, draw] = measure(&browser, row);
+            let moves = measure(&browser, row);
+            let column = |k: usize| moves.iter().map(|m| m[k]).collect::<Vec<f64>>();
             let size = format!("{r_skull} × {r_fstt}");
-            println!("  {size:>7} {name:<15} page        {}", summary(page));
-            for (what, values) in [
-                ("server Eq. 5", server_ms),
-                ("request", request),
-                ("buffers", buffers),
-                ("draw", draw),
+            println!("  {size:>7} {name:<15} page        {}", summary(column(0)));
+            for (what, k) in [
+                ("server Eq. 5", 1),
+                ("to handler", 8),
+                ("request", 2),
+                ("positions", 3),
+                ("buffers", 4),
+                ("draw", 5),
             ] {
-                println!("  {:23} {what:<11} {}", "", summary(values));
+                println!("  {:23} {what:<11} {}", "", summary(column(k)));
             }
+            // The issue's targets: median ≤ 5 ms at 7 × 4, ≤ 30 ms at 64 × 32.
+            let target = match (r_skull, r_fstt) {
+                (7, 4) => Some(5.0),
+                (64, 32) => Some(30.0),
+                _ => None,
+            };
+            if let Some(target) = target {
+                let mut page = column(0);
+                page.sort_by(f64::total_cmp);
+                let median = page[page.len() / 2];
+                let verdict = if median <= target { "met" } else { "NOT met" };
+                println!("  {:23} target median ≤ {target} ms: {verdict}", "");
+            }
+            let worst = (0..moves.len()).max_by(|&a, &b| moves[a][0].total_cmp(&moves[b][0]));
+            if let Some(k) = worst {
+                let m = &moves[k];
+                println!(
+                    "  {:23} slowest: move {} ({:.1} ms: request {:.1}, positions {:.1}, buffers \
+                     {:.1}, draw {:.1})",
+                    "",
+                    k + 1,
+                    m[0],
+                    m[2],
+                    m[3],
+                    m[4],
+                    m[5]
+                );
+            }
+            let in_page = column(7).iter().filter(|&&p| p == 1.0).count();
+            let difference = column(6).into_iter().fold(0.0, f64::max);
+            println!(
+                "  {:23} {in_page} of {} moves computed in the page; largest |page − server \
+                 Eq. 5| {difference:.2e} mm",
+                "",
+                moves.len()
+            );
         }
     }
 }

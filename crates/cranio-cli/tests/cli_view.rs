@@ -189,11 +189,27 @@ fn a_reconstruction_folder_is_served_mesh_by_mesh() {
         .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
         .collect();
     assert_eq!(values, expected);
-    let faces: Vec<u32> = response.body[12 * n..]
+    let face_bytes = 12 * skull.faces.len();
+    let faces: Vec<u32> = response.body[12 * n..12 * n + face_bytes]
         .chunks_exact(4)
         .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect();
     assert_eq!(faces, skull.faces.concat());
+    // Then the skull's distances to the scan (the skull moved by 1 mm: all within 1 mm) and
+    // its σ.
+    assert_eq!(info["meshes"][1]["has_distance"], true);
+    assert_eq!(info["meshes"][1]["has_sigma"], true);
+    assert_eq!(info["meshes"][2]["has_distance"], false);
+    let values = f32_values(&response.body[12 * n + face_bytes..]);
+    assert_eq!(values.len(), 2 * n);
+    let (distance, sigma) = values.split_at(n);
+    assert!(distance.iter().all(|d| (0.0..=1.0 + 1e-4).contains(d)));
+    assert!(distance.iter().any(|&d| d > 0.9));
+    let expected = view_support::reconstruction_sigma(n);
+    assert!(sigma
+        .iter()
+        .zip(&expected)
+        .all(|(&a, &b)| (f64::from(a) - b).abs() < 1e-6));
     let ply = get("/api/reconstruction/mesh.ply?index=3");
     assert_eq!(ply.status, 200);
     let variant = cranio::io::ply::parse(&ply.body, "variant.ply").unwrap();
@@ -304,10 +320,39 @@ fn uploads_over_the_limit_are_refused() {
     assert_eq!(response.status, 413, "{}", response.text());
 }
 
+/// Waits up to `seconds` for the server's thread count to fall to `at_most`; the last count.
+fn threads_within(server: &view_support::Server, at_most: usize, seconds: u64) -> usize {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(seconds);
+    loop {
+        let threads = server.threads().unwrap_or(0);
+        if threads <= at_most || std::time::Instant::now() > deadline {
+            return threads;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+}
+
 #[test]
 fn an_abandoned_fit_frees_the_server_and_leaves_nothing() {
     use std::io::{Read, Write};
-    let (dir, model, server) = serve_phantom();
+    let dir = tempfile::tempdir().unwrap();
+    let model = view_support::phantom_model();
+    let model_path = dir.path().join("phantom.cranio");
+    model.save(&model_path).unwrap();
+    // The server's own temp folder, to see that nothing is left in it; two rayon threads.
+    let temp = dir.path().join("tmp");
+    std::fs::create_dir(&temp).unwrap();
+    let server = view_support::Server::start_with_env(
+        &model_path,
+        &[],
+        &[
+            ("TMPDIR", temp.as_os_str()),
+            ("RAYON_NUM_THREADS", std::ffi::OsStr::new("2")),
+        ],
+    );
+    // At start: the main thread and tokio's workers; a fit adds its blocking thread (which
+    // tokio ends after 10 s idle) and the rayon pool (kept, two threads).
+    let idle_threads = server.threads();
     let scan = std::fs::read(view_support::write_face_scan(dir.path(), &model)).unwrap();
     let token = format!("x-cranio-token: {}", server.token);
     let raw = view_support::raw(
@@ -360,4 +405,13 @@ fn an_abandoned_fit_frees_the_server_and_leaves_nothing() {
         info["meshes"][0]["name"], "b.ply",
         "only the finished fit is shown"
     );
+    if let Some(idle) = idle_threads {
+        let threads = threads_within(&server, idle + 2, 40);
+        assert!(
+            threads <= idle + 2,
+            "{threads} threads left, {idle} at start (+ 2 rayon)"
+        );
+    }
+    let left: Vec<_> = std::fs::read_dir(&temp).unwrap().collect();
+    assert!(left.is_empty(), "temp files left: {left:?}");
 }

@@ -10,7 +10,8 @@ use cranio_testkit::skip;
 use std::path::Path;
 use view_support::webdriver::{browser_paths, Browser};
 use view_support::{
-    request, serve_phantom, serve_phantom_reconstruction, write_face_scan, RECONSTRUCTION_RMS,
+    reconstruction_sigma, request, serve_phantom, serve_phantom_reconstruction, write_face_scan,
+    RECONSTRUCTION_RMS,
 };
 
 /// The page's clear colour as 8-bit RGB.
@@ -155,6 +156,26 @@ fn the_page_draws_the_model_and_its_sliders_move_skin_and_skull() {
     assert!(skull_moved <= 1e-4, "the skull moved {skull_moved} mm");
     assert!(max_difference(&thicker, &eq5(&[], &[1.5])) < 1e-3);
 
+    // A second move along the same slider is computed in the page from the kept derivative
+    // (no request), still Eq. 5, and its timing marks are there.
+    move_slider(&browser, "fstt-0", 2.25);
+    let timings = browser.execute("return window.cranioViewer.timings;");
+    assert_eq!(timings["path"], "page", "{timings}");
+    assert_eq!(timings["fetch"].as_f64(), Some(0.0), "{timings}");
+    let mark = |name: &str| timings[name].as_f64().unwrap_or(f64::NAN);
+    for name in ["positions", "update", "draw"] {
+        assert!(
+            mark(name) >= 0.0 && mark(name) <= mark("total"),
+            "{name} within the move's total: {timings}"
+        );
+    }
+    let thickest = positions(&browser);
+    let skull_moved = max_difference(&thickest[split..], &start[split..]);
+    assert!(skull_moved <= 1e-4, "the skull moved {skull_moved} mm");
+    assert!(max_difference(&thickest, &eq5(&[], &[2.25])) < 1e-3);
+    move_slider(&browser, "fstt-0", 1.5);
+    assert!(max_difference(&positions(&browser), &thicker) < 1e-3);
+
     move_slider(&browser, "skull-0", -1.0);
     let narrower = positions(&browser);
     let skin_moved = max_difference(&narrower[..split], &thicker[..split]);
@@ -234,6 +255,94 @@ fn the_reconstruction_mode_shows_the_estimate_its_figures_and_variants() {
     assert_no_errors(&browser);
 }
 
+/// Pixels of an RGB(A) PNG whose colour satisfies `is_counted`.
+fn count_pixels(png_bytes: &[u8], is_counted: impl Fn([i32; 3]) -> bool) -> usize {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png_bytes))
+        .read_info()
+        .expect("a PNG");
+    let mut buffer = vec![0; reader.output_buffer_size().expect("a PNG size")];
+    let info = reader.next_frame(&mut buffer).expect("a PNG frame");
+    buffer[..info.buffer_size()]
+        .chunks_exact(info.color_type.samples())
+        .filter(|p| is_counted([0, 1, 2].map(|k| i32::from(p[k]))))
+        .count()
+}
+
+/// Sets the reconstruction's colour mode (`none`, `distance`, `sigma`) and returns the canvas.
+fn show_colors(browser: &Browser, mode: &str) -> Vec<u8> {
+    let script = format!(
+        "const select = document.getElementById('color-mode');
+         select.value = '{mode}';
+         select.dispatchEvent(new Event('change'));
+         window.cranioViewer.idle().then(() => done(select.value));"
+    );
+    assert_eq!(browser.execute_async(&script), mode);
+    browser.element_screenshot("#view")
+}
+
+#[test]
+fn the_reconstruction_colours_its_distances_to_the_scan_and_its_sigma() {
+    let (_dir, model, _folder, server) = serve_phantom_reconstruction();
+    let Some(browser) = open(&server.url) else {
+        return;
+    };
+    let state = browser.execute("return window.cranioViewer.reconstruction();");
+    assert_eq!(state["colorMode"], "distance", "{state}");
+    // The scan is the skull moved by 1 mm: every skull vertex lies within 1 mm of it, and those
+    // whose normal is along x at 1 mm.
+    let range = |state: &serde_json::Value| -> (f64, f64) {
+        let range = &state["colorRange"];
+        (
+            range[0].as_f64().unwrap_or(f64::NAN),
+            range[1].as_f64().unwrap_or(f64::NAN),
+        )
+    };
+    let (low, high) = range(&state);
+    assert!(
+        low >= 0.0 && high <= 1.0 + 1e-4 && high > 0.9,
+        "distances {low} – {high} mm"
+    );
+    let bar = state["colorBar"].as_str().unwrap_or_default();
+    assert!(bar.starts_with("00.751.52.25≥ 3 mm"), "colour bar {bar:?}");
+    // Only the skull in view: bone colour, then blue (≤ 1 mm of 3), then σ's yellow to red.
+    browser.execute(
+        "for (const id of ['show-skin', 'show-scan']) {
+           const box = document.getElementById(id);
+           box.checked = false;
+           box.dispatchEvent(new Event('input'));
+         }",
+    );
+    let is_blue = |p: [i32; 3]| p[2] > p[0] + 60;
+    let is_warm = |p: [i32; 3]| p[0] > p[2] + 120;
+    let plain = show_colors(&browser, "none");
+    let distance = show_colors(&browser, "distance");
+    save(&artefacts(), "distance.png", &distance);
+    let sigma = show_colors(&browser, "sigma");
+    save(&artefacts(), "sigma.png", &sigma);
+    let total = count_pixels(&plain, |_| true) as f64;
+    let share = |png: &[u8], is: &dyn Fn([i32; 3]) -> bool| count_pixels(png, is) as f64 / total;
+    assert!(share(&plain, &is_blue) < 0.001 && share(&plain, &is_warm) < 0.001);
+    assert!(
+        share(&distance, &is_blue) > 0.05,
+        "the distance colours are not blue"
+    );
+    assert!(
+        share(&sigma, &is_warm) > 0.05,
+        "the σ colours are not yellow to red"
+    );
+    let state = browser.execute("return window.cranioViewer.reconstruction();");
+    let expected = reconstruction_sigma(model.multilinear.n_skull);
+    let (low, high) = range(&state);
+    let (min, max) = expected
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+    assert!(
+        (low - min).abs() < 1e-5 && (high - max).abs() < 1e-5,
+        "σ {low} – {high} mm"
+    );
+    assert_no_errors(&browser);
+}
+
 #[test]
 fn an_uploaded_face_scan_is_fitted_with_the_clis_rms() {
     let (dir, model, server) = serve_phantom();
@@ -277,6 +386,50 @@ fn an_uploaded_face_scan_is_fitted_with_the_clis_rms() {
         &artefacts(),
         "upload.png",
         &browser.element_screenshot("#view"),
+    );
+
+    // The weight change (§6.3) moves the scan and the fitted skin, never the skull; at 0 σ it
+    // is the fit again.
+    let shown = |role: &str| -> Vec<f64> {
+        let value = browser.execute(&format!(
+            "return window.cranioViewer.reconstructionPositions('{role}');"
+        ));
+        let values = value
+            .as_array()
+            .unwrap_or_else(|| panic!("{role}: {value}"));
+        values
+            .iter()
+            .map(|v| v.as_f64().expect("a number"))
+            .collect()
+    };
+    let set_weight = |sigma: f64| {
+        let script = format!(
+            "const range = document.getElementById('weight-change');
+             range.value = '{sigma}';
+             range.dispatchEvent(new Event('input', {{bubbles: true}}));
+             window.cranioViewer.idle().then(() => done(window.cranioViewer.reconstruction()));"
+        );
+        let state = browser.execute_async(&script);
+        assert_eq!(state["weightChange"].as_f64(), Some(sigma), "{state}");
+    };
+    let (scan, skin, skull) = (shown("scan"), shown("skin"), shown("skull"));
+    set_weight(2.0);
+    let skin_moved = max_difference(&shown("skin"), &skin);
+    let scan_moved = max_difference(&shown("scan"), &scan);
+    assert!(skin_moved > 0.5, "the skin moved {skin_moved} mm");
+    assert!(scan_moved > 0.5, "the scan moved {scan_moved} mm");
+    assert!(
+        max_difference(&shown("skull"), &skull) <= 1e-4,
+        "the skull moved"
+    );
+    set_weight(0.0);
+    assert!(
+        max_difference(&shown("skin"), &skin) < 1e-3,
+        "0 σ is not the fitted skin"
+    );
+    assert!(
+        max_difference(&shown("scan"), &scan) < 1e-3,
+        "0 σ is not the scan"
     );
     assert_no_errors(&browser);
 }

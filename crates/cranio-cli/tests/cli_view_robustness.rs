@@ -32,13 +32,38 @@ fn malformed(i: usize, rng: &mut Rng, server: &Server) -> (Vec<u8>, String) {
         "{\"c_skull\": [], \"weight\": 2}",
         "{\"c_skull\": [1],}",
     ];
+    let direction_bodies = [
+        "{\"mode\": \"fstt\"}",
+        "{\"index\": 0}",
+        "{\"mode\": \"fstt\", \"index\": 99}",
+        "{\"mode\": \"bone\", \"index\": 0}",
+        "{\"mode\": \"skull\", \"index\": -1}",
+        "{\"mode\": \"fstt\", \"index\": 0.5}",
+        "{\"mode\": \"skull\", \"index\": 0, \"c_skull\": [NaN]}",
+        "{\"mode\": \"fstt\", \"index\": 0, \"c_fstt\": [11]}",
+        "{\"mode\": 1, \"index\": 0}",
+    ];
     match i % 12 {
-        0..=2 => {
+        0 | 1 => {
             let body = bodies[rng.below(bodies.len())];
             (
                 post(&[&token, json], body.as_bytes()),
                 format!("body {body:?}"),
             )
+        }
+        2 => {
+            let pick = rng.below(bodies.len() + direction_bodies.len());
+            let body = bodies
+                .get(pick)
+                .unwrap_or_else(|| &direction_bodies[pick - bodies.len()]);
+            let request = raw(
+                address,
+                "POST",
+                "/api/direction",
+                &[&token, json],
+                body.as_bytes(),
+            );
+            (request, format!("direction body {body:?}"))
         }
         3 => {
             let length = 1 + rng.below(200);
@@ -145,4 +170,26 @@ fn a_thousand_malformed_requests_get_4xx_and_the_server_keeps_serving() {
     );
     let error = max_difference(&f32_values(&response.body), &reference);
     assert!(error < 1e-3, "Eq. 5 off by {error} mm after the attack");
+
+    // The derivative along c_fstt[0]: positions X at c_fstt = [-1], then D; X + 2·D is Eq. 5 at
+    // c_fstt = [1].
+    let body = br#"{"c_skull": [0.5], "c_fstt": [-1], "mode": "fstt", "index": 0}"#;
+    let response = request(server.address, "POST", "/api/direction", &[&token], body).unwrap();
+    assert_eq!(response.status, 200, "{}", response.text());
+    let values = f32_values(&response.body);
+    assert_eq!(values.len(), 2 * reference.len());
+    let (at, derivative) = values.split_at(reference.len());
+    let error = max_difference(at, &reference);
+    assert!(error < 1e-3, "the direction's positions off by {error} mm");
+    let moved: Vec<f32> = at
+        .iter()
+        .zip(derivative)
+        .map(|(x, d)| x + 2.0 * d)
+        .collect();
+    let reference = ml.evaluate(
+        &ml.weights_skull(&[0.5]).unwrap(),
+        &ml.weights_fstt(&[1.0]).unwrap(),
+    );
+    let error = max_difference(&moved, &reference);
+    assert!(error < 1e-3, "X + 2·D off Eq. 5 by {error} mm");
 }

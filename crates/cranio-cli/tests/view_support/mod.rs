@@ -107,10 +107,11 @@ pub fn serve_phantom() -> (tempfile::TempDir, CranioModel, Server) {
 /// The `rms_mm` of the reconstruction folder [`write_reconstruction`] makes.
 pub const RECONSTRUCTION_RMS: f64 = 0.8137;
 
-/// Writes a reconstruction folder as `face-from-skull --variants 2` would, from Eq. 5 of `model`
-/// at `c_skull = (1, 0)`, `c_fstt = 0` moved by 10 mm along x: `skull.ply`, `skin.ply`,
-/// `skin_fstt_-2.00.ply`, `skin_fstt_+2.00.ply`, `params.json` (naming `scan.ply` beside the
-/// folder, the skin shifted by 1 mm, as the input) and a compare `report.json`.
+/// Writes a reconstruction folder as `face-from-skull --variants 2 --uncertainty` would, from
+/// Eq. 5 of `model` at `c_skull = (1, 0)`, `c_fstt = 0` moved by 10 mm along x: `skull.ply`
+/// (with `sigma_mm` = [`reconstruction_sigma`]), `skin.ply`, `skin_fstt_-2.00.ply`,
+/// `skin_fstt_+2.00.ply`, `params.json` (naming `scan.ply` beside the folder, the skull shifted
+/// by 1 mm more, as the input) and a compare `report.json`.
 pub fn write_reconstruction(dir: &Path, model: &CranioModel) -> std::path::PathBuf {
     let ml = &model.multilinear;
     let folder = dir.join("reconstruction");
@@ -130,13 +131,22 @@ pub fn write_reconstruction(dir: &Path, model: &CranioModel) -> std::path::PathB
     };
     let (skin, skull) = instance(0.0, 10.0);
     cranio::io::write_mesh(&folder.join("skin.ply"), &skin).unwrap();
-    cranio::io::write_mesh(&folder.join("skull.ply"), &skull).unwrap();
+    let sigma = reconstruction_sigma(skull.positions.len());
+    let mut bytes = Vec::new();
+    cranio::io::ply::write_with_scalars(
+        &mut bytes,
+        &skull,
+        &Default::default(),
+        &[("sigma_mm", &sigma)],
+    )
+    .unwrap();
+    std::fs::write(folder.join("skull.ply"), bytes).unwrap();
     for value in [-2.0, 2.0] {
         let name = format!("skin_fstt_{value:+.2}.ply");
         cranio::io::write_mesh(&folder.join(name), &instance(value, 10.0).0).unwrap();
     }
     let scan = dir.join("scan.ply");
-    cranio::io::write_mesh(&scan, &instance(0.0, 11.0).0).unwrap();
+    cranio::io::write_mesh(&scan, &instance(0.0, 11.0).1).unwrap();
     let params = serde_json::json!({
         "model": "multilinear",
         "rms_mm": RECONSTRUCTION_RMS,
@@ -150,6 +160,13 @@ pub fn write_reconstruction(dir: &Path, model: &CranioModel) -> std::path::PathB
     let report = serde_json::json!({"rms_mm": 1.5, "mean_mm": 1.25, "p95_mm": 2.5, "max_mm": 3.0});
     std::fs::write(folder.join("report.json"), report.to_string()).unwrap();
     folder
+}
+
+/// The `sigma_mm` of [`write_reconstruction`]'s skull: `2 + (i mod 100) / 100` mm at vertex i.
+pub fn reconstruction_sigma(vertices: usize) -> Vec<f64> {
+    (0..vertices)
+        .map(|i| 2.0 + (i % 100) as f64 / 100.0)
+        .collect()
 }
 
 /// A face scan of the phantom model: the skin of Eq. 5 at `c_skull = (0.5, -0.5)`,
@@ -210,10 +227,20 @@ impl Server {
 
     /// [`Server::start`] with more arguments.
     pub fn start_with(model: &Path, extra: &[&std::ffi::OsStr]) -> Server {
+        Server::start_with_env(model, extra, &[])
+    }
+
+    /// [`Server::start_with`] with environment variables set for the server.
+    pub fn start_with_env(
+        model: &Path,
+        extra: &[&std::ffi::OsStr],
+        env: &[(&str, &std::ffi::OsStr)],
+    ) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_cranio"))
             .args(["view", "--port", "0", "--model"])
             .arg(model)
             .args(extra)
+            .envs(env.iter().copied())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -239,6 +266,15 @@ impl Server {
             token: query.to_owned(),
             url,
         }
+    }
+
+    /// The server process's thread count (Linux: /proc/PID/status), `None` elsewhere.
+    pub fn threads(&self) -> Option<usize> {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id())).ok()?;
+        status
+            .lines()
+            .find_map(|line| line.strip_prefix("Threads:"))
+            .and_then(|count| count.trim().parse().ok())
     }
 
     /// Whether the server process is still running.

@@ -52,6 +52,28 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
+/// Whether /dev/shm is a tmpfs of at least 1 GiB (its `size=` in /proc/mounts).
+fn has_large_dev_shm() -> bool {
+    let mounts = std::fs::read_to_string("/proc/mounts").unwrap_or_default();
+    let size = mounts
+        .lines()
+        .filter(|line| line.split_whitespace().nth(1) == Some("/dev/shm"))
+        .flat_map(|line| {
+            line.split([' ', ','])
+                .map(str::to_owned)
+                .collect::<Vec<_>>()
+        })
+        .find_map(|option| {
+            let kib = option
+                .strip_prefix("size=")?
+                .strip_suffix('k')?
+                .parse::<u64>()
+                .ok()?;
+            Some(kib * 1024)
+        });
+    size.is_some_and(|bytes| bytes >= 1 << 30)
+}
+
 impl Browser {
     /// Starts chromedriver and a headless Chromium (SwiftShader WebGL, fresh profile).
     pub fn start(chromium: &Path, chromedriver: &Path) -> Browser {
@@ -85,11 +107,13 @@ impl Browser {
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
-            "--disable-dev-shm-usage",
             "--window-size=1100,750",
         ]
         .iter()
         .map(|a| a.to_string())
+        // A small /dev/shm (containers) cannot hold the renderer's shared memory; then Chromium
+        // puts it in /tmp, whose disk writeback can stall GL calls for seconds.
+        .chain((!has_large_dev_shm()).then(|| "--disable-dev-shm-usage".to_owned()))
         .chain([format!(
             "--user-data-dir={}",
             browser._profile.path().display()

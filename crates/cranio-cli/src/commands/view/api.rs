@@ -6,18 +6,25 @@
 //! - `POST /api/evaluate` with `{"c_skull":[…],"c_fstt":[…]}` (σ units, missing ones 0): Eq. 5 as
 //!   `d_vert` f32 little-endian values (skin first, mm), `application/octet-stream`; the headers
 //!   `x-eval-path` and `x-eval-seconds` say how it was computed and how long it took;
+//! - `POST /api/direction` with `{"c_skull":[…],"c_fstt":[…],"mode":"skull"|"fstt","index":k}`:
+//!   Eq. 5 at those coordinates, then its derivative along that mode's coordinate `k` with all
+//!   others fixed (`2 · d_vert` f32 values: positions, then mm per σ), so that the positions at
+//!   `c_k + t` are `X + t·D` exactly (Eq. 5 is affine in one mode's weights); same headers;
 //! - `GET /api/mesh.ply?part=skull|skin&c_skull=…&c_fstt=…`: that mesh of Eq. 5 as a binary PLY
 //!   download;
 //! - with `--reconstruction`: `GET /api/reconstruction` (its meshes, fit and report figures),
-//!   `GET /api/reconstruction/mesh?index=i` (positions f32 then faces u32) and
+//!   `GET /api/reconstruction/mesh?index=i` (positions f32, faces u32, then, as its summary's
+//!   `has_distance` / `has_sigma` say, the distances to the scan and the σ, f32 per vertex) and
 //!   `GET /api/reconstruction/mesh.ply?index=i`;
+//! - `POST /api/reconstruction/weight` with `{"sigma":D}`: the §6.3 weight change of the
+//!   reconstruction's face scan (`weight.rs`);
 //! - `POST /api/fit?kind=face|skull&name=FILE`: fit an uploaded scan (`fit.rs`), which then
 //!   becomes the reconstruction.
 //!
 //! Bad requests get a 4xx with a one-line reason: 400 (malformed JSON), 413 (body over
 //! [`MAX_BODY_BYTES`]), 422 (parameters out of range), 404 (unknown route), 405 (wrong method).
 
-use super::evaluator::{CachedEvaluator, Evaluation};
+use super::evaluator::{CachedEvaluator, Evaluation, Mode};
 use super::guard::{self, reject, Guard};
 use super::reconstruction::Reconstruction;
 use axum::body::Bytes;
@@ -29,6 +36,7 @@ use axum::routing::{get, post};
 use axum::Router;
 use cranio::io::{Precision, WriteOptions};
 use cranio::model::CranioModel;
+use cranio::multilinear::MultilinearModel;
 use cranio::{DVec3, TriMesh};
 use serde::Deserialize;
 use serde_json::json;
@@ -80,7 +88,7 @@ impl AppState {
     }
 
     /// The reconstruction shown, if any.
-    fn reconstruction(&self) -> Option<Arc<Reconstruction>> {
+    pub(super) fn reconstruction(&self) -> Option<Arc<Reconstruction>> {
         let shown = self.reconstruction.read();
         shown.unwrap_or_else(|p| p.into_inner()).clone()
     }
@@ -106,10 +114,15 @@ pub fn router(state: Arc<AppState>, guard: Arc<Guard>) -> Router {
         .route("/api/model", get(model_info))
         .route("/api/faces", get(faces))
         .route("/api/evaluate", post(evaluate))
+        .route("/api/direction", post(direction))
         .route("/api/mesh.ply", get(mesh_ply))
         .route("/api/reconstruction", get(reconstruction_info))
         .route("/api/reconstruction/mesh", get(reconstruction_mesh))
         .route("/api/reconstruction/mesh.ply", get(reconstruction_ply))
+        .route(
+            "/api/reconstruction/weight",
+            post(super::weight::weight_change),
+        )
         .route("/api/fit", post(super::fit::fit).layer(upload_limit))
         .fallback(unknown_route)
         .method_not_allowed_fallback(wrong_method)
@@ -190,7 +203,7 @@ async fn model_info(State(state): State<Arc<AppState>>) -> Response {
 }
 
 /// `bytes` as a binary response.
-fn binary(bytes: Vec<u8>) -> Response {
+pub(super) fn binary(bytes: Vec<u8>) -> Response {
     (
         [
             (header::CONTENT_TYPE, "application/octet-stream"),
@@ -251,47 +264,52 @@ fn weights_of(state: &AppState, c_skull: &[f64], c_fstt: &[f64]) -> Result<Weigh
 /// `(w_skull, w_fstt)`.
 type Weights = (Vec<f64>, Vec<f64>);
 
-/// Eq. 5 at `weights` on a blocking thread, through the shared [`CachedEvaluator`].
-async fn evaluate_weights(state: &Arc<AppState>, weights: Weights) -> Result<Evaluation, Response> {
+/// `work` with the shared [`CachedEvaluator`] and the model, on a blocking thread.
+async fn with_evaluator<R: Send + 'static>(
+    state: &Arc<AppState>,
+    work: impl FnOnce(&mut CachedEvaluator, &MultilinearModel) -> R + Send + 'static,
+) -> Result<R, Response> {
     let worker = Arc::clone(state);
     tokio::task::spawn_blocking(move || {
         let mut evaluator = worker
             .evaluator
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner());
-        evaluator.evaluate(&worker.model.multilinear, &weights.0, &weights.1)
+        work(&mut evaluator, &worker.model.multilinear)
     })
     .await
     .map_err(|_| reject(StatusCode::INTERNAL_SERVER_ERROR, "the evaluation failed"))
 }
 
-async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
-    // An object, not serde's sequence form of the struct (`[]`).
-    let object = serde_json::from_slice::<serde_json::Map<String, serde_json::Value>>(&body);
-    let parsed = object.and_then(|o| EvaluateRequest::deserialize(serde_json::Value::Object(o)));
-    let request = match parsed {
-        Ok(request) => request,
-        Err(error) => {
-            return reject(
+/// Eq. 5 at `weights`, through the shared [`CachedEvaluator`].
+async fn evaluate_weights(state: &Arc<AppState>, weights: Weights) -> Result<Evaluation, Response> {
+    with_evaluator(state, move |evaluator, model| {
+        evaluator.evaluate(model, &weights.0, &weights.1)
+    })
+    .await
+}
+
+/// `body` as the JSON object `T` (not serde's sequence form of a struct, `[]`), or a 400 naming
+/// the expected `shape`.
+pub(super) fn parse_body<T: serde::de::DeserializeOwned>(
+    body: &[u8],
+    shape: &str,
+) -> Result<T, Response> {
+    let object = serde_json::from_slice::<serde_json::Map<String, serde_json::Value>>(body);
+    object
+        .and_then(|o| T::deserialize(serde_json::Value::Object(o)))
+        .map_err(|error| {
+            reject(
                 StatusCode::BAD_REQUEST,
-                format!("the body is not {{\"c_skull\":[…],\"c_fstt\":[…]}}: {error}"),
+                format!("the body is not {shape}: {error}"),
             )
-        }
-    };
-    let weights = match weights_of(&state, &request.c_skull, &request.c_fstt) {
-        Ok(weights) => weights,
-        Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
-    };
-    let evaluation = match evaluate_weights(&state, weights).await {
-        Ok(evaluation) => evaluation,
-        Err(response) => return response,
-    };
-    let bytes = evaluation
-        .positions
-        .iter()
-        .flat_map(|x| x.to_le_bytes())
-        .collect();
-    let mut response = binary(bytes);
+        })
+}
+
+/// `values` as an f32 little-endian `application/octet-stream` response with the headers
+/// `x-eval-path` and `x-eval-seconds` of `evaluation`.
+fn evaluation_response(evaluation: &Evaluation, values: impl Iterator<Item = f32>) -> Response {
+    let mut response = binary(values.flat_map(f32::to_le_bytes).collect());
     let headers = response.headers_mut();
     headers.insert(
         "x-eval-path",
@@ -301,6 +319,88 @@ async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
         headers.insert("x-eval-seconds", value);
     }
     response
+}
+
+async fn evaluate(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
+    let request: EvaluateRequest = match parse_body(&body, r#"{"c_skull":[…],"c_fstt":[…]}"#) {
+        Ok(request) => request,
+        Err(response) => return response,
+    };
+    let weights = match weights_of(&state, &request.c_skull, &request.c_fstt) {
+        Ok(weights) => weights,
+        Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
+    };
+    match evaluate_weights(&state, weights).await {
+        Ok(evaluation) => evaluation_response(&evaluation, evaluation.positions.iter().copied()),
+        Err(response) => response,
+    }
+}
+
+/// The body of `POST /api/direction`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DirectionRequest {
+    #[serde(default)]
+    c_skull: Vec<f64>,
+    #[serde(default)]
+    c_fstt: Vec<f64>,
+    mode: String,
+    index: usize,
+}
+
+/// The weight change of one σ step of coordinate `index` of `mode` (`w(e_index) − w(0)`, the
+/// map being affine), or the one-line reason there is no such coordinate.
+pub(super) fn weight_step(state: &AppState, mode: Mode, index: usize) -> Result<Vec<f64>, String> {
+    let ml = &state.model.multilinear;
+    let (count, weights): (usize, &dyn Fn(&[f64]) -> _) = match mode {
+        Mode::Skull => (ml.skull_coordinates(), &|c| ml.weights_skull(c)),
+        Mode::Fstt => (ml.fstt_coordinates(), &|c| ml.weights_fstt(c)),
+    };
+    if index >= count {
+        return Err(format!("index {index}: the mode has {count} coordinates"));
+    }
+    let mut unit = vec![0.0; index + 1];
+    unit[index] = 1.0;
+    let (one, zero) = (
+        weights(&unit).map_err(|e| e.to_string())?,
+        weights(&[]).map_err(|e| e.to_string())?,
+    );
+    Ok(one.iter().zip(&zero).map(|(a, b)| a - b).collect())
+}
+
+async fn direction(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
+    let shape = r#"{"c_skull":[…],"c_fstt":[…],"mode":"skull"|"fstt","index":k}"#;
+    let request: DirectionRequest = match parse_body(&body, shape) {
+        Ok(request) => request,
+        Err(response) => return response,
+    };
+    let mode = match request.mode.as_str() {
+        "skull" => Mode::Skull,
+        "fstt" => Mode::Fstt,
+        other => {
+            return reject(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("mode {other:?}: not \"skull\" or \"fstt\""),
+            )
+        }
+    };
+    let checked = weights_of(&state, &request.c_skull, &request.c_fstt)
+        .and_then(|weights| Ok((weights, weight_step(&state, mode, request.index)?)));
+    let ((w_skull, w_fstt), dw) = match checked {
+        Ok(checked) => checked,
+        Err(reason) => return reject(StatusCode::UNPROCESSABLE_ENTITY, reason),
+    };
+    let along = with_evaluator(&state, move |evaluator, model| {
+        evaluator.evaluate_along(model, &w_skull, &w_fstt, mode, &dw)
+    })
+    .await;
+    match along {
+        Ok((evaluation, derivative)) => {
+            let values = evaluation.positions.iter().chain(&derivative).copied();
+            evaluation_response(&evaluation, values)
+        }
+        Err(response) => response,
+    }
 }
 
 /// The query of `GET /api/mesh.ply`: `part=skull|skin`, `c_skull=a,b,…`, `c_fstt=c,d,…`.
@@ -396,7 +496,11 @@ fn ply_download(mesh: &TriMesh, file_name: &str) -> Response {
 
 async fn reconstruction_info(State(state): State<Arc<AppState>>) -> Response {
     match state.reconstruction() {
-        Some(reconstruction) => axum::Json(reconstruction.summary()).into_response(),
+        Some(reconstruction) => {
+            let mut summary = reconstruction.summary();
+            summary["weight_change"] = super::weight::is_available(&reconstruction).into();
+            axum::Json(summary).into_response()
+        }
         None => reject(
             StatusCode::NOT_FOUND,
             "no reconstruction (start cranio view with --reconstruction DIR)",
@@ -440,14 +544,20 @@ async fn reconstruction_mesh(
 ) -> Response {
     match reconstruction_part(&state, query) {
         Ok((reconstruction, index)) => {
-            let mesh = &reconstruction.meshes[index].mesh;
+            let part = &reconstruction.meshes[index];
+            let mesh = &part.mesh;
             let positions = mesh
                 .positions
                 .iter()
                 .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
                 .flat_map(f32::to_le_bytes);
             let faces = mesh.faces.iter().flatten().flat_map(|i| i.to_le_bytes());
-            binary(positions.chain(faces).collect())
+            let values = [&part.distance_mm, &part.sigma_mm]
+                .into_iter()
+                .flatten()
+                .flatten()
+                .flat_map(|&v| (v as f32).to_le_bytes());
+            binary(positions.chain(faces).chain(values).collect())
         }
         Err(response) => response,
     }

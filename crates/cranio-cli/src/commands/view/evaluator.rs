@@ -5,9 +5,23 @@
 //! is `X̄ + B w_fstt` (one `d_vert × r_fstt` product); after the first move of a skull slider it
 //! keeps `A(w_fstt)` ([`FsttCache`]) and each further skull move is `X̄ + A w_skull`. A change of
 //! both at once (reset, random face) is one full evaluation.
+//!
+//! [`CachedEvaluator::evaluate_along`] also returns the derivative of Eq. 5 along a change `dw`
+//! of one mode's weights: with the other mode's weights fixed Eq. 5 is affine in them
+//! (`X̄ + B(w_skull) w_fstt`, `X̄ + A(w_fstt) w_skull`), so the derivative is `B dw` (or `A dw`)
+//! and the positions at `w + t·dw` are exactly `X + t·B dw`. The page uses it to show a slider's
+//! moves without a request per move.
 
 use cranio::multilinear::{FsttCache, MultilinearModel, SkullCache};
+use rayon::prelude::*;
 use std::time::Instant;
+
+/// The mode whose weights a derivative is taken along ([`CachedEvaluator::evaluate_along`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Skull,
+    Fstt,
+}
 
 /// How a [`CachedEvaluator::evaluate`] call computed its result.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -101,6 +115,92 @@ impl CachedEvaluator {
             seconds: start.elapsed().as_secs_f64(),
         }
     }
+
+    /// Eq. 5 at `w_skull`, `w_fstt` and its derivative along `dw` in the weights of `mode`
+    /// (`r_skull` or `r_fstt` values): `B(w_skull) dw` for [`Mode::Fstt`], `A(w_fstt) dw` for
+    /// [`Mode::Skull`] (`d_vert` values, skin first, mm per unit of `dw`). Builds the partial
+    /// contraction of the other mode if it is not kept; the seconds include the derivative.
+    ///
+    /// # Panics
+    /// If a weight vector has the wrong length.
+    #[track_caller]
+    pub fn evaluate_along(
+        &mut self,
+        model: &MultilinearModel,
+        w_skull: &[f64],
+        w_fstt: &[f64],
+        mode: Mode,
+        dw: &[f64],
+    ) -> (Evaluation, Vec<f32>) {
+        let start = Instant::now();
+        let (positions, contracted, path) = match mode {
+            Mode::Fstt => {
+                let is_kept = self
+                    .skull_cache
+                    .as_ref()
+                    .is_some_and(|c| c.w_skull == w_skull);
+                if !is_kept {
+                    self.skull_cache = Some(model.skull_cache(w_skull));
+                }
+                let cache = self
+                    .skull_cache
+                    .as_ref()
+                    .expect("the skull cache was built");
+                let positions = model.evaluate_with_skull_cache(cache, w_fstt);
+                let path = if is_kept {
+                    EvaluationPath::SkullCache
+                } else {
+                    EvaluationPath::NewSkullCache
+                };
+                (positions, &cache.contracted, path)
+            }
+            Mode::Skull => {
+                let is_kept = self.fstt_cache.as_ref().is_some_and(|c| c.w_fstt == w_fstt);
+                if !is_kept {
+                    self.fstt_cache = Some(model.fstt_cache(w_fstt));
+                }
+                let cache = self.fstt_cache.as_ref().expect("the FSTT cache was built");
+                let positions = model.evaluate_with_fstt_cache(cache, w_skull);
+                let path = if is_kept {
+                    EvaluationPath::FsttCache
+                } else {
+                    EvaluationPath::NewFsttCache
+                };
+                (positions, &cache.contracted, path)
+            }
+        };
+        let derivative = product(contracted, dw, model.d_vert());
+        self.last = Some((w_skull.to_vec(), w_fstt.to_vec()));
+        let evaluation = Evaluation {
+            positions,
+            path,
+            seconds: start.elapsed().as_secs_f64(),
+        };
+        (evaluation, derivative)
+    }
+}
+
+/// `C w` for a partial contraction `C` (`rows × w.len()`, row-major, f32), accumulated in f64.
+///
+/// # Panics
+/// If `C` is not `rows × w.len()`.
+#[track_caller]
+fn product(contracted: &[f32], w: &[f64], rows: usize) -> Vec<f32> {
+    let r = w.len();
+    assert_eq!(contracted.len(), rows * r, "a rows × w.len() contraction");
+    if r == 0 {
+        return vec![0.0; rows];
+    }
+    contracted
+        .par_chunks(r)
+        .with_min_len(4096)
+        .map(|row| {
+            row.iter()
+                .zip(w)
+                .map(|(&c, &w)| f64::from(c) * w)
+                .sum::<f64>() as f32
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -167,6 +267,57 @@ mod tests {
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0f32, f32::max);
             assert!(error < 1e-3, "move to ({cs}, {cf}): error {error}");
+        }
+    }
+
+    /// Eq. 5 is affine in one mode's weights while the other's stay, so `X + t·D` from
+    /// `evaluate_along` is Eq. 5 at `w + t·dw` for any `t`.
+    #[test]
+    fn the_derivative_along_one_mode_gives_eq5_along_that_line() {
+        let model = random_model();
+        let mut evaluator = CachedEvaluator::default();
+        let (w_skull, w_fstt) = (
+            model.weights_skull(&[0.4]).unwrap(),
+            model.weights_fstt(&[-0.6]).unwrap(),
+        );
+        let cases = [
+            (Mode::Fstt, EvaluationPath::NewSkullCache),
+            (Mode::Fstt, EvaluationPath::SkullCache),
+            (Mode::Skull, EvaluationPath::NewFsttCache),
+            (Mode::Skull, EvaluationPath::FsttCache),
+        ];
+        for (mode, expected) in cases {
+            let (at_zero, at_one) = match mode {
+                Mode::Fstt => (model.weights_fstt(&[]), model.weights_fstt(&[1.0])),
+                Mode::Skull => (model.weights_skull(&[]), model.weights_skull(&[1.0])),
+            };
+            let dw: Vec<f64> = at_one
+                .unwrap()
+                .iter()
+                .zip(at_zero.unwrap())
+                .map(|(a, b)| a - b)
+                .collect();
+            let (evaluation, derivative) =
+                evaluator.evaluate_along(&model, &w_skull, &w_fstt, mode, &dw);
+            assert_eq!(evaluation.path, expected);
+            assert!(
+                derivative.iter().any(|d| d.abs() > 0.1),
+                "a derivative that moves vertices"
+            );
+            for t in [-2.5, 0.0, 1.75] {
+                let (mut ws, mut wf) = (w_skull.clone(), w_fstt.clone());
+                let moved = if mode == Mode::Fstt { &mut wf } else { &mut ws };
+                moved.iter_mut().zip(&dw).for_each(|(w, d)| *w += t * d);
+                let reference = model.evaluate_naive(&ws, &wf);
+                let error = evaluation
+                    .positions
+                    .iter()
+                    .zip(&derivative)
+                    .zip(&reference)
+                    .map(|((x, d), r)| (x + t as f32 * d - r).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(error < 1e-3, "{mode:?} at t = {t}: error {error}");
+            }
         }
     }
 }

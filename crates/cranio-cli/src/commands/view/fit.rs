@@ -150,12 +150,13 @@ pub async fn fit(
                     }
                 }
                 params["input"] = json!({ query.kind.clone(): name });
-                let reconstruction = Reconstruction {
+                let mut reconstruction = Reconstruction {
                     folder: PathBuf::from(format!("(upload: {name})")),
                     meshes,
                     params: params.clone(),
                     report: None,
                 };
+                reconstruction.measure_distances();
                 worker.set_reconstruction(reconstruction);
                 json!({"done": params})
             }
@@ -175,11 +176,7 @@ pub async fn fit(
 }
 
 fn mesh(name: &str, role: Role, mesh: cranio::TriMesh) -> ReconstructionMesh {
-    ReconstructionMesh {
-        name: name.to_owned(),
-        role,
-        mesh,
-    }
+    ReconstructionMesh::new(name, role, mesh)
 }
 
 /// The last path component of an uploaded file's name, or `scan` (never a path).

@@ -9,9 +9,11 @@
 //!   checks that keep other sites (and DNS rebinding) out;
 //! - `evaluator.rs`: Eq. 5 at the page's σ coordinates with the partial contraction cached, so
 //!   a move of FSTT sliders alone costs one `d_vert × r_fstt` product and one of skull sliders
-//!   alone one `d_vert × r_skull` product;
+//!   alone one `d_vert × r_skull` product, and its derivative along one slider (the page shows
+//!   that slider's further moves as `X + t·D` itself);
 //! - `reconstruction.rs`: a reconstruction folder (estimate, variants, input scan, figures);
 //! - `fit.rs`: a scan uploaded by the page, fitted with the model, its states streamed back;
+//! - `weight.rs`: the §6.3 weight change of a reconstruction's face scan;
 //! - `api.rs`: the routes; a bad request is a 4xx whose body is a one-line reason.
 //!
 //! The server binds to 127.0.0.1 unless `--host` names another address (then it warns), prints
@@ -22,6 +24,7 @@ mod evaluator;
 mod fit;
 mod guard;
 mod reconstruction;
+mod weight;
 
 use anyhow::{Context, Result};
 use cranio::model::CranioModel;

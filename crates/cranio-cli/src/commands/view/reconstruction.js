@@ -18,10 +18,22 @@ async function loadReconstruction() {
     const buffer = await (await api(`/api/reconstruction/mesh?index=${index}`)).arrayBuffer();
     const positions = new Float32Array(buffer, 0, 3 * m.vertices);
     const faces = new Uint32Array(buffer, 12 * m.vertices, 3 * m.faces);
+    let offset = 12 * (m.vertices + m.faces);
+    const values = (present) => {
+      if (!present) return null;
+      const v = new Float32Array(buffer, offset, m.vertices);
+      offset += 4 * m.vertices;
+      return v;
+    };
+    const distance = values(m.has_distance), sigma = values(m.has_sigma);
     const mesh = new Mesh(state.gl, faces, m.vertices);
     mesh.update(positions);
-    recon.meshes.push(Object.assign({ index, mesh, positions }, m));
+    recon.meshes.push(Object.assign({ index, mesh, positions, distance, sigma }, m));
   }
+  setupColorModes(info);
+  control("weight-label").hidden = !info.weight_change;
+  control("weight-change").value = "0";
+  control("weight-value").textContent = "0";
   control("reconstruction").hidden = false;
   control("variants").replaceChildren();
   control("reconstruction-downloads").replaceChildren();
@@ -54,6 +66,94 @@ async function loadReconstruction() {
     control("reconstruction-downloads").appendChild(button);
   }
   if (skins.length > 0) selectSkin(skins[0].index);
+}
+
+// ---- colours: distance to the scan, or the posterior σ ----
+const COLOR_MODES = {
+  distance: { label: "distance to the input scan", key: "distance", max: "distance_color_max_mm" },
+  sigma: { label: "posterior σ (not calibrated)", key: "sigma", max: "sigma_color_max_mm" },
+};
+
+// The options the reconstruction's meshes allow; the first available one is chosen.
+function setupColorModes(info) {
+  const select = control("color-mode");
+  const available = Object.keys(COLOR_MODES).filter((mode) =>
+    recon.meshes.some((m) => m[COLOR_MODES[mode].key]));
+  select.replaceChildren(new Option("none", "none"),
+    ...available.map((mode) => new Option(COLOR_MODES[mode].label, mode)));
+  select.value = available.length > 0 ? available[0] : "none";
+  control("color-mode-label").hidden = available.length === 0;
+  updateColorBar(info);
+}
+
+function updateColorBar(info = recon.info) {
+  const mode = COLOR_MODES[control("color-mode").value];
+  control("colorbar").hidden = !mode;
+  recon.colorRange = null;
+  if (!mode) return;
+  const max = info[mode.max];
+  const ticks = [0, 0.25, 0.5, 0.75, 1].map((f, k) =>
+    (k === 4 ? "≥ " : "") + Number((f * max).toFixed(2)) + (k === 4 ? " mm" : ""));
+  control("colorbar-ticks").replaceChildren(...ticks.map((t) => {
+    const span = document.createElement("span");
+    span.textContent = t;
+    return span;
+  }));
+  const shown = recon.meshes.map((m) => m[mode.key]).filter((v) => v);
+  let low = Infinity, high = -Infinity;
+  for (const values of shown) {
+    for (const v of values) { if (v < low) low = v; if (v > high) high = v; }
+  }
+  control("colorbar-label").textContent = `${mode.label}: ${low.toFixed(3)} – ` +
+    `${high.toFixed(3)} mm`;
+  recon.colorRange = [low, high];
+}
+
+// Puts the current mode's values on `m`'s mesh; the value shown red, or 0 (no colours).
+function colorValues(m) {
+  const mode = COLOR_MODES[control("color-mode").value];
+  const values = mode ? m[mode.key] : null;
+  m.mesh.setValues(values, values ? mode.key : null);
+  return values ? recon.info[mode.max] : 0;
+}
+
+// ---- weight change (§6.3) of a face scan: the scan and the fitted skin move, the skull stays ----
+const weight = { inFlight: false, pending: false };
+
+function changeWeight() {
+  if (weight.inFlight) { weight.pending = true; return; }
+  weight.inFlight = true;
+  weight.pending = false;
+  state.extraInFlight = true;
+  const sigma = Number(control("weight-change").value);
+  control("weight-value").textContent = sigma.toFixed(2);
+  if (control("color-mode").value === "distance") {
+    // The distances are the fit's; the moved skin is not compared with the moved scan.
+    control("color-mode").value = "none";
+    updateColorBar();
+  }
+  const body = JSON.stringify({ sigma });
+  api("/api/reconstruction/weight", { method: "POST", body,
+    headers: { "content-type": "application/json" } })
+    .then((response) => response.arrayBuffer())
+    .then((buffer) => {
+      const values = new Float32Array(buffer);
+      const scan = recon.meshes.find((m) => m.role === "scan");
+      const skin = recon.meshes.find((m) => m.role === "skin");
+      const split = 3 * scan.vertices;
+      scan.positions = values.slice(0, split);
+      skin.positions = values.slice(split);
+      scan.mesh.update(scan.positions);
+      skin.mesh.update(skin.positions);
+      if (recon.selected !== skin.index) selectSkin(skin.index);
+    })
+    .catch((e) => report(e.message))
+    .finally(() => {
+      weight.inFlight = false;
+      state.extraInFlight = false;
+      if (weight.pending) changeWeight();
+      else requestDraw();
+    });
 }
 
 // ---- upload and fit ----
@@ -107,6 +207,8 @@ function startFit(file) {
 }
 
 function setupUpload() {
+  control("weight-change").addEventListener("input", changeWeight);
+  control("color-mode").addEventListener("change", () => { updateColorBar(); requestDraw(); });
   control("fit-file").addEventListener("change", () => {
     const file = control("fit-file").files[0];
     if (file) startFit(file);

@@ -2,11 +2,21 @@
 //! estimated skull and skin, the FSTT variants `skin_fstt_<±x.xx>.ply`, the input scan (the file
 //! `params.json` names under `input`, or `--scan`), the fit's figures from `params.json` and, when
 //! present, the RMS figures of a `cranio compare` report (`report.json`) in the same folder.
+//!
+//! Per-vertex values for the page's colours: the distance of each vertex of the estimate of the
+//! scan's kind (skin and variants for a face scan, skull for a skull scan) to the scan's surface
+//! ([`Reconstruction::measure_distances`], closest points on a BVH), and the posterior σ that
+//! `--uncertainty` writes as the PLY vertex property `sigma_mm`.
 
 use anyhow::{bail, Context, Result};
+use cranio::spatial::Bvh;
 use cranio::TriMesh;
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
+
+/// The value shown red (and above) by the page's distance and σ colours (blue at 0), mm; the
+/// scale of the σ colours in the PLYs the uncertainty outputs write.
+pub const COLOR_MAX_MM: f64 = 3.0;
 
 /// What a mesh of a reconstruction is.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,6 +37,33 @@ pub struct ReconstructionMesh {
     pub name: String,
     pub role: Role,
     pub mesh: TriMesh,
+    /// `#V` distances to the scan's surface, mm (scan frame), for an estimate of the scan's kind.
+    pub distance_mm: Option<Vec<f64>>,
+    /// `#V` posterior σ, mm, when the file has the `sigma_mm` property.
+    pub sigma_mm: Option<Vec<f64>>,
+}
+
+impl ReconstructionMesh {
+    /// A mesh without per-vertex values.
+    pub fn new(name: &str, role: Role, mesh: TriMesh) -> Self {
+        ReconstructionMesh {
+            name: name.to_owned(),
+            role,
+            mesh,
+            distance_mm: None,
+            sigma_mm: None,
+        }
+    }
+
+    /// `folder/name`, with its `sigma_mm` values if it has them.
+    fn read(folder: &Path, name: &str, role: Role) -> Result<Self> {
+        let (mesh, sigma_mm) =
+            cranio::io::read_mesh_with_vertex_scalar(&folder.join(name), "sigma_mm")?;
+        Ok(ReconstructionMesh {
+            sigma_mm,
+            ..ReconstructionMesh::new(name, role, mesh)
+        })
+    }
 }
 
 /// A loaded reconstruction folder.
@@ -79,16 +116,16 @@ impl Reconstruction {
             .and_then(Value::as_str)
             .map(PathBuf::from);
         match (scan, input) {
-            (Some(scan), _) => meshes.push(ReconstructionMesh {
-                name: file_name(scan),
-                role: Role::Scan,
-                mesh: cranio::io::read_mesh(scan)?,
-            }),
-            (None, Some(input)) if input.exists() => meshes.push(ReconstructionMesh {
-                name: file_name(&input),
-                role: Role::Scan,
-                mesh: cranio::io::read_mesh(&input)?,
-            }),
+            (Some(scan), _) => meshes.push(ReconstructionMesh::new(
+                &file_name(scan),
+                Role::Scan,
+                cranio::io::read_mesh(scan)?,
+            )),
+            (None, Some(input)) if input.exists() => meshes.push(ReconstructionMesh::new(
+                &file_name(&input),
+                Role::Scan,
+                cranio::io::read_mesh(&input)?,
+            )),
             (None, Some(input)) => eprintln!(
                 "warning: {}: the input scan is absent; showing the reconstruction without it \
                  (--scan names it)",
@@ -97,11 +134,7 @@ impl Reconstruction {
             (None, None) => {}
         }
         for (name, role) in [("skull.ply", Role::Skull), ("skin.ply", Role::Skin)] {
-            meshes.push(ReconstructionMesh {
-                name: name.to_owned(),
-                role,
-                mesh: cranio::io::read_mesh(&folder.join(name))?,
-            });
+            meshes.push(ReconstructionMesh::read(folder, name, role)?);
         }
         let variants = params["variants"].as_array().cloned().unwrap_or_default();
         for name in variants.iter().filter_map(Value::as_str) {
@@ -111,18 +144,63 @@ impl Reconstruction {
                     folder.display()
                 )
             })?;
-            meshes.push(ReconstructionMesh {
-                name: name.to_owned(),
-                role: Role::Variant(value),
-                mesh: cranio::io::read_mesh(&folder.join(name))?,
-            });
+            meshes.push(ReconstructionMesh::read(
+                folder,
+                name,
+                Role::Variant(value),
+            )?);
         }
-        Ok(Reconstruction {
+        let mut reconstruction = Reconstruction {
             folder: folder.to_path_buf(),
             meshes,
             params,
             report,
-        })
+        };
+        reconstruction.measure_distances();
+        Ok(reconstruction)
+    }
+
+    /// Sets `distance_mm` of every estimate of the scan's kind (`params.json`'s `input` key:
+    /// `face` → skin and variants, `skull` → skull) to its vertices' distances to the scan's
+    /// surface. Without a scan with triangles, nothing is measured.
+    pub fn measure_distances(&mut self) {
+        let kind = self.input_kind().map(str::to_owned);
+        let Some(scan) = self
+            .meshes
+            .iter()
+            .find(|m| m.role == Role::Scan && !m.mesh.faces.is_empty())
+        else {
+            return;
+        };
+        let bvh = Bvh::new(&scan.mesh);
+        let is_measured = |role: &Role| match kind.as_deref() {
+            Some("face") => matches!(role, Role::Skin | Role::Variant(_)),
+            Some("skull") => *role == Role::Skull,
+            _ => false,
+        };
+        let distances: Vec<Option<Vec<f64>>> = self
+            .meshes
+            .iter()
+            .map(|m| {
+                is_measured(&m.role).then(|| {
+                    bvh.closest_points(&m.mesh.positions, None)
+                        .into_iter()
+                        .map(|hit| hit.map_or(f64::NAN, |h| h.distance))
+                        .collect()
+                })
+            })
+            .collect();
+        for (mesh, distance) in self.meshes.iter_mut().zip(distances) {
+            mesh.distance_mm = distance;
+        }
+    }
+
+    /// `params.json`'s `input` kind: `face` or `skull`.
+    pub fn input_kind(&self) -> Option<&str> {
+        self.params["input"]
+            .as_object()
+            .and_then(|o| o.keys().next())
+            .map(String::as_str)
     }
 
     /// The description the page reads (`GET /api/reconstruction`).
@@ -143,6 +221,8 @@ impl Reconstruction {
                     "value": value,
                     "vertices": m.mesh.positions.len(),
                     "faces": m.mesh.faces.len(),
+                    "has_distance": m.distance_mm.is_some(),
+                    "has_sigma": m.sigma_mm.is_some(),
                 })
             })
             .collect();
@@ -163,6 +243,8 @@ impl Reconstruction {
             "c_fstt": param("c_fstt"),
             "report": report,
             "meshes": meshes,
+            "distance_color_max_mm": COLOR_MAX_MM,
+            "sigma_color_max_mm": COLOR_MAX_MM,
         })
     }
 }

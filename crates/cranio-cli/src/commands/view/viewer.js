@@ -2,8 +2,8 @@
 //
 // The server evaluates Eq. 5 (POST /api/evaluate → f32 positions, skin first); this script
 // draws the skull (opaque, bone colour) and the skin (semi-transparent), turns them with the
-// mouse or touch, and keeps one evaluation in flight at a time (a move made meanwhile is sent
-// when it returns). `window.cranioViewer` lets tests and scripts read the state.
+// mouse or touch, and shows a slider's moves from the derivative along it (see "evaluation").
+// `window.cranioViewer` lets tests and scripts read the state and the timings.
 "use strict";
 
 const TOKEN = new URLSearchParams(location.search).get("token") || "";
@@ -68,11 +68,14 @@ function multiply(a, b) {
 const VERTEX_SHADER = `#version 300 es
 in vec3 position;
 in vec3 normal;
+in float value;
 uniform mat4 projection;
 uniform mat4 view;
 out vec3 viewNormal;
 out vec3 viewPosition;
+out float vertexValue;
 void main() {
+  vertexValue = value;
   vec4 p = view * vec4(position, 1.0);
   viewPosition = p.xyz;
   viewNormal = mat3(view) * normal;
@@ -83,17 +86,36 @@ const FRAGMENT_SHADER = `#version 300 es
 precision highp float;
 in vec3 viewNormal;
 in vec3 viewPosition;
+in float vertexValue;
 uniform vec4 color;
+// > 0: colour by the per-vertex value, blue (0) → cyan → green → yellow → red (≥ valueMax).
+uniform float valueMax;
 uniform bool lit;
+uniform bool screenNormals;
 out vec4 fragment;
 void main() {
   if (!lit) { fragment = color; return; }
-  vec3 n = normalize(viewNormal);
-  if (!gl_FrontFacing) n = -n;
+  vec3 n;
+  if (screenNormals) {
+    // The facet's normal, towards the eye.
+    n = normalize(cross(dFdx(viewPosition), dFdy(viewPosition)));
+  } else {
+    n = normalize(viewNormal);
+    if (!gl_FrontFacing) n = -n;
+  }
   vec3 toEye = normalize(-viewPosition);
   float diffuse = max(dot(n, toEye), 0.0);
   float specular = pow(max(dot(reflect(-toEye, n), toEye), 0.0), 24.0);
-  vec3 rgb = color.rgb * (0.28 + 0.72 * diffuse) + vec3(0.12 * specular);
+  vec3 base = color.rgb;
+  if (valueMax > 0.0) {
+    float t = 4.0 * clamp(vertexValue / valueMax, 0.0, 1.0);
+    base = t < 1.0 ? mix(vec3(0, 0, 1), vec3(0, 1, 1), t)
+      : t < 2.0 ? mix(vec3(0, 1, 1), vec3(0, 1, 0), t - 1.0)
+      : t < 3.0 ? mix(vec3(0, 1, 0), vec3(1, 1, 0), t - 2.0)
+      : mix(vec3(1, 1, 0), vec3(1, 0, 0), t - 3.0);
+    if (isnan(vertexValue)) base = vec3(0.5);
+  }
+  vec3 rgb = base * (0.28 + 0.72 * diffuse) + vec3(0.12 * specular);
   fragment = vec4(rgb, color.a);
 }`;
 
@@ -113,13 +135,14 @@ function program(gl) {
   gl.attachShader(p, compile(gl, gl.FRAGMENT_SHADER, FRAGMENT_SHADER));
   gl.bindAttribLocation(p, 0, "position");
   gl.bindAttribLocation(p, 1, "normal");
+  gl.bindAttribLocation(p, 2, "value");
   gl.linkProgram(p);
   if (!gl.getProgramParameter(p, gl.LINK_STATUS)) {
     throw new Error("program: " + gl.getProgramInfoLog(p));
   }
   const uniform = (name) => gl.getUniformLocation(p, name);
   return { p, projection: uniform("projection"), view: uniform("view"), color: uniform("color"),
-    lit: uniform("lit") };
+    lit: uniform("lit"), screenNormals: uniform("screenNormals"), valueMax: uniform("valueMax") };
 }
 
 // Unique edges of `faces` (u32 triples) as line indices.
@@ -191,12 +214,36 @@ class Mesh {
     gl.bindVertexArray(null);
   }
 
-  update(positions) {
+  // New positions (xyz, f32) into the existing buffer; with `withNormals` false the normals
+  // are left stale and the mesh is shaded by screen-space derivatives (`hasNormals`).
+  update(positions, withNormals = true) {
     const gl = this.gl;
     gl.bindBuffer(gl.ARRAY_BUFFER, this.positionBuffer);
     gl.bufferSubData(gl.ARRAY_BUFFER, 0, positions);
-    gl.bindBuffer(gl.ARRAY_BUFFER, this.normalBuffer);
-    gl.bufferSubData(gl.ARRAY_BUFFER, 0, vertexNormals(positions, this.faces));
+    this.hasNormals = withNormals;
+    if (withNormals) {
+      gl.bindBuffer(gl.ARRAY_BUFFER, this.normalBuffer);
+      gl.bufferSubData(gl.ARRAY_BUFFER, 0, vertexNormals(positions, this.faces));
+    }
+  }
+
+  // Per-vertex values for the colour map (`#V` floats), or none; `kind` names them so that the
+  // same values are not uploaded again.
+  setValues(values, kind) {
+    if (this.valuesKind === kind) return;
+    const gl = this.gl;
+    this.valuesKind = kind;
+    gl.bindVertexArray(this.vao);
+    if (values) {
+      if (!this.valueBuffer) this.valueBuffer = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, this.valueBuffer);
+      gl.bufferData(gl.ARRAY_BUFFER, values, gl.STATIC_DRAW);
+      gl.enableVertexAttribArray(2);
+      gl.vertexAttribPointer(2, 1, gl.FLOAT, false, 0, 0);
+    } else {
+      gl.disableVertexAttribArray(2);
+    }
+    gl.bindVertexArray(null);
   }
 
   // Triangles, or points for a mesh without faces (a point cloud).
@@ -244,12 +291,28 @@ function setView(name) {
 const state = {
   info: null, gl: null, program: null, skin: null, skull: null,
   positions: null, frames: 0, c_skull: [], c_fstt: [],
-  timings: { fetch: null, update: null, draw: null },
+  // Milliseconds of the last shown change: from the input event to its handler (`input`), its
+  // request (0 when the page computed it), the positions from the kept line, the buffer
+  // uploads, the draw up to gl.finish(), and `total` from the input event to the end of that
+  // frame; `end` is that frame's performance.now().
+  timings: { input: null, fetch: null, positions: null, update: null, draw: null, total: null,
+    end: null, path: null },
   inFlight: false, pending: false, waiters: [], drawQueued: false, lastEvalSeconds: null,
-  lastEvalPath: null,
+  lastEvalPath: null, lastMoved: null, unshownSince: null, moves: 0, normalsTimer: null,
+  // Set while the reconstruction's weight change is being fetched (reconstruction.js).
+  extraInFlight: false,
 };
 const canvas = document.getElementById("view");
 const control = (id) => document.getElementById(id);
+
+// The canvas's CSS size, kept by a ResizeObserver.
+const canvasSize = { width: canvas.clientWidth, height: canvas.clientHeight };
+new ResizeObserver((entries) => {
+  const box = entries[entries.length - 1].contentRect;
+  canvasSize.width = box.width;
+  canvasSize.height = box.height;
+  requestDraw();
+}).observe(canvas);
 
 function requestDraw() {
   if (state.drawQueued || !state.gl) return;
@@ -261,8 +324,9 @@ function draw() {
   const start = performance.now();
   state.drawQueued = false;
   const gl = state.gl, prog = state.program;
-  const width = Math.max(1, Math.round(canvas.clientWidth * devicePixelRatio));
-  const height = Math.max(1, Math.round(canvas.clientHeight * devicePixelRatio));
+  // The size from the last layout (reading clientWidth here would force one per slider move).
+  const width = Math.max(1, Math.round(canvasSize.width * devicePixelRatio));
+  const height = Math.max(1, Math.round(canvasSize.height * devicePixelRatio));
   if (canvas.width !== width || canvas.height !== height) {
     canvas.width = width; canvas.height = height;
   }
@@ -285,10 +349,7 @@ function draw() {
   gl.finish();
   state.timings.draw = performance.now() - start;
   state.frames += 1;
-  if (!state.inFlight && !state.pending) {
-    const waiters = state.waiters.splice(0);
-    waiters.forEach((resolve) => resolve());
-  }
+  if (!state.inFlight && !state.pending && !state.extraInFlight) resolveWaiters();
 }
 
 // What to draw: `{mesh, color, opacity, edgeColor}` for the model or the reconstruction.
@@ -299,9 +360,14 @@ function sceneItems() {
   const skinEdges = [0.55, 0.35, 0.3];
   if (recon.active) {
     const skull = recon.meshes.find((m) => m.role === "skull");
-    if (showSkull && skull) items.push({ mesh: skull.mesh, color: BONE, opacity: 1 });
+    if (showSkull && skull) {
+      items.push({ mesh: skull.mesh, color: BONE, opacity: 1, valueMax: colorValues(skull) });
+    }
     const skin = recon.meshes[recon.selected];
-    if (showSkin && skin) items.push({ mesh: skin.mesh, color: SKIN, opacity, edgeColor: skinEdges });
+    if (showSkin && skin) {
+      items.push({ mesh: skin.mesh, color: SKIN, opacity, edgeColor: skinEdges,
+        valueMax: colorValues(skin) });
+    }
     const scan = recon.meshes.find((m) => m.role === "scan");
     if (control("show-scan").checked && scan) {
       items.push({ mesh: scan.mesh, color: SCAN, opacity: 0.35, lit: scan.faces > 0 });
@@ -324,6 +390,8 @@ function drawItem(item, wireframe) {
   }
   gl.depthMask(!transparent);
   gl.uniform1i(prog.lit, item.lit === false ? 0 : 1);
+  gl.uniform1i(prog.screenNormals, item.mesh.hasNormals ? 0 : 1);
+  gl.uniform1f(prog.valueMax, item.valueMax || 0);
   gl.uniform4f(prog.color, item.color[0], item.color[1], item.color[2], item.opacity);
   gl.enable(gl.POLYGON_OFFSET_FILL);
   gl.polygonOffset(1, 1);
@@ -332,43 +400,144 @@ function drawItem(item, wireframe) {
   if (wireframe && item.mesh.faces.length > 0) {
     const edge = item.edgeColor || item.color.map((c) => 0.4 * c);
     gl.uniform1i(prog.lit, 0);
+    gl.uniform1f(prog.valueMax, 0);
     gl.uniform4f(prog.color, edge[0], edge[1], edge[2], Math.min(1, item.opacity + 0.2));
     item.mesh.drawLines();
   }
 }
 
 // ---- evaluation ----
-function evaluate() {
+// A slider changes one coordinate c_k while the others stay, and Eq. 5 is affine in it: the
+// page asks the server once for the positions X at the others' values and the derivative D
+// along c_k (`POST /api/direction`), then shows each move as X + (c_k − c_k⁰)·D itself (one
+// f32 rounding off Eq. 5). Other changes (reset, random face) ask for Eq. 5
+// (`POST /api/evaluate`). One request is in flight at a time; moves made meanwhile are
+// coalesced and the latest one is shown when it returns.
+const line = { key: null, mode: null, index: -1, c0: 0, base: null, derivative: null };
+
+// Identifies a line: the slider and every other coordinate's value.
+function lineKey(mode, index) {
+  const c_skull = state.c_skull.slice(), c_fstt = state.c_fstt.slice();
+  (mode === "skull" ? c_skull : c_fstt)[index] = null;
+  return JSON.stringify([mode, index, c_skull, c_fstt]);
+}
+
+// Shows the current coordinates: from the kept line when the last move was along it, else
+// after a request. `inputTime` (performance.now() clock) is when the change was asked for;
+// `path` names how the frame was produced ("page", or "request" when it waited for one).
+function update(inputTime, path = "page") {
+  if (state.unshownSince === null) state.unshownSince = inputTime;
+  const moved = state.lastMoved;
+  if (moved && !state.inFlight && line.key === lineKey(moved.mode, moved.index)) {
+    showLine(path);
+  } else {
+    request();
+  }
+}
+
+function showLine(path) {
+  const start = performance.now();
+  const c = (line.mode === "skull" ? state.c_skull : state.c_fstt)[line.index];
+  const t = c - line.c0, base = line.base, derivative = line.derivative;
+  if (!state.positions || state.positions.length !== base.length || state.positions === base) {
+    state.positions = new Float32Array(base.length);
+  }
+  const positions = state.positions;
+  for (let i = 0; i < positions.length; i++) positions[i] = base[i] + t * derivative[i];
+  state.timings.positions = performance.now() - start;
+  if (path === "page") state.timings.fetch = 0;
+  showPositions(positions, path);
+}
+
+// Uploads `positions` (skin then skull) without normals (the shader shades by screen-space
+// derivatives until `refreshNormals` has run), draws the frame and records its timings.
+function showPositions(positions, path) {
+  const start = performance.now();
+  const split = 3 * state.info.n_skin;
+  state.positions = positions;
+  state.skin.update(positions.subarray(0, split), false);
+  state.skull.update(positions.subarray(split), false);
+  state.timings.update = performance.now() - start;
+  draw();
+  const end = performance.now();
+  state.timings.path = path;
+  state.timings.total = state.unshownSince === null ? null : end - state.unshownSince;
+  state.timings.end = end;
+  state.unshownSince = null;
+  state.moves += 1;
+  clearTimeout(state.normalsTimer);
+  state.normalsTimer = setTimeout(refreshNormals, 200);
+}
+
+// Smooth vertex normals for the shown positions once the sliders rest.
+function refreshNormals() {
+  if (!state.positions) return;
+  const split = 3 * state.info.n_skin;
+  state.skin.update(state.positions.subarray(0, split));
+  state.skull.update(state.positions.subarray(split));
+  draw();
+}
+
+// The request the current coordinates need (latest wins: at most one in flight).
+function request() {
   if (state.inFlight) { state.pending = true; return; }
   state.inFlight = true;
   state.pending = false;
-  const body = JSON.stringify({ c_skull: state.c_skull, c_fstt: state.c_fstt });
+  const moved = state.lastMoved;
+  const parameters = { c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() };
+  const key = moved ? lineKey(moved.mode, moved.index) : null;
+  const path = moved ? "/api/direction" : "/api/evaluate";
+  const body = JSON.stringify(moved ? Object.assign({ mode: moved.mode, index: moved.index },
+    parameters) : parameters);
   const start = performance.now();
-  api("/api/evaluate", { method: "POST", body, headers: { "content-type": "application/json" } })
+  let evaluated = null, failed = false;
+  api(path, { method: "POST", body, headers: { "content-type": "application/json" } })
     .then(async (response) => {
       state.lastEvalSeconds = Number(response.headers.get("x-eval-seconds"));
       state.lastEvalPath = response.headers.get("x-eval-path");
-      const positions = new Float32Array(await response.arrayBuffer());
-      const received = performance.now();
-      const split = 3 * state.info.n_skin;
-      state.positions = positions;
-      state.skin.update(positions.subarray(0, split));
-      state.skull.update(positions.subarray(split));
-      state.timings.fetch = received - start;
-      state.timings.update = performance.now() - received;
+      const values = new Float32Array(await response.arrayBuffer());
+      state.timings.fetch = performance.now() - start;
+      state.timings.positions = 0;
+      if (moved) {
+        const n = values.length / 2;
+        Object.assign(line, { key, mode: moved.mode, index: moved.index,
+          c0: parameters[moved.mode === "skull" ? "c_skull" : "c_fstt"][moved.index],
+          base: values.subarray(0, n), derivative: values.subarray(n) });
+      } else {
+        evaluated = values;
+      }
     })
-    .catch((e) => report(e.message))
+    .catch((e) => { failed = true; report(e.message); })
     .finally(() => {
       state.inFlight = false;
-      if (state.pending) evaluate();
+      if (failed) {
+        state.pending = false;
+        state.unshownSince = null;
+      } else if (evaluated && !state.pending) {
+        showPositions(evaluated, "request");
+      } else if (state.unshownSince !== null) {
+        state.pending = false;
+        update(state.unshownSince, "request");
+      }
       updateCommand();
-      requestDraw();
+      if (!state.inFlight) resolveWaiters();
     });
 }
 
-// A promise resolved once no evaluation is pending and the frame showing the last one is drawn.
+function resolveWaiters() {
+  state.waiters.splice(0).forEach((resolve) => resolve());
+}
+
+// A promise resolved once no request is in flight and the last change is drawn.
 function idle() {
-  return new Promise((resolve) => { state.waiters.push(resolve); requestDraw(); });
+  return new Promise((resolve) => {
+    if (!state.inFlight && !state.extraInFlight && !state.drawQueued &&
+      state.unshownSince === null) {
+      resolve();
+      return;
+    }
+    state.waiters.push(resolve);
+  });
 }
 
 // ---- controls ----
@@ -430,17 +599,20 @@ function sliderRow(container, kind, values, index, maxSigma) {
     `aria-label="${kind} coordinate ${index + 1} (σ)">` +
     `<button type="button" title="reset">↺</button>`;
   const [range, number] = row.querySelectorAll("input");
-  const set = (value, source) => {
+  const set = (value, source, event) => {
     if (!Number.isFinite(value)) return;
     value = Math.max(-maxSigma, Math.min(maxSigma, value));
     values[index] = value;
     if (source !== range) range.value = String(value);
     if (source !== number) number.value = String(Number(value.toFixed(3)));
-    evaluate();
+    state.lastMoved = { mode: kind, index };
+    const now = performance.now();
+    state.timings.input = event.timeStamp ? now - event.timeStamp : 0;
+    update(event.timeStamp || now);
   };
-  range.addEventListener("input", () => set(Number(range.value), range));
-  number.addEventListener("change", () => set(Number(number.value), number));
-  row.querySelector("button").addEventListener("click", () => set(0, null));
+  range.addEventListener("input", (e) => set(Number(range.value), range, e));
+  number.addEventListener("change", (e) => set(Number(number.value), number, e));
+  row.querySelector("button").addEventListener("click", (e) => set(0, null, e));
   row.setValue = (value) => {
     values[index] = value;
     range.value = String(value);
@@ -467,11 +639,13 @@ function setupControls(info) {
     sliderRow(control("fstt-sliders"), "fstt", state.c_fstt, i, info.max_sigma));
   control("reset-all").addEventListener("click", () => {
     skullRows.concat(fsttRows).forEach((row) => row.setValue(0));
-    evaluate();
+    state.lastMoved = null;
+    update(performance.now());
   });
   control("random-face").addEventListener("click", () => {
     fsttRows.forEach((row) => row.setValue(Math.max(-2.5, Math.min(2.5, gaussian()))));
-    evaluate();
+    state.lastMoved = null;
+    update(performance.now());
   });
   control("copy-command").addEventListener("click", () => {
     const text = commandLine();
@@ -554,7 +728,9 @@ function frameModel(positions) {
 }
 
 async function start() {
-  const gl = canvas.getContext("webgl2", { antialias: true });
+  // `&antialias=0` in the URL turns multisampling off (cheaper on software renderers).
+  const antialias = new URLSearchParams(location.search).get("antialias") !== "0";
+  const gl = canvas.getContext("webgl2", { antialias });
   if (!gl) throw new Error("this browser has no WebGL2");
   state.gl = gl;
   state.program = program(gl);
@@ -569,7 +745,7 @@ async function start() {
   control("show-scan").addEventListener("input", requestDraw);
   document.querySelectorAll("input[name=mode]").forEach((radio) =>
     radio.addEventListener("change", () => setMode(radio.value)));
-  evaluate();
+  update(performance.now());
   await idle();
   frameModel(state.positions);
   if (info.has_reconstruction) {
@@ -591,16 +767,30 @@ window.cranioViewer = {
   get frames() { return state.frames; },
   get lastEvalSeconds() { return state.lastEvalSeconds; },
   get lastEvalPath() { return state.lastEvalPath; },
-  // Milliseconds of the last evaluation's request, buffer updates and the last frame's draw.
+  // The last shown change's timings (see `state.timings`) and the number of changes shown.
   get timings() { return Object.assign({}, state.timings); },
+  get moves() { return state.moves; },
   positions: () => (state.positions ? Array.from(state.positions) : null),
+  // The shown positions themselves (a Float32Array, skin then skull; read, do not change).
+  positionsView: () => state.positions,
   parameters: () => ({ c_skull: state.c_skull.slice(), c_fstt: state.c_fstt.slice() }),
   commandLine: () => commandLine(),
   meshUrl,
   lastFit: () => lastFit,
+  // The current positions of the reconstruction's first mesh of `role` (scan, skull, skin).
+  reconstructionPositions: (role) => {
+    const m = recon.meshes.find((r) => r.role === role);
+    return m ? Array.from(m.positions) : null;
+  },
   reconstruction: () => ({
     active: recon.active,
     shown: recon.meshes[recon.selected] ? recon.meshes[recon.selected].name : null,
     figures: control("reconstruction-figures").textContent,
+    // The colour mode, the smallest and largest value over the meshes, and the bar's text.
+    colorMode: control("color-mode").value,
+    weightChange: Number(control("weight-change").value),
+    colorRange: recon.colorRange || null,
+    colorBar: control("colorbar").hidden ? null
+      : control("colorbar-ticks").textContent + " | " + control("colorbar-label").textContent,
   }),
 };
