@@ -197,6 +197,8 @@ fn main() {
         let server = Server::start(&path);
         let browser = Browser::start(&chromium, &chromedriver);
         browser.navigate(&format!("{}{query}", server.url));
+        // A single GL call of the loaded sandbox's SwiftShader has stalled for over 30 s.
+        browser.set_script_timeout(600_000);
         let ready = browser.execute_async(
             "window.cranioViewer.ready.then(() => done('ready'), (e) => done(String(e)));",
         );

@@ -433,3 +433,92 @@ fn an_uploaded_face_scan_is_fitted_with_the_clis_rms() {
     );
     assert_no_errors(&browser);
 }
+
+#[test]
+fn a_killed_browser_mid_fit_leaves_no_fit_thread_or_temp_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = view_support::phantom_model();
+    let model_path = dir.path().join("phantom.cranio");
+    model.save(&model_path).unwrap();
+    let temp = dir.path().join("tmp");
+    std::fs::create_dir(&temp).unwrap();
+    let server = view_support::Server::start_with_env(
+        &model_path,
+        &[],
+        &[
+            ("TMPDIR", temp.as_os_str()),
+            ("RAYON_NUM_THREADS", std::ffi::OsStr::new("2")),
+        ],
+    );
+    let idle_threads = server.threads();
+    let scan = write_face_scan(dir.path(), &model);
+    let Some(mut browser) = open(&server.url) else {
+        return;
+    };
+    browser.send_keys("#fit-file", scan.to_str().expect("a UTF-8 path"));
+    let started = browser.execute_async(
+        "const status = document.getElementById('fit-status');
+         const wait = () => status.textContent.startsWith('fit iteration')
+           ? done(status.textContent) : setTimeout(wait, 20);
+         wait();",
+    );
+    assert!(
+        started.as_str().is_some(),
+        "the fit did not start: {started}"
+    );
+    assert!(browser.kill_browser() > 0, "no browser process to kill");
+
+    // The fit is cancelled: once the server takes the next fit (one at a time), no
+    // reconstruction has appeared; then that client leaves too. The fits' threads end and
+    // nothing is left in the server's temp folder.
+    let token = format!("x-cranio-token: {}", server.token);
+    let raw = view_support::raw(
+        server.address,
+        "POST",
+        "/api/fit?kind=face&name=b.ply",
+        &[&token],
+        &std::fs::read(&scan).unwrap(),
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        use std::io::{Read, Write};
+        let mut stream = std::net::TcpStream::connect(server.address).unwrap();
+        stream.write_all(&raw).unwrap();
+        let mut seen = Vec::new();
+        let mut buffer = [0u8; 4096];
+        while !String::from_utf8_lossy(&seen).contains("\r\n\r\n") {
+            let n = stream.read(&mut buffer).unwrap();
+            assert!(n > 0, "no answer to the next fit");
+            seen.extend_from_slice(&buffer[..n]);
+        }
+        if String::from_utf8_lossy(&seen).starts_with("HTTP/1.1 429") {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the killed browser's fit holds the server"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            continue;
+        }
+        assert!(
+            String::from_utf8_lossy(&seen).starts_with("HTTP/1.1 200"),
+            "{}",
+            String::from_utf8_lossy(&seen)
+        );
+        let shown = request(server.address, "GET", "/api/reconstruction", &[&token], b"").unwrap();
+        assert_eq!(shown.status, 404, "the killed browser's fit was shown");
+        break;
+    }
+    if let Some(idle) = idle_threads {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(40);
+        while server.threads().unwrap_or(0) > idle + 2 && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+        let threads = server.threads().unwrap_or(0);
+        assert!(
+            threads <= idle + 2,
+            "{threads} threads left, {idle} at start (+ 2 rayon)"
+        );
+    }
+    let left: Vec<_> = std::fs::read_dir(&temp).unwrap().collect();
+    assert!(left.is_empty(), "temp files left: {left:?}");
+}

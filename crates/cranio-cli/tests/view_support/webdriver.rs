@@ -111,8 +111,8 @@ impl Browser {
         ]
         .iter()
         .map(|a| a.to_string())
-        // A small /dev/shm (containers) cannot hold the renderer's shared memory; then Chromium
-        // puts it in /tmp, whose disk writeback can stall GL calls for seconds.
+        // A small /dev/shm (containers) cannot hold Chromium's shared memory; then it goes to
+        // /tmp.
         .chain((!has_large_dev_shm()).then(|| "--disable-dev-shm-usage".to_owned()))
         .chain([format!(
             "--user-data-dir={}",
@@ -242,6 +242,43 @@ impl Browser {
                     .collect()
             })
             .unwrap_or_default()
+    }
+}
+
+impl Browser {
+    /// Sets how long one [`Browser::execute_async`] may run (the session starts with 30 s).
+    pub fn set_script_timeout(&self, milliseconds: u64) {
+        let path = format!("/session/{}/timeouts", self.session);
+        self.command("POST", &path, Some(json!({ "script": milliseconds })));
+    }
+
+    /// Kills the browser (SIGKILL to the Chromium processes chromedriver started, as a crash or
+    /// `kill -9` would): its connections close without a word. Returns how many were killed.
+    pub fn kill_browser(&mut self) -> usize {
+        let driver = self.driver.id().to_string();
+        let children: Vec<String> = std::fs::read_dir("/proc")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|entry| {
+                let pid = entry.file_name().to_string_lossy().into_owned();
+                let stat = std::fs::read_to_string(entry.path().join("stat")).ok()?;
+                // pid (comm) state ppid …: the fields after the last ')'.
+                let ppid = stat
+                    .rsplit_once(')')?
+                    .1
+                    .split_whitespace()
+                    .nth(1)?
+                    .to_owned();
+                (ppid == driver).then_some(pid)
+            })
+            .collect();
+        for pid in &children {
+            let _ = Command::new("kill").args(["-9", pid]).status();
+        }
+        // The session died with the browser.
+        self.session.clear();
+        children.len()
     }
 }
 

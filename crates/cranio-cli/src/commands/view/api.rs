@@ -352,19 +352,23 @@ struct DirectionRequest {
 /// map being affine), or the one-line reason there is no such coordinate.
 pub(super) fn weight_step(state: &AppState, mode: Mode, index: usize) -> Result<Vec<f64>, String> {
     let ml = &state.model.multilinear;
-    let (count, weights): (usize, &dyn Fn(&[f64]) -> _) = match mode {
-        Mode::Skull => (ml.skull_coordinates(), &|c| ml.weights_skull(c)),
-        Mode::Fstt => (ml.fstt_coordinates(), &|c| ml.weights_fstt(c)),
+    let count = match mode {
+        Mode::Skull => ml.skull_coordinates(),
+        Mode::Fstt => ml.fstt_coordinates(),
     };
     if index >= count {
         return Err(format!("index {index}: the mode has {count} coordinates"));
     }
+    let weights = |c: &[f64]| {
+        match mode {
+            Mode::Skull => ml.weights_skull(c),
+            Mode::Fstt => ml.weights_fstt(c),
+        }
+        .map_err(|e| e.to_string())
+    };
     let mut unit = vec![0.0; index + 1];
     unit[index] = 1.0;
-    let (one, zero) = (
-        weights(&unit).map_err(|e| e.to_string())?,
-        weights(&[]).map_err(|e| e.to_string())?,
-    );
+    let (one, zero) = (weights(&unit)?, weights(&[])?);
     Ok(one.iter().zip(&zero).map(|(a, b)| a - b).collect())
 }
 

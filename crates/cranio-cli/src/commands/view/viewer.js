@@ -315,7 +315,8 @@ new ResizeObserver((entries) => {
 }).observe(canvas);
 
 function requestDraw() {
-  if (state.drawQueued || !state.gl) return;
+  // Nothing to draw before the model's meshes are made (a resize may come first).
+  if (state.drawQueued || !state.skull) return;
   state.drawQueued = true;
   requestAnimationFrame(draw);
 }
@@ -528,11 +529,12 @@ function resolveWaiters() {
   state.waiters.splice(0).forEach((resolve) => resolve());
 }
 
-// A promise resolved once no request is in flight and the last change is drawn.
+// A promise resolved once no request is in flight and the last change is drawn (a draw
+// still waiting for its animation frame is made at once).
 function idle() {
   return new Promise((resolve) => {
-    if (!state.inFlight && !state.extraInFlight && !state.drawQueued &&
-      state.unshownSince === null) {
+    if (!state.inFlight && !state.extraInFlight && state.unshownSince === null) {
+      if (state.drawQueued) draw();
       resolve();
       return;
     }
