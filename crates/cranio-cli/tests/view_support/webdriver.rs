@@ -52,6 +52,28 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
+/// Whether /dev/shm is a tmpfs of at least 1 GiB (its `size=` in /proc/mounts).
+fn has_large_dev_shm() -> bool {
+    let mounts = std::fs::read_to_string("/proc/mounts").unwrap_or_default();
+    let size = mounts
+        .lines()
+        .filter(|line| line.split_whitespace().nth(1) == Some("/dev/shm"))
+        .flat_map(|line| {
+            line.split([' ', ','])
+                .map(str::to_owned)
+                .collect::<Vec<_>>()
+        })
+        .find_map(|option| {
+            let kib = option
+                .strip_prefix("size=")?
+                .strip_suffix('k')?
+                .parse::<u64>()
+                .ok()?;
+            Some(kib * 1024)
+        });
+    size.is_some_and(|bytes| bytes >= 1 << 30)
+}
+
 impl Browser {
     /// Starts chromedriver and a headless Chromium (SwiftShader WebGL, fresh profile).
     pub fn start(chromium: &Path, chromedriver: &Path) -> Browser {
@@ -85,11 +107,13 @@ impl Browser {
             "--disable-background-networking",
             "--disable-component-update",
             "--disable-sync",
-            "--disable-dev-shm-usage",
             "--window-size=1100,750",
         ]
         .iter()
         .map(|a| a.to_string())
+        // A small /dev/shm (containers) cannot hold Chromium's shared memory; then it goes to
+        // /tmp.
+        .chain((!has_large_dev_shm()).then(|| "--disable-dev-shm-usage".to_owned()))
         .chain([format!(
             "--user-data-dir={}",
             browser._profile.path().display()
@@ -218,6 +242,43 @@ impl Browser {
                     .collect()
             })
             .unwrap_or_default()
+    }
+}
+
+impl Browser {
+    /// Sets how long one [`Browser::execute_async`] may run (the session starts with 30 s).
+    pub fn set_script_timeout(&self, milliseconds: u64) {
+        let path = format!("/session/{}/timeouts", self.session);
+        self.command("POST", &path, Some(json!({ "script": milliseconds })));
+    }
+
+    /// Kills the browser (SIGKILL to the Chromium processes chromedriver started, as a crash or
+    /// `kill -9` would): its connections close without a word. Returns how many were killed.
+    pub fn kill_browser(&mut self) -> usize {
+        let driver = self.driver.id().to_string();
+        let children: Vec<String> = std::fs::read_dir("/proc")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|entry| {
+                let pid = entry.file_name().to_string_lossy().into_owned();
+                let stat = std::fs::read_to_string(entry.path().join("stat")).ok()?;
+                // pid (comm) state ppid …: the fields after the last ')'.
+                let ppid = stat
+                    .rsplit_once(')')?
+                    .1
+                    .split_whitespace()
+                    .nth(1)?
+                    .to_owned();
+                (ppid == driver).then_some(pid)
+            })
+            .collect();
+        for pid in &children {
+            let _ = Command::new("kill").args(["-9", pid]).status();
+        }
+        // The session died with the browser.
+        self.session.clear();
+        children.len()
     }
 }
 
