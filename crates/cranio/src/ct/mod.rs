@@ -36,6 +36,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use crate::fit::CancelFlag;
 use crate::mesh::TriMesh;
 pub use cut::{Cut, CutPlane, Side, SpineEnd, WorldAxis};
 pub use volume::Volume;
@@ -68,6 +69,9 @@ pub struct ExtractOptions {
     pub min_component_fraction: f64,
     /// Taubin smoothing iterations on both meshes (default 0 = none).
     pub smoothing_iterations: usize,
+    /// Stops the extraction with [`ExtractError::Cancelled`] once set, at the next stage
+    /// boundary ([`Stage`]: a stage runs to its end).
+    pub cancel: Option<CancelFlag>,
 }
 
 impl Default for ExtractOptions {
@@ -83,6 +87,17 @@ impl Default for ExtractOptions {
             max_cavity_ml: 50.0,
             min_component_fraction: 0.05,
             smoothing_iterations: 0,
+            cancel: None,
+        }
+    }
+}
+
+impl ExtractOptions {
+    /// `Err(Cancelled)` once [`ExtractOptions::cancel`] is set.
+    pub(crate) fn check_cancel(&self) -> Result<(), ExtractError> {
+        match &self.cancel {
+            Some(flag) if flag.is_cancelled() => Err(ExtractError::Cancelled),
+            _ => Ok(()),
         }
     }
 }
@@ -161,6 +176,9 @@ pub enum ExtractError {
     },
     #[error("invalid option: {0}")]
     InvalidOption(String),
+    /// [`ExtractOptions::cancel`] was set.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 fn crop_note(crop: &Option<(f64, f64)>) -> String {
@@ -188,10 +206,13 @@ pub fn extract_with_progress(
     validate(options)?;
     let start = Instant::now();
     let crop = options.crop_z.map(|(z0, z1)| (z0.min(z1), z0.max(z1)));
+    options.check_cancel()?;
     progress(Stage::SkinMask);
     let (skin, skin_report) = skin::extract_skin(volume, options, crop, progress)?;
+    options.check_cancel()?;
     progress(Stage::SkullMask);
     let (skull, skull_report, cut) = skull::extract_skull(volume, options, crop, progress)?;
+    options.check_cancel()?;
     let size = volume.voxel_size();
     let report = ExtractReport {
         dims: volume.dims,

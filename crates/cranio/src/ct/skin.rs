@@ -104,6 +104,7 @@ pub(crate) fn extract_skin(
             crop_z: crop,
         });
     }
+    options.check_cancel()?;
     progress(Stage::SkinSurface);
     let start = Instant::now();
     let surface_options = SurfaceOptions {

@@ -112,6 +112,7 @@ pub(crate) fn extract_skull(
             crop_z: crop,
         });
     }
+    options.check_cancel()?;
     progress(Stage::SkullSurface);
     let start = Instant::now();
     let surface_options = SurfaceOptions {

@@ -23,7 +23,9 @@ use crate::registration::correspondence::{
     find_correspondences_near, CorrespondenceHints, Correspondences, Directions,
 };
 use crate::registration::surface::{strided_indices, TargetSurface, TemplateSurface};
-use crate::registration::{automatic_alignment, landmark_alignment, InitialAlignment};
+use crate::registration::{
+    automatic_alignment_cancellable, landmark_alignment, InitialAlignment, RegistrationError,
+};
 use glam::DVec3;
 use rayon::prelude::*;
 use std::ops::Range;
@@ -285,9 +287,18 @@ fn fit_blocks(
     );
     let mut similarity = match &options.initial {
         InitialAlignment::Automatic => {
-            automatic_alignment(&surface, target, &options.automatic, &mut |_| {})
-                .map_err(|e| FitError::Alignment(e.to_string()))?
-                .target_from_template
+            automatic_alignment_cancellable(
+                &surface,
+                target,
+                &options.automatic,
+                options.cancel.as_ref(),
+                &mut |_| {},
+            )
+            .map_err(|e| match e {
+                RegistrationError::Cancelled => FitError::Cancelled,
+                e => FitError::Alignment(e.to_string()),
+            })?
+            .target_from_template
         }
         InitialAlignment::Landmarks { template, target } => {
             landmark_alignment(template, target).map_err(|e| FitError::Alignment(e.to_string()))?

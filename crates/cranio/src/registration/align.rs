@@ -31,9 +31,10 @@
 use super::correspondence::{
     find_correspondences, target_samples, CorrespondenceOptions, Directions,
 };
-use super::icp::{similarity_icp, IcpOptions};
+use super::icp::{similarity_icp, similarity_icp_cancellable, IcpOptions};
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
+use crate::fit::CancelFlag;
 use crate::procrustes::{self, Similarity};
 use glam::{DMat3, DVec3};
 use rayon::prelude::*;
@@ -311,6 +312,21 @@ pub fn automatic_alignment(
     options: &AutoAlignOptions,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<AlignmentResult, RegistrationError> {
+    automatic_alignment_cancellable(template, target, options, None, on_state)
+}
+
+/// [`automatic_alignment`] that stops with [`RegistrationError::Cancelled`] at the next
+/// hypothesis or refining ICP iteration once `cancel` is set.
+///
+/// # Errors
+/// Those of [`automatic_alignment`], and [`RegistrationError::Cancelled`].
+pub fn automatic_alignment_cancellable(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    options: &AutoAlignOptions,
+    cancel: Option<&CancelFlag>,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<AlignmentResult, RegistrationError> {
     let template_weights = TargetSurface::new(template.mesh.clone()).vertex_areas;
     let (c_t, e_t, r_t) = moments(&template.mesh.positions, &template_weights);
     let (c_s, e_s, r_s) = moments(&target.mesh.positions, &target.vertex_areas);
@@ -364,6 +380,7 @@ pub fn automatic_alignment(
                 rotation,
                 translation: c_s - scale * (rotation * c_t),
             };
+            super::check_cancel(cancel)?;
             candidates.push(coarse_refined(initial));
         }
     }
@@ -389,6 +406,7 @@ pub fn automatic_alignment(
             .collect();
         screened.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (_, initial) in screened.into_iter().take(options.part_hypotheses) {
+            super::check_cancel(cancel)?;
             candidates.push(coarse_refined(initial));
         }
     }
@@ -403,9 +421,18 @@ pub fn automatic_alignment(
                 ..*state
             })
         };
-        let Ok(result) = similarity_icp(template, target, candidates[k].1, &options.icp, forward)
-        else {
-            continue;
+        let start = candidates[k].1;
+        let result = match similarity_icp_cancellable(
+            template,
+            target,
+            start,
+            &options.icp,
+            cancel,
+            forward,
+        ) {
+            Ok(result) => result,
+            Err(RegistrationError::Cancelled) => return Err(RegistrationError::Cancelled),
+            Err(_) => continue,
         };
         if !is_plausible(&result.target_from_template) {
             continue;

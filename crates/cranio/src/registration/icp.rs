@@ -30,6 +30,7 @@ use super::correspondence::{
 };
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
+use crate::fit::CancelFlag;
 use crate::procrustes::{self, ProcrustesOptions, Similarity, TransformKind};
 use glam::{DMat3, DVec3};
 
@@ -87,6 +88,22 @@ pub fn similarity_icp(
     target: &TargetSurface,
     initial: Similarity,
     options: &IcpOptions,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<IcpResult, RegistrationError> {
+    similarity_icp_cancellable(template, target, initial, options, None, on_state)
+}
+
+/// [`similarity_icp`] that stops with [`RegistrationError::Cancelled`] after the iteration in
+/// which `cancel` is set.
+///
+/// # Errors
+/// Those of [`similarity_icp`], and [`RegistrationError::Cancelled`].
+pub fn similarity_icp_cancellable(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    initial: Similarity,
+    options: &IcpOptions,
+    cancel: Option<&CancelFlag>,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<IcpResult, RegistrationError> {
     let template_samples = strided_indices(
@@ -156,6 +173,7 @@ pub fn similarity_icp(
             correspondences: pairs.len(),
             target_from_template: similarity,
         });
+        super::check_cancel(cancel)?;
         if (previous_rms - rms).abs() <= options.relative_tolerance * rms.max(1e-12) {
             break;
         }

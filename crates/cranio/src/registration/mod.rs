@@ -32,18 +32,22 @@ pub mod surface;
 #[cfg(test)]
 mod tests;
 
-pub use align::{automatic_alignment, landmark_alignment, AlignmentResult, AutoAlignOptions};
+pub use align::{
+    automatic_alignment, automatic_alignment_cancellable, landmark_alignment, AlignmentResult,
+    AutoAlignOptions,
+};
 pub use correspondence::{CorrespondenceOptions, Directions};
 pub use guide::{guided_start, GuideOptions, SmoothField};
-pub use icp::{similarity_icp, IcpOptions, IcpResult};
+pub use icp::{similarity_icp, similarity_icp_cancellable, IcpOptions, IcpResult};
 pub use model_fit::{fit_linear_model, LinearShapeModel, ModelFit, ModelFitOptions};
 pub use nonrigid::{
-    nonrigid_deform, NonrigidOptions, NonrigidResult, NonrigidSolver, SurfaceLandmark,
-    SKIN_FIRST_STEP_ITERATIONS, SKIN_NORMAL_OFFSET_ITERATIONS, SKIN_REACH,
+    nonrigid_deform, nonrigid_deform_cancellable, NonrigidOptions, NonrigidResult, NonrigidSolver,
+    SurfaceLandmark, SKIN_FIRST_STEP_ITERATIONS, SKIN_NORMAL_OFFSET_ITERATIONS, SKIN_REACH,
 };
 pub use part::{smoothed_part_weights, transferred_part_weights, PART_SMOOTHING_PASSES};
 pub use surface::{TargetSurface, TemplateSurface};
 
+use crate::fit::CancelFlag;
 use crate::mesh::TriMesh;
 use crate::procrustes::{ProcrustesError, Similarity};
 use crate::solve::SolveError;
@@ -106,6 +110,17 @@ pub enum RegistrationError {
     ModelMismatch { model: usize, template: usize },
     #[error("guide: {0}")]
     Guide(String),
+    /// [`RegisterOptions::cancel`] was set.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// `Err(Cancelled)` once `cancel` is set.
+fn check_cancel(cancel: Option<&CancelFlag>) -> Result<(), RegistrationError> {
+    match cancel {
+        Some(flag) if flag.is_cancelled() => Err(RegistrationError::Cancelled),
+        _ => Ok(()),
+    }
 }
 
 /// How the first alignment is found.
@@ -167,6 +182,10 @@ pub struct RegisterOptions {
     pub model: ModelFitOptions,
     /// `None`: stop after the similarity (and model) fit.
     pub nonrigid: Option<NonrigidOptions>,
+    /// Stops the registration with [`RegistrationError::Cancelled`] once set: at the next
+    /// alignment hypothesis, similarity-ICP or nonrigid iteration, or stage boundary (the model
+    /// fit and the affine iterations run to their end).
+    pub cancel: Option<CancelFlag>,
 }
 
 impl Default for RegisterOptions {
@@ -177,6 +196,7 @@ impl Default for RegisterOptions {
             icp: IcpOptions::default(),
             model: ModelFitOptions::default(),
             nonrigid: Some(NonrigidOptions::default()),
+            cancel: None,
         }
     }
 }
@@ -255,7 +275,9 @@ pub fn register(
     };
     let mut stages = Vec::new();
     let mut recorder = StageRecorder::default();
+    let cancel = options.cancel.as_ref();
 
+    check_cancel(cancel)?;
     let initial = initial_alignment(
         template,
         &surface,
@@ -286,10 +308,18 @@ pub fn register(
         {
             icp_options.tangential_weight = Some(1.0);
         }
-        let icp = similarity_icp(&surface, &target, initial, &icp_options, &mut |s| {
-            recorder.record(s);
-            on_state(s)
-        })?;
+        check_cancel(cancel)?;
+        let icp = similarity_icp_cancellable(
+            &surface,
+            &target,
+            initial,
+            &icp_options,
+            cancel,
+            &mut |s| {
+                recorder.record(s);
+                on_state(s)
+            },
+        )?;
         stages.push(recorder.finish());
         similarity = icp.target_from_template;
     }
@@ -315,17 +345,20 @@ pub fn register(
     }
 
     if let Some(nonrigid) = &nonrigid_options {
+        check_cancel(cancel)?;
         let positions = nonrigid_stage(
             &surface,
             &target,
             &similarity,
             &landmarks,
             nonrigid,
+            cancel,
             &mut stages,
             on_state,
         )?;
         surface.set_positions(positions);
     }
+    check_cancel(cancel)?;
 
     let (distances, vertex_distances) = surface_distances(&surface, &target, &similarity);
     let template_frame_positions = surface.mesh.positions.clone();
@@ -360,10 +393,16 @@ fn initial_alignment(
     Ok(match &options.initial {
         InitialAlignment::Automatic => {
             recorder.start("alignment");
-            let result = automatic_alignment(surface, target, &options.automatic, &mut |s| {
-                recorder.record(s);
-                on_state(s)
-            })?;
+            let result = automatic_alignment_cancellable(
+                surface,
+                target,
+                &options.automatic,
+                options.cancel.as_ref(),
+                &mut |s| {
+                    recorder.record(s);
+                    on_state(s)
+                },
+            )?;
             stages.push(recorder.finish());
             result.target_from_template
         }
@@ -399,6 +438,7 @@ fn nonrigid_stage(
     similarity: &Similarity,
     landmarks: &[SurfaceLandmark],
     nonrigid: &NonrigidOptions,
+    cancel: Option<&CancelFlag>,
     stages: &mut Vec<StageSummary>,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<Vec<DVec3>, RegistrationError> {
@@ -416,7 +456,7 @@ fn nonrigid_stage(
             before.push(r.finish());
         }
     };
-    let result = nonrigid_deform(surface, target, similarity, landmarks, nonrigid, &mut |s| {
+    let record = &mut |s: &FitState| {
         match s.stage {
             Stage::Affine => {
                 affine.record(s);
@@ -433,7 +473,10 @@ fn nonrigid_stage(
             }
         }
         on_state(s)
-    })?;
+    };
+    let result = nonrigid_deform_cancellable(
+        surface, target, similarity, landmarks, nonrigid, cancel, record,
+    )?;
     finish(&mut affine, &mut before);
     finish(&mut offset, &mut before);
     stages.extend(before);

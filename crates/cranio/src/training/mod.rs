@@ -71,6 +71,9 @@ pub enum TrainingError {
     Model(#[from] ModelError),
     #[error("{0}")]
     Data(String),
+    /// [`BuildOptions::cancel`] was set.
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// Mask of the skull vertices the FSTT PCA is defined on (its entries, in order).
@@ -96,6 +99,9 @@ pub struct BuildOptions {
     /// Faster, coarser registrations (fewer iterations): what `--quick` and the demo use.
     pub is_fast: bool,
     pub skin_correction: SkinCorrection,
+    /// Stops the build with [`TrainingError::Cancelled`] once set: at the next pair, sample or
+    /// registration iteration ([`crate::registration::RegisterOptions::cancel`]).
+    pub cancel: Option<crate::fit::CancelFlag>,
 }
 
 /// Whether the training skins are corrected by the pairs' mean residual ([`skin_bias`]; a
@@ -124,6 +130,7 @@ impl BuildOptions {
             hosvd: HosvdOptions::default(),
             is_fast: false,
             skin_correction: SkinCorrection::default(),
+            cancel: None,
         }
     }
 
@@ -380,7 +387,8 @@ pub fn build_model(
         &outer,
         &options.samples,
         options.is_fast,
-    )?;
+    )?
+    .with_cancel(options.cancel.clone());
     let mut generated = samples::generate(&generator, &design, &options.work_dir, progress)?;
     lap("samples", &mut clock);
     if options.skin_correction == SkinCorrection::PairMean {

@@ -3,13 +3,14 @@
 //! killed build does not register a pair twice.
 
 use super::{BuildEvent, BuildOptions, Template, TrainingError};
+use crate::fit::CancelFlag;
 use crate::fstt::{estimate_radii, FsttOptions};
 use crate::io::dataset::{PairEntry, ScanEntry};
 use crate::io::{read_mesh, write_text_atomic, IoError, IoErrorKind};
 use crate::mesh::TriMesh;
 use crate::procrustes::Similarity;
 use crate::registration::{
-    register, InitialAlignment, NonrigidOptions, RegisterOptions, Registration,
+    register, InitialAlignment, NonrigidOptions, RegisterOptions, Registration, RegistrationError,
 };
 use glam::DVec3;
 use rayon::prelude::*;
@@ -54,10 +55,21 @@ mod nan_as_null {
     }
 }
 
-/// Registration options of a build: defaults, or fewer iterations when `is_fast`.
-pub(crate) fn register_options(initial: InitialAlignment, is_fast: bool) -> RegisterOptions {
+/// `Err(Cancelled)` once `cancel` is set ([`BuildOptions::cancel`]).
+pub(crate) fn check_cancel(cancel: Option<&CancelFlag>) -> Result<(), TrainingError> {
+    match cancel {
+        Some(flag) if flag.is_cancelled() => Err(TrainingError::Cancelled),
+        _ => Ok(()),
+    }
+}
+
+/// Registration options of a build: defaults, or fewer iterations when `is_fast`; the build's
+/// cancel flag.
+pub(crate) fn register_options(initial: InitialAlignment, build: &BuildOptions) -> RegisterOptions {
+    let is_fast = build.is_fast;
     let mut options = RegisterOptions {
         initial,
+        cancel: build.cancel.clone(),
         ..RegisterOptions::default()
     };
     if is_fast {
@@ -89,11 +101,13 @@ fn fit(
     is_excluded: Option<&[bool]>,
     options: &RegisterOptions,
 ) -> Result<Registration, TrainingError> {
-    register(template, scan, is_excluded, None, options, &mut |_| {}).map_err(|source| {
-        TrainingError::Registration {
+    register(template, scan, is_excluded, None, options, &mut |_| {}).map_err(|source| match source
+    {
+        RegistrationError::Cancelled => TrainingError::Cancelled,
+        source => TrainingError::Registration {
             id: id.to_owned(),
             source,
-        }
+        },
     })
 }
 
@@ -173,7 +187,7 @@ fn register_pair(
     entry: &PairEntry,
     is_outer: &[bool],
     skin_excluded: &[bool],
-    is_fast: bool,
+    options: &BuildOptions,
 ) -> Result<RegisteredPair, TrainingError> {
     let skull_scan = read_mesh(&entry.skull)?;
     let skin_scan = read_mesh(&entry.skin)?;
@@ -186,7 +200,7 @@ fn register_pair(
         &template.skull,
         &skull_scan,
         None,
-        &register_options(initial, is_fast),
+        &register_options(initial, options),
     )?;
     let skin_initial = match InitialAlignment::from_landmark_file(
         template.skin_landmarks.as_deref(),
@@ -200,7 +214,7 @@ fn register_pair(
         &template.skin,
         &skin_scan,
         Some(skin_excluded),
-        &register_options(skin_initial, is_fast),
+        &register_options(skin_initial, options),
     )?;
     // Radii in the scan frame (mm), where the pair's own surfaces are.
     let radii = estimate_radii(
@@ -253,6 +267,7 @@ pub fn register_pairs(
     entries
         .par_iter()
         .map(|entry| {
+            check_cancel(options.cancel.as_ref())?;
             let mut files = vec![entry.skull.as_path(), entry.skin.as_path()];
             files.extend(entry.skull_landmarks.as_deref());
             files.extend(entry.skin_landmarks.as_deref());
@@ -265,7 +280,7 @@ pub fn register_pairs(
                 });
                 return Ok(pair);
             }
-            let pair = register_pair(template, entry, &is_outer, &skin_excluded, options.is_fast)?;
+            let pair = register_pair(template, entry, &is_outer, &skin_excluded, options)?;
             write_cached(&path, &key, &pair)?;
             progress(BuildEvent::Item {
                 id: entry.id.clone(),
@@ -293,6 +308,7 @@ pub fn register_skull_scans(
     entries
         .par_iter()
         .map(|entry| {
+            check_cancel(options.cancel.as_ref())?;
             let mut files = vec![entry.mesh.as_path()];
             files.extend(entry.landmarks.as_deref());
             let key = input_key(template, &files, options.is_fast);
@@ -314,7 +330,7 @@ pub fn register_skull_scans(
                 &template.skull,
                 &scan,
                 None,
-                &register_options(initial, options.is_fast),
+                &register_options(initial, options),
             )?;
             let template_from_scan = r.target_from_template.rigid_part().inverse();
             let skull = RegisteredSkull {

@@ -7,12 +7,14 @@
 //! killed build loses only the samples in flight.
 
 use super::{BuildEvent, Template, TrainingError};
+use crate::fit::CancelFlag;
 use crate::io::{write_atomic, IoError, IoErrorKind};
 use crate::mesh::TriMesh;
 use crate::pca::Pca;
 use crate::procrustes::Similarity;
 use crate::registration::{
     register, InitialAlignment, LinearShapeModel, NonrigidOptions, RegisterOptions,
+    RegistrationError,
 };
 use crate::sphere_mesh::{offset_surface, OffsetOptions, SphereMesh, RADIUS_FLOOR};
 use glam::DVec3;
@@ -140,6 +142,7 @@ pub struct Generator<'a> {
     options: SampleOptions,
     is_fast: bool,
     key: u64,
+    cancel: Option<CancelFlag>,
 }
 
 /// FNV-1a over bytes (cache keys; not cryptographic).
@@ -246,7 +249,19 @@ impl<'a> Generator<'a> {
             options: *options,
             is_fast,
             key,
+            cancel: None,
         })
+    }
+
+    /// The generator with the build's cancel flag ([`super::BuildOptions::cancel`]): its
+    /// samples stop with [`TrainingError::Cancelled`] once it is set.
+    pub fn with_cancel(self, cancel: Option<CancelFlag>) -> Self {
+        Self { cancel, ..self }
+    }
+
+    /// `Err(Cancelled)` once the cancel flag is set.
+    pub(crate) fn check_cancel(&self) -> Result<(), TrainingError> {
+        super::pairs::check_cancel(self.cancel.as_ref())
     }
 
     /// The folder `<prefix>-<key>` under `work_dir` (created) of this generator's finished work:
@@ -312,7 +327,10 @@ impl<'a> Generator<'a> {
                 ..OffsetOptions::default()
             },
         );
-        let options = head_fit_options(&self.options, self.is_fast);
+        let options = RegisterOptions {
+            cancel: self.cancel.clone(),
+            ..head_fit_options(&self.options, self.is_fast)
+        };
         let fit = register(
             &self.head_template,
             &offset.mesh,
@@ -321,7 +339,10 @@ impl<'a> Generator<'a> {
             &options,
             &mut |_| {},
         )
-        .map_err(|e| failed(e.to_string()))?;
+        .map_err(|e| match e {
+            RegistrationError::Cancelled => TrainingError::Cancelled,
+            e => failed(e.to_string()),
+        })?;
         // The offset is in mm in the skull's frame: template-frame distances times the scale.
         let distances: Vec<f64> = fit
             .vertex_distances
@@ -396,6 +417,7 @@ pub fn generate(
     let results: Vec<(Vec<f32>, f64)> = jobs
         .par_iter()
         .map(|(name, rows)| {
+            generator.check_cancel()?;
             let path = dir.join(format!("{name}.bin"));
             if let Some(sample) = read_sample(&path, d_vert) {
                 cached.fetch_add(1, Ordering::Relaxed);

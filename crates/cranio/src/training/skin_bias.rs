@@ -48,6 +48,7 @@ pub fn pair_skin_bias(
     let residuals: Vec<Vec<DVec3>> = pairs
         .par_iter()
         .map(|pair| {
+            generator.check_cancel()?;
             let path = dir.join(format!("pair-{}.bin", file_stem(&pair.id)));
             // Cached or computed, the fit is used at its f32 rounding either way.
             let values = match read_sample(&path, 3 * n_skin) {

@@ -85,6 +85,7 @@ use super::correspondence::{
 };
 use super::surface::{strided_indices, TargetSurface, TemplateSurface};
 use super::{FitState, RegistrationError, Stage};
+use crate::fit::CancelFlag;
 use crate::procrustes::Similarity;
 use crate::solve::Parallelism;
 use affine::affine_iterations;
@@ -305,6 +306,31 @@ pub fn nonrigid_deform(
     options: &NonrigidOptions,
     on_state: &mut dyn FnMut(&FitState),
 ) -> Result<NonrigidResult, RegistrationError> {
+    nonrigid_deform_cancellable(
+        template,
+        target,
+        target_from_template,
+        landmarks,
+        options,
+        None,
+        on_state,
+    )
+}
+
+/// [`nonrigid_deform`] that stops with [`RegistrationError::Cancelled`] after the iteration in
+/// which `cancel` is set (the affine and normal-offset iterations run as one block).
+///
+/// # Errors
+/// Those of [`nonrigid_deform`], and [`RegistrationError::Cancelled`].
+pub fn nonrigid_deform_cancellable(
+    template: &TemplateSurface,
+    target: &TargetSurface,
+    target_from_template: &Similarity,
+    landmarks: &[SurfaceLandmark],
+    options: &NonrigidOptions,
+    cancel: Option<&CancelFlag>,
+    on_state: &mut dyn FnMut(&FitState),
+) -> Result<NonrigidResult, RegistrationError> {
     let mut surface = template.clone();
     let n = surface.mesh.vertex_count();
     let correspondences = &options.correspondences;
@@ -339,6 +365,7 @@ pub fn nonrigid_deform(
         &pairs_of,
         on_state,
     )?;
+    super::check_cancel(cancel)?;
     let mut rms = f64::NAN;
     let mut iteration = 0;
     let template_from_target = target_from_template.inverse();
@@ -431,6 +458,7 @@ pub fn nonrigid_deform(
                 correspondences: pairs.len(),
                 target_from_template: *target_from_template,
             });
+            super::check_cancel(cancel)?;
             iteration += 1;
             // Later iterations of a step only refresh the pairs: once a solve barely lowers the
             // energy of its pairs, they have settled and the next stiffness follows.
