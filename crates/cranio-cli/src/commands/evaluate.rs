@@ -3,16 +3,16 @@
 //! pairs, then face → skull (the pair's skin fitted, the estimate measured against the pair's
 //! skull on `skull_eval`) and skull → face (the pair's skull fitted, the estimate measured
 //! against its skin on the face) with the MLM, the LM and the mean aligned by similarity; prints
-//! the table of [`cranio::eval::reconstruction`]. A pair whose fit fails is reported (a warning,
+//! the table of [`cranio::eval::reconstruction`] ([`cranio::eval::cross_validation`] runs it). A pair whose fit fails is reported (a warning,
 //! `"failed"` in the JSON, a line under the table) and left out; every pair failing is an error.
 
 use super::build::{default_work_dir, BuildProgress, TrainingArgs};
 use crate::report;
-use anyhow::{bail, Context, Result};
-use cranio::eval::reconstruction::{evaluate_pair, summarize, SubjectResult, TemplateLandmarks};
-use cranio::training::{build_model, BuildOptions, Template};
-use rayon::prelude::*;
-use serde_json::json;
+use anyhow::{bail, Result};
+use cranio::eval::cross_validation::{
+    cross_validate, CrossValidationEvent, CrossValidationOptions,
+};
+use cranio::training::BuildOptions;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -51,69 +51,37 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
             args.folds
         );
     }
-    let work = args
+    let work_dir = args
         .work_dir
         .clone()
         .unwrap_or_else(|| default_work_dir(&dataset.root.join("evaluate")));
-    let template = Template::read(&dataset)?;
-    let landmarks = TemplateLandmarks {
-        skull: template.skull_landmarks.clone(),
-        skin: template.skin_landmarks.clone(),
+    // The fold's work folder replaces this one (`cross_validate`).
+    let mut build = if args.quick {
+        BuildOptions::quick(work_dir.clone())
+    } else {
+        BuildOptions::new(work_dir.clone())
     };
-    let started = std::time::Instant::now();
-    let mut results: Vec<SubjectResult> = Vec::new();
-    let mut failures: Vec<String> = Vec::new();
-    for fold in 0..args.folds {
-        // Pair i is in fold i mod K (a fixed, documented assignment).
-        let (held, kept): (Vec<_>, Vec<_>) = dataset
-            .pairs
-            .iter()
-            .enumerate()
-            .partition(|(i, _)| i % args.folds == fold);
-        eprintln!(
-            "fold {}/{}: building without {} pair(s)",
-            fold + 1,
-            args.folds,
-            held.len()
-        );
-        let mut options = if args.quick {
-            BuildOptions::quick(work.join(format!("fold{fold}")))
-        } else {
-            BuildOptions::new(work.join(format!("fold{fold}")))
-        };
-        args.training.apply(&mut options);
-        options.subjects = Some(kept.iter().map(|(_, p)| p.subject.clone()).collect());
-        // Skull scans of held-out subjects must not leak into the skull PCA.
-        options.use_skull_scans = false;
-        let progress = BuildProgress::new(args.json);
-        let (model, _) = build_model(&dataset, &options, &|e| progress.event(e))
-            .with_context(|| format!("{}: fold {}", dataset.root.display(), fold + 1))?;
-        progress.finish();
-        let outcomes: Vec<_> = held
-            .par_iter()
-            .map(|(_, pair)| evaluate_pair(&model, pair, &landmarks))
-            .collect();
-        let (fold_results, fold_failures) = report::successes_and_failures(outcomes);
-        results.extend(fold_results);
-        failures.extend(fold_failures);
-    }
-    if results.is_empty() {
-        bail!(
-            "{}: every held-out pair failed (first: {})",
-            dataset.root.display(),
-            failures.first().map_or("", String::as_str)
-        );
-    }
-    let summary = summarize(&results);
-    let value = json!({
-        "dataset": dataset.root.display().to_string(),
-        "folds": args.folds,
-        "pairs": n,
-        "summary": summary,
-        "pairs_detail": results,
-        "failed": failures,
-        "seconds": started.elapsed().as_secs_f64(),
-    });
+    args.training.apply(&mut build);
+    let options = CrossValidationOptions {
+        folds: args.folds,
+        build,
+        work_dir,
+    };
+    let progress = BuildProgress::new(args.json);
+    let evaluation = cross_validate(&dataset, &options, &|event| match event {
+        CrossValidationEvent::Fold {
+            fold,
+            folds,
+            held_out,
+        } => eprintln!(
+            "fold {}/{folds}: building without {held_out} pair(s)",
+            fold + 1
+        ),
+        CrossValidationEvent::Build(e) => progress.event(e),
+        CrossValidationEvent::Built => progress.finish(),
+        CrossValidationEvent::PairFailed(message) => eprintln!("warning: {message}"),
+    })?;
+    let value = serde_json::to_value(&evaluation)?;
     if let Some(path) = &args.report {
         cranio::io::write_text_atomic(
             path,
@@ -121,11 +89,11 @@ pub fn run(args: &EvaluateArgs) -> Result<()> {
         )?;
     }
     report::emit(args.json, &value, || {
-        print!("{}", summary.table());
-        if !failures.is_empty() {
+        print!("{}", evaluation.summary.table());
+        if !evaluation.failed.is_empty() {
             println!(
                 "{} of {n} held-out pairs failed and are left out of the table (\"failed\")",
-                failures.len()
+                evaluation.failed.len()
             );
         }
     });

@@ -9,6 +9,7 @@
 //! Distances are exact point-to-triangle distances through the BVH (not vertex-to-vertex), so an
 //! estimate in any topology can be compared with a reference in any other.
 
+pub mod cross_validation;
 pub mod reconstruction;
 #[cfg(test)]
 mod tests;
