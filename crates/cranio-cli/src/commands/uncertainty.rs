@@ -11,14 +11,12 @@
 
 use anyhow::{Context, Result};
 use cranio::eval::distance_colors;
-use cranio::fit::{Fit, FitWeights};
+use cranio::fit::Fit;
 use cranio::io::OutputFolder;
 use cranio::io::WriteOptions;
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
 use cranio::render::{render, RenderOptions};
-use cranio::rng::Rng;
-use cranio::DVec3;
 use serde_json::{json, Value};
 
 /// σ at which the colour map saturates (red), mm.
@@ -107,11 +105,7 @@ pub fn write_outputs(
         )?;
         return Ok(());
     };
-    eprintln!(
-        "warning: sigma_mm is the fit's posterior alone, not yet calibrated against held-out \
-         errors (docs/decisions.md D21): it is far narrower than the error; do not read it as \
-         a confidence band"
-    );
+    eprintln!("warning: {}", cranio::fit::UNCALIBRATED_WARNING);
     write_sigma_mesh(folder, "skull.ply", &fit.skull, &sigmas.skull)?;
     write_sigma_mesh(folder, "skin.ply", &fit.skin, &sigmas.skin)?;
     let (mesh, sigma) = match estimate {
@@ -186,34 +180,16 @@ pub fn samples(
     if count == 0 {
         return Ok(Vec::new());
     }
-    let posterior = fit.posterior.as_ref().context("the fit has no posterior")?;
-    let blocks = match &fit.weights {
-        FitWeights::Multilinear { skull, fstt } => vec![skull.clone(), fstt.clone()],
-        FitWeights::Linear(w) => vec![w.clone()],
-    };
-    let draws = posterior.sample_weights(&blocks, count, &mut Rng::new(seed));
     let n_skin = model.multilinear.n_skin;
-    draws
-        .iter()
-        .map(|w| {
-            let x = match (&fit.weights, &model.linear) {
-                (FitWeights::Multilinear { .. }, _) => model.multilinear.evaluate(&w[0], &w[1]),
-                (FitWeights::Linear(_), Some(lm)) => lm.evaluate(&w[0]),
-                (FitWeights::Linear(_), None) => anyhow::bail!("the model has no linear part"),
-            };
-            let points: Vec<DVec3> = x
-                .chunks_exact(3)
-                .map(|p| {
-                    fit.scan_from_model
-                        .apply(DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-                })
-                .collect();
-            Ok(match estimate {
-                Estimate::Skull => {
-                    TriMesh::new(points[n_skin..].to_vec(), model.skull_faces.clone())
-                }
-                Estimate::Skin => TriMesh::new(points[..n_skin].to_vec(), model.skin_faces.clone()),
-            })
+    let draws = fit.posterior_draws(model, count, seed)?;
+    Ok(draws
+        .into_iter()
+        .map(|mut points| match estimate {
+            Estimate::Skull => TriMesh::new(points.split_off(n_skin), model.skull_faces.clone()),
+            Estimate::Skin => {
+                points.truncate(n_skin);
+                TriMesh::new(points, model.skin_faces.clone())
+            }
         })
-        .collect()
+        .collect())
 }

@@ -85,7 +85,7 @@ mod tests;
 mod tests_linear;
 
 pub use driver::{fit_linear, fit_multilinear};
-pub use posterior::Posterior;
+pub use posterior::{Posterior, UNCALIBRATED_WARNING};
 pub use sample::uniform_subsample;
 pub use transfer::transfer_weight_change;
 pub use trust::{ScaleUpdate, TrustRegion};
@@ -388,6 +388,8 @@ pub enum FitError {
     EmptyScan,
     #[error("cancelled")]
     Cancelled,
+    #[error("the fit has no posterior (FitOptions::posterior was off)")]
+    NoPosterior,
     #[error("the scan has non-finite coordinates (vertex {0})")]
     NonFiniteScan(usize),
     #[error("the model has no {0} triangles")]

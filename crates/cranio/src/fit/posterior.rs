@@ -119,6 +119,57 @@ impl Posterior {
     }
 }
 
+/// The one-line warning every output of the posterior σ carries (decisions D21): it is the
+/// fit's posterior alone, not calibrated against held-out errors.
+pub const UNCALIBRATED_WARNING: &str = "sigma_mm is the fit's posterior alone, not yet \
+    calibrated against held-out errors (docs/decisions.md D21): it is far narrower than the \
+    error; do not read it as a confidence band";
+
+impl super::Fit {
+    /// `count` draws of the estimate from the fit's posterior, seeded by `seed`: for each, the
+    /// `#V_skin + #V_skull` positions (skin first) of Eq. 5 (Eq. 9 for a linear fit) at weights
+    /// drawn by [`Posterior::sample_weights`], mapped into the scan's frame by
+    /// `scan_from_model`.
+    ///
+    /// # Errors
+    /// [`FitError::NoPosterior`] when the fit ran without [`super::FitOptions::posterior`],
+    /// [`FitError::NoLinearModel`] for a linear fit of a model without its linear part.
+    pub fn posterior_draws(
+        &self,
+        model: &crate::model::CranioModel,
+        count: usize,
+        seed: u64,
+    ) -> Result<Vec<Vec<DVec3>>, FitError> {
+        let posterior = self.posterior.as_ref().ok_or(FitError::NoPosterior)?;
+        let blocks = match &self.weights {
+            super::FitWeights::Multilinear { skull, fstt } => vec![skull.clone(), fstt.clone()],
+            super::FitWeights::Linear(w) => vec![w.clone()],
+        };
+        let linear = match &self.weights {
+            super::FitWeights::Linear(_) => {
+                Some(model.linear.as_ref().ok_or(FitError::NoLinearModel)?)
+            }
+            super::FitWeights::Multilinear { .. } => None,
+        };
+        let draws = posterior.sample_weights(&blocks, count, &mut Rng::new(seed));
+        Ok(draws
+            .iter()
+            .map(|w| {
+                let x = match linear {
+                    Some(lm) => lm.evaluate(&w[0]),
+                    None => model.multilinear.evaluate(&w[0], &w[1]),
+                };
+                x.chunks_exact(3)
+                    .map(|p| {
+                        let p = DVec3::new(p[0].into(), p[1].into(), p[2].into());
+                        self.scan_from_model.apply(p)
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+}
+
 /// `L = U diag(√max(s, 0))` for the symmetric `a = U diag(s) Uᵀ`.
 fn symmetric_square_root(a: &Mat<f64>) -> Mat<f64> {
     let n = a.nrows();
