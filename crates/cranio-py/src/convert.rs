@@ -84,18 +84,21 @@ fn dtype_name(array: &Bound<'_, PyAny>) -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
+/// `Ok` when `view` has 3 columns, else a `ValueError` naming `what` and the `expected` shape.
+fn three_columns<T>(view: &ArrayView2<'_, T>, what: &str, expected: &str) -> PyResult<()> {
+    if view.ncols() == 3 {
+        return Ok(());
+    }
+    let (rows, columns) = (view.nrows(), view.ncols());
+    Err(value_error(
+        what,
+        format!("expected shape {expected}, got ({rows}, {columns})"),
+    ))
+}
+
 /// Points from a view of shape `(N, 3)`, checked finite; `what` names the argument in errors.
 fn points_of<T: Copy + Into<f64>>(view: ArrayView2<'_, T>, what: &str) -> PyResult<Vec<DVec3>> {
-    if view.ncols() != 3 {
-        return Err(value_error(
-            what,
-            format!(
-                "expected shape (N, 3), got ({}, {})",
-                view.nrows(),
-                view.ncols()
-            ),
-        ));
-    }
+    three_columns(&view, what, "(N, 3)")?;
     let mut points = Vec::with_capacity(view.nrows());
     for (i, row) in view.rows().into_iter().enumerate() {
         let p = DVec3::new(row[0].into(), row[1].into(), row[2].into());
@@ -150,16 +153,7 @@ fn faces_of<T: Copy + TryInto<i64>>(
     vertex_count: usize,
     what: &str,
 ) -> PyResult<Vec<[u32; 3]>> {
-    if view.ncols() != 3 {
-        return Err(value_error(
-            what,
-            format!(
-                "expected shape (M, 3) of triangles, got ({}, {})",
-                view.nrows(),
-                view.ncols()
-            ),
-        ));
-    }
+    three_columns(&view, what, "(M, 3) of triangles")?;
     let mut faces = Vec::with_capacity(view.nrows());
     for (f, row) in view.rows().into_iter().enumerate() {
         let mut face = [0u32; 3];

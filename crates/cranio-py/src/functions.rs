@@ -8,8 +8,10 @@ use crate::convert::{
 use crate::model::Model;
 use crate::worker;
 use cranio::eval::{surface_distances, DistanceStats};
+use cranio::fit::CancelFlag;
 use cranio::io::landmarks::match_landmarks;
 use cranio::registration::{self, FitState, InitialAlignment, NonrigidOptions, RegisterOptions};
+use cranio::training::BuildEvent;
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -138,13 +140,15 @@ pub fn compare<'py>(
             "no vertex to measure (empty estimate or empty mask)",
         ));
     };
-    let out = PyDict::new(py);
+    let summary = serde_json::json!({
+        "vertices": stats.count,
+        "rms_mm": stats.rms,
+        "mean_mm": stats.mean,
+        "p95_mm": stats.p95,
+        "max_mm": stats.max,
+    });
+    let out = json_to_py(py, &summary)?.cast_into::<PyDict>()?;
     out.set_item("distances", vector(py, &distances))?;
-    out.set_item("vertices", stats.count)?;
-    out.set_item("rms_mm", stats.rms)?;
-    out.set_item("mean_mm", stats.mean)?;
-    out.set_item("p95_mm", stats.p95)?;
-    out.set_item("max_mm", stats.max)?;
     Ok(out)
 }
 
@@ -156,8 +160,9 @@ pub fn compare<'py>(
 /// deformation with bending regularisation), as `cranio register`. Returns `{"vertices" (template
 /// topology, the scan's frame), "faces", "target_from_template" (pose dict), "stages",
 /// "distances_mm", "vertex_distances"}`. `exclude`: template vertices left out of the
-/// correspondences (indices or flags). Ctrl-C raises KeyboardInterrupt at once; the registration
-/// has no cancel flag, so its thread runs on to its end in the background.
+/// correspondences (indices or flags). Ctrl-C cancels the registration after its current
+/// similarity-ICP or nonrigid iteration (the automatic alignment runs to its end) and raises
+/// KeyboardInterrupt once it has stopped.
 #[pyfunction]
 #[pyo3(signature = (template, scan, *, landmarks = None, template_landmarks = None,
     exclude = None, similarity_only = false, no_affine = false, reach = None,
@@ -225,6 +230,7 @@ pub fn register<'py>(
             ))
         }
     };
+    let cancel = CancelFlag::default();
     let options = RegisterOptions {
         initial,
         nonrigid: if similarity_only {
@@ -243,11 +249,12 @@ pub fn register<'py>(
                 }
             })
         },
+        cancel: Some(cancel.clone()),
         ..Default::default()
     };
     let result = worker::run(
         py,
-        None,
+        Some(cancel),
         move |send: &(dyn Fn((String, usize, f64)) + Sync)| {
             let mut on_state = |state: &FitState| {
                 send((format!("{:?}", state.stage), state.iteration, state.rms));
@@ -264,11 +271,9 @@ pub fn register<'py>(
         },
         |(stage, iteration, rms): (String, usize, f64)| match progress {
             Some(callback) => {
-                let state = PyDict::new(py);
-                state.set_item("stage", stage)?;
-                state.set_item("iteration", iteration)?;
-                state.set_item("rms_mm", rms)?;
-                callback.call1((state,)).map(drop)
+                let state =
+                    serde_json::json!({"stage": stage, "iteration": iteration, "rms_mm": rms});
+                callback.call1((json_to_py(py, &state)?,)).map(drop)
             }
             None => Ok(()),
         },
@@ -304,8 +309,9 @@ pub fn register<'py>(
 ///
 /// A head CT (NIfTI file or DICOM folder) → `{"skin": (V, F), "skull": (V, F), "report": dict}`
 /// (§3, `cranio extract`; the automatic cut below the skull). `crop_z`: keep only world z in
-/// `(z0, z1)` mm. `progress` is called with each stage's name. Raises OSError (unreadable) or
-/// ValueError (not a CT, no bone, …) naming the file.
+/// `(z0, z1)` mm. `progress` is called with each stage's name. Ctrl-C cancels at the next stage
+/// (KeyboardInterrupt once the extraction has stopped; reading the volume runs to its end).
+/// Raises OSError (unreadable) or ValueError (not a CT, no bone, …) naming the file.
 #[pyfunction]
 #[pyo3(signature = (ct_path, *, skin_hu = -300.0, bone_hu = 300.0, crop_z = None,
     outer_only = false, smooth = 0, progress = None))]
@@ -334,18 +340,20 @@ pub fn extract<'py>(
             return Err(value_error(what, format!("not a finite number: {value}")));
         }
     }
+    let cancel = CancelFlag::default();
     let options = cranio::ct::ExtractOptions {
         skin_threshold: skin_hu,
         bone_threshold: bone_hu,
         crop_z,
         is_outer_only: outer_only,
         smoothing_iterations: smooth,
+        cancel: Some(cancel.clone()),
         ..cranio::ct::ExtractOptions::default()
     };
     let name = path.display().to_string();
     let result = worker::run(
         py,
-        None,
+        Some(cancel),
         move |send: &(dyn Fn(String) + Sync)| {
             send("reading the volume".into());
             let volume = cranio::io::volume::read_volume(&path).map_err(|e| match e {
@@ -444,7 +452,9 @@ pub fn phantom<'py>(
 /// training set, HOSVD, linear model) and, with `out`, saves it there. Finished samples are kept
 /// in `work_dir` (default `<out>.work`, or `<dataset>/build.work`) and reused. `train_split`:
 /// only the subjects of the dataset's train split. `progress` is called with `(stage, done,
-/// total)`; the build's warnings are Python warnings.
+/// total)`; the build's warnings are Python warnings. Ctrl-C cancels at the next pair, sample
+/// or registration iteration (finished ones stay in `work_dir`) and raises KeyboardInterrupt
+/// once the build has stopped.
 #[pyfunction]
 #[pyo3(signature = (dataset, out = None, *, skull_modes = None, fstt_modes = None,
     sigma = 2.0, quick = false, train_split = false, work_dir = None, progress = None))]
@@ -461,7 +471,7 @@ pub fn build<'py>(
     work_dir: Option<&Bound<'py, PyAny>>,
     progress: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Model, Bound<'py, PyAny>)> {
-    use cranio::training::{build_model, BuildEvent, BuildOptions};
+    use cranio::training::{build_model, BuildOptions};
     if !(sigma > 0.0 && sigma.is_finite()) {
         return Err(value_error(
             "sigma",
@@ -510,9 +520,11 @@ pub fn build<'py>(
         }
         options.subjects = Some(data.train.clone());
     }
+    let cancel = CancelFlag::default();
+    options.cancel = Some(cancel.clone());
     let result = worker::run(
         py,
-        None,
+        Some(cancel),
         move |send: &(dyn Fn(BuildEvent) + Sync)| {
             let built = build_model(&data, &options, send)
                 .map_err(|e| PyValueError::new_err(format!("{}: {e}", data.root.display())))?;
@@ -528,26 +540,10 @@ pub fn build<'py>(
             Ok::<_, PyErr>((model, report))
         },
         {
-            let mut stage = ("", 0usize, 0usize);
-            move |event: BuildEvent| match event {
-                BuildEvent::Stage { name, total } => {
-                    stage = (name, 0, total);
-                    match progress {
-                        Some(callback) => callback.call1(stage).map(drop),
-                        None => Ok(()),
-                    }
-                }
-                BuildEvent::Item { .. } => {
-                    stage.1 += 1;
-                    match progress {
-                        Some(callback) => callback.call1(stage).map(drop),
-                        None => Ok(()),
-                    }
-                }
-                BuildEvent::Warning(message) => {
-                    let warnings = py.import("warnings")?;
-                    warnings.call_method1("warn", (message,)).map(drop)
-                }
+            let mut count = StageCount::default();
+            move |event: BuildEvent| match (count.event(py, event)?, progress) {
+                (Some(stage), Some(callback)) => callback.call1(stage).map(drop),
+                _ => Ok(()),
             }
         },
     )??;
@@ -560,72 +556,142 @@ pub fn build<'py>(
     ))
 }
 
-/// evaluate(model, dataset, *, subjects=None) -> dict
+/// `warnings.warn(message)`.
+pub fn warn(py: Python<'_>, message: &str) -> PyResult<()> {
+    py.import("warnings")?
+        .call_method1("warn", (message,))
+        .map(drop)
+}
+
+/// A build's current stage and how many of its items are done.
+#[derive(Default)]
+struct StageCount {
+    stage: (&'static str, usize, usize),
+}
+
+impl StageCount {
+    /// `(stage, done, total)` after a stage or item event; a warning is raised as a Python
+    /// warning instead (`None`).
+    fn event(
+        &mut self,
+        py: Python<'_>,
+        event: BuildEvent,
+    ) -> PyResult<Option<(&'static str, usize, usize)>> {
+        match event {
+            BuildEvent::Stage { name, total } => self.stage = (name, 0, total),
+            BuildEvent::Item { .. } => self.stage.1 += 1,
+            BuildEvent::Warning(message) => {
+                warn(py, &message)?;
+                return Ok(None);
+            }
+        }
+        Ok(Some(self.stage))
+    }
+}
+
+/// The message of `error` and of each error it wraps, joined by ": " (as the command line
+/// prints them).
+fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut message = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        message.push_str(&format!(": {cause}"));
+        source = cause.source();
+    }
+    message
+}
+
+/// evaluate(dataset, *, folds=5, quick=False, work_dir=None, progress=None) -> dict
 ///
-/// Measures a model on a dataset's pairs (§6, `cranio::eval::reconstruction`): for each pair,
-/// face → skull and skull → face with the multilinear model, the linear model and the mean, the
-/// estimate measured against the pair's other surface. Returns `{"summary", "pairs", "failed"}`.
-/// For held-out figures, evaluate on pairs the model was not built from (`subjects` selects
-/// them; `cranio evaluate` does k-fold cross-validation).
+/// K-fold cross-validation on the dataset's pairs, as `cranio evaluate`
+/// (`cranio::eval::cross_validation`): pair i is held out in fold i mod K; for each fold a model
+/// is built from the other pairs (no skull scans; `quick`: 3 × 2 modes), and every held-out pair
+/// is reconstructed face → skull and skull → face with the MLM, the LM and the mean, each
+/// measured against the pair's other surface. Returns the dict of `cranio evaluate --json`:
+/// `{"dataset", "folds", "pairs", "summary", "pairs_detail", "failed", "seconds"}`. Fold models'
+/// work files go to `work_dir` (default `<dataset>/evaluate.work`) and are reused by a re-run.
+/// `progress` is called with `(fold, folds, stage, done, total)` (`fold` from 0); build warnings and failed
+/// pairs are Python warnings. Ctrl-C cancels at the next pair, sample or iteration. Raises
+/// ValueError (folds out of range, a fold that cannot be built, every pair failing) or OSError
+/// naming the file.
 #[pyfunction]
-#[pyo3(signature = (model, dataset, *, subjects = None))]
+#[pyo3(signature = (dataset, *, folds = 5, quick = false, work_dir = None, progress = None))]
 pub fn evaluate<'py>(
     py: Python<'py>,
-    model: &Model,
     dataset: &Bound<'py, PyAny>,
-    subjects: Option<Vec<String>>,
+    folds: usize,
+    quick: bool,
+    work_dir: Option<&Bound<'py, PyAny>>,
+    progress: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    use cranio::eval::reconstruction::{evaluate_pair, summarize, TemplateLandmarks};
+    use cranio::eval::cross_validation::{
+        cross_validate, CrossValidationError, CrossValidationEvent, CrossValidationOptions,
+    };
+    use cranio::training::BuildOptions;
     let root = extract_path(dataset, "dataset")?;
     let data = cranio::io::dataset::Dataset::read(&root).map_err(io_error)?;
-    let template = cranio::training::Template::read(&data).map_err(io_error)?;
-    let landmarks = TemplateLandmarks {
-        skull: template.skull_landmarks.clone(),
-        skin: template.skin_landmarks.clone(),
+    let work_dir = match work_dir {
+        Some(w) => extract_path(w, "work_dir")?,
+        None => data.root.join("evaluate.work"),
     };
-    let pairs: Vec<_> = data
-        .pairs
-        .iter()
-        .filter(|p| subjects.as_ref().is_none_or(|s| s.contains(&p.subject)))
-        .cloned()
-        .collect();
-    if pairs.is_empty() {
-        return Err(value_error(
-            "subjects",
-            format!("{}: no pair to evaluate", root.display()),
-        ));
-    }
-    let inner = Arc::clone(&model.inner);
+    let mut build = if quick {
+        BuildOptions::quick(work_dir.clone())
+    } else {
+        BuildOptions::new(work_dir.clone())
+    };
+    let cancel = CancelFlag::default();
+    build.cancel = Some(cancel.clone());
+    let options = CrossValidationOptions {
+        folds,
+        build,
+        work_dir,
+    };
     let value = worker::run(
         py,
-        None,
-        move |_send: &(dyn Fn(()) + Sync)| {
-            // One pair after another; each fit is parallel inside.
-            let outcomes: Vec<Result<_, String>> = pairs
-                .iter()
-                .map(|pair| {
-                    evaluate_pair(&inner, pair, &landmarks).map_err(|e| format!("{}: {e}", pair.id))
-                })
-                .collect();
-            let (results, failed): (Vec<_>, Vec<_>) = outcomes.into_iter().partition(Result::is_ok);
-            let results: Vec<_> = results.into_iter().filter_map(Result::ok).collect();
-            let failed: Vec<String> = failed.into_iter().filter_map(Result::err).collect();
-            if results.is_empty() {
-                return Err(format!(
-                    "every pair failed (first: {})",
-                    failed.first().map_or("", String::as_str)
-                ));
-            }
-            Ok(serde_json::json!({
-                "summary": summarize(&results),
-                "pairs": results,
-                "failed": failed,
-            }))
+        Some(cancel),
+        move |send: &(dyn Fn(CrossValidationEvent) + Sync)| {
+            let evaluation = cross_validate(&data, &options, send).map_err(|e| match e {
+                CrossValidationError::Io(e) => io_error(e),
+                e => PyValueError::new_err(error_chain(&e)),
+            })?;
+            serde_json::to_value(&evaluation).map_err(|e| PyValueError::new_err(e.to_string()))
         },
-        |()| Ok(()),
-    )?
-    .map_err(|e| value_error(&root.display().to_string(), e))?;
+        {
+            let mut count = StageCount::default();
+            let mut fold = (0usize, 0usize);
+            move |event: CrossValidationEvent| match event {
+                CrossValidationEvent::Fold { fold: k, folds, .. } => {
+                    fold = (k, folds);
+                    Ok(())
+                }
+                CrossValidationEvent::Build(e) => match (count.event(py, e)?, progress) {
+                    (Some((stage, done, total)), Some(callback)) => callback
+                        .call1((fold.0, fold.1, stage, done, total))
+                        .map(drop),
+                    _ => Ok(()),
+                },
+                CrossValidationEvent::Built => Ok(()),
+                CrossValidationEvent::PairFailed(message) => warn(py, &message),
+            }
+        },
+    )??;
     json_to_py(py, &value)
+}
+
+/// The template skin and skull of a test model, and its two mode counts `(names, skull, fstt)`
+/// checked to be at least 1.
+fn template_pair(
+    skin: &Bound<'_, PyAny>,
+    skull: &Bound<'_, PyAny>,
+    (names, skull_modes, fstt_modes): (&str, usize, usize),
+) -> PyResult<(cranio::mesh::TriMesh, cranio::mesh::TriMesh)> {
+    if skull_modes == 0 || fstt_modes == 0 {
+        return Err(value_error(names, "each must be at least 1"));
+    }
+    Ok((
+        extract_mesh(skin, None, "skin")?,
+        extract_mesh(skull, None, "skull")?,
+    ))
 }
 
 /// synthetic_model(skin, skull, *, k_skull=3, k_fstt=2, seed=1) -> Model
@@ -644,11 +710,7 @@ pub fn synthetic_model(
     seed: u64,
 ) -> PyResult<Model> {
     use cranio::fit::synthetic::{synthetic_model, SyntheticModelOptions};
-    let skin = extract_mesh(skin, None, "skin")?;
-    let skull = extract_mesh(skull, None, "skull")?;
-    if k_skull == 0 || k_fstt == 0 {
-        return Err(value_error("k_skull / k_fstt", "each must be at least 1"));
-    }
+    let (skin, skull) = template_pair(skin, skull, ("k_skull / k_fstt", k_skull, k_fstt))?;
     let options = SyntheticModelOptions {
         k_skull,
         k_fstt,
@@ -679,11 +741,7 @@ pub fn random_core_model(
     r_fstt: usize,
     seed: u64,
 ) -> PyResult<Model> {
-    let skin = extract_mesh(skin, None, "skin")?;
-    let skull = extract_mesh(skull, None, "skull")?;
-    if r_skull == 0 || r_fstt == 0 {
-        return Err(value_error("r_skull / r_fstt", "each must be at least 1"));
-    }
+    let (skin, skull) = template_pair(skin, skull, ("r_skull / r_fstt", r_skull, r_fstt))?;
     let model = py.detach(|| {
         cranio::fit::synthetic::random_core_model(&skin, &skull, r_skull, r_fstt, 0, 1.0, seed)
     });

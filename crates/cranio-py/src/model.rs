@@ -1,22 +1,16 @@
-//! `cranio.Model` (a loaded model bundle: Eq. 5 instances, fits, cephalometry) and `cranio.Fit`
-//! (the outcome of a fit, §5.3).
+//! `cranio.Model`: a loaded model bundle — Eq. 5 instances, fits (module `fit`: options, run
+//! and `cranio.Fit`), cephalometry.
 
 use crate::convert::{
-    extract_landmarks, extract_mesh, extract_path, f32_points_array, faces_array, io_error,
-    json_to_py, mesh_tuple, points_array, similarity_dict, value_error, vector,
+    extract_mesh, extract_path, f32_points_array, faces_array, io_error, json_to_py, value_error,
+    vector,
 };
-use crate::worker;
-use cranio::fit::{
-    fit_linear, fit_multilinear, CancelFlag, Fit as LibFit, FitOptions, FitState, FitWeights,
-    ModelPart, ScaleUpdate,
-};
+use crate::fit::{self, check_finite, vertices, Direction, Fit};
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
-use cranio::registration::InitialAlignment;
-use cranio::DVec3;
 use numpy::ndarray::Array2;
 use numpy::IntoPyArray;
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 use std::sync::Arc;
@@ -26,195 +20,6 @@ use std::sync::Arc;
 #[pyclass(name = "Model", module = "cranio", frozen)]
 pub struct Model {
     pub inner: Arc<CranioModel>,
-}
-
-/// `n` positions from `x[3·start..]` (f32 Eq. 5 output) as points.
-fn vertices(x: &[f32], start: usize, count: usize) -> Vec<DVec3> {
-    x[3 * start..3 * (start + count)]
-        .chunks_exact(3)
-        .map(|p| DVec3::new(p[0].into(), p[1].into(), p[2].into()))
-        .collect()
-}
-
-/// Checks a σ vector (finite numbers).
-fn check_finite(what: &str, values: &[f64]) -> PyResult<()> {
-    match values.iter().find(|v| !v.is_finite()) {
-        Some(v) => Err(value_error(what, format!("not a finite number: {v}"))),
-        None => Ok(()),
-    }
-}
-
-/// The keyword options of `skull_from_face` / `face_from_skull` (`None`: the library's default).
-#[derive(Default)]
-struct FitArgs<'py> {
-    linear: bool,
-    regularization: Option<f64>,
-    scale: Option<String>,
-    max_iterations: Option<usize>,
-    relative_tolerance: Option<f64>,
-    step_tolerance_mm: Option<f64>,
-    max_scan_points: Option<usize>,
-    masks: Option<Vec<String>>,
-    coarse: Option<bool>,
-    landmarks: Option<Bound<'py, PyAny>>,
-    model_landmarks: Option<Bound<'py, PyAny>>,
-    progress: Option<Bound<'py, PyAny>>,
-}
-
-/// `value` as `T`, or a `TypeError` naming the keyword and the expected type.
-fn keyword<'py, T: pyo3::conversion::FromPyObjectOwned<'py>>(
-    method: &str,
-    key: &str,
-    value: &Bound<'py, PyAny>,
-    expected: &str,
-) -> PyResult<T> {
-    value
-        .extract::<T>()
-        .map_err(|_| PyTypeError::new_err(format!("{method}: {key}: expected {expected}")))
-}
-
-impl<'py> FitArgs<'py> {
-    /// The keyword arguments of `method`; an unknown keyword is a `TypeError` naming it.
-    fn parse(method: &str, kwargs: Option<&Bound<'py, PyDict>>) -> PyResult<Self> {
-        let mut args = FitArgs::default();
-        let Some(kwargs) = kwargs else {
-            return Ok(args);
-        };
-        for (key, value) in kwargs.iter() {
-            let key: String = key.extract()?;
-            if value.is_none() {
-                continue;
-            }
-            let v = &value;
-            match key.as_str() {
-                "linear" => args.linear = keyword(method, &key, v, "a bool")?,
-                "regularization" => {
-                    args.regularization = Some(keyword(method, &key, v, "a number")?)
-                }
-                "scale" => args.scale = Some(keyword(method, &key, v, "a str")?),
-                "max_iterations" => args.max_iterations = Some(keyword(method, &key, v, "an int")?),
-                "relative_tolerance" => {
-                    args.relative_tolerance = Some(keyword(method, &key, v, "a number")?)
-                }
-                "step_tolerance_mm" => {
-                    args.step_tolerance_mm = Some(keyword(method, &key, v, "a number")?)
-                }
-                "max_scan_points" => {
-                    args.max_scan_points = Some(keyword(method, &key, v, "an int")?)
-                }
-                "masks" => args.masks = Some(keyword(method, &key, v, "a list of mask names")?),
-                "coarse" => args.coarse = Some(keyword(method, &key, v, "a bool")?),
-                "landmarks" => args.landmarks = Some(value.clone()),
-                "model_landmarks" => args.model_landmarks = Some(value.clone()),
-                "progress" => args.progress = Some(value.clone()),
-                other => {
-                    return Err(PyTypeError::new_err(format!(
-                        "{method}: unexpected keyword argument '{other}'"
-                    )))
-                }
-            }
-        }
-        Ok(args)
-    }
-
-    fn options(&self, part: ModelPart, initial: InitialAlignment) -> PyResult<FitOptions> {
-        let mut options = FitOptions {
-            part,
-            initial,
-            scale: match self.scale.as_deref().unwrap_or("free") {
-                "free" => ScaleUpdate::Free,
-                "units" => ScaleUpdate::Units,
-                "initial" => ScaleUpdate::Initial,
-                other => {
-                    return Err(value_error(
-                        "scale",
-                        format!("{other:?} is not 'free', 'units' or 'initial'"),
-                    ))
-                }
-            },
-            masks: self.masks.clone(),
-            ..FitOptions::default()
-        };
-        if let Some(lambda) = self.regularization {
-            if !(lambda >= 0.0 && lambda.is_finite()) {
-                return Err(value_error(
-                    "regularization",
-                    format!("must be a non-negative number, got {lambda}"),
-                ));
-            }
-            options.regularization = lambda;
-        }
-        if let Some(n) = self.max_iterations {
-            if n == 0 {
-                return Err(value_error("max_iterations", "must be at least 1"));
-            }
-            options.max_iterations = n;
-        }
-        if let Some(t) = self.relative_tolerance {
-            if !(t >= 0.0 && t.is_finite()) {
-                return Err(value_error(
-                    "relative_tolerance",
-                    format!("must be a non-negative number, got {t}"),
-                ));
-            }
-            options.relative_tolerance = t;
-        }
-        if let Some(t) = self.step_tolerance_mm {
-            if !(t >= 0.0 && t.is_finite()) {
-                return Err(value_error(
-                    "step_tolerance_mm",
-                    format!("must be a non-negative number, got {t}"),
-                ));
-            }
-            options.step_tolerance_mm = t;
-        }
-        if let Some(n) = self.max_scan_points {
-            if n == 0 {
-                return Err(value_error("max_scan_points", "must be at least 1"));
-            }
-            options.max_scan_points = n;
-        }
-        if self.coarse == Some(false) {
-            options.coarse = None;
-        }
-        Ok(options)
-    }
-}
-
-/// The initial alignment from scan and model landmarks (both or neither).
-fn initial_alignment(
-    landmarks: Option<&Bound<'_, PyAny>>,
-    model_landmarks: Option<&Bound<'_, PyAny>>,
-) -> PyResult<InitialAlignment> {
-    match (landmarks, model_landmarks) {
-        (None, None) => Ok(InitialAlignment::Automatic),
-        (Some(scan), Some(model)) => {
-            let on_scan = extract_landmarks(scan, "landmarks")?;
-            let on_model = extract_landmarks(model, "model_landmarks")?;
-            InitialAlignment::from_landmarks(&on_model, &on_scan).ok_or_else(|| {
-                value_error(
-                    "landmarks",
-                    "fewer than 3 landmark names match model_landmarks",
-                )
-            })
-        }
-        _ => Err(PyValueError::new_err(
-            "landmarks and model_landmarks: give both (scan landmarks, model landmarks) or neither",
-        )),
-    }
-}
-
-/// A fit iteration as the progress callback's dict.
-fn state_dict<'py>(py: Python<'py>, state: &FitState) -> PyResult<Bound<'py, PyDict>> {
-    let dict = PyDict::new(py);
-    dict.set_item("iteration", state.iteration)?;
-    dict.set_item("coarse", state.is_coarse)?;
-    dict.set_item("point_to_plane", state.is_point_to_plane)?;
-    dict.set_item("correspondences", state.correspondences)?;
-    dict.set_item("energy", state.energy)?;
-    dict.set_item("rms_mm", state.rms)?;
-    dict.set_item("step_mm", state.step_mm)?;
-    Ok(dict)
 }
 
 impl Model {
@@ -230,45 +35,6 @@ impl Model {
                 self.inner.skull_faces.clone(),
             ),
         )
-    }
-
-    /// Runs a fit of `part` off the Python thread (module `worker`), interruptible; `what` names
-    /// the scan in errors.
-    fn fit<'py>(
-        &self,
-        py: Python<'py>,
-        part: ModelPart,
-        what: &str,
-        scan: &Bound<'py, PyAny>,
-        faces: Option<&Bound<'py, PyAny>>,
-        args: FitArgs<'py>,
-    ) -> PyResult<Fit> {
-        let scan = extract_mesh(scan, faces, what)?;
-        let initial = initial_alignment(args.landmarks.as_ref(), args.model_landmarks.as_ref())?;
-        let progress = args.progress.as_ref();
-        let mut options = args.options(part, initial)?;
-        let cancel = CancelFlag::default();
-        options.cancel = Some(cancel.clone());
-        let model = Arc::clone(&self.inner);
-        let linear = args.linear;
-        let result = worker::run(
-            py,
-            Some(cancel),
-            move |send: &(dyn Fn(FitState) + Sync)| {
-                let mut on_state = |state: &FitState| send(state.clone());
-                if linear {
-                    fit_linear(&model, &scan, &options, &mut on_state)
-                } else {
-                    fit_multilinear(&model, &scan, &options, &mut on_state)
-                }
-            },
-            |state: FitState| match progress {
-                Some(callback) => callback.call1((state_dict(py, &state)?,)).map(drop),
-                None => Ok(()),
-            },
-        )?;
-        let fit = result.map_err(|e| value_error(what, format!("fit failed: {e}")))?;
-        Fit::new(py, Arc::clone(&self.inner), fit)
     }
 }
 
@@ -473,8 +239,8 @@ impl Model {
 
     /// skull_from_face(scan, faces=None, *, linear=False, regularization=None, scale="free",
     ///     landmarks=None, model_landmarks=None, max_iterations=None, relative_tolerance=None,
-    ///     step_tolerance_mm=None, max_scan_points=None, masks=None, coarse=True, progress=None)
-    ///     -> Fit
+    ///     step_tolerance_mm=None, max_scan_points=None, masks=None, coarse=True,
+    ///     uncertainty=False, samples=0, seed=1, progress=None) -> Fit
     ///
     /// Fits the multilinear model (Eq. 6–8, §5.3; `linear=True`: the linear model, Eq. 9) to a
     /// face or head scan in any pose, units and topology, and returns the estimated skull and
@@ -484,8 +250,14 @@ impl Model {
     /// "units" or "initial"), the iteration limits and tolerances, `max_scan_points`, `masks`
     /// (template masks left out of the correspondences), `coarse` (the coarse stage).
     /// `landmarks` / `model_landmarks` (files or dicts name → xyz, together) start the fit from
-    /// the landmarks' similarity. `progress` is called with a dict per iteration. Ctrl-C cancels
-    /// the fit (KeyboardInterrupt). Raises ValueError naming the argument and the cause.
+    /// the landmarks' similarity. `uncertainty=True` also computes the fit's Laplace posterior
+    /// (`Fit.uncertainty`: per-vertex σ along the normal, as `cranio skull-from-face
+    /// --uncertainty` writes it); `samples=N` (implies it) adds N draws of the estimate from the
+    /// posterior, seeded by `seed`. The σ is NOT calibrated (docs/decisions.md D21): it is the
+    /// fit's posterior alone, far narrower than the error — do not read it as a confidence
+    /// band; a UserWarning says so. `progress` is called with a dict per iteration. Ctrl-C
+    /// cancels the fit (KeyboardInterrupt, once the fit has stopped). Raises ValueError naming
+    /// the argument and the cause.
     #[pyo3(signature = (scan, faces = None, **options))]
     fn skull_from_face<'py>(
         &self,
@@ -494,16 +266,23 @@ impl Model {
         faces: Option<&Bound<'py, PyAny>>,
         options: Option<&Bound<'py, PyDict>>,
     ) -> PyResult<Fit> {
-        let args = FitArgs::parse("skull_from_face", options)?;
-        self.fit(py, ModelPart::Skin, "face", scan, faces, args)
+        fit::run(
+            py,
+            &self.inner,
+            Direction::SkullFromFace,
+            scan,
+            faces,
+            options,
+        )
     }
 
     /// face_from_skull(scan, faces=None, **options) -> Fit
     ///
     /// Fits the model to a skull scan or CT surface (correspondences on the model's skull; the
     /// FSTT weights stay at their prior mean, so the skin is the mean-FSTT face); the options
-    /// are those of `skull_from_face`. `Fit.skin_at(fstt_sigma)` gives other plausible faces on
-    /// the fitted skull.
+    /// are those of `skull_from_face` (with `uncertainty` / `samples`: σ and draws of the face,
+    /// the FSTT from the model's prior; not calibrated, D21). `Fit.skin_at(fstt_sigma)` gives
+    /// other plausible faces on the fitted skull.
     #[pyo3(signature = (scan, faces = None, **options))]
     fn face_from_skull<'py>(
         &self,
@@ -512,8 +291,14 @@ impl Model {
         faces: Option<&Bound<'py, PyAny>>,
         options: Option<&Bound<'py, PyDict>>,
     ) -> PyResult<Fit> {
-        let args = FitArgs::parse("face_from_skull", options)?;
-        self.fit(py, ModelPart::Skull, "skull", scan, faces, args)
+        fit::run(
+            py,
+            &self.inner,
+            Direction::FaceFromSkull,
+            scan,
+            faces,
+            options,
+        )
     }
 
     /// cephalometry(skull, skin=None, *, mm_per_unit=1.0) -> dict
@@ -523,8 +308,8 @@ impl Model {
     /// skin by the geometric rules, carried to the estimate as barycentric points, and measured
     /// (lengths in mm: `mm_per_unit` is the estimate's unit, `1 / fit.pose["scale"]` for a fit).
     /// Returns `{"landmarks": {name: xyz}, "measurements": [{name, value, sigma, units}],
-    /// "skeletal_class", "missing": [(name, reason)]}`; every `sigma` is None (posterior samples,
-    /// issue #32, do not exist yet).
+    /// "skeletal_class", "missing": [(name, reason)]}`; every `sigma` is None (the fit's posterior,
+    /// not carried into the measurements yet).
     #[pyo3(signature = (skull, skin = None, *, mm_per_unit = 1.0))]
     fn cephalometry<'py>(
         &self,
@@ -617,123 +402,6 @@ impl Model {
             ml.r_skull,
             ml.r_fstt,
             self.inner.linear.is_some()
-        )
-    }
-}
-
-/// The outcome of a fit: the estimate (skull and skin, template faces, the scan's frame), the
-/// weights as raw `w` and as σ coordinates `c`, the pose, the energies.
-#[pyclass(name = "Fit", module = "cranio", frozen)]
-pub struct Fit {
-    model: Arc<CranioModel>,
-    fit: LibFit,
-    /// `(skull_vertices, skull_faces)`, float64 / int64, the scan's frame.
-    #[pyo3(get)]
-    skull: Py<PyAny>,
-    /// `(skin_vertices, skin_faces)`, float64 / int64, the scan's frame.
-    #[pyo3(get)]
-    skin: Py<PyAny>,
-    /// "multilinear" or "linear".
-    #[pyo3(get)]
-    kind: &'static str,
-    /// Raw weights: `{"skull": w_skull, "fstt": w_fstt}` (multilinear) or `{"w": w}` (linear).
-    #[pyo3(get)]
-    weights: Py<PyAny>,
-    /// The same in σ coordinates (`c_skull`, `c_fstt`, or `c`).
-    #[pyo3(get)]
-    coordinates: Py<PyAny>,
-    /// `scan_from_model`: `{"scale", "rotation", "translation", "matrix"}` (`x' = s·R·x + t`).
-    #[pyo3(get)]
-    pose: Py<PyAny>,
-    /// `E` after each full-resolution iteration (Eq. 6).
-    #[pyo3(get)]
-    energies: Py<PyAny>,
-    /// `sqrt(E_fit)` of the last iteration (mm, model frame).
-    #[pyo3(get)]
-    rms_mm: f64,
-    #[pyo3(get)]
-    iterations: usize,
-    #[pyo3(get)]
-    coarse_iterations: usize,
-    #[pyo3(get)]
-    seconds: f64,
-    /// Posterior uncertainty of the estimate: None — posterior sampling (issue #32) is not in the
-    /// library yet.
-    #[pyo3(get)]
-    uncertainty: Option<Py<PyAny>>,
-}
-
-impl Fit {
-    fn new(py: Python<'_>, model: Arc<CranioModel>, fit: LibFit) -> PyResult<Self> {
-        let blocks = |w: &FitWeights, names: [&str; 2]| -> PyResult<Py<PyAny>> {
-            let dict = PyDict::new(py);
-            match w {
-                FitWeights::Multilinear { skull, fstt } => {
-                    dict.set_item(names[0], vector(py, skull))?;
-                    dict.set_item(names[1], vector(py, fstt))?;
-                }
-                FitWeights::Linear(w) => dict.set_item("w", vector(py, w))?,
-            }
-            Ok(dict.into_any().unbind())
-        };
-        Ok(Self {
-            skull: mesh_tuple(py, &fit.skull)?.into_any().unbind(),
-            skin: mesh_tuple(py, &fit.skin)?.into_any().unbind(),
-            kind: match fit.weights {
-                FitWeights::Multilinear { .. } => "multilinear",
-                FitWeights::Linear(_) => "linear",
-            },
-            weights: blocks(&fit.weights, ["w_skull", "w_fstt"])?,
-            coordinates: blocks(&fit.coordinates, ["c_skull", "c_fstt"])?,
-            pose: similarity_dict(py, &fit.scan_from_model)?
-                .into_any()
-                .unbind(),
-            energies: vector(py, &fit.energies).into_any().unbind(),
-            rms_mm: fit.rms_mm,
-            iterations: fit.iterations,
-            coarse_iterations: fit.coarse_iterations,
-            seconds: fit.seconds,
-            uncertainty: None,
-            model,
-            fit,
-        })
-    }
-}
-
-#[pymethods]
-impl Fit {
-    /// skin_at(fstt_sigma) -> skin_vertices
-    ///
-    /// The skin of the multilinear model at the fitted skull weights and the FSTT σ coordinates
-    /// `fstt_sigma` (missing ones 0), in the scan's frame (§6.2: several plausible faces on one
-    /// skull; `cranio face-from-skull --variants`). Raises ValueError for a linear fit.
-    fn skin_at<'py>(&self, py: Python<'py>, fstt_sigma: Vec<f64>) -> PyResult<Bound<'py, PyAny>> {
-        check_finite("fstt_sigma", &fstt_sigma)?;
-        let FitWeights::Multilinear { skull, .. } = &self.fit.weights else {
-            return Err(value_error(
-                "fstt_sigma",
-                "the linear model has no FSTT parameters",
-            ));
-        };
-        let ml = &self.model.multilinear;
-        let w_fstt = ml
-            .weights_fstt(&fstt_sigma)
-            .map_err(|e| value_error("fstt_sigma", e))?;
-        let pose = self.fit.scan_from_model;
-        let positions = py.detach(|| {
-            let x = ml.evaluate_rows(0..3 * ml.n_skin, skull, &w_fstt);
-            vertices(&x, 0, ml.n_skin)
-                .into_iter()
-                .map(|p| pose.apply(p))
-                .collect::<Vec<_>>()
-        });
-        Ok(points_array(py, &positions).into_any())
-    }
-
-    fn __repr__(&self) -> String {
-        format!(
-            "cranio.Fit({}, {} iterations, rms {:.3} mm, {:.2} s)",
-            self.kind, self.fit.iterations, self.fit.rms_mm, self.fit.seconds
         )
     }
 }

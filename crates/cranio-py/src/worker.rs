@@ -1,19 +1,20 @@
 //! Long work off the Python thread: the work runs on a worker thread while the calling thread,
 //! with the GIL released between polls, forwards progress to a Python callback and checks for
-//! signals (Ctrl-C), so that a KeyboardInterrupt returns control within one poll.
+//! signals (Ctrl-C). A KeyboardInterrupt sets the work's cancel flag and returns once the worker
+//! has stopped at its next cancellation point and been joined: no thread outlives the call.
 
 use cranio::fit::CancelFlag;
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
-use std::time::{Duration, Instant};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// The worker thread's name (`/proc/self/task/*/comm` on Linux; the tests look for it).
+pub const WORKER_NAME: &str = "cranio-worker";
 
 /// How often the calling thread wakes to check signals.
 const POLL: Duration = Duration::from_millis(20);
-
-/// After an interrupt, how long the call waits for cancelled work to stop before it returns (the
-/// worker then finishes its current iteration alone).
-const CANCEL_GRACE: Duration = Duration::from_millis(300);
 
 enum Message<S, R> {
     Progress(S),
@@ -28,22 +29,29 @@ type Polled<S, R> = (
 
 /// Receives the next message, waiting at most [`POLL`] with the GIL released. The receiver moves
 /// into the released section and back (it is `Send`, not `Sync`).
-fn poll<S: Send, R: Send>(
-    py: Python<'_>,
-    rx: Receiver<Message<S, R>>,
-    wait: Duration,
-) -> Polled<S, R> {
+fn poll<S: Send, R: Send>(py: Python<'_>, rx: Receiver<Message<S, R>>) -> Polled<S, R> {
     py.detach(move || {
-        let message = rx.recv_timeout(wait);
+        let message = rx.recv_timeout(POLL);
         (rx, message)
     })
 }
 
+/// Waits, with the GIL released, until the worker has stopped, and joins it.
+fn join<S: Send, R: Send>(py: Python<'_>, rx: Receiver<Message<S, R>>, worker: JoinHandle<()>) {
+    py.detach(move || {
+        // Progress sent after the interrupt is dropped; the channel closes when the worker ends.
+        while rx.recv().is_ok() {}
+        // A panic in the worker has nothing left to report once the call is interrupted.
+        let _ = worker.join();
+    });
+}
+
 /// Runs `work` on a worker thread and returns its result. `work` gets a function that sends a
-/// progress value (callable from any thread); each one is handed to `on_progress` on the calling thread (with the GIL). A
-/// signal (e.g. KeyboardInterrupt) or an error from `on_progress` sets `cancel` (when the work has
-/// one), waits briefly for the work to stop and is returned; work without a cancel flag runs on
-/// to its end in the background.
+/// progress value (callable from any thread); each one is handed to `on_progress` on the
+/// calling thread (with the GIL). A signal (e.g. KeyboardInterrupt) or an error from
+/// `on_progress` sets `cancel` and is returned once the worker has stopped and been joined (the
+/// work stops at its next cancellation point); work without a cancel flag runs on to its end in
+/// the background.
 ///
 /// # Errors
 /// The signal handler's or the callback's exception; `RuntimeError` if the worker thread cannot
@@ -62,8 +70,8 @@ where
 {
     let (tx, mut rx) = channel::<Message<S, R>>();
     let progress_tx = tx.clone();
-    std::thread::Builder::new()
-        .name("cranio-worker".into())
+    let worker = std::thread::Builder::new()
+        .name(WORKER_NAME.into())
         .spawn(move || {
             let send = move |state: S| {
                 // The caller may have returned (interrupted): nobody listens then.
@@ -74,32 +82,26 @@ where
         })
         .map_err(|e| PyRuntimeError::new_err(format!("cannot start a worker thread: {e}")))?;
     loop {
-        let (back, message) = poll(py, rx, POLL);
+        let (back, message) = poll(py, rx);
         rx = back;
         let outcome = match message {
-            Ok(Message::Done(result)) => return Ok(result),
+            Ok(Message::Done(result)) => {
+                join(py, rx, worker);
+                return Ok(result);
+            }
             Ok(Message::Progress(state)) => on_progress(state),
             Err(RecvTimeoutError::Timeout) => Ok(()),
             Err(RecvTimeoutError::Disconnected) => {
+                join(py, rx, worker);
                 return Err(PyRuntimeError::new_err(
                     "cranio: the worker stopped without a result (a bug: please report it)",
-                ))
+                ));
             }
         };
         if let Err(error) = outcome.and_then(|()| py.check_signals()) {
             if let Some(flag) = &cancel {
                 flag.cancel();
-                let deadline = Instant::now() + CANCEL_GRACE;
-                while let Some(wait) = deadline.checked_duration_since(Instant::now()) {
-                    let (back, message) = poll(py, rx, wait.min(POLL));
-                    rx = back;
-                    if matches!(
-                        message,
-                        Ok(Message::Done(_)) | Err(RecvTimeoutError::Disconnected)
-                    ) {
-                        break;
-                    }
-                }
+                join(py, rx, worker);
             }
             return Err(error);
         }

@@ -14,7 +14,9 @@ Arrays: float32 or float64 vertices, int32 or int64 faces, any strides; outputs 
 (faces int64). Meshes are accepted as ``(vertices, faces)`` pairs, ``trimesh.Trimesh`` objects
 or file paths. Errors are ``ValueError`` (bad data or argument) or ``OSError`` (a file that
 cannot be read or written), with the library's one-line message naming the file or argument.
-Long work releases the GIL; Ctrl-C during a fit raises ``KeyboardInterrupt`` promptly.
+Long work releases the GIL; Ctrl-C during a fit, registration, extraction, build or evaluation
+cancels it and raises ``KeyboardInterrupt`` once the work has stopped (no thread is left
+running).
 """
 
 from ._cranio import (

@@ -31,6 +31,10 @@ class FitOptions(TypedDict, total=False):
     max_scan_points: Optional[int]
     masks: Optional[List[str]]
     coarse: bool
+    # The Laplace posterior (Fit.uncertainty; not calibrated, docs/decisions.md D21).
+    uncertainty: bool
+    samples: int  # posterior draws of the estimate (implies uncertainty)
+    seed: int
     progress: Optional[Callable[[Dict[str, Any]], None]]
 
 Pose = Dict[str, Any]  # {"scale": float, "rotation": (3, 3), "translation": (3,), "matrix": (4, 4)}
@@ -104,7 +108,11 @@ class Fit:
     iterations: int
     coarse_iterations: int
     seconds: float
-    uncertainty: None  # posterior sampling (issue #32) is not in the library yet
+    # With uncertainty=True or samples=N: {"skull_sigma_mm": (n_skull,), "skin_sigma_mm":
+    # (n_skin,), "noise_sigma_mm", "calibrated": False, "fstt_from_prior", "pairs", "columns",
+    # "covariance": (k, k), "samples": (N, n, 3) or None, "samples_of": "skull" | "skin"}.
+    # Not calibrated (docs/decisions.md D21): not a confidence band.
+    uncertainty: Optional[Dict[str, Any]]
     def skin_at(self, fstt_sigma: Sequence[float]) -> Vertices: ...
 
 def read_mesh(path: PathLike) -> Tuple[Vertices, Faces]: ...
@@ -160,8 +168,14 @@ def build(
     progress: Optional[Callable[[str, int, int], None]] = None,
 ) -> Tuple[Model, Dict[str, Any]]: ...
 def evaluate(
-    model: Model, dataset: PathLike, *, subjects: Optional[List[str]] = None
-) -> Dict[str, Any]: ...
+    dataset: PathLike,
+    *,
+    folds: int = 5,
+    quick: bool = False,
+    work_dir: Optional[PathLike] = None,
+    progress: Optional[Callable[[int, int, str, int, int], None]] = None,
+) -> Dict[str, Any]:
+    """K-fold cross-validation, as `cranio evaluate --json`."""
 def synthetic_model(
     skin: MeshLike, skull: MeshLike, *, k_skull: int = 3, k_fstt: int = 2, seed: int = 1
 ) -> Model: ...
