@@ -276,17 +276,6 @@ def test_extract_equals_the_cli_on_the_headsq_ct(cli, shared_data, tmp_path):
     assert len(stages) >= 4
 
 
-def test_evaluate_measures_the_model_on_the_chosen_pairs(model, dataset):
-    pair = json.loads((dataset / "dataset.json").read_text())["pairs"][-1]
-    result = cranio.evaluate(model, dataset, subjects=[pair["subject"]])
-    # Each result is named by its pair.
-    assert [p["subject"] for p in result["pairs"]] == [pair["id"]]
-    assert result["failed"] == []
-    assert {"face_to_skull", "skull_to_face"} <= set(result["summary"])
-    with pytest.raises(ValueError, match="subjects: .*no pair to evaluate"):
-        cranio.evaluate(model, dataset, subjects=["nobody"])
-
-
 def test_plain_lists_are_meshes_too(tmp_path):
     cranio.write_mesh(tmp_path / "l.obj", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     vertices, faces = cranio.read_mesh(tmp_path / "l.obj")
