@@ -96,6 +96,19 @@ fn three_columns<T>(view: &ArrayView2<'_, T>, what: &str, expected: &str) -> PyR
     ))
 }
 
+/// `Ok` when the numpy `array` is 2-D, else a `ValueError` naming `what`, the `expected` shape
+/// and the one it has.
+fn two_dimensional(array: &Bound<'_, PyAny>, what: &str, expected: &str) -> PyResult<()> {
+    if array.getattr("ndim")?.extract::<usize>()? == 2 {
+        return Ok(());
+    }
+    let shape = array.getattr("shape")?.str()?.to_string();
+    Err(value_error(
+        what,
+        format!("expected shape {expected}, got {shape}"),
+    ))
+}
+
 /// Points from a view of shape `(N, 3)`, checked finite; `what` names the argument in errors.
 fn points_of<T: Copy + Into<f64>>(view: ArrayView2<'_, T>, what: &str) -> PyResult<Vec<DVec3>> {
     three_columns(&view, what, "(N, 3)")?;
@@ -124,14 +137,7 @@ pub fn extract_points(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<DVec3>
             .call_method1("asarray", (obj, "float64"))
             .map_err(|e| value_error(what, format!("not an array of numbers ({e})")))?
     };
-    let ndim: usize = array.getattr("ndim")?.extract()?;
-    if ndim != 2 {
-        let shape = array.getattr("shape")?.str()?.to_string();
-        return Err(value_error(
-            what,
-            format!("expected shape (N, 3), got {shape}"),
-        ));
-    }
+    two_dimensional(&array, what, "(N, 3)")?;
     if let Ok(a) = array.extract::<PyReadonlyArray2<'_, f64>>() {
         return points_of(a.as_array(), what);
     }
@@ -186,14 +192,7 @@ pub fn extract_faces(
     if array.getattr("size")?.extract::<usize>()? == 0 {
         return Ok(Vec::new());
     }
-    let ndim: usize = array.getattr("ndim")?.extract()?;
-    if ndim != 2 {
-        let shape = array.getattr("shape")?.str()?.to_string();
-        return Err(value_error(
-            what,
-            format!("expected shape (M, 3) of triangles, got {shape}"),
-        ));
-    }
+    two_dimensional(&array, what, "(M, 3) of triangles")?;
     if let Ok(a) = array.extract::<PyReadonlyArray2<'_, i64>>() {
         return faces_of(a.as_array(), vertex_count, what);
     }

@@ -1,13 +1,14 @@
 //! `import cranio`: the Python bindings of the cranio library (PyO3; numpy in and out).
 //!
 //! The package `cranio` (python/cranio/__init__.py) re-exports this extension module,
-//! `cranio._cranio`: [`model::Model`] and [`fit::Fit`], and the functions of [`functions`].
+//! `cranio._cranio`: [`model::Model`] and [`fit::Fit`], and the functions of [`functions`] and [`datasets`].
 //! Inputs: float32 or float64 vertices, int32 / int64 / uint32 faces, any strides; outputs are
 //! float64 (int64 faces). Long work runs off the Python thread with the GIL released
 //! ([`worker`]); Ctrl-C cancels fits, registrations, extractions, builds and evaluations through
 //! the library's cancel flags and returns once the work has stopped.
 
 mod convert;
+mod datasets;
 mod fit;
 mod functions;
 mod model;
@@ -34,9 +35,9 @@ fn _cranio(m: &Bound<'_, PyModule>) -> PyResult<()> {
         wrap_pyfunction!(functions::compare, m)?,
         wrap_pyfunction!(functions::register, m)?,
         wrap_pyfunction!(functions::extract, m)?,
-        wrap_pyfunction!(functions::phantom, m)?,
-        wrap_pyfunction!(functions::build, m)?,
-        wrap_pyfunction!(functions::evaluate, m)?,
+        wrap_pyfunction!(datasets::phantom, m)?,
+        wrap_pyfunction!(datasets::build, m)?,
+        wrap_pyfunction!(datasets::evaluate, m)?,
         wrap_pyfunction!(functions::synthetic_model, m)?,
         wrap_pyfunction!(functions::random_core_model, m)?,
     ] {

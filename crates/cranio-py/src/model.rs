@@ -8,6 +8,7 @@ use crate::convert::{
 use crate::fit::{self, check_finite, vertices, Direction, Fit};
 use cranio::mesh::TriMesh;
 use cranio::model::CranioModel;
+use cranio::multilinear::MultilinearModel;
 use numpy::ndarray::Array2;
 use numpy::IntoPyArray;
 use pyo3::exceptions::PyValueError;
@@ -20,9 +21,58 @@ use std::sync::Arc;
 #[pyclass(name = "Model", module = "cranio", frozen)]
 pub struct Model {
     pub inner: Arc<CranioModel>,
+    /// Skin vertex count of the template.
+    #[pyo3(get)]
+    n_skin: usize,
+    /// Skull vertex count of the template.
+    #[pyo3(get)]
+    n_skull: usize,
+    /// Retained skull modes of the multilinear model (length of `w_skull`).
+    #[pyo3(get)]
+    r_skull: usize,
+    /// Retained FSTT modes of the multilinear model (length of `w_fstt`).
+    #[pyo3(get)]
+    r_fstt: usize,
+    /// Number of skull coordinates in σ units (the longest `skull_sigma`).
+    #[pyo3(get)]
+    skull_coordinates: usize,
+    /// Number of FSTT coordinates in σ units (the longest `fstt_sigma`).
+    #[pyo3(get)]
+    fstt_coordinates: usize,
+    /// Whether the bundle has the linear model of Eq. 9 (`linear=True` fits).
+    #[pyo3(get)]
+    has_linear: bool,
 }
 
 impl Model {
+    /// The Python object of `model`.
+    pub fn new(model: CranioModel) -> Self {
+        let ml = &model.multilinear;
+        Self {
+            n_skin: ml.n_skin,
+            n_skull: ml.n_skull,
+            r_skull: ml.r_skull,
+            r_fstt: ml.r_fstt,
+            skull_coordinates: ml.skull_coordinates(),
+            fstt_coordinates: ml.fstt_coordinates(),
+            has_linear: model.linear.is_some(),
+            inner: Arc::new(model),
+        }
+    }
+
+    /// Raw weights of the σ coordinates `sigma` (the argument `what`) by the design map `map`.
+    fn weights<'py, E: std::fmt::Display>(
+        &self,
+        py: Python<'py>,
+        what: &str,
+        sigma: &[f64],
+        map: impl Fn(&MultilinearModel, &[f64]) -> Result<Vec<f64>, E>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        check_finite(what, sigma)?;
+        let w = map(&self.inner.multilinear, sigma).map_err(|e| value_error(what, e))?;
+        Ok(vector(py, &w).into_any())
+    }
+
     fn mean_meshes(&self) -> (TriMesh, TriMesh) {
         let ml = &self.inner.multilinear;
         (
@@ -49,57 +99,13 @@ impl Model {
     fn load(py: Python<'_>, path: &Bound<'_, PyAny>) -> PyResult<Self> {
         let path = extract_path(path, "path")?;
         let model = py.detach(|| CranioModel::load(&path)).map_err(io_error)?;
-        Ok(Self {
-            inner: Arc::new(model),
-        })
+        Ok(Self::new(model))
     }
 
     /// save(path): writes the model as a `.cranio` file, atomically.
     fn save(&self, py: Python<'_>, path: &Bound<'_, PyAny>) -> PyResult<()> {
         let path = extract_path(path, "path")?;
         py.detach(|| self.inner.save(&path)).map_err(io_error)
-    }
-
-    /// Skin vertex count of the template.
-    #[getter]
-    fn n_skin(&self) -> usize {
-        self.inner.multilinear.n_skin
-    }
-
-    /// Skull vertex count of the template.
-    #[getter]
-    fn n_skull(&self) -> usize {
-        self.inner.multilinear.n_skull
-    }
-
-    /// Retained skull modes of the multilinear model (length of `w_skull`).
-    #[getter]
-    fn r_skull(&self) -> usize {
-        self.inner.multilinear.r_skull
-    }
-
-    /// Retained FSTT modes of the multilinear model (length of `w_fstt`).
-    #[getter]
-    fn r_fstt(&self) -> usize {
-        self.inner.multilinear.r_fstt
-    }
-
-    /// Number of skull coordinates in σ units (the longest `skull_sigma`).
-    #[getter]
-    fn skull_coordinates(&self) -> usize {
-        self.inner.multilinear.skull_coordinates()
-    }
-
-    /// Number of FSTT coordinates in σ units (the longest `fstt_sigma`).
-    #[getter]
-    fn fstt_coordinates(&self) -> usize {
-        self.inner.multilinear.fstt_coordinates()
-    }
-
-    /// Whether the bundle has the linear model of Eq. 9 (`linear=True` fits).
-    #[getter]
-    fn has_linear(&self) -> bool {
-        self.inner.linear.is_some()
     }
 
     /// Template skin triangles, `(M, 3)` int64.
@@ -150,13 +156,12 @@ impl Model {
         py: Python<'py>,
         skull_sigma: Vec<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        check_finite("skull_sigma", &skull_sigma)?;
-        let w = self
-            .inner
-            .multilinear
-            .weights_skull(&skull_sigma)
-            .map_err(|e| value_error("skull_sigma", e))?;
-        Ok(vector(py, &w).into_any())
+        self.weights(
+            py,
+            "skull_sigma",
+            &skull_sigma,
+            MultilinearModel::weights_skull,
+        )
     }
 
     /// weights_fstt(fstt_sigma) -> w_fstt: σ coordinates (missing ones 0) to raw weights.
@@ -165,13 +170,12 @@ impl Model {
         py: Python<'py>,
         fstt_sigma: Vec<f64>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        check_finite("fstt_sigma", &fstt_sigma)?;
-        let w = self
-            .inner
-            .multilinear
-            .weights_fstt(&fstt_sigma)
-            .map_err(|e| value_error("fstt_sigma", e))?;
-        Ok(vector(py, &w).into_any())
+        self.weights(
+            py,
+            "fstt_sigma",
+            &fstt_sigma,
+            MultilinearModel::weights_fstt,
+        )
     }
 
     /// instance(skull_sigma=(), fstt_sigma=(), *, w_skull=None, w_fstt=None)

@@ -346,16 +346,16 @@ pub fn register(
 
     if let Some(nonrigid) = &nonrigid_options {
         check_cancel(cancel)?;
-        let positions = nonrigid_stage(
+        let (positions, nonrigid_stages) = nonrigid_stage(
             &surface,
             &target,
             &similarity,
             &landmarks,
             nonrigid,
             cancel,
-            &mut stages,
             on_state,
         )?;
+        stages.extend(nonrigid_stages);
         surface.set_positions(positions);
     }
     check_cancel(cancel)?;
@@ -430,8 +430,8 @@ fn initial_alignment(
     })
 }
 
-/// The nonrigid deformation from `similarity`, its affine and normal-offset iterations
-/// summarised as stages of their own; returns the deformed positions (template frame).
+/// The nonrigid deformation from `similarity`; returns the deformed positions (template frame)
+/// and the stages, its affine and normal-offset iterations summarised as stages of their own.
 fn nonrigid_stage(
     surface: &TemplateSurface,
     target: &TargetSurface,
@@ -439,9 +439,8 @@ fn nonrigid_stage(
     landmarks: &[SurfaceLandmark],
     nonrigid: &NonrigidOptions,
     cancel: Option<&CancelFlag>,
-    stages: &mut Vec<StageSummary>,
     on_state: &mut dyn FnMut(&FitState),
-) -> Result<Vec<DVec3>, RegistrationError> {
+) -> Result<(Vec<DVec3>, Vec<StageSummary>), RegistrationError> {
     let mut recorder = StageRecorder::default();
     // The affine and the normal-offset iterations come first and are summarised as
     // stages of their own (the normal offset's clock starts at the last affine iteration).
@@ -479,9 +478,8 @@ fn nonrigid_stage(
     )?;
     finish(&mut affine, &mut before);
     finish(&mut offset, &mut before);
-    stages.extend(before);
-    stages.push(recorder.finish());
-    Ok(result.positions)
+    before.push(recorder.finish());
+    Ok((result.positions, before))
 }
 
 /// [`SurfaceDistances`] of the template surface (template frame) and the scan, and the `#V`
