@@ -59,11 +59,10 @@ def timed(call):
 def test_register_is_cancelled_within_a_second(model, face_path):
     template = (model.mean[0], model.skin_faces)
     scan = cranio.read_mesh(face_path)
-    options = dict(first_step_iterations=50)
-    full = timed(lambda: cranio.register(template, scan, **options))
+    full = timed(lambda: cranio.register(template, scan))
 
     def call(progress):
-        cranio.register(template, scan, progress=progress, **options)
+        cranio.register(template, scan, progress=progress)
 
     # At the first nonrigid iteration: what is left of the registration takes longer than the
     # bound, so only cancellation can meet it.

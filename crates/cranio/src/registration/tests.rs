@@ -856,3 +856,60 @@ fn the_part_fit_recovers_a_rotated_part() {
         "body vertex RMS {body_after} mm"
     );
 }
+
+/// A cancel flag set before [`super::register`] stops it before any work; set from the state
+/// observer at the first alignment, similarity-ICP or nonrigid iteration, it stops the
+/// registration with `Cancelled` right after that iteration: no state is reported after it.
+#[test]
+fn a_cancelled_registration_stops_after_the_iteration_it_is_in() {
+    use super::{register, RegisterOptions, RegistrationError, Stage};
+    use crate::fit::CancelFlag;
+    let template = bumpy_sphere(3);
+    let rotation = DMat3::from_axis_angle(DVec3::new(1.0, 2.0, 0.5).normalize(), 0.4);
+    let scan = template.map_positions(|p| 1.1 * (rotation * p) + DVec3::new(3.0, -2.0, 1.0));
+    let cancelled = |flag: CancelFlag| RegisterOptions {
+        cancel: Some(flag),
+        ..RegisterOptions::default()
+    };
+    let flag = CancelFlag::default();
+    flag.cancel();
+    let mut states = 0;
+    let result = register(&template, &scan, None, None, &cancelled(flag), &mut |_| {
+        states += 1
+    });
+    assert!(matches!(result, Err(RegistrationError::Cancelled)));
+    assert_eq!(states, 0);
+    let stages: [fn(&Stage) -> bool; 3] = [
+        |s| matches!(s, Stage::Alignment),
+        |s| matches!(s, Stage::Similarity),
+        |s| matches!(s, Stage::Nonrigid { .. }),
+    ];
+    for (k, is_stage) in stages.into_iter().enumerate() {
+        let flag = CancelFlag::default();
+        let mut after = None;
+        let options = cancelled(flag.clone());
+        let result = register(
+            &template,
+            &scan,
+            None,
+            None,
+            &options,
+            &mut |s| match after.as_mut() {
+                Some(count) => *count += 1,
+                None if is_stage(&s.stage) => {
+                    flag.cancel();
+                    after = Some(0);
+                }
+                None => {}
+            },
+        );
+        assert!(
+            matches!(result, Err(RegistrationError::Cancelled)),
+            "stage {k}: {result:?}"
+        );
+        assert_eq!(after, Some(0), "stage {k}: states after the cancel");
+    }
+    // Unset, the same registration runs to its end.
+    let flag = CancelFlag::default();
+    assert!(register(&template, &scan, None, None, &cancelled(flag), &mut |_| {}).is_ok());
+}
