@@ -84,18 +84,34 @@ fn dtype_name(array: &Bound<'_, PyAny>) -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
+/// `Ok` when `view` has 3 columns, else a `ValueError` naming `what` and the `expected` shape.
+fn three_columns<T>(view: &ArrayView2<'_, T>, what: &str, expected: &str) -> PyResult<()> {
+    if view.ncols() == 3 {
+        return Ok(());
+    }
+    let (rows, columns) = (view.nrows(), view.ncols());
+    Err(value_error(
+        what,
+        format!("expected shape {expected}, got ({rows}, {columns})"),
+    ))
+}
+
+/// `Ok` when the numpy `array` is 2-D, else a `ValueError` naming `what`, the `expected` shape
+/// and the one it has.
+fn two_dimensional(array: &Bound<'_, PyAny>, what: &str, expected: &str) -> PyResult<()> {
+    if array.getattr("ndim")?.extract::<usize>()? == 2 {
+        return Ok(());
+    }
+    let shape = array.getattr("shape")?.str()?.to_string();
+    Err(value_error(
+        what,
+        format!("expected shape {expected}, got {shape}"),
+    ))
+}
+
 /// Points from a view of shape `(N, 3)`, checked finite; `what` names the argument in errors.
 fn points_of<T: Copy + Into<f64>>(view: ArrayView2<'_, T>, what: &str) -> PyResult<Vec<DVec3>> {
-    if view.ncols() != 3 {
-        return Err(value_error(
-            what,
-            format!(
-                "expected shape (N, 3), got ({}, {})",
-                view.nrows(),
-                view.ncols()
-            ),
-        ));
-    }
+    three_columns(&view, what, "(N, 3)")?;
     let mut points = Vec::with_capacity(view.nrows());
     for (i, row) in view.rows().into_iter().enumerate() {
         let p = DVec3::new(row[0].into(), row[1].into(), row[2].into());
@@ -121,14 +137,7 @@ pub fn extract_points(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<DVec3>
             .call_method1("asarray", (obj, "float64"))
             .map_err(|e| value_error(what, format!("not an array of numbers ({e})")))?
     };
-    let ndim: usize = array.getattr("ndim")?.extract()?;
-    if ndim != 2 {
-        let shape = array.getattr("shape")?.str()?.to_string();
-        return Err(value_error(
-            what,
-            format!("expected shape (N, 3), got {shape}"),
-        ));
-    }
+    two_dimensional(&array, what, "(N, 3)")?;
     if let Ok(a) = array.extract::<PyReadonlyArray2<'_, f64>>() {
         return points_of(a.as_array(), what);
     }
@@ -150,16 +159,7 @@ fn faces_of<T: Copy + TryInto<i64>>(
     vertex_count: usize,
     what: &str,
 ) -> PyResult<Vec<[u32; 3]>> {
-    if view.ncols() != 3 {
-        return Err(value_error(
-            what,
-            format!(
-                "expected shape (M, 3) of triangles, got ({}, {})",
-                view.nrows(),
-                view.ncols()
-            ),
-        ));
-    }
+    three_columns(&view, what, "(M, 3) of triangles")?;
     let mut faces = Vec::with_capacity(view.nrows());
     for (f, row) in view.rows().into_iter().enumerate() {
         let mut face = [0u32; 3];
@@ -192,14 +192,7 @@ pub fn extract_faces(
     if array.getattr("size")?.extract::<usize>()? == 0 {
         return Ok(Vec::new());
     }
-    let ndim: usize = array.getattr("ndim")?.extract()?;
-    if ndim != 2 {
-        let shape = array.getattr("shape")?.str()?.to_string();
-        return Err(value_error(
-            what,
-            format!("expected shape (M, 3) of triangles, got {shape}"),
-        ));
-    }
+    two_dimensional(&array, what, "(M, 3) of triangles")?;
     if let Ok(a) = array.extract::<PyReadonlyArray2<'_, i64>>() {
         return faces_of(a.as_array(), vertex_count, what);
     }

@@ -1,5 +1,5 @@
-//! Module-level functions: mesh and landmark files, `compare`, `register`, `extract`, `phantom`,
-//! `build`, `evaluate`, and the synthetic models of `cranio.testing`.
+//! Module-level functions: mesh and landmark files, `compare`, `register`, `extract`, and the
+//! synthetic models of `cranio.testing` (the dataset workflows are in `datasets`).
 
 use crate::convert::{
     extract_landmarks, extract_mesh, extract_path, io_error, json_to_py, landmarks_dict,
@@ -8,12 +8,12 @@ use crate::convert::{
 use crate::model::Model;
 use crate::worker;
 use cranio::eval::{surface_distances, DistanceStats};
+use cranio::fit::CancelFlag;
 use cranio::io::landmarks::match_landmarks;
 use cranio::registration::{self, FitState, InitialAlignment, NonrigidOptions, RegisterOptions};
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
-use std::sync::Arc;
 
 /// read_mesh(path) -> (vertices, faces)
 ///
@@ -138,13 +138,15 @@ pub fn compare<'py>(
             "no vertex to measure (empty estimate or empty mask)",
         ));
     };
-    let out = PyDict::new(py);
+    let summary = serde_json::json!({
+        "vertices": stats.count,
+        "rms_mm": stats.rms,
+        "mean_mm": stats.mean,
+        "p95_mm": stats.p95,
+        "max_mm": stats.max,
+    });
+    let out = json_to_py(py, &summary)?.cast_into::<PyDict>()?;
     out.set_item("distances", vector(py, &distances))?;
-    out.set_item("vertices", stats.count)?;
-    out.set_item("rms_mm", stats.rms)?;
-    out.set_item("mean_mm", stats.mean)?;
-    out.set_item("p95_mm", stats.p95)?;
-    out.set_item("max_mm", stats.max)?;
     Ok(out)
 }
 
@@ -156,8 +158,9 @@ pub fn compare<'py>(
 /// deformation with bending regularisation), as `cranio register`. Returns `{"vertices" (template
 /// topology, the scan's frame), "faces", "target_from_template" (pose dict), "stages",
 /// "distances_mm", "vertex_distances"}`. `exclude`: template vertices left out of the
-/// correspondences (indices or flags). Ctrl-C raises KeyboardInterrupt at once; the registration
-/// has no cancel flag, so its thread runs on to its end in the background.
+/// correspondences (indices or flags). Ctrl-C cancels the registration after its current
+/// similarity-ICP or nonrigid iteration (the automatic alignment runs to its end) and raises
+/// KeyboardInterrupt once it has stopped.
 #[pyfunction]
 #[pyo3(signature = (template, scan, *, landmarks = None, template_landmarks = None,
     exclude = None, similarity_only = false, no_affine = false, reach = None,
@@ -225,6 +228,7 @@ pub fn register<'py>(
             ))
         }
     };
+    let cancel = CancelFlag::default();
     let options = RegisterOptions {
         initial,
         nonrigid: if similarity_only {
@@ -243,11 +247,12 @@ pub fn register<'py>(
                 }
             })
         },
+        cancel: Some(cancel.clone()),
         ..Default::default()
     };
     let result = worker::run(
         py,
-        None,
+        Some(cancel),
         move |send: &(dyn Fn((String, usize, f64)) + Sync)| {
             let mut on_state = |state: &FitState| {
                 send((format!("{:?}", state.stage), state.iteration, state.rms));
@@ -264,11 +269,9 @@ pub fn register<'py>(
         },
         |(stage, iteration, rms): (String, usize, f64)| match progress {
             Some(callback) => {
-                let state = PyDict::new(py);
-                state.set_item("stage", stage)?;
-                state.set_item("iteration", iteration)?;
-                state.set_item("rms_mm", rms)?;
-                callback.call1((state,)).map(drop)
+                let state =
+                    serde_json::json!({"stage": stage, "iteration": iteration, "rms_mm": rms});
+                callback.call1((json_to_py(py, &state)?,)).map(drop)
             }
             None => Ok(()),
         },
@@ -304,8 +307,9 @@ pub fn register<'py>(
 ///
 /// A head CT (NIfTI file or DICOM folder) → `{"skin": (V, F), "skull": (V, F), "report": dict}`
 /// (§3, `cranio extract`; the automatic cut below the skull). `crop_z`: keep only world z in
-/// `(z0, z1)` mm. `progress` is called with each stage's name. Raises OSError (unreadable) or
-/// ValueError (not a CT, no bone, …) naming the file.
+/// `(z0, z1)` mm. `progress` is called with each stage's name. Ctrl-C cancels at the next stage
+/// (KeyboardInterrupt once the extraction has stopped; reading the volume runs to its end).
+/// Raises OSError (unreadable) or ValueError (not a CT, no bone, …) naming the file.
 #[pyfunction]
 #[pyo3(signature = (ct_path, *, skin_hu = -300.0, bone_hu = 300.0, crop_z = None,
     outer_only = false, smooth = 0, progress = None))]
@@ -334,18 +338,20 @@ pub fn extract<'py>(
             return Err(value_error(what, format!("not a finite number: {value}")));
         }
     }
+    let cancel = CancelFlag::default();
     let options = cranio::ct::ExtractOptions {
         skin_threshold: skin_hu,
         bone_threshold: bone_hu,
         crop_z,
         is_outer_only: outer_only,
         smoothing_iterations: smooth,
+        cancel: Some(cancel.clone()),
         ..cranio::ct::ExtractOptions::default()
     };
     let name = path.display().to_string();
     let result = worker::run(
         py,
-        None,
+        Some(cancel),
         move |send: &(dyn Fn(String) + Sync)| {
             send("reading the volume".into());
             let volume = cranio::io::volume::read_volume(&path).map_err(|e| match e {
@@ -376,256 +382,20 @@ pub fn extract<'py>(
     Ok(out)
 }
 
-/// phantom(out, *, subjects=40, seed=1, noise=None, coarse=False, progress=None) -> dict
-///
-/// Writes a synthetic dataset on the built-in template pair (a population with known truth,
-/// scanner-like observations; `cranio phantom`) into the folder `out`, and returns its summary.
-/// `coarse`: the coarse built-in template and 4 mm scan voxels, for quick tests. `progress` is
-/// called with `(subjects done, subjects)`.
-#[pyfunction]
-#[pyo3(signature = (out, *, subjects = 40, seed = 1, noise = None, coarse = false, progress = None))]
-pub fn phantom<'py>(
-    py: Python<'py>,
-    out: &Bound<'py, PyAny>,
-    subjects: usize,
-    seed: u64,
-    noise: Option<f64>,
-    coarse: bool,
-    progress: Option<&Bound<'py, PyAny>>,
-) -> PyResult<Bound<'py, PyAny>> {
-    use cranio::phantom::{DatasetOptions, PopulationPreset, TemplateOptions};
-    let dir = extract_path(out, "out")?;
-    if let Some(noise) = noise {
-        if !(noise >= 0.0 && noise.is_finite()) {
-            return Err(value_error(
-                "noise",
-                format!("must be a non-negative number of mm, got {noise}"),
-            ));
-        }
+/// The template skin and skull of a test model, and its two mode counts `(names, skull, fstt)`
+/// checked to be at least 1.
+fn template_pair(
+    skin: &Bound<'_, PyAny>,
+    skull: &Bound<'_, PyAny>,
+    (names, skull_modes, fstt_modes): (&str, usize, usize),
+) -> PyResult<(cranio::mesh::TriMesh, cranio::mesh::TriMesh)> {
+    if skull_modes == 0 || fstt_modes == 0 {
+        return Err(value_error(names, "each must be at least 1"));
     }
-    let mut options = DatasetOptions {
-        subjects,
-        seed,
-        ..DatasetOptions::with_preset(PopulationPreset::Default)
-    };
-    if let Some(noise) = noise {
-        options.observation.noise_sigma = noise;
-    }
-    let template_options = if coarse {
-        options.observation.skull_voxel = 4.0;
-        options.observation.skin_voxel = 4.0;
-        TemplateOptions::coarse()
-    } else {
-        TemplateOptions::default()
-    };
-    let name = dir.display().to_string();
-    let summary = worker::run(
-        py,
-        None,
-        move |send: &(dyn Fn(usize) + Sync)| {
-            let template = cranio::phantom::built_in_template(&template_options);
-            cranio::phantom::write_dataset(&dir, &template, &options, send)
-                .map_err(|e| format!("{name}: {e}"))
-                .and_then(|s| serde_json::to_value(&s).map_err(|e| e.to_string()))
-        },
-        |done: usize| match progress {
-            Some(callback) => callback.call1((done, subjects)).map(drop),
-            None => Ok(()),
-        },
-    )?
-    .map_err(PyValueError::new_err)?;
-    json_to_py(py, &summary)
-}
-
-/// build(dataset, out=None, *, skull_modes=None, fstt_modes=None, sigma=2.0, quick=False,
-///     train_split=False, work_dir=None, progress=None) -> (Model, dict)
-///
-/// Builds a model from a dataset folder (`cranio build`: registration, PCA models, the §5.1
-/// training set, HOSVD, linear model) and, with `out`, saves it there. Finished samples are kept
-/// in `work_dir` (default `<out>.work`, or `<dataset>/build.work`) and reused. `train_split`:
-/// only the subjects of the dataset's train split. `progress` is called with `(stage, done,
-/// total)`; the build's warnings are Python warnings.
-#[pyfunction]
-#[pyo3(signature = (dataset, out = None, *, skull_modes = None, fstt_modes = None,
-    sigma = 2.0, quick = false, train_split = false, work_dir = None, progress = None))]
-#[allow(clippy::too_many_arguments)]
-pub fn build<'py>(
-    py: Python<'py>,
-    dataset: &Bound<'py, PyAny>,
-    out: Option<&Bound<'py, PyAny>>,
-    skull_modes: Option<usize>,
-    fstt_modes: Option<usize>,
-    sigma: f64,
-    quick: bool,
-    train_split: bool,
-    work_dir: Option<&Bound<'py, PyAny>>,
-    progress: Option<&Bound<'py, PyAny>>,
-) -> PyResult<(Model, Bound<'py, PyAny>)> {
-    use cranio::training::{build_model, BuildEvent, BuildOptions};
-    if !(sigma > 0.0 && sigma.is_finite()) {
-        return Err(value_error(
-            "sigma",
-            format!("must be a positive number, got {sigma}"),
-        ));
-    }
-    let root = extract_path(dataset, "dataset")?;
-    let out = out.map(|o| extract_path(o, "out")).transpose()?;
-    let data = cranio::io::dataset::Dataset::read(&root).map_err(io_error)?;
-    let work = match (work_dir, &out) {
-        (Some(w), _) => extract_path(w, "work_dir")?,
-        (None, Some(out)) => {
-            let mut name = out.as_os_str().to_owned();
-            name.push(".work");
-            name.into()
-        }
-        (None, None) => data.root.join("build.work"),
-    };
-    let mut options = if quick {
-        BuildOptions::quick(work)
-    } else {
-        BuildOptions::new(work)
-    };
-    options.sigma = sigma;
-    if let Some(k) = skull_modes {
-        options.skull_modes = k;
-    }
-    if let Some(k) = fstt_modes {
-        options.fstt_modes = k;
-    }
-    if options.skull_modes == 0
-        || options.fstt_modes == 0
-        || options.skull_modes + options.fstt_modes > 16
-    {
-        return Err(value_error(
-            "skull_modes / fstt_modes",
-            "each ≥ 1, together ≤ 16 (2^(k_s+k_f) samples)",
-        ));
-    }
-    if train_split {
-        if data.train.is_empty() {
-            return Err(value_error(
-                "train_split",
-                format!("{}: the dataset has no split", root.display()),
-            ));
-        }
-        options.subjects = Some(data.train.clone());
-    }
-    let result = worker::run(
-        py,
-        None,
-        move |send: &(dyn Fn(BuildEvent) + Sync)| {
-            let built = build_model(&data, &options, send)
-                .map_err(|e| PyValueError::new_err(format!("{}: {e}", data.root.display())))?;
-            let (mut model, report) = built;
-            model
-                .metadata
-                .insert("dataset".into(), data.root.display().to_string().into());
-            if let Some(out) = &out {
-                model.save(out).map_err(io_error)?;
-            }
-            let report =
-                serde_json::to_value(&report).map_err(|e| PyValueError::new_err(e.to_string()))?;
-            Ok::<_, PyErr>((model, report))
-        },
-        {
-            let mut stage = ("", 0usize, 0usize);
-            move |event: BuildEvent| match event {
-                BuildEvent::Stage { name, total } => {
-                    stage = (name, 0, total);
-                    match progress {
-                        Some(callback) => callback.call1(stage).map(drop),
-                        None => Ok(()),
-                    }
-                }
-                BuildEvent::Item { .. } => {
-                    stage.1 += 1;
-                    match progress {
-                        Some(callback) => callback.call1(stage).map(drop),
-                        None => Ok(()),
-                    }
-                }
-                BuildEvent::Warning(message) => {
-                    let warnings = py.import("warnings")?;
-                    warnings.call_method1("warn", (message,)).map(drop)
-                }
-            }
-        },
-    )??;
-    let (model, report) = result;
     Ok((
-        Model {
-            inner: Arc::new(model),
-        },
-        json_to_py(py, &report)?,
+        extract_mesh(skin, None, "skin")?,
+        extract_mesh(skull, None, "skull")?,
     ))
-}
-
-/// evaluate(model, dataset, *, subjects=None) -> dict
-///
-/// Measures a model on a dataset's pairs (§6, `cranio::eval::reconstruction`): for each pair,
-/// face → skull and skull → face with the multilinear model, the linear model and the mean, the
-/// estimate measured against the pair's other surface. Returns `{"summary", "pairs", "failed"}`.
-/// For held-out figures, evaluate on pairs the model was not built from (`subjects` selects
-/// them; `cranio evaluate` does k-fold cross-validation).
-#[pyfunction]
-#[pyo3(signature = (model, dataset, *, subjects = None))]
-pub fn evaluate<'py>(
-    py: Python<'py>,
-    model: &Model,
-    dataset: &Bound<'py, PyAny>,
-    subjects: Option<Vec<String>>,
-) -> PyResult<Bound<'py, PyAny>> {
-    use cranio::eval::reconstruction::{evaluate_pair, summarize, TemplateLandmarks};
-    let root = extract_path(dataset, "dataset")?;
-    let data = cranio::io::dataset::Dataset::read(&root).map_err(io_error)?;
-    let template = cranio::training::Template::read(&data).map_err(io_error)?;
-    let landmarks = TemplateLandmarks {
-        skull: template.skull_landmarks.clone(),
-        skin: template.skin_landmarks.clone(),
-    };
-    let pairs: Vec<_> = data
-        .pairs
-        .iter()
-        .filter(|p| subjects.as_ref().is_none_or(|s| s.contains(&p.subject)))
-        .cloned()
-        .collect();
-    if pairs.is_empty() {
-        return Err(value_error(
-            "subjects",
-            format!("{}: no pair to evaluate", root.display()),
-        ));
-    }
-    let inner = Arc::clone(&model.inner);
-    let value = worker::run(
-        py,
-        None,
-        move |_send: &(dyn Fn(()) + Sync)| {
-            // One pair after another; each fit is parallel inside.
-            let outcomes: Vec<Result<_, String>> = pairs
-                .iter()
-                .map(|pair| {
-                    evaluate_pair(&inner, pair, &landmarks).map_err(|e| format!("{}: {e}", pair.id))
-                })
-                .collect();
-            let (results, failed): (Vec<_>, Vec<_>) = outcomes.into_iter().partition(Result::is_ok);
-            let results: Vec<_> = results.into_iter().filter_map(Result::ok).collect();
-            let failed: Vec<String> = failed.into_iter().filter_map(Result::err).collect();
-            if results.is_empty() {
-                return Err(format!(
-                    "every pair failed (first: {})",
-                    failed.first().map_or("", String::as_str)
-                ));
-            }
-            Ok(serde_json::json!({
-                "summary": summarize(&results),
-                "pairs": results,
-                "failed": failed,
-            }))
-        },
-        |()| Ok(()),
-    )?
-    .map_err(|e| value_error(&root.display().to_string(), e))?;
-    json_to_py(py, &value)
 }
 
 /// synthetic_model(skin, skull, *, k_skull=3, k_fstt=2, seed=1) -> Model
@@ -644,11 +414,7 @@ pub fn synthetic_model(
     seed: u64,
 ) -> PyResult<Model> {
     use cranio::fit::synthetic::{synthetic_model, SyntheticModelOptions};
-    let skin = extract_mesh(skin, None, "skin")?;
-    let skull = extract_mesh(skull, None, "skull")?;
-    if k_skull == 0 || k_fstt == 0 {
-        return Err(value_error("k_skull / k_fstt", "each must be at least 1"));
-    }
+    let (skin, skull) = template_pair(skin, skull, ("k_skull / k_fstt", k_skull, k_fstt))?;
     let options = SyntheticModelOptions {
         k_skull,
         k_fstt,
@@ -660,9 +426,7 @@ pub fn synthetic_model(
     let model = py
         .detach(|| synthetic_model(&skin, &skull, &options))
         .map_err(|e| value_error("synthetic_model", e))?;
-    Ok(Model {
-        inner: Arc::new(model),
-    })
+    Ok(Model::new(model))
 }
 
 /// random_core_model(skin, skull, r_skull, r_fstt, *, seed=1) -> Model
@@ -679,15 +443,9 @@ pub fn random_core_model(
     r_fstt: usize,
     seed: u64,
 ) -> PyResult<Model> {
-    let skin = extract_mesh(skin, None, "skin")?;
-    let skull = extract_mesh(skull, None, "skull")?;
-    if r_skull == 0 || r_fstt == 0 {
-        return Err(value_error("r_skull / r_fstt", "each must be at least 1"));
-    }
+    let (skin, skull) = template_pair(skin, skull, ("r_skull / r_fstt", r_skull, r_fstt))?;
     let model = py.detach(|| {
         cranio::fit::synthetic::random_core_model(&skin, &skull, r_skull, r_fstt, 0, 1.0, seed)
     });
-    Ok(Model {
-        inner: Arc::new(model),
-    })
+    Ok(Model::new(model))
 }
