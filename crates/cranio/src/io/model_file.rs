@@ -467,19 +467,7 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<CranioModel, IoError> {
 
     let mut names: Vec<&str> = tensors.names();
     names.sort_unstable();
-    let mut hasher = Sha256::new();
-    hash_metadata(
-        &mut hasher,
-        meta.iter().map(|(k, v)| (k.as_str(), v.as_str())),
-    );
-    for &tensor in &names {
-        let view = tensors
-            .tensor(tensor)
-            .map_err(|e| malformed(format!("{tensor}: {e}")))?;
-        hash_tensor_header(&mut hasher, tensor, dtype_name(view.dtype()), view.shape());
-        hasher.update(view.data());
-    }
-    let sha = hex(&hasher.finalize());
+    let sha = checksum(meta, &tensors, &names).map_err(malformed)?;
     let expected_sha = field("sha256")?;
     if sha != expected_sha {
         return Err(malformed(format!(
@@ -497,6 +485,59 @@ pub fn parse(bytes: &[u8], name: &str) -> Result<CranioModel, IoError> {
         return Err(malformed(format!("unknown tensor {unknown:?}")));
     }
     Ok(model)
+}
+
+/// The `sha256` a file with these metadata and tensors (`names` in name order) must carry.
+fn checksum(
+    meta: &std::collections::HashMap<String, String>,
+    tensors: &SafeTensors<'_>,
+    names: &[&str],
+) -> Result<String, String> {
+    let mut hasher = Sha256::new();
+    hash_metadata(
+        &mut hasher,
+        meta.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+    );
+    for &tensor in names {
+        let view = tensors
+            .tensor(tensor)
+            .map_err(|e| format!("{tensor}: {e}"))?;
+        hash_tensor_header(&mut hasher, tensor, dtype_name(view.dtype()), view.shape());
+        hasher.update(view.data());
+    }
+    Ok(hex(&hasher.finalize()))
+}
+
+/// The model file `bytes` with its `sha256` metadata entry set to the checksum of its other
+/// metadata and its tensors, or `None` when `bytes` is not a safetensors file. For tools that
+/// edit a model file's header or tensors in place (the fuzzer's structure-aware mutations):
+/// [`parse`] then checks the edited content instead of stopping at the checksum.
+pub fn reseal(bytes: &[u8]) -> Option<Vec<u8>> {
+    let (_, header) = SafeTensors::read_metadata(bytes).ok()?;
+    let tensors = SafeTensors::deserialize(bytes).ok()?;
+    let empty = std::collections::HashMap::new();
+    let meta = header.metadata().as_ref().unwrap_or(&empty);
+    let mut names: Vec<&str> = tensors.names();
+    names.sort_unstable();
+    let sha = checksum(meta, &tensors, &names).ok()?;
+    let header_len = usize::try_from(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?)).ok()?;
+    let data = bytes.get(8usize.checked_add(header_len)?..)?;
+    let mut json: serde_json::Value = serde_json::from_slice(bytes.get(8..8 + header_len)?).ok()?;
+    let metadata = json
+        .as_object_mut()?
+        .entry("__metadata__")
+        .or_insert_with(|| serde_json::json!({}));
+    metadata
+        .as_object_mut()?
+        .insert("sha256".into(), sha.into());
+    let mut text = serde_json::to_vec(&json).ok()?;
+    while text.len() % 8 != 0 {
+        text.push(b' ');
+    }
+    let mut out = (text.len() as u64).to_le_bytes().to_vec();
+    out.extend(text);
+    out.extend(data);
+    Some(out)
 }
 
 /// The name [`Tensor::dtype`] writes for `dtype` (others do not occur in a valid file).
