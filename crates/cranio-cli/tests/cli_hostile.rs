@@ -416,3 +416,251 @@ fn bad_models_and_scans_fail_in_one_line_for_every_model_command() {
     let t = path_str(&other_topology);
     check(&["cephalometry", "--model", m, "--skull", t, "--out", o], t);
 }
+
+/// A NIfTI-1 header (int16, 4 × 4 × 4, 1 mm) with a NaN `scl_slope`, then its voxels.
+fn nifti_with_nan_scaling() -> Vec<u8> {
+    let volume = cranio::ct::Volume::new([4, 4, 4], vec![0.0; 64], glam::DAffine3::IDENTITY);
+    let mut bytes = cranio::io::volume::nifti::encode_nifti(&volume);
+    bytes[112..116].copy_from_slice(&f32::NAN.to_le_bytes());
+    bytes
+}
+
+/// The bad-input matrix of issue #30 for the commands that read datasets, CTs, CT folders and
+/// templates (build, evaluate, extract, dataset, phantom): empty file, another format, NaN/inf,
+/// a folder, a missing path, a single triangle, a template in metres. Each run fails in one line
+/// naming the bad file, and nothing appears at the output path.
+#[test]
+fn bad_datasets_cts_and_templates_fail_in_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let sphere = cranio::shapes::icosphere(cranio::DVec3::ZERO, 80.0, 2);
+    let metres = sphere.transformed(&glam::DAffine3::from_scale(cranio::DVec3::splat(1e-3)));
+    for (name, mesh) in [
+        ("skull.ply", &sphere),
+        ("skin.ply", &sphere),
+        ("metres.ply", &metres),
+    ] {
+        cranio::io::write_mesh(&d.join(name), mesh).unwrap();
+    }
+    let files: [(&str, &[u8]); 6] = [
+        ("empty.json", b""),
+        ("text.json", b"not json at all"),
+        ("inf.obj", b"v inf 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        ("triangle.obj", b"v 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n"),
+        ("empty.nii", b""),
+        ("junk.dcm", b"v 0 0 0\n"),
+    ];
+    write_files(d, &files);
+    std::fs::write(d.join("nan.nii"), nifti_with_nan_scaling()).unwrap();
+    for folder in ["empty_folder", "junk_folder"] {
+        std::fs::create_dir(d.join(folder)).unwrap();
+    }
+    std::fs::copy(d.join("junk.dcm"), d.join("junk_folder/IM1.dcm")).unwrap();
+    // A dataset whose template skull is non-finite (two pairs, so that evaluate reads it).
+    let dataset = d.join("bad_template");
+    std::fs::create_dir(&dataset).unwrap();
+    std::fs::copy(d.join("inf.obj"), dataset.join("inf.obj")).unwrap();
+    std::fs::copy(d.join("skin.ply"), dataset.join("skin.ply")).unwrap();
+    let pair = |id: &str| serde_json::json!({"id": id, "skull": "skin.ply", "skin": "skin.ply"});
+    let json = serde_json::json!({"template": {"skull": "inf.obj", "skin": "skin.ply"},
+                                  "pairs": [pair("a"), pair("b")]});
+    std::fs::write(dataset.join("dataset.json"), json.to_string()).unwrap();
+
+    let p = |name: &str| d.join(name).display().to_string();
+    let out = d.join("out");
+    let o = path_str(&out);
+    let check = |args: &[&str], culprit: &str| {
+        let line = error_line(&cranio(args));
+        assert!(
+            line.starts_with("error: ") && line.contains(culprit),
+            "{args:?}: {line}"
+        );
+        assert!(!out.exists(), "{args:?} wrote {o}");
+    };
+    let not_datasets = [
+        "empty.json",
+        "text.json",
+        "skull.ply",
+        "empty_folder",
+        "missing.json",
+    ];
+    for bad in not_datasets.map(p) {
+        check(&["build", "--dataset", &bad, "--out", o], &bad);
+        check(&["evaluate", "--dataset", &bad, "--report", o], &bad);
+    }
+    let inf = dataset.join("inf.obj").display().to_string();
+    check(
+        &[
+            "build",
+            "--dataset",
+            path_str(&dataset),
+            "--out",
+            o,
+            "--quick",
+        ],
+        &inf,
+    );
+    let evaluate = ["evaluate", "--dataset", path_str(&dataset), "--folds", "2"];
+    check(&[&evaluate[..], &["--quick", "--report", o]].concat(), &inf);
+
+    let not_cts = [
+        "empty.nii",
+        "skull.ply",
+        "nan.nii",
+        "empty_folder",
+        "junk_folder",
+        "missing.nii",
+    ];
+    for bad in not_cts.map(p) {
+        check(&["extract", "--ct", &bad, "--out", o], &bad);
+    }
+    check(
+        &["extract", "--ct", &p("junk_folder"), "--out", o],
+        &p("junk_folder/IM1.dcm"),
+    );
+    for bad in ["skull.ply", "empty_folder", "junk_folder", "missing"].map(p) {
+        check(&["dataset", "--ct-dir", &bad, "--out", o], &bad);
+    }
+
+    let not_templates = [
+        "empty.json",
+        "text.json",
+        "inf.obj",
+        "triangle.obj",
+        "metres.ply",
+    ];
+    for bad in not_templates
+        .into_iter()
+        .chain(["empty_folder", "missing.ply"])
+        .map(p)
+    {
+        let skin = p("skin.ply");
+        check(
+            &[
+                "phantom",
+                "--out",
+                o,
+                "--subjects",
+                "1",
+                "--template-skull",
+                &bad,
+                "--template-skin",
+                &skin,
+            ],
+            &bad,
+        );
+        let skull = p("skull.ply");
+        check(
+            &[
+                "phantom",
+                "--out",
+                o,
+                "--subjects",
+                "1",
+                "--template-skull",
+                &skull,
+                "--template-skin",
+                &bad,
+            ],
+            &bad,
+        );
+    }
+}
+
+/// The smallest inputs the mesh commands accept give correct results: a single triangle reads,
+/// converts and renders; a scan in metres registers onto itself in its own frame, and `compare` warns about a pair in different units but measures them as given.
+#[test]
+fn a_triangle_and_a_scan_in_metres_give_correct_results_or_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let triangle = d.join("triangle.obj");
+    std::fs::write(&triangle, "v 0 0 0\nv 10 0 0\nv 0 10 0\nf 1 2 3\n").unwrap();
+    let converted = d.join("triangle.ply");
+    let out = cranio(&["convert", path_str(&triangle), path_str(&converted)]);
+    assert!(out.status.success(), "{out:?}");
+    let back = cranio::io::read_mesh(&converted).unwrap();
+    assert_eq!(back.faces, [[0, 1, 2]]);
+    assert_eq!(
+        back.positions,
+        [
+            cranio::DVec3::ZERO,
+            cranio::DVec3::X * 10.0,
+            cranio::DVec3::Y * 10.0
+        ]
+    );
+    let png = d.join("triangle.png");
+    let out = cranio(&["render", path_str(&triangle), "--out", path_str(&png)]);
+    assert!(out.status.success(), "{out:?}");
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+
+    let sphere = cranio::shapes::icosphere(cranio::DVec3::ZERO, 80.0, 2);
+    let template = cranio::shapes::icosphere(cranio::DVec3::new(3.0, -2.0, 1.0), 70.0, 2);
+    let metres = sphere.transformed(&glam::DAffine3::from_scale(cranio::DVec3::splat(1e-3)));
+    let names = ["sphere_mm.ply", "template.ply", "sphere_m.ply"];
+    for (name, mesh) in names.iter().zip([&sphere, &template, &metres]) {
+        cranio::io::write_mesh(&d.join(name), mesh).unwrap();
+    }
+    let register = |target: &str, out: &str| {
+        let (t, s, o) = (d.join("template.ply"), d.join(target), d.join(out));
+        let run = cranio(&[
+            "register",
+            "--template",
+            path_str(&t),
+            "--target",
+            path_str(&s),
+            "--out",
+            path_str(&o),
+        ]);
+        assert!(run.status.success(), "{run:?}");
+        cranio::io::read_mesh(&o).unwrap()
+    };
+    // The fit lies on the target in the target's frame: every vertex within 1 % of the target's
+    // size of its surface, in mm and in metres alike (a result in the wrong unit would be off by
+    // about the whole size).
+    for (target, mesh, out) in [
+        ("sphere_mm.ply", &sphere, "reg_mm.ply"),
+        ("sphere_m.ply", &metres, "reg_m.ply"),
+    ] {
+        let fitted = register(target, out);
+        let b = mesh.bounding_box();
+        let size = (b.max - b.min).length();
+        let worst = cranio::eval::surface_distances(mesh, &fitted.positions)
+            .into_iter()
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= 0.01 * size,
+            "{target}: a vertex {worst} from the target of size {size}"
+        );
+    }
+
+    let (reference, estimate) = (d.join("sphere_mm.ply"), d.join("sphere_m.ply"));
+    let out = cranio(&[
+        "compare",
+        "--reference",
+        path_str(&reference),
+        "--estimate",
+        path_str(&estimate),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.starts_with("warning: ") && stderr.contains("are both in mm?"),
+        "{stderr}"
+    );
+    // Each estimate vertex lies 0.08 mm from the centre: its distance to the 80 mm sphere mesh
+    // is between the mesh's inradius and its circumradius (80), less 0.08.
+    let inradius = (sphere.faces.iter())
+        .map(|f| {
+            let [a, b, c] = f.map(|i| sphere.positions[i as usize]);
+            (b - a).cross(c - a).normalize().dot(a).abs()
+        })
+        .fold(f64::INFINITY, f64::min);
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rms = report["rms_mm"].as_f64().unwrap();
+    assert!(
+        (inradius - 0.08..=80.0 - 0.08).contains(&rms),
+        "rms {rms}, inradius {inradius}"
+    );
+}

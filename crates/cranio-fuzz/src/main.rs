@@ -12,17 +12,15 @@
 //! Seeds: [`cranio_fuzz::seeds::generated`], the saved corpus in
 //! `crates/cranio/tests/fixtures/fuzz/<target>/`, and `--seeds` folders; inputs grown from
 //! `--seeds-unsaved` folders (data that may not be committed) are run but never saved. At the
-//! end the corpus (≤ 16 KiB per input, ≤ 160 KiB per target) and every crash input are saved
+//! end the corpus (≤ 16 KiB per input, ≤ 120 inputs and 160 KiB per target, smallest first) and every crash input are saved
 //! there, and one line per target reports minutes, executions, corpus size and crashes.
 //! `CRANIO_FUZZ_VERBOSE=1` prints each new outcome class.
 
-#![allow(unsafe_code)] // the counting global allocator (GlobalAlloc is an unsafe trait)
-
+use cranio_fuzz::alloc::Counting;
 use cranio_fuzz::{mutate, seeds, signature, Target};
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// A run allocating more than this is a crash.
@@ -36,70 +34,12 @@ const KILL_AFTER: Duration = Duration::from_secs(10);
 /// Saved corpus bounds.
 const SAVE_MAX_INPUT: usize = 16 << 10;
 const SAVE_MAX_TOTAL: usize = 160 << 10;
+const SAVE_MAX_FILES: usize = 120;
 /// Outcome classes kept per target.
 const MAX_CORPUS: usize = 400;
 
-struct Counting;
-
-static LIVE: AtomicUsize = AtomicUsize::new(0);
-static PEAK: AtomicUsize = AtomicUsize::new(0);
-
-impl Counting {
-    fn add(size: usize) -> bool {
-        let live = LIVE.fetch_add(size, Ordering::Relaxed) + size;
-        if live > HARD_LIMIT {
-            LIVE.fetch_sub(size, Ordering::Relaxed);
-            return false;
-        }
-        PEAK.fetch_max(live, Ordering::Relaxed);
-        true
-    }
-}
-
-// SAFETY: every call forwards to `System` with the caller's layout; the counters only decide
-// whether to forward (a refused request returns null, which the caller handles as OOM).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if !Self::add(layout.size()) {
-            return std::ptr::null_mut();
-        }
-        let p = System.alloc(layout);
-        if p.is_null() {
-            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-        }
-        p
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        if !Self::add(layout.size()) {
-            return std::ptr::null_mut();
-        }
-        let p = System.alloc_zeroed(layout);
-        if p.is_null() {
-            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-        }
-        p
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        System.dealloc(ptr, layout);
-        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let grow = new_size.saturating_sub(layout.size());
-        if grow > 0 && !Self::add(grow) {
-            return std::ptr::null_mut();
-        }
-        let p = System.realloc(ptr, layout, new_size);
-        if p.is_null() {
-            LIVE.fetch_sub(grow, Ordering::Relaxed);
-        } else if new_size < layout.size() {
-            LIVE.fetch_sub(layout.size() - new_size, Ordering::Relaxed);
-        }
-        p
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: Counting = Counting::new(HARD_LIMIT);
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -284,7 +224,7 @@ fn save(fixtures: &Path, state: &Path, mut inputs: Vec<(String, Vec<u8>)>) -> Re
     inputs.retain(|(name, bytes)| name.ends_with("-s") && bytes.len() <= SAVE_MAX_INPUT);
     inputs.sort_by_key(|(_, bytes)| bytes.len());
     let mut total = 0;
-    for (_, bytes) in inputs {
+    for (_, bytes) in inputs.into_iter().take(SAVE_MAX_FILES) {
         total += bytes.len();
         if total > SAVE_MAX_TOTAL {
             break;
@@ -459,14 +399,13 @@ struct Run {
 }
 
 fn execute(target: Target, input: &[u8], scratch: &Path) -> Run {
-    let base = LIVE.load(Ordering::Relaxed);
-    PEAK.store(base, Ordering::Relaxed);
+    let measure = ALLOCATOR.start();
     RUN_STARTED.store(unix_ms(), Ordering::Relaxed);
     let started = Instant::now();
     let result = std::panic::catch_unwind(|| target.run(input, scratch));
     let elapsed = started.elapsed();
     RUN_STARTED.store(0, Ordering::Relaxed);
-    let allocated = PEAK.load(Ordering::Relaxed).saturating_sub(base);
+    let allocated = ALLOCATOR.peak_since(measure);
     match result {
         Err(payload) => {
             let message = payload

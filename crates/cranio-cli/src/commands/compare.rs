@@ -6,6 +6,7 @@
 use crate::report;
 use anyhow::{bail, Result};
 use cranio::eval::{distance_colors, surface_distances, DistanceStats};
+use cranio::mesh::TriMesh;
 use cranio::render::{render, RenderOptions};
 use serde_json::json;
 use std::path::PathBuf;
@@ -33,6 +34,28 @@ pub struct CompareArgs {
     pub json: bool,
 }
 
+/// Bounding-box diagonals further apart than this factor suggest different units.
+const UNIT_MISMATCH_RATIO: f64 = 10.0;
+
+/// Warns in one line when the estimate's bounding-box diagonal is more than
+/// [`UNIT_MISMATCH_RATIO`] times larger or smaller than the reference's (a scan in metres
+/// against one in mm): the distances are still measured as given.
+fn warn_on_unit_mismatch(args: &CompareArgs, reference: &TriMesh, estimate: &TriMesh) {
+    let diagonal = |mesh: &TriMesh| {
+        let b = mesh.bounding_box();
+        (b.max - b.min).length()
+    };
+    let ratio = diagonal(estimate) / diagonal(reference);
+    if !(1.0 / UNIT_MISMATCH_RATIO..=UNIT_MISMATCH_RATIO).contains(&ratio) {
+        eprintln!(
+            "warning: {} is {ratio:.3e} times the size of {} (bounding-box diagonal): are both \
+             in mm? Distances are measured as given",
+            args.estimate.display(),
+            args.reference.display()
+        );
+    }
+}
+
 pub fn run(args: &CompareArgs) -> Result<()> {
     if !(args.max_color.is_finite() && args.max_color > 0.0) {
         bail!(
@@ -48,6 +71,7 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         );
     }
     let mut estimate = cranio::io::read_mesh(&args.estimate)?;
+    warn_on_unit_mismatch(args, &reference, &estimate);
     let mask = match &args.mask {
         Some(path) => Some(cranio::io::dataset::read_mask_flags(
             path,

@@ -390,6 +390,14 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
     }
     crate::commands::build::set_jobs(args.jobs)?;
     let option_rows = args.options.as_deref().map(read_options).transpose()?;
+    let discovery = discover(&args.ct_dir)?;
+    if discovery.series.is_empty() {
+        bail!(
+            "{}: no CT in the folder (no DICOM series and no .nii/.nii.gz file; {} other files)",
+            args.ct_dir.display(),
+            discovery.ignored_files
+        );
+    }
     if args.template.template_skull.is_none() {
         eprintln!(
             "warning: no --template-skull/--template-skin: the dataset uses the built-in \
@@ -397,7 +405,6 @@ pub fn run(args: &DatasetArgs) -> Result<()> {
         );
     }
     let template = args.template.read()?;
-    let discovery = discover(&args.ct_dir)?;
     let choices = select(&discovery.series);
 
     // Ids: the patient (PatientID, or a NIfTI file's stem), made unique; chosen series first, so

@@ -80,8 +80,8 @@ impl TemplatePairArgs {
         let (Some(skull), Some(skin)) = (&self.template_skull, &self.template_skin) else {
             return Ok(phantom::built_in_template(&TemplateOptions::default()));
         };
-        let skull = cranio::io::read_mesh(skull)?;
-        let skin = cranio::io::read_mesh(skin)?;
+        let skull = read_template(skull)?;
+        let skin = read_template(skin)?;
         Ok(TemplatePair::from_meshes(
             skull,
             skin,
@@ -90,6 +90,40 @@ impl TemplatePairArgs {
             Vec::new(),
         ))
     }
+}
+
+/// The largest bounding-box extent a head-sized template has, in mm (a skull or a bust is
+/// about 150–300 mm; the range leaves room for a whole-body cut-out and a child's skull).
+const TEMPLATE_EXTENT_MM: std::ops::RangeInclusive<f64> = 50.0..=1000.0;
+
+/// A template mesh, refused unless it is a surface around a volume (at least 4 faces, extent
+/// along every axis) of head size in mm: a single triangle or a file in metres would give a
+/// population that no tissue thickness in mm fits.
+fn read_template(path: &std::path::Path) -> anyhow::Result<cranio::mesh::TriMesh> {
+    let mesh = cranio::io::read_mesh(path)?;
+    let size = mesh.bounding_box().max - mesh.bounding_box().min;
+    let largest = size.max_element();
+    if mesh.faces.len() < 4 || size.min_element() <= 1e-3 * largest {
+        anyhow::bail!(
+            "{}: a template must be a surface around a volume; this one has {} faces and a \
+             bounding box of {:.4} × {:.4} × {:.4}",
+            path.display(),
+            mesh.faces.len(),
+            size.x,
+            size.y,
+            size.z
+        );
+    }
+    if !TEMPLATE_EXTENT_MM.contains(&largest) {
+        anyhow::bail!(
+            "{}: a template is in mm and head-sized (largest extent {}–{} mm); this one spans \
+             {largest:.4} (a file in metres or another unit? scale it to mm)",
+            path.display(),
+            TEMPLATE_EXTENT_MM.start(),
+            TEMPLATE_EXTENT_MM.end()
+        );
+    }
+    Ok(mesh)
 }
 
 pub fn run(args: &PhantomArgs) -> anyhow::Result<()> {
