@@ -14,6 +14,7 @@
 //! corpus and crash inputs it saves live in `crates/cranio/tests/fixtures/fuzz/<target>/` and
 //! `tests/replay.rs` runs them all through the readers.
 
+pub mod alloc;
 pub mod bundle;
 pub mod mutate;
 pub mod seeds;

@@ -87,6 +87,10 @@ fn f64s_to_end(path: &Path, bytes: &[u8], at: usize, count: usize) -> Result<Vec
 }
 
 /// A `.matrix` file: u32 rows, u32 cols, column-major f64.
+///
+/// # Errors
+/// An [`IoError`] naming `path`: unreadable, no header, no rows or no columns, a size that is
+/// not the header's, a non-finite value.
 pub fn read_matrix(path: &Path) -> Result<Mat<f64>, IoError> {
     let bytes = read_bytes(path)?;
     let (Some(rows), Some(cols)) = (u32_at(&bytes, 0), u32_at(&bytes, 4)) else {
@@ -95,6 +99,11 @@ pub fn read_matrix(path: &Path) -> Result<Mat<f64>, IoError> {
             IoErrorKind::Truncated("no matrix header".into()),
         ));
     };
+    // Checked before the matrix is made: a 0 × 2³¹ header holds no values but would still
+    // build (and loop over) two billion empty columns.
+    if rows == 0 || cols == 0 {
+        return Err(malformed(path, format!("empty {rows} × {cols} matrix")));
+    }
     let values = f64s_to_end(path, &bytes, 8, rows.saturating_mul(cols))?;
     Ok(Mat::from_fn(rows, cols, |i, j| values[j * rows + i]))
 }
@@ -191,14 +200,6 @@ pub fn read_authors_model(dir: &Path) -> Result<CranioModel, IoError> {
     let skull = read_mesh(&dir.join(SKULL_FILE))?;
     let u_skull = read_matrix(&dir.join(U_SKULL_FILE))?;
     let u_fstt = read_matrix(&dir.join(U_FSTT_FILE))?;
-    for (file, u) in [(U_SKULL_FILE, &u_skull), (U_FSTT_FILE, &u_fstt)] {
-        if u.nrows() == 0 || u.ncols() == 0 {
-            return Err(malformed(
-                &dir.join(file),
-                format!("empty {} × {} matrix", u.nrows(), u.ncols()),
-            ));
-        }
-    }
     let (n_skin, n_skull) = (skin.vertex_count(), skull.vertex_count());
     let d_vert = 3 * (n_skin + n_skull);
     let core = read_tensor(
