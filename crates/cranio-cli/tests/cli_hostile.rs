@@ -568,7 +568,8 @@ fn bad_datasets_cts_and_templates_fail_in_one_line() {
 }
 
 /// The smallest inputs the mesh commands accept give correct results: a single triangle reads,
-/// converts and renders; a scan in metres registers onto itself in its own frame, and `compare` warns about a pair in different units but measures them as given.
+/// converts and renders; a scan in metres registers onto itself in its own frame, and `compare`
+/// warns about a pair in different units but measures them as given.
 #[test]
 fn a_triangle_and_a_scan_in_metres_give_correct_results_or_a_warning() {
     let dir = tempfile::tempdir().unwrap();

@@ -10,9 +10,10 @@
 //!   cranio's own writers.
 //!
 //! The runner (`cargo run --release -p cranio-fuzz -- TARGET --minutes N`, `src/main.rs`) loops
-//! mutate → run, with a panic, a run over 1 s or an allocation over 1 GB counted as a crash; the
-//! corpus and crash inputs it saves live in `crates/cranio/tests/fixtures/fuzz/<target>/` and
-//! `tests/replay.rs` runs them all through the readers.
+//! mutate → run, with a panic, a run over a second or an allocation over 1 GB counted as a
+//! crash; the corpus and crash inputs it saves live in
+//! `crates/cranio/tests/fixtures/fuzz/<target>/` and `tests/replay.rs` runs them all through
+//! the readers.
 
 pub mod alloc;
 pub mod bundle;

@@ -1,20 +1,22 @@
-//! `cranio-fuzz TARGET|all --minutes N [--seeds DIR]… [--seeds-unsaved DIR]… [--seed S] [--no-save]`
+//! `cranio-fuzz TARGET|all --minutes N [--seeds DIR]… [--seeds-unsaved DIR]… [--seed S]
+//! [--no-save]`
 //!
 //! Mutation fuzzing of one reader (see the library docs for targets and mutations). A
 //! supervisor runs a worker process that loops: pick a corpus input, mutate it, write it to
 //! `current` (so that a process that dies leaves it behind), run the reader. A crash is a panic
-//! (caught), a run longer than 1 s, or more than 1 GB allocated during the run (a counting
-//! global allocator; a request beyond 1.5 GB is refused, which aborts the worker) or a worker
-//! that dies (abort, stack overflow, a run stuck for 10 s): the supervisor saves `current` and
-//! starts a new worker. Inputs with an outcome (`ok` or an error message class) not seen before
-//! join the corpus; a smaller input of a known class replaces the one found earlier.
+//! (caught), a run longer than [`TIME_LIMIT`] (one second), or more than 1 GB allocated during
+//! the run (a counting global allocator; a request beyond 1.5 GB is refused, which aborts the
+//! worker) or a worker that dies (abort, stack overflow, a run stuck for [`KILL_AFTER`]): the
+//! supervisor saves `current` and starts a new worker. Inputs with an outcome (`ok` or an error
+//! message class) not seen before join the corpus; a smaller input of a known class replaces the
+//! one found earlier.
 //!
 //! Seeds: [`cranio_fuzz::seeds::generated`], the saved corpus in
 //! `crates/cranio/tests/fixtures/fuzz/<target>/`, and `--seeds` folders; inputs grown from
 //! `--seeds-unsaved` folders (data that may not be committed) are run but never saved. At the
-//! end the corpus (≤ 16 KiB per input, ≤ 120 inputs and 160 KiB per target, smallest first) and every crash input are saved
-//! there, and one line per target reports minutes, executions, corpus size and crashes.
-//! `CRANIO_FUZZ_VERBOSE=1` prints each new outcome class.
+//! end the corpus (≤ 16 KiB per input, ≤ 120 inputs and 160 KiB per target, smallest first) and
+//! every crash input are saved there, and one line per target reports minutes, executions,
+//! corpus size and crashes. `CRANIO_FUZZ_VERBOSE=1` prints each new outcome class.
 
 use cranio_fuzz::alloc::Counting;
 use cranio_fuzz::{mutate, seeds, signature, Target};
@@ -65,7 +67,8 @@ struct Options {
 }
 
 fn parse_options(args: &[String]) -> Result<Options, String> {
-    let usage = "usage: cranio-fuzz TARGET|all --minutes N [--seeds DIR]... [--seeds-unsaved DIR]... [--seed S] [--no-save]";
+    let usage = "usage: cranio-fuzz TARGET|all --minutes N [--seeds DIR]... \
+                 [--seeds-unsaved DIR]... [--seed S] [--no-save]";
     let mut options = Options {
         targets: Vec::new(),
         minutes: 1.0,

@@ -73,7 +73,14 @@ pub fn generated(target: Target, scratch: &Path) -> Vec<Vec<u8>> {
             write_landmarks(&path, &landmarks).expect("seed landmarks are writable");
             vec![std::fs::read(path).expect("written seed is readable")]
         }
-        Target::LandmarksSlicer => vec![br#"{"markups":[{"type":"Fiducial","coordinateSystem":"LPS","controlPoints":[{"label":"nasion","position":[1.5,-2.0,30.25]},{"label":"sella","position":[0,0,0]}]},{"coordinateSystem":"RAS","controlPoints":[{"label":"b","position":[4,5,6]}]}]}"#.to_vec()],
+        Target::LandmarksSlicer => vec![concat!(
+            r#"{"markups":[{"type":"Fiducial","coordinateSystem":"LPS","controlPoints":["#,
+            r#"{"label":"nasion","position":[1.5,-2.0,30.25]},"#,
+            r#"{"label":"sella","position":[0,0,0]}]},"#,
+            r#"{"coordinateSystem":"RAS","controlPoints":[{"label":"b","position":[4,5,6]}]}]}"#
+        )
+        .as_bytes()
+        .to_vec()],
         Target::LandmarksPp => vec![br#"<!DOCTYPE PickedPoints>
 <PickedPoints>
  <DocumentData><DataFileName name="skull.ply"/></DocumentData>
@@ -81,7 +88,8 @@ pub fn generated(target: Target, scratch: &Path) -> Vec<Vec<u8>> {
  <point x="0" y="0" z="0" name="sella"/>
  <point x="9" y="9" z="9" name="off" active="0"/>
 </PickedPoints>
-"#.to_vec()],
+"#
+        .to_vec()],
         Target::Model => vec![cranio::io::model_file::to_bytes(&tiny_model())],
         Target::Authors => vec![bundle::encode(&authors_files(scratch))],
         Target::Nifti => {

@@ -1,7 +1,7 @@
 //! Replays the saved fuzz corpus and every saved crash input
 //! (`crates/cranio/tests/fixtures/fuzz/<target>/{corpus,crashes}/`) through the readers: no
 //! panic, at most 1 GB allocated and at most 1 s per input (the bounds), and an error
-//! is one line that names the file it was given.
+//! is one line that names the file it was given; the seeds of `seeds::generated` read back.
 
 use cranio_fuzz::alloc::Counting;
 use cranio_fuzz::{fixture_root, Target};
@@ -76,4 +76,21 @@ fn every_saved_fuzz_input_is_refused_or_read_within_the_bounds() {
         failures.len(),
         failures.join("\n")
     );
+}
+
+/// The seeds cranio's own writers make for each target (valid files of every encoding) read
+/// back without an error: the corpus keeps small inputs, these keep the readers' valid paths.
+#[test]
+fn the_generated_seeds_read_back() {
+    let scratch = std::env::temp_dir().join(format!("cranio-fuzz-seeds-{}", std::process::id()));
+    for target in Target::ALL.into_iter().filter(|&t| t != Target::Dataset) {
+        let scratch = scratch.join(target.name());
+        let seeds = cranio_fuzz::seeds::generated(target, &scratch);
+        assert!(!seeds.is_empty(), "{}: no generated seeds", target.name());
+        for (i, seed) in seeds.iter().enumerate() {
+            let outcome = target.run(seed, &scratch);
+            assert_eq!(outcome, Ok(()), "{} seed {i}", target.name());
+        }
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
 }
