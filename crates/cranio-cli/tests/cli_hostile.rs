@@ -415,6 +415,9 @@ fn bad_models_and_scans_fail_in_one_line_for_every_model_command() {
     }
     let t = path_str(&other_topology);
     check(&["cephalometry", "--model", m, "--skull", t, "--out", o], t);
+    // A model whose template does not match the registration's template.
+    let register = ["register", "--template", t, "--target", f, "--model", m];
+    check(&[&register[..], &["--out", o]].concat(), m);
 }
 
 /// A NIfTI-1 header (int16, 4 × 4 × 4, 1 mm) with a NaN `scl_slope`, then its voxels.
