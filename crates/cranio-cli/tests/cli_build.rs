@@ -324,22 +324,25 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
     // Weight change on the user's own mesh keeps its topology.
     let face = d.join("pairs/p003/skin.ply");
     let moved_path = dir.path().join("thinner.ply");
-    let summary = run_ok(&[
-        "weight",
-        "--model",
-        &m,
-        "--face",
-        &s(&face),
-        "--fstt-sigma",
-        "-1",
-        "--landmarks",
-        &s(&d.join("pairs/p003/skin.landmarks.json")),
-        "--model-landmarks",
-        &s(&d.join("template/skin.landmarks.json")),
-        "--out",
-        &s(&moved_path),
-        "--json",
-    ]);
+    let weight = |sigma: &str, out: &Path| {
+        run_ok(&[
+            "weight",
+            "--model",
+            &m,
+            "--face",
+            &s(&face),
+            "--fstt-sigma",
+            sigma,
+            "--landmarks",
+            &s(&d.join("pairs/p003/skin.landmarks.json")),
+            "--model-landmarks",
+            &s(&d.join("template/skin.landmarks.json")),
+            "--out",
+            &s(out),
+            "--json",
+        ])
+    };
+    let summary = weight("-1", &moved_path);
     let original = cranio::io::read_mesh(&face).unwrap();
     let moved = cranio::io::read_mesh(&moved_path).unwrap();
     assert_eq!(
@@ -347,6 +350,10 @@ fn reconstruction_commands_write_their_files_in_the_scan_frame() {
         "the face keeps its own topology"
     );
     assert!(summary["displacement_max"].as_f64().unwrap() > 0.0);
+    // 0 σ is the fit itself: the face does not move.
+    let unmoved = weight("0", &dir.path().join("same.ply"));
+    let still = unmoved["displacement_max"].as_f64().unwrap();
+    assert!(still < 1e-9, "0 σ moved the face by {still}");
 
     // Registration of the template skull with the model's skull PCA, from landmarks: the model
     // fit and the affine iterations appear as stages of their own.
