@@ -537,36 +537,23 @@ fn bad_datasets_cts_and_templates_fail_in_one_line() {
         .chain(["empty_folder", "missing.ply"])
         .map(p)
     {
-        let skin = p("skin.ply");
-        check(
-            &[
-                "phantom",
-                "--out",
-                o,
-                "--subjects",
-                "1",
-                "--template-skull",
+        let (skull, skin) = (p("skull.ply"), p("skin.ply"));
+        for (skull, skin) in [(&bad, &skin), (&skull, &bad)] {
+            check(
+                &[
+                    "phantom",
+                    "--out",
+                    o,
+                    "--subjects",
+                    "1",
+                    "--template-skull",
+                    skull,
+                    "--template-skin",
+                    skin,
+                ],
                 &bad,
-                "--template-skin",
-                &skin,
-            ],
-            &bad,
-        );
-        let skull = p("skull.ply");
-        check(
-            &[
-                "phantom",
-                "--out",
-                o,
-                "--subjects",
-                "1",
-                "--template-skull",
-                &skull,
-                "--template-skin",
-                &bad,
-            ],
-            &bad,
-        );
+            );
+        }
     }
 }
 

@@ -336,20 +336,8 @@ fn threads_within(server: &view_support::Server, at_most: usize, seconds: u64) -
 fn an_abandoned_fit_frees_the_server_and_leaves_nothing() {
     use std::io::{Read, Write};
     let dir = tempfile::tempdir().unwrap();
-    let model = view_support::phantom_model();
-    let model_path = dir.path().join("phantom.cranio");
-    model.save(&model_path).unwrap();
     // The server's own temp folder, to see that nothing is left in it; two rayon threads.
-    let temp = dir.path().join("tmp");
-    std::fs::create_dir(&temp).unwrap();
-    let server = view_support::Server::start_with_env(
-        &model_path,
-        &[],
-        &[
-            ("TMPDIR", temp.as_os_str()),
-            ("RAYON_NUM_THREADS", std::ffi::OsStr::new("2")),
-        ],
-    );
+    let (server, model, temp) = view_support::Server::start_isolated(dir.path());
     // At start: the main thread and tokio's workers; a fit adds its blocking thread (which
     // tokio ends after 10 s idle) and the rayon pool (kept, two threads).
     let idle_threads = server.threads();

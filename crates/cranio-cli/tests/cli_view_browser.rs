@@ -437,19 +437,7 @@ fn an_uploaded_face_scan_is_fitted_with_the_clis_rms() {
 #[test]
 fn a_killed_browser_mid_fit_leaves_no_fit_thread_or_temp_file() {
     let dir = tempfile::tempdir().unwrap();
-    let model = view_support::phantom_model();
-    let model_path = dir.path().join("phantom.cranio");
-    model.save(&model_path).unwrap();
-    let temp = dir.path().join("tmp");
-    std::fs::create_dir(&temp).unwrap();
-    let server = view_support::Server::start_with_env(
-        &model_path,
-        &[],
-        &[
-            ("TMPDIR", temp.as_os_str()),
-            ("RAYON_NUM_THREADS", std::ffi::OsStr::new("2")),
-        ],
-    );
+    let (server, model, temp) = view_support::Server::start_isolated(dir.path());
     let idle_threads = server.threads();
     let scan = write_face_scan(dir.path(), &model);
     let Some(mut browser) = open(&server.url) else {

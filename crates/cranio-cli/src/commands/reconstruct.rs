@@ -467,12 +467,10 @@ pub fn run_weight(args: &WeightArgs) -> Result<()> {
         );
     }
     c_new[0] += args.fstt_sigma;
-    // The fit's weights moved along FSTT coordinate 1 (the c → w map is affine, so this is
-    // w(c_new) − w(c) added to the fitted w, which need not lie on the map's image): 0 σ is the
-    // fit itself.
-    let (w_moved, w_at_c) = (mlm.weights_fstt(&c_new)?, mlm.weights_fstt(c_fstt)?);
-    let w_new: Vec<f64> = (fstt.iter().zip(w_moved.iter().zip(&w_at_c)))
-        .map(|(w, (moved, at_c))| w + moved - at_c)
+    // The fit's weights moved along FSTT coordinate 1: 0 σ is the fit itself.
+    let step = mlm.fstt_step(0)?;
+    let w_new: Vec<f64> = (fstt.iter().zip(&step))
+        .map(|(w, d)| w + args.fstt_sigma * d)
         .collect();
     let moved = cranio::fit::transfer_weight_change(
         &model,

@@ -230,6 +230,25 @@ impl Server {
         Server::start_with_env(model, extra, &[])
     }
 
+    /// The phantom model saved in `dir` and served with its own temp folder (`dir/tmp`, returned,
+    /// to see that nothing is left in it) and a two-thread rayon pool (a fixed thread count).
+    pub fn start_isolated(dir: &Path) -> (Server, CranioModel, std::path::PathBuf) {
+        let model = phantom_model();
+        let model_path = dir.join("phantom.cranio");
+        model.save(&model_path).unwrap();
+        let temp = dir.join("tmp");
+        std::fs::create_dir(&temp).unwrap();
+        let server = Server::start_with_env(
+            &model_path,
+            &[],
+            &[
+                ("TMPDIR", temp.as_os_str()),
+                ("RAYON_NUM_THREADS", std::ffi::OsStr::new("2")),
+            ],
+        );
+        (server, model, temp)
+    }
+
     /// [`Server::start_with`] with environment variables set for the server.
     pub fn start_with_env(
         model: &Path,

@@ -184,6 +184,24 @@ impl MultilinearModel {
         }
     }
 
+    /// `w_skull(e_k) − w_skull(0)`: the weight change of one σ along skull coordinate `k` (both
+    /// maps are affine, so a weight `w` moved by `δ` σ along `k` is `w + δ · step`, and `δ = 0`
+    /// keeps `w` even where it lies off the map's image, as a fitted `w` does).
+    ///
+    /// # Errors
+    /// [`ModelError::TooManyCoordinates`] if `k` is not a coordinate.
+    pub fn skull_step(&self, k: usize) -> Result<Vec<f64>, ModelError> {
+        step(|c| self.weights_skull(c), k)
+    }
+
+    /// `w_fstt(e_k) − w_fstt(0)`, as [`Self::skull_step`] (the §6.3 weight change along `k`).
+    ///
+    /// # Errors
+    /// [`ModelError::TooManyCoordinates`] if `k` is not a coordinate.
+    pub fn fstt_step(&self, k: usize) -> Result<Vec<f64>, ModelError> {
+        step(|c| self.weights_fstt(c), k)
+    }
+
     /// `c_skull(w_skull)`: the least-squares inverse of [`Self::weights_skull`] (for
     /// `params.json`).
     ///
@@ -230,4 +248,15 @@ impl MultilinearModel {
         (self.w_mean_skull, self.w_sd_skull) = column_moments(self.u_skull.as_ref());
         (self.w_mean_fstt, self.w_sd_fstt) = column_moments(self.u_fstt.as_ref());
     }
+}
+
+/// `weights(e_k) − weights(0)`.
+fn step(
+    weights: impl Fn(&[f64]) -> Result<Vec<f64>, ModelError>,
+    k: usize,
+) -> Result<Vec<f64>, ModelError> {
+    let mut unit = vec![0.0; k + 1];
+    unit[k] = 1.0;
+    let (one, zero) = (weights(&unit)?, weights(&[])?);
+    Ok(one.iter().zip(&zero).map(|(a, b)| a - b).collect())
 }

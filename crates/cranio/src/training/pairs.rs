@@ -241,17 +241,11 @@ fn register_pair(
         source,
     })?;
     let template_from_scan = skull.target_from_template.rigid_part().inverse();
-    let to_template = |mesh: &TriMesh| -> Vec<DVec3> {
-        mesh.positions
-            .iter()
-            .map(|&p| template_from_scan.apply(p))
-            .collect()
-    };
     Ok(RegisteredPair {
         id: entry.id.clone(),
         subject: entry.subject.clone(),
-        skull: to_template(&skull.mesh),
-        skin: to_template(&skin.mesh),
+        skull: map_positions(&skull.mesh, &template_from_scan),
+        skin: map_positions(&skin.mesh, &template_from_scan),
         radii: radii.radii,
         scan_from_template: skull.target_from_template,
         skull_rms: symmetric_rms(&skull),

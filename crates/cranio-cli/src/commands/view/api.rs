@@ -359,17 +359,11 @@ pub(super) fn weight_step(state: &AppState, mode: Mode, index: usize) -> Result<
     if index >= count {
         return Err(format!("index {index}: the mode has {count} coordinates"));
     }
-    let weights = |c: &[f64]| {
-        match mode {
-            Mode::Skull => ml.weights_skull(c),
-            Mode::Fstt => ml.weights_fstt(c),
-        }
-        .map_err(|e| e.to_string())
-    };
-    let mut unit = vec![0.0; index + 1];
-    unit[index] = 1.0;
-    let (one, zero) = (weights(&unit)?, weights(&[])?);
-    Ok(one.iter().zip(&zero).map(|(a, b)| a - b).collect())
+    match mode {
+        Mode::Skull => ml.skull_step(index),
+        Mode::Fstt => ml.fstt_step(index),
+    }
+    .map_err(|e| e.to_string())
 }
 
 async fn direction(State(state): State<Arc<AppState>>, body: Bytes) -> Response {
